@@ -1,0 +1,3 @@
+from hydrod.cli import main
+
+raise SystemExit(main())

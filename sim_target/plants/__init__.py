@@ -1,0 +1,5 @@
+"""Plants behind the virtual board, registered by name (see base.register_plant)."""
+
+from sim_target.plants.base import Plant, PlantOutputs, plant_class, plant_names, register_plant
+
+__all__ = ["Plant", "PlantOutputs", "plant_class", "plant_names", "register_plant"]
