@@ -34,7 +34,9 @@ class Calibration:
                 f"pressure_full_scale_bar={self.pressure_full_scale_bar!r}: must be positive"
             )
         if not self.dac_full_scale_volts > 0:
-            raise ValueError(f"dac_full_scale_volts={self.dac_full_scale_volts!r}: must be positive")
+            raise ValueError(
+                f"dac_full_scale_volts={self.dac_full_scale_volts!r}: must be positive"
+            )
 
     @property
     def adc_max(self) -> int:
