@@ -41,3 +41,7 @@ class VersionMismatchError(ProtocolError):
         )
         self.local = local
         self.remote = remote
+
+
+class LinkError(ProtocolError):
+    """The transport under a Link failed (CAN bus error, serial port gone, OS error)."""

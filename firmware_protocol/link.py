@@ -1,0 +1,219 @@
+"""A message-level link to the peer, the same for both ends (canopen-style mirror).
+
+A Link with role="host" sends host messages and decodes board messages (hydrod's driver); with
+role="board" it is the mirror (sim_target's virtual board). Bad frames from the peer are
+counted and skipped, never raised; transport failures raise LinkError.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections import deque
+from types import TracebackType
+from typing import Final, Literal, Protocol
+
+import can
+
+from .can_codec import CanDecoder, encode_can
+from .errors import DecodeError, EncodeError, LinkError, ProtocolError
+from .messages import BOARD_MESSAGES, HOST_MESSAGES, Message
+from .serial_codec import MAX_KEPT_ERRORS, StreamDecoder, encode_serial
+
+Role = Literal["host", "board"]
+_TRANSPORT_ERRORS: Final = (can.CanError, OSError)
+
+
+class Link(ABC):
+    """One end of the board link: send this end's messages, receive the peer's."""
+
+    role: Role
+
+    def __init__(self, role: Role) -> None:
+        if role not in ("host", "board"):
+            raise ValueError(f"role={role!r}: must be 'host' or 'board'")
+        self.role = role
+        self.peer: Role = "board" if role == "host" else "host"
+        self._sendable: tuple[type, ...] = HOST_MESSAGES if role == "host" else BOARD_MESSAGES
+        #: Bad frames from the peer since the link was opened (the kept ones: take_errors()).
+        self.error_count = 0
+        self._errors: deque[ProtocolError] = deque(maxlen=MAX_KEPT_ERRORS)
+        self._closed = False
+
+    def send(self, msg: Message) -> None:
+        """Send `msg`. EncodeError: bad field or a peer's message; LinkError: transport failed."""
+        if type(msg) not in self._sendable:
+            raise EncodeError(
+                f"{type(msg).__name__} is not a {self.role} message: this {self.role} end "
+                f"can only send {', '.join(t.__name__ for t in self._sendable)}"
+            )
+        if self._closed:
+            raise LinkError(f"{type(self).__name__} is closed: cannot send {type(msg).__name__}")
+        self._send(msg)
+
+    @abstractmethod
+    def _send(self, msg: Message) -> None:
+        """Encode and transmit an already direction-checked message."""
+
+    @abstractmethod
+    def recv(self, timeout_s: float | None) -> Message | None:
+        """The next message from the peer; None once `timeout_s` has passed (None: wait forever)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the transport; idempotent."""
+
+    def take_errors(self) -> list[ProtocolError]:
+        """Decode errors seen since the last call (the newest MAX_KEPT_ERRORS)."""
+        errors = list(self._errors)
+        self._errors.clear()
+        return errors
+
+    def _record(self, error: ProtocolError) -> None:
+        self.error_count += 1
+        self._errors.append(error)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise LinkError(f"{type(self).__name__} is closed")
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def _deadline(timeout_s: float | None) -> float | None:
+    return None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+
+
+def _remaining(deadline: float | None) -> float | None:
+    return None if deadline is None else max(0.0, deadline - time.monotonic())
+
+
+class CanLink(Link):
+    """A Link over a python-can bus. The caller creates the bus; close() shuts it down.
+
+    Pass `CanDecoder(node_id, accept).can_filters()` as the bus's can_filters to keep other
+    nodes' traffic out of the process; the link ignores it anyway.
+    """
+
+    def __init__(self, bus: can.BusABC, node_id: int, role: Role) -> None:
+        super().__init__(role)
+        self._decoder = CanDecoder(node_id, accept=self.peer)
+        self.node_id = node_id
+        self._bus = bus
+
+    def can_filters(self) -> list[dict[str, int | bool]]:
+        return self._decoder.can_filters()
+
+    def _send(self, msg: Message) -> None:
+        frames = encode_can(msg, self.node_id)
+        try:
+            for frame in frames:
+                self._bus.send(frame)
+        except _TRANSPORT_ERRORS as exc:
+            raise LinkError(f"CAN send of {type(msg).__name__} failed: {exc}") from exc
+
+    def recv(self, timeout_s: float | None) -> Message | None:
+        self._check_open()
+        deadline = _deadline(timeout_s)
+        while True:
+            wait = _remaining(deadline)
+            try:
+                frame = self._bus.recv(wait)
+            except _TRANSPORT_ERRORS as exc:
+                raise LinkError(f"CAN receive failed: {exc}") from exc
+            if frame is not None:
+                try:
+                    msg = self._decoder.feed(frame)
+                except DecodeError as exc:
+                    self._record(exc)
+                    msg = None
+                if msg is not None:
+                    return msg
+            # wait == 0 means the deadline had passed before this (non-blocking) poll.
+            if wait == 0.0 or (deadline is not None and time.monotonic() >= deadline):
+                return None
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._bus.shutdown()
+
+
+class SerialPort(Protocol):
+    """What SerialLink needs of a pyserial-like port."""
+
+    timeout: float | None
+
+    def read(self, size: int = 1) -> bytes: ...
+
+    def write(self, data: bytes, /) -> int | None: ...
+
+    def close(self) -> None: ...
+
+
+class SerialLink(Link):
+    """A Link over a pyserial-like byte port (serial.Serial, serial_for_url, a pty)."""
+
+    def __init__(self, port: SerialPort, role: Role) -> None:
+        super().__init__(role)
+        self._port = port
+        self._decoder = StreamDecoder(accept=self.peer)
+        self._ready: deque[Message] = deque()
+        self._seen_errors = 0
+
+    def _send(self, msg: Message) -> None:
+        frame = encode_serial(msg)
+        try:
+            self._port.write(frame)
+        except _TRANSPORT_ERRORS as exc:
+            raise LinkError(f"serial send of {type(msg).__name__} failed: {exc}") from exc
+
+    def _read(self, wait_s: float | None) -> bytes:
+        try:
+            # pyserial's read(n) waits for all n bytes, so block for one byte only and then
+            # take whatever else is already waiting.
+            self._port.timeout = wait_s
+            first = self._port.read(1)
+            if not first:
+                return b""
+            waiting = int(getattr(self._port, "in_waiting", 0))
+            return first + self._port.read(waiting) if waiting > 0 else first
+        except _TRANSPORT_ERRORS as exc:
+            raise LinkError(f"serial receive failed: {exc}") from exc
+
+    def recv(self, timeout_s: float | None) -> Message | None:
+        self._check_open()
+        if self._ready:
+            return self._ready.popleft()
+        deadline = _deadline(timeout_s)
+        while True:
+            wait = _remaining(deadline)
+            data = self._read(wait)
+            if data:
+                self._ready.extend(self._decoder.feed(data))
+                self._collect_errors()
+                if self._ready:
+                    return self._ready.popleft()
+            if wait == 0.0 or (deadline is not None and time.monotonic() >= deadline):
+                return None
+
+    def _collect_errors(self) -> None:
+        new = self._decoder.error_count - self._seen_errors
+        if new:
+            self._seen_errors = self._decoder.error_count
+            self.error_count += new
+            self._errors.extend(self._decoder.take_errors())
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._port.close()
