@@ -7,6 +7,7 @@ implementation, used by both ends (hydrod's driver and sim_target's virtual boar
 from __future__ import annotations
 
 from .can_codec import CanDecoder, can_id, can_ids, encode_can
+from .dbc import generate_dbc, packaged_dbc_path
 from .errors import (
     CrcError,
     DecodeError,
@@ -113,4 +114,6 @@ __all__ = [
     "decode_serial_frame",
     "encode_can",
     "encode_serial",
+    "generate_dbc",
+    "packaged_dbc_path",
 ]
