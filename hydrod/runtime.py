@@ -1,0 +1,152 @@
+"""Process-level real-time set-up and the systemd notify protocol.
+
+Each real-time knob is optional: when the kernel refuses it (no CAP_SYS_NICE, RLIMIT_MEMLOCK
+too low, a CPU that does not exist) the daemon keeps running with a clear warning, because a
+loop on a slightly worse schedule is better than no loop. What was applied is returned so it
+lands in the run's metadata.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from hydrod.config import SchedulingConfig
+
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+
+
+@dataclass
+class RuntimeReport:
+    """What `apply_scheduling` achieved; `warnings` says what was refused and why."""
+
+    fifo_priority: int | None = None
+    cpu_affinity: list[int] | None = None
+    mlockall: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+    def as_metadata(self) -> dict[str, str]:
+        return {
+            "fifo_priority": str(self.fifo_priority),
+            "cpu_affinity": ",".join(map(str, self.cpu_affinity)) if self.cpu_affinity else "",
+            "mlockall": str(self.mlockall),
+            "warnings": "; ".join(self.warnings),
+        }
+
+
+def _mlockall() -> None:
+    import ctypes
+    import ctypes.util
+
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+        err = ctypes.get_errno()
+        raise OSError(err, os.strerror(err))
+
+
+def apply_scheduling(cfg: SchedulingConfig) -> RuntimeReport:
+    """Apply affinity, mlockall and SCHED_FIFO (in that order) to the calling process."""
+    report = RuntimeReport()
+    if cfg.cpu_affinity is not None:
+        try:
+            os.sched_setaffinity(0, cfg.cpu_affinity)
+            report.cpu_affinity = sorted(os.sched_getaffinity(0))
+        except OSError as exc:
+            report.warnings.append(
+                f"cpu_affinity {cfg.cpu_affinity} not applied: {exc.strerror} "
+                f"(available CPUs: {sorted(os.sched_getaffinity(0))})"
+            )
+    if cfg.mlockall:
+        try:
+            _mlockall()
+            report.mlockall = True
+        except OSError as exc:
+            report.warnings.append(
+                f"mlockall not applied: {exc.strerror} (raise LimitMEMLOCK / RLIMIT_MEMLOCK "
+                "or grant CAP_IPC_LOCK); page faults may add latency"
+            )
+    if cfg.fifo_priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.fifo_priority))
+            report.fifo_priority = cfg.fifo_priority
+        except OSError as exc:
+            report.warnings.append(
+                f"SCHED_FIFO priority {cfg.fifo_priority} not applied: {exc.strerror} "
+                "(needs CAP_SYS_NICE or LimitRTPRIO); running SCHED_OTHER"
+            )
+    return report
+
+
+def freeze_gc() -> None:
+    """After start-up: move every live object out of the collector's view and keep collections
+    rare, so a full collection never lands in the middle of a cycle."""
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(100_000, 50, 1000)
+
+
+def sleep_until_ns(
+    deadline_ns: int, busy_wait_ns: int, clock: Callable[[], int] = time.monotonic_ns
+) -> int:
+    """Sleep until `deadline_ns - busy_wait_ns`, then spin to the deadline; returns the wake
+    time. Absolute deadlines: a late wake-up never pushes later deadlines back."""
+    now = clock()
+    coarse = deadline_ns - busy_wait_ns
+    if coarse > now:
+        time.sleep((coarse - now) / 1e9)
+        now = clock()
+    while now < deadline_ns:
+        now = clock()
+    return now
+
+
+class Notifier:
+    """sd_notify(3) over the NOTIFY_SOCKET datagram protocol; a no-op outside systemd."""
+
+    def __init__(self, address: str | None = None) -> None:
+        addr = address if address is not None else os.environ.get("NOTIFY_SOCKET")
+        self._sock: socket.socket | None = None
+        self._addr: str | bytes | None = None
+        if addr:
+            # '@' denotes the abstract namespace (leading NUL byte).
+            self._addr = b"\0" + addr[1:].encode() if addr.startswith("@") else addr
+            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+        usec = os.environ.get("WATCHDOG_USEC")
+        pid = os.environ.get("WATCHDOG_PID")
+        self.watchdog_s: float | None = None
+        if usec and usec.isdigit() and (not pid or pid == str(os.getpid())):
+            self.watchdog_s = int(usec) / 1e6
+
+    @property
+    def enabled(self) -> bool:
+        return self._sock is not None
+
+    def notify(self, state: str) -> bool:
+        """Send one state string (e.g. "READY=1"); never raises: systemd being away must not
+        stop the loop."""
+        if self._sock is None or self._addr is None:
+            return False
+        try:
+            self._sock.sendto(state.encode(), self._addr)
+            return True
+        except OSError:
+            return False
+
+    def ready(self, status: str = "") -> None:
+        self.notify("READY=1" + (f"\nSTATUS={status}" if status else ""))
+
+    def watchdog(self) -> None:
+        self.notify("WATCHDOG=1")
+
+    def stopping(self) -> None:
+        self.notify("STOPPING=1")
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None

@@ -1,0 +1,159 @@
+"""Per-cycle safety checks and the latched fault.
+
+Pure bookkeeping (no I/O, no clock): the loop feeds it each cycle's measurements and the
+controller output, and acts on the verdict — a fault always means valve null, disarm, latch,
+log. The checks run in a fixed order so one cause gets one reason code.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+from firmware_protocol.messages import FaultCode, Sample, Status
+from firmware_protocol.scaling import Calibration
+from hydrod.config import SafetyConfig
+
+
+class FaultReason(IntEnum):
+    """The host's latched fault reason; logged as `fault_code` in every sample."""
+
+    NONE = 0
+    LINK_LOST = 1  # transport error or the board stopped answering
+    MISSED_SAMPLES = 2  # missed_sample_budget consecutive cycles without a SAMPLE
+    SEQUENCE = 3  # a SAMPLE for another SYNC than the one just sent
+    BOARD_FAULT = 4  # a FAULT frame, or a SAMPLE with the fault-latched bit
+    SENSOR_RANGE = 5  # a pressure ADC saturated, or an impossible encoder jump
+    SENSOR_STUCK = 6  # encoder unchanged while the valve is driven hard
+    SOFT_LIMIT = 7  # position outside [position_min_mm, position_max_mm]
+    OVER_PRESSURE = 8  # a port pressure above max_pressure_bar
+    NON_FINITE = 9  # the controller produced NaN/inf
+    OVERRUN = 10  # overrun_budget consecutive cycles missed their deadline
+    VERSION_MISMATCH = 11  # the board speaks another protocol version
+    HANDSHAKE = 12  # no IDENTIFY, or ARM refused
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    reason: FaultReason
+    detail: str
+    board_code: FaultCode = FaultCode.NONE
+
+    def as_event(self) -> dict[str, str]:
+        return {
+            "event": "fault",
+            "reason": self.reason.name,
+            "reason_code": str(int(self.reason)),
+            "board_code": self.board_code.name,
+            "detail": self.detail,
+        }
+
+
+#: The fastest a cylinder can plausibly move; a bigger jump between two samples is a glitch.
+MAX_PLAUSIBLE_SPEED_MM_S = 2000.0
+
+
+class SafetyMonitor:
+    """Checks each cycle against SafetyConfig; remembers the latched fault."""
+
+    def __init__(self, cfg: SafetyConfig, cal: Calibration, period_s: float) -> None:
+        self.cfg = cfg
+        self.cal = cal
+        self.period_s = period_s
+        self.latched: Fault | None = None
+        self.missed_in_row = 0
+        self.overruns_in_row = 0
+        self._last_count: int | None = None
+        self._stuck_cycles = 0
+
+    def latch(self, fault: Fault) -> Fault:
+        """Latch `fault` unless one is latched already (the first cause is the one reported)."""
+        if self.latched is None:
+            self.latched = fault
+        return self.latched
+
+    def reset(self) -> None:
+        self.latched = None
+        self.missed_in_row = 0
+        self.overruns_in_row = 0
+        self._last_count = None
+        self._stuck_cycles = 0
+
+    def on_missed(self) -> Fault | None:
+        self.missed_in_row += 1
+        self._last_count = None  # the next jump spans two periods; don't call it a glitch
+        if self.missed_in_row >= self.cfg.missed_sample_budget:
+            return Fault(
+                FaultReason.MISSED_SAMPLES,
+                f"{self.missed_in_row} consecutive samples missed "
+                f"(budget {self.cfg.missed_sample_budget})",
+            )
+        return None
+
+    def on_overrun(self, overrun: bool) -> Fault | None:
+        self.overruns_in_row = self.overruns_in_row + 1 if overrun else 0
+        if self.overruns_in_row >= self.cfg.overrun_budget:
+            return Fault(
+                FaultReason.OVERRUN,
+                f"{self.overruns_in_row} consecutive overruns (budget {self.cfg.overrun_budget})",
+            )
+        return None
+
+    def check_sample(
+        self, expected_seq: int, s: Sample, y_mm: float, p_a_bar: float, p_b_bar: float
+    ) -> Fault | None:
+        """Sequence, board status, sensor plausibility and limits of one SAMPLE."""
+        self.missed_in_row = 0
+        if s.seq != expected_seq:
+            return Fault(FaultReason.SEQUENCE, f"sample seq {s.seq}, expected {expected_seq}")
+        if s.fault != FaultCode.NONE or Status.FAULT_LATCHED in s.status:
+            return Fault(
+                FaultReason.BOARD_FAULT,
+                f"board reports fault {s.fault.name} (status {int(s.status):#04x})",
+                s.fault,
+            )
+        for name, raw in (("p_a", s.p_a_raw), ("p_b", s.p_b_raw)):
+            if raw >= self.cal.adc_max:
+                return Fault(
+                    FaultReason.SENSOR_RANGE,
+                    f"{name} ADC saturated at {raw} counts (full scale {self.cal.adc_max})",
+                )
+        if self._last_count is not None:
+            jump_mm = abs(s.encoder_count - self._last_count) * self.cal.encoder_mm_per_count
+            if jump_mm > MAX_PLAUSIBLE_SPEED_MM_S * self.period_s:
+                return Fault(
+                    FaultReason.SENSOR_RANGE,
+                    f"encoder jumped {jump_mm:.3f} mm in one period (glitch)",
+                )
+        self._last_count = s.encoder_count
+        if not self.cfg.position_min_mm <= y_mm <= self.cfg.position_max_mm:
+            return Fault(
+                FaultReason.SOFT_LIMIT,
+                f"y = {y_mm:.3f} mm outside the soft limits "
+                f"[{self.cfg.position_min_mm}, {self.cfg.position_max_mm}] mm",
+            )
+        p_max = max(p_a_bar, p_b_bar)
+        if p_max > self.cfg.max_pressure_bar:
+            return Fault(
+                FaultReason.OVER_PRESSURE,
+                f"pressure {p_max:.1f} bar > max_pressure_bar {self.cfg.max_pressure_bar}",
+            )
+        return None
+
+    def check_command(self, w_volts: float, count_changed: bool) -> tuple[float, Fault | None]:
+        """Clamp the command to max_valve_volts; NaN/inf and a stuck encoder are faults."""
+        if not math.isfinite(w_volts):
+            return 0.0, Fault(FaultReason.NON_FINITE, f"controller output {w_volts!r}")
+        if abs(w_volts) >= self.cfg.sensor_stuck_volts and not count_changed:
+            self._stuck_cycles += 1
+        else:
+            self._stuck_cycles = 0
+        if self._stuck_cycles >= self.cfg.sensor_stuck_cycles:
+            return 0.0, Fault(
+                FaultReason.SENSOR_STUCK,
+                f"encoder unchanged for {self._stuck_cycles} cycles with "
+                f"|w| >= {self.cfg.sensor_stuck_volts} V",
+            )
+        lim = self.cfg.max_valve_volts
+        return min(max(w_volts, -lim), lim), None
