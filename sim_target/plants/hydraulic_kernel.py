@@ -1,0 +1,233 @@
+"""The JIT-compiled integration kernel of the `hydraulic` plant: floats and arrays in, array out.
+
+Kept free of objects so numba compiles it in nopython mode; `hydraulic.py` packs the frozen
+parameter dataclass into the flat SI vector `prm` (indices below) once per plant.
+
+Scheme per substep h (see PLANTS.md, "Numerics"):
+1. spool: semi-implicit Euler of the second-order spool (ω_v·h ≈ 0.04, far inside stability);
+2. rod: velocity from the forces at the start of the substep (symplectic Euler), with the
+   Karnopp / zero-crossing stick logic, then the position from the new velocity;
+3. chambers: linearly-implicit Euler of dp/dt = β/V·(q − A·ẋ − q_leak) with the new velocity
+   and V at the mid-point position. The orifice terms are taken implicitly (their Jacobian is
+   always ≥ 0), so the stiff pressure/flow coupling near Δp → 0 cannot go unstable; with the
+   valve closed the update is exactly the explicit one, which with step 2 is symplectic
+   Euler on the oil springs: it conserves a modified energy and creates none.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import cast
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+F64Array = npt.NDArray[np.float64]
+
+# state vector layout
+S_X_M = 0  # rod position, 0 = fully retracted
+S_V_M_S = 1  # rod velocity, + = extending
+S_PA_PA = 2  # cap-side chamber pressure, gauge Pa
+S_PB_PA = 3  # rod-side chamber pressure, gauge Pa
+S_SPOOL = 4  # spool position, normalised to ±1 = full travel
+S_SPOOL_RATE = 5  # spool velocity, 1/s
+N_STATE = 6
+
+# parameter vector layout (all SI)
+P_MASS = 0
+P_AREA_A = 1
+P_AREA_B = 2
+P_STROKE = 3
+P_V0_A = 4
+P_V0_B = 5
+P_BETA = 6
+P_PS = 7
+P_PT = 8
+P_PFLOOR = 9
+P_KV = 10  # full-opening flow coefficient, m³/s/√Pa
+P_PTR2 = 11  # laminar transition pressure squared, Pa²
+P_W_RATED = 12
+P_SPOOL_W = 13
+P_SPOOL_Z = 14
+P_OVL_POS = 15
+P_OVL_NEG = 16
+P_LEAK = 17  # piston leakage conductance, m³/(s·Pa)
+P_FS_POS = 18
+P_FS_NEG = 19
+P_FC_POS = 20
+P_FC_NEG = 21
+P_B_POS = 22
+P_B_NEG = 23
+P_V_STRIBECK = 24
+P_STRIBECK_EXP = 25
+P_END_RISE = 26
+P_END_LEN = 27
+P_STICK_BAND = 28
+P_STOP_K = 29
+P_STOP_C = 30
+N_PARAM = 31
+
+
+def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F64Array) -> F64Array:
+    """Advance `state` by `n_sub` substeps of `h_s` with the valve voltage held at `w_volts`."""
+    x = state[S_X_M]
+    v = state[S_V_M_S]
+    pa = state[S_PA_PA]
+    pb = state[S_PB_PA]
+    xs = state[S_SPOOL]
+    vs = state[S_SPOOL_RATE]
+
+    m = prm[P_MASS]
+    area_a = prm[P_AREA_A]
+    area_b = prm[P_AREA_B]
+    stroke = prm[P_STROKE]
+    v0a = prm[P_V0_A]
+    v0b = prm[P_V0_B]
+    beta = prm[P_BETA]
+    ps = prm[P_PS]
+    pt = prm[P_PT]
+    pfloor = prm[P_PFLOOR]
+    kv = prm[P_KV]
+    ptr2 = prm[P_PTR2]
+    wv = prm[P_SPOOL_W]
+    zv = prm[P_SPOOL_Z]
+    ovl_pos = prm[P_OVL_POS]
+    ovl_neg = prm[P_OVL_NEG]
+    leak = prm[P_LEAK]
+    fs_pos0 = prm[P_FS_POS]
+    fs_neg0 = prm[P_FS_NEG]
+    fc_pos = prm[P_FC_POS]
+    fc_neg = prm[P_FC_NEG]
+    b_pos = prm[P_B_POS]
+    b_neg = prm[P_B_NEG]
+    v_st = prm[P_V_STRIBECK]
+    st_exp = prm[P_STRIBECK_EXP]
+    end_rise = prm[P_END_RISE]
+    end_len = prm[P_END_LEN]
+    band = prm[P_STICK_BAND]
+    k_stop = prm[P_STOP_K]
+    c_stop = prm[P_STOP_C]
+
+    u = w_volts / prm[P_W_RATED]
+    if u > 1.0:
+        u = 1.0
+    elif u < -1.0:
+        u = -1.0
+    wv2 = wv * wv
+    two_zw = 2.0 * zv * wv
+    min_va = 0.1 * v0a
+    min_vb = 0.1 * v0b
+
+    for _ in range(n_sub):
+        # 1. spool (mechanically limited to its full travel)
+        vs += h_s * (wv2 * (u - xs) - two_zw * vs)
+        xs += h_s * vs
+        if xs > 1.0:
+            xs = 1.0
+            if vs > 0.0:
+                vs = 0.0
+        elif xs < -1.0:
+            xs = -1.0
+            if vs < 0.0:
+                vs = 0.0
+
+        # 2. rod: forces at the start of the substep
+        force = pa * area_a - pb * area_b
+        if x < 0.0:
+            f_stop = -k_stop * x - c_stop * v
+            if f_stop > 0.0:  # a contact only pushes, never pulls the rod back
+                force += f_stop
+        elif x > stroke:
+            f_stop = -k_stop * (x - stroke) - c_stop * v
+            if f_stop < 0.0:
+                force += f_stop
+        xc = min(max(x, 0.0), stroke)
+        rise = 1.0 + end_rise * (math.exp(-xc / end_len) + math.exp(-(stroke - xc) / end_len))
+        fs_pos = fs_pos0 * rise
+        fs_neg = fs_neg0 * rise
+        if v == 0.0:
+            # stuck: it breaks away only when the applied force exceeds static friction
+            if force > fs_pos:
+                vn = h_s * (force - fs_pos) / m
+            elif force < -fs_neg:
+                vn = h_s * (force + fs_neg) / m
+            else:
+                vn = 0.0
+        else:
+            if v > 0.0:
+                f_fric = fc_pos + (fs_pos - fc_pos) * math.exp(-((v / v_st) ** st_exp)) + b_pos * v
+            else:
+                f_fric = (
+                    -(fc_neg + (fs_neg - fc_neg) * math.exp(-((-v / v_st) ** st_exp))) + b_neg * v
+                )
+            vn = v + h_s * (force - f_fric) / m
+            if vn * v <= 0.0:
+                # friction cannot reverse the motion: the rod stops inside this substep and
+                # the next substep decides break-away (no chatter through zero)
+                vn = 0.0
+            elif abs(vn) < band and -fs_neg <= force <= fs_pos:
+                vn = 0.0  # Karnopp stick band
+        xn = x + h_s * vn
+        xm = 0.5 * (x + xn)
+        x = xn
+        v = vn
+
+        # 3. chambers
+        va = v0a + area_a * xm
+        if va < min_va:
+            va = min_va
+        vb = v0b + area_b * (stroke - xm)
+        if vb < min_vb:
+            vb = min_vb
+        qa = 0.0
+        qb = 0.0
+        ja = leak
+        jb = leak
+        if xs > ovl_pos:
+            kx = kv * (xs - ovl_pos) / (1.0 - ovl_pos)
+            dp = ps - pa  # P -> A
+            r = dp * dp + ptr2
+            qa = kx * dp / r**0.25
+            ja += kx * (0.5 * dp * dp + ptr2) / r**1.25
+            dp = pb - pt  # B -> T
+            r = dp * dp + ptr2
+            qb = -kx * dp / r**0.25
+            jb += kx * (0.5 * dp * dp + ptr2) / r**1.25
+        elif xs < -ovl_neg:
+            kx = kv * (-xs - ovl_neg) / (1.0 - ovl_neg)
+            dp = pa - pt  # A -> T
+            r = dp * dp + ptr2
+            qa = -kx * dp / r**0.25
+            ja += kx * (0.5 * dp * dp + ptr2) / r**1.25
+            dp = ps - pb  # P -> B
+            r = dp * dp + ptr2
+            qb = kx * dp / r**0.25
+            jb += kx * (0.5 * dp * dp + ptr2) / r**1.25
+        q_leak = leak * (pa - pb)  # across the piston, A -> B
+        ga = beta / va
+        gb = beta / vb
+        pa += h_s * ga * (qa - area_a * v - q_leak) / (1.0 + h_s * ga * ja)
+        pb += h_s * gb * (qb + area_b * v + q_leak) / (1.0 + h_s * gb * jb)
+        # the oil cavitates instead of going below the vapour floor
+        if pa < pfloor:
+            pa = pfloor
+        if pb < pfloor:
+            pb = pfloor
+
+    out = np.empty(N_STATE)
+    out[S_X_M] = x
+    out[S_V_M_S] = v
+    out[S_PA_PA] = pa
+    out[S_PB_PA] = pb
+    out[S_SPOOL] = xs
+    out[S_SPOOL_RATE] = vs
+    return out
+
+
+#: the compiled kernel; cache=True keeps the machine code in __pycache__ across processes
+advance = cast(
+    Callable[[F64Array, float, int, float, F64Array], F64Array],
+    numba.njit(cache=True, nogil=True)(_advance_py),
+)
