@@ -1,0 +1,70 @@
+"""The controller interface the daemon drives, one call per sample period."""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+
+from hydrod.control.params import ReferenceModel
+
+NAN = math.nan
+
+
+class Controller(ABC):
+    """One sample at a time: reference r(k) and measured y(k) in, applied valve command out.
+
+    Implementations are pure and deterministic (no I/O, clock or globals); the same sequence of
+    calls gives bit-identical outputs. Before the first `step` (or after a fault) call
+    `reset(y_mm)`; a `step` on a never-reset controller resets it at the measured y first.
+    """
+
+    #: stable flat names of the internals exposed by `telemetry()` (fixed per instance)
+    telemetry_fields: tuple[str, ...]
+
+    @abstractmethod
+    def step(self, r_mm: float, y_mm: float) -> float:
+        """Sample k: reference r(k), measurement y(k) -> applied (saturated) command w(k) in V."""
+
+    @abstractmethod
+    def telemetry(self) -> tuple[float, ...]:
+        """Values of the last step in `telemetry_fields` order (bools 0/1, NaN if n/a)."""
+
+    @abstractmethod
+    def reset(self, y_mm: float) -> None:
+        """Re-initialise the dynamic state at rest at y_mm; adapted parameters are kept."""
+
+
+class ReferenceModelState:
+    """x(k+1) = a1 x(k) + a2 x(k-1) + b0 r(k) + b1 r(k-1), started at rest at a position."""
+
+    __slots__ = ("_a1", "_a2", "_b0", "_b1", "r_prev", "x", "x_prev")
+
+    def __init__(self, model: ReferenceModel, x0_mm: float) -> None:
+        self._a1 = model.a1
+        self._a2 = model.a2
+        self._b0 = model.b0
+        self._b1 = model.b1
+        self.reset(x0_mm)
+
+    def reset(self, x0_mm: float) -> None:
+        # At rest at x0 with r = x0 the unit-DC-gain model stays put.
+        self.x = x0_mm
+        self.x_prev = x0_mm
+        self.r_prev = x0_mm
+
+    def advance(self, r_mm: float) -> tuple[float, float]:
+        """Returns (x(k), x(k+1)) and moves on to k+1."""
+        x = self.x
+        x_next = self._a1 * x + self._a2 * self.x_prev + self._b0 * r_mm + self._b1 * self.r_prev
+        self.x_prev = x
+        self.x = x_next
+        self.r_prev = r_mm
+        return x, x_next
+
+
+def saturate(value: float, limit: float) -> float:
+    if value > limit:
+        return limit
+    if value < -limit:
+        return -limit
+    return value

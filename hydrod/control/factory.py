@@ -1,0 +1,15 @@
+"""Controllers by mode, like python-can's backends by name."""
+
+from __future__ import annotations
+
+from hydrod.control.base import Controller
+from hydrod.control.mrac import MracController
+from hydrod.control.params import ControllerParams
+from hydrod.control.pid import PidController
+
+
+def make_controller(params: ControllerParams) -> Controller:
+    """"pid" -> the PID baseline; "none" | "static" | "coulomb" | "both" -> the MRAC."""
+    if params.mode == "pid":
+        return PidController(params)
+    return MracController(params)

@@ -1,0 +1,70 @@
+"""The baseline a rig engineer would use instead: a discrete PID on e = x - y.
+
+Parallel form, acting on the error to the same reference model output x the MRAC tracks (so
+both are judged against the same x):
+
+    u(k) = kp·e(k) + I(k) + D(k)
+    D(k) = tf/(tf+T)·D(k-1) + kd/(tf+T)·(e(k) - e(k-1))       (backward-Euler filtered derivative)
+    I(k+1) = I(k) + ki·T·e(k)     only if that does not deepen saturation (conditional integration)
+    w(k) = sat(u(k))
+"""
+
+from __future__ import annotations
+
+from hydrod.control.base import NAN, Controller, ReferenceModelState
+from hydrod.control.params import ControlConfigError, ControllerParams
+
+
+class PidController(Controller):
+    """Discrete PID with filtered derivative and conditional-integration anti-windup."""
+
+    telemetry_fields = ("r_mm", "x_mm", "y_mm", "e_mm", "u_volts", "sigma_volts", "w_volts",
+                        "pid_p_volts", "pid_i_volts", "pid_d_volts", "integrating")
+
+    def __init__(self, params: ControllerParams) -> None:
+        if params.mode != "pid":
+            raise ControlConfigError("mode", params.mode, "PidController needs mode 'pid'")
+        g = params.pid
+        T = params.sample_period_s
+        self._kp = g.kp_v_per_mm
+        self._ki_t = g.ki_v_per_mm_s * T
+        self._d_pole = g.tf_s / (g.tf_s + T)
+        self._d_gain = g.kd_v_s_per_mm / (g.tf_s + T)
+        self._wmax = params.w_max_volts
+        self._ref = ReferenceModelState(params.reference, 0.0)
+        self._initialised = False
+        self._integral = 0.0
+        self._last: tuple[float, ...] = (NAN,) * len(self.telemetry_fields)
+        self.reset(0.0)
+        self._initialised = False
+
+    def reset(self, y_mm: float) -> None:
+        """Also clears the integrator: after a hold, the PID has nothing worth keeping."""
+        self._ref.reset(y_mm)
+        self._e_prev = 0.0
+        self._d = 0.0
+        self._integral = 0.0
+        self._initialised = True
+
+    def step(self, r_mm: float, y_mm: float) -> float:
+        if not self._initialised:
+            self.reset(y_mm)
+        x_k, _ = self._ref.advance(r_mm)
+        e = x_k - y_mm
+        self._d = self._d_pole * self._d + self._d_gain * (e - self._e_prev)
+        p_term = self._kp * e
+        u = p_term + self._integral + self._d
+        wmax = self._wmax
+        w = wmax if u > wmax else (-wmax if u < -wmax else u)
+        i_used = self._integral
+        # Conditional integration: integrate unless saturated and the error pushes further out.
+        integrating = not ((u > wmax and e > 0.0) or (u < -wmax and e < 0.0))
+        if integrating:
+            self._integral += self._ki_t * e
+        self._e_prev = e
+        self._last = (r_mm, x_k, y_mm, e, u, 0.0, w, p_term, i_used, self._d,
+                      1.0 if integrating else 0.0)
+        return w
+
+    def telemetry(self) -> tuple[float, ...]:
+        return self._last
