@@ -1,0 +1,30 @@
+# The virtual board on python-can's udp_multicast bus (no SocketCAN needed).
+# Run:  hydrod sim --config configs/sim-board-udp.yaml   (or python -m sim_target --config ...)
+# The group must be interface-local IPv6 (ff11::...): other groups leave the host.
+transport:
+  kind: can
+  interface: udp_multicast
+  channel: "ff11::1:3"
+  node_id: 1
+timing: realtime          # or lockstep: one sample period of plant time per SYNC
+sample_period_s: 0.1
+plant:
+  name: table1            # the paper's discrete model; or "hydraulic"
+  mass: 15kg
+y0_mm: 10.0
+calibration:
+  encoder_mm_per_count: 0.001
+  adc_bits: 12
+  pressure_full_scale_bar: 250.0
+  dac_bits: 12
+  dac_full_scale_volts: 10.0
+transducers:
+  a: {noise_bar: 0.2, offset_bar: 0.0}
+  b: {noise_bar: 0.2, offset_bar: 0.0}
+command_timeout_ms: 300
+board_id: 1
+firmware_version: "1.0.0"
+over_pressure_bar: 200.0
+rng_seed: 1
+control_socket: /tmp/hydrod-sim-udp.sock
+faults: []                # e.g. - {after_syncs: 100, fault: {kind: drop_replies, count: 2}}

@@ -1,0 +1,257 @@
+"""The virtual board as its own process: the I/O around `SimCore`.
+
+Opens the transport from the config (a python-can bus with this board's node id, or a serial
+device path such as a pty slave), logs `board_ready`, then runs one event loop: receive with a
+timeout up to the next deadline (heartbeat, watchdog, a delayed reply, a scheduled fault),
+hand each message to the core, put what is due on the wire. SIGTERM / SIGINT: valve null,
+transport closed, exit 0.
+
+Exit codes: 0 clean stop, 2 bad config, 3 transport could not be opened or was lost.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from types import FrameType
+from typing import Any
+
+import can
+import structlog
+from pydantic import ValidationError
+
+from firmware_protocol import CanDecoder, CanLink, Link, LinkError, SerialLink, encode_can
+from firmware_protocol.serial_codec import cobs_decode, cobs_encode, encode_serial
+from sim_target.config import (
+    CanTransport,
+    SerialTransport,
+    SimConfig,
+    SimConfigError,
+    format_validation_error,
+    load_sim_config,
+)
+from sim_target.control import ControlServer
+from sim_target.core import SimCore, parse_fault
+from sim_target.faults import Outgoing
+from sim_target.plants.base import Plant, plant_class
+
+#: Upper bound of one wait, so control requests and signals are served within it.
+_MAX_WAIT_S = 0.02
+#: A transport that keeps failing this long is gone (e.g. the other end of a pty closed).
+_LINK_LOST_S = 2.0
+
+log = structlog.get_logger("sim_target")
+
+
+def configure_logging() -> None:
+    """structlog: JSON lines to stderr, or a console rendering when stderr is a tty."""
+    renderer: Any = (
+        structlog.dev.ConsoleRenderer()
+        if sys.stderr.isatty()
+        else structlog.processors.JSONRenderer()
+    )
+    structlog.configure(
+        processors=[
+            structlog.processors.add_log_level,
+            structlog.processors.TimeStamper(fmt="iso", utc=True),
+            renderer,
+        ],
+        logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
+        cache_logger_on_first_use=False,
+    )
+
+
+def build_plant(config: SimConfig) -> Plant[Any]:
+    cls: Any = plant_class(config.plant.name)
+    plant: Plant[Any] = cls.from_config(config.plant.mapping())
+    return plant
+
+
+def now_us() -> int:
+    return time.monotonic_ns() // 1000
+
+
+class BoardProcess:
+    """One running board: transport, control channel and core."""
+
+    def __init__(self, config: SimConfig) -> None:
+        self.config = config
+        self.plant = build_plant(config)
+        self._bus: can.BusABC | None = None
+        self._port: Any = None
+        self.link = self._open_transport()
+        self.serial = isinstance(config.transport, SerialTransport)
+        self.core = SimCore(config, self.plant, start_us=now_us(), serial=self.serial)
+        self.control = ControlServer(config.control_socket) if config.control_socket else None
+        self._stop = False
+        self.sent = 0
+
+    def _open_transport(self) -> Link:
+        t = self.config.transport
+        if isinstance(t, CanTransport):
+            kwargs: dict[str, Any] = dict(t.bus_kwargs)
+            if t.bitrate is not None:
+                kwargs["bitrate"] = t.bitrate
+            kwargs.setdefault("can_filters", CanDecoder(t.node_id, accept="host").can_filters())
+            self._bus = can.Bus(interface=t.interface, channel=t.channel, **kwargs)
+            return CanLink(self._bus, t.node_id, role="board")
+        import serial
+
+        self._port = serial.Serial(t.port, baudrate=t.baud, timeout=0)
+        return SerialLink(self._port, role="board")
+
+    def transport_details(self) -> dict[str, Any]:
+        t = self.config.transport
+        if isinstance(t, CanTransport):
+            return {"transport": "can", "interface": t.interface, "channel": t.channel,
+                    "node_id": t.node_id, "bitrate": t.bitrate}
+        return {"transport": "serial", "port": t.port, "baud": t.baud}
+
+    def request_stop(self, signum: int, frame: FrameType | None) -> None:
+        self._stop = True
+        self._signal = signal.Signals(signum).name
+
+    # ---- wire ----------------------------------------------------------------------------
+
+    def _send(self, out: Outgoing) -> None:
+        if out.corrupt == "none":
+            self.link.send(out.msg)
+        elif out.corrupt == "serial_crc":
+            # A bit error under the CRC: the frame's framing is intact, its CRC is wrong.
+            body = bytearray(cobs_decode(encode_serial(out.msg)[1:-1]))
+            body[-1] ^= 0x01
+            self._port.write(b"\x00" + cobs_encode(bytes(body)) + b"\x00")
+        else:
+            assert self._bus is not None and isinstance(self.config.transport, CanTransport)
+            frames = encode_can(out.msg, self.config.transport.node_id)
+            first, second = frames[0], frames[-1]
+            if out.corrupt == "can_dlc":
+                frames[0] = can.Message(arbitration_id=first.arbitration_id, is_extended_id=False,
+                                        data=bytes(first.data)[:-1])
+            else:  # can_seq_mismatch: the second half claims the next sample's seq
+                data = bytearray(second.data)
+                data[0] = (data[0] + 1) % 256
+                frames[-1] = can.Message(arbitration_id=second.arbitration_id,
+                                         is_extended_id=False, data=bytes(data))
+            for frame in frames:
+                self._bus.send(frame)
+        self.sent += 1
+
+    def _flush(self) -> None:
+        for out in self.core.due(now_us()):
+            self._send(out)
+
+    # ---- control -------------------------------------------------------------------------
+
+    def _on_control(self, request: dict[str, Any]) -> dict[str, Any]:
+        if "fault" in request:
+            try:
+                fault = parse_fault(request["fault"])
+            except ValidationError as exc:
+                return {"ok": False, "error": format_validation_error(exc, "fault")}
+            self.core.inject(fault, now_us())
+            log.info("fault_injected", fault=fault.model_dump())
+            return {"ok": True}
+        if request.get("status"):
+            return {"ok": True, "status": self.status()}
+        keys = sorted(request)
+        return {"ok": False, "error": f"unknown request {keys}: expected 'fault' or 'status'"}
+
+    def status(self) -> dict[str, Any]:
+        b = self.core.board
+        s = self.core.shaper
+        return {
+            "state": b.state.name, "fault": b.fault.name, "valve_volts": b.valve_volts,
+            "syncs": b.syncs, "valid_cmds": b.valid_cmds, "stale_cmds": b.stale_cmds,
+            "y_mm": b.plant_outputs.y_mm, "plant_time_us": b.plant_time_us,
+            "dropped": s.dropped, "delayed": s.delayed, "corrupted": s.corrupted,
+            "silenced": s.silenced, "silent": s.silent, "sent": self.sent,
+            "link_errors": self.link.error_count,
+        }
+
+    # ---- loop ----------------------------------------------------------------------------
+
+    def run(self) -> int:
+        signal.signal(signal.SIGTERM, self.request_stop)
+        signal.signal(signal.SIGINT, self.request_stop)
+        c = self.config
+        log.info("board_ready", **self.transport_details(), plant=c.plant.name,
+                 mass=c.plant.mass, timing=c.timing, board_id=c.board_id,
+                 firmware=c.firmware_version, protocol_version=c.protocol_version,
+                 command_timeout_ms=c.command_timeout_ms, control_socket=c.control_socket)
+        failing_since: float | None = None
+        code = 0
+        try:
+            while not self._stop:
+                try:
+                    t = now_us()
+                    if t >= self.core.next_deadline_us():
+                        self.core.tick(t)
+                    self._flush()
+                    if self.control is not None:
+                        self.control.poll(self._on_control)
+                        self._flush()
+                    wait_s = (self.core.next_deadline_us() - now_us()) / 1e6
+                    msg = self.link.recv(min(max(wait_s, 0.0), _MAX_WAIT_S))
+                    if msg is not None:
+                        self.core.handle(msg, now_us())  # type: ignore[arg-type]
+                        self._flush()
+                    failing_since = None
+                except (LinkError, OSError, can.CanError) as exc:
+                    if failing_since is None:
+                        failing_since = time.monotonic()
+                        log.warning("link_error", error=str(exc))
+                    elif time.monotonic() - failing_since > _LINK_LOST_S:
+                        log.error("link_lost", error=str(exc), **self.transport_details())
+                        code = 3
+                        break
+                    time.sleep(0.05)
+        finally:
+            self.shutdown(code)
+        return code
+
+    def shutdown(self, code: int) -> None:
+        board = self.core.board
+        # A board that stops drives its valve to null before anything else.
+        board.power_down()
+        self.link.close()
+        if self.control is not None:
+            self.control.close()
+        log.info("board_stopped", reason=getattr(self, "_signal", "error" if code else "stop"),
+                 exit_code=code, **self.status())
+
+
+def run(config_path: str) -> int:
+    """Load the config, run the board until SIGTERM / SIGINT; the process exit status."""
+    configure_logging()
+    try:
+        config = load_sim_config(config_path)
+    except SimConfigError as exc:
+        log.error("config_invalid", path=config_path, error=str(exc))
+        print(f"sim_target: invalid config {config_path}:\n{exc}", file=sys.stderr)
+        return 2
+    try:
+        proc = BoardProcess(config)
+    except (ValueError, TypeError) as exc:  # a plant's from_config refusing its mapping
+        log.error("config_invalid", path=config_path, error=str(exc))
+        print(f"sim_target: invalid config {config_path}: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, can.CanError, LinkError) as exc:
+        log.error("transport_failed", path=config_path, error=str(exc))
+        print(f"sim_target: cannot open the transport: {exc}", file=sys.stderr)
+        return 3
+    return proc.run()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m sim_target",
+                                     description="Run the virtual DSP/DAQ board.")
+    parser.add_argument(
+        "--config", required=True, help="YAML file (a SimConfig, or a `sim:` section)"
+    )
+    args = parser.parse_args(argv)
+    return run(args.config)
