@@ -165,23 +165,30 @@ class CalibrationConfig(_Model):
 
 
 class NominalModelConfig(_Model):
-    """The nominal plant y(k+1) = a1 y(k) + a2 y(k-1) + b0 m(k) + b1 m(k-1) (Table 1)."""
+    """The nominal plant y(k+1) = a1 y(k) + a2 y(k-1) + b0 m(k) + b1 m(k-1) (Table 1, mm/V)."""
 
     a1: FiniteFloat = 1.9685
     a2: FiniteFloat = -0.9685
     b0: FiniteFloat = 0.2174
     b1: FiniteFloat = 0.0049
 
-    @field_validator("b0")
-    @classmethod
-    def _b0_nonzero(cls, v: float) -> float:
-        if v == 0:
-            raise ValueError("must be non-zero (the control law divides by b0)")
-        return v
+    @model_validator(mode="after")
+    def _structure(self) -> NominalModelConfig:
+        if abs(self.a1 + self.a2 - 1.0) > 1e-3:
+            raise ValueError(
+                f"a1 + a2 = {self.a1 + self.a2:.6g}: must be 1 (the cylinder integrates)"
+            )
+        if self.b0 == 0:
+            raise ValueError("b0 = 0: must be non-zero (relative degree 1)")
+        if abs(self.b1) >= abs(self.b0):
+            raise ValueError(
+                f"|b1| ({abs(self.b1)}) must be < |b0| ({abs(self.b0)}): minimum phase"
+            )
+        return self
 
 
 class FrictionConfig(_Model):
-    """Friction referred to the valve input, volts, all >= 0 (derivation §3)."""
+    """Nominal friction referred to the valve input, volts, all >= 0 (derivation §3)."""
 
     f_s_pos_volts: NonNegFloat = 1.0
     f_s_neg_volts: NonNegFloat = 0.6
@@ -192,43 +199,43 @@ class FrictionConfig(_Model):
 class AdaptationConfig(_Model):
     """The normalised projection estimator (derivation §6, §8)."""
 
-    gain: float = Field(default=1.0, gt=0, lt=2, description="a in 0 < a < 2")
-    c: PositiveFloat = Field(default=0.97, description="normalisation constant c > 0")
-    dead_zone_volts: NonNegFloat | None = Field(
-        default=None, description="adaptation dead zone eps0; default: from the encoder quantum"
+    gain_a: float = Field(default=1.0, gt=0, lt=2, description="a in 0 < a < 2")
+    c: float = Field(default=0.97, ge=0.95, le=0.99, description="normalisation constant")
+    epsilon0_volts: NonNegFloat | None = Field(
+        default=None, description="adaptation dead zone; None: from the encoder quantum"
     )
-    velocity_threshold_counts: int = Field(
-        default=10, ge=1, description="|Δcount| per sample <= this -> 'velocity zero' (s = 1)"
+    velocity_zero_counts: int = Field(
+        default=10,
+        ge=2,
+        description="|Δcount| per sample <= this reads as 'velocity zero' (s = 1)",
     )
-    freeze_linear_at_rest: bool = True
-    scale_y_entries: bool = Field(
-        default=True, description="Γ = diag(1/b0², ..., 1): y entries in volts"
-    )
-    alpha0_clip: tuple[PositiveFloat, PositiveFloat] = Field(
-        default=(1 / 3, 3.0), description="α̂0 clipped to this range times 1/b̂0(0)"
+    alpha0_bounds: tuple[PositiveFloat, PositiveFloat] = Field(
+        default=(1 / 3, 3.0), description="α̂0 kept within these multiples of α̂0(0)"
     )
     friction_max_volts: PositiveFloat = 5.0
-    increment_form: bool = True
+    beta_max: float = Field(default=0.95, gt=0, lt=1, description="|b̂1/b̂0| limit")
+    gamma_scaling: bool = Field(default=True, description="Γ puts the y entries in volts")
+    adapt: bool = Field(default=True, description="false freezes the parameter estimates")
 
-    @field_validator("alpha0_clip")
+    @field_validator("alpha0_bounds")
     @classmethod
-    def _clip_order(cls, v: tuple[float, float]) -> tuple[float, float]:
-        if not v[0] < 1 < v[1]:
-            raise ValueError("must be (low, high) with low < 1 < high")
+    def _bounds_order(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not v[0] <= 1 <= v[1]:
+            raise ValueError("must be [low, high] with low <= 1 <= high")
         return v
 
 
 class PidConfig(_Model):
-    """Parallel PID on e = x - y, volts per mm; filtered D, conditional integration."""
+    """Parallel PID on e = x - y (the baseline): filtered D, conditional integration."""
 
-    kp_volts_per_mm: FiniteFloat = 0.5
-    ki_volts_per_mm_s: NonNegFloat = 0.0
-    kd_volts_s_per_mm: NonNegFloat = 0.0
-    d_filter_tau_s: NonNegFloat = 0.05
+    kp_v_per_mm: NonNegFloat = 1.0
+    ki_v_per_mm_s: NonNegFloat = 0.2
+    kd_v_s_per_mm: NonNegFloat = 0.0
+    tf_s: NonNegFloat = 0.2
 
 
 class ReferenceModelConfig(_Model):
-    """ZOH of ωn²/(s² + 2ζωn s + ωn²): unit DC gain, relative degree 1 (derivation §2)."""
+    """ZOH of ωn²/(s² + 2ζωn s + ωn²) at period_s: unit DC gain, relative degree 1."""
 
     omega_n_rad_s: PositiveFloat = 4.0
     zeta: PositiveFloat = 1.0
@@ -237,15 +244,15 @@ class ReferenceModelConfig(_Model):
 class ControllerConfig(_Model):
     mode: Literal["pid", "none", "static", "coulomb", "both"] = Field(
         default="both",
-        description="pid, or MRAC with friction compensation none/static/coulomb/both",
+        description="pid, or the MRAC with friction compensation none/static/coulomb/both",
     )
     nominal: NominalModelConfig = NominalModelConfig()
     friction: FrictionConfig = FrictionConfig()
     initial_relative_error: float = Field(
         default=0.4,
-        ge=0,
-        lt=1,
-        description="start the estimates this far off (paper: 40 %): b's ×(1+e), friction ×(1-e)",
+        ge=-0.9,
+        le=0.9,
+        description="start the estimates this far off (paper: 0.4): b's ×(1+e), friction ×(1-e)",
     )
     adaptation: AdaptationConfig = AdaptationConfig()
     pid: PidConfig = PidConfig()
@@ -259,24 +266,25 @@ class ControllerConfig(_Model):
 class _RefCommon(_Model):
     relative_to_start: bool = Field(
         default=True,
-        description="add the rod position at start to the trajectory (0 = where it is)",
+        description="add the rod position at start to the trajectory (0 = where it starts)",
     )
 
 
 class SquareReference(_RefCommon):
-    """The paper's test signal: low/high levels alternating every half period."""
+    """The paper's test signal: offset, then offset + amplitude, each for half a period."""
 
     kind: Literal["square"]
     amplitude_mm: FiniteFloat = 20.0
     period_s: PositiveFloat = 20.0
     offset_mm: FiniteFloat = 0.0
+    start_high: bool = True
 
 
 class StepReference(_RefCommon):
     kind: Literal["step"]
-    amplitude_mm: FiniteFloat = 10.0
+    initial_mm: FiniteFloat = 0.0
+    final_mm: FiniteFloat = 10.0
     at_s: NonNegFloat = 1.0
-    offset_mm: FiniteFloat = 0.0
 
 
 class SineReference(_RefCommon):
@@ -284,17 +292,18 @@ class SineReference(_RefCommon):
     amplitude_mm: FiniteFloat = 10.0
     period_s: PositiveFloat = 10.0
     offset_mm: FiniteFloat = 0.0
+    phase_rad: FiniteFloat = 0.0
 
 
 class RampReference(_RefCommon):
     kind: Literal["ramp"]
+    start_mm: FiniteFloat = 0.0
     rate_mm_s: FiniteFloat = 1.0
-    hold_after_s: PositiveFloat | None = None
-    offset_mm: FiniteFloat = 0.0
+    end_mm: FiniteFloat | None = None
 
 
 class FileReference(_RefCommon):
-    """A CSV of `t_s,r_mm` rows, linearly interpolated, held after the last row."""
+    """A text file with one r value (mm) per sample period per line; the last is held."""
 
     kind: Literal["file"]
     path: Path

@@ -1,0 +1,149 @@
+"""Kind `sim`: start the virtual board process (`python -m sim_target`) and talk to it.
+
+Transport `serial`: a fresh pty pair, the board opens the slave path, hydrod keeps the master.
+Transport `can`: a fresh random interface-local udp_multicast group (ff11::1:xxxx), so
+concurrent runs on one host never hear each other. The board is ready when it logs
+`board_ready` on stderr; it is stopped with SIGTERM (SIGKILL after a grace period).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tty
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from firmware_protocol.link import Link
+from hydrod.config import CanLinkConfig, SimLinkConfig
+from hydrod.drivers.base import BoardDriver, DriverError, LinkLostError
+from hydrod.drivers.can_driver import CanDriver
+from hydrod.drivers.serial_driver import PtyDriver
+
+STOP_GRACE_S = 5.0
+
+
+class BoardProcessError(DriverError):
+    """The virtual board process did not start (its last stderr lines are in the message)."""
+
+
+def random_group() -> str:
+    return f"ff11::1:{random.randrange(0x1000, 0xFFFF):x}"
+
+
+class SimDriver(BoardDriver):
+    kind = "sim"
+
+    def __init__(self, cfg: SimLinkConfig) -> None:
+        super().__init__(cfg.handshake_timeout_s)
+        self.cfg = cfg
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._inner: BoardDriver | None = None
+        self._slave_fd = -1
+        self._tmpdir: tempfile.TemporaryDirectory[str] | None = None
+        self.stderr_tail: deque[str] = deque(maxlen=40)
+        self._ready = threading.Event()
+        self.board_transport: dict[str, Any] = {}
+
+    def describe(self) -> str:
+        inner = self._inner.describe() if self._inner else "not started"
+        pid = self._proc.pid if self._proc else None
+        return f"sim (board pid {pid}, {inner})"
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc else None
+
+    def start(self) -> None:
+        """Start the board process and wait for `board_ready`."""
+        if self.cfg.transport == "serial":
+            master, slave = os.openpty()
+            tty.setraw(slave)  # before the board opens it: no echo, no line discipline
+            self._slave_fd = slave
+            transport: dict[str, Any] = {"kind": "serial", "port": os.ttyname(slave)}
+            self._inner = PtyDriver(master, self.cfg.handshake_timeout_s)
+        else:
+            group = random_group()
+            transport = {"kind": "can", "interface": "udp_multicast", "channel": group,
+                         "node_id": 1}
+            self._inner = CanDriver(
+                CanLinkConfig(kind="can", interface="udp_multicast", channel=group,
+                              bitrate=None, node_id=1)
+            )
+        self.board_transport = transport
+        board = self.cfg.board.model_dump(mode="json")
+        board["transport"] = transport
+        self._tmpdir = tempfile.TemporaryDirectory(prefix="hydrod-sim-")
+        path = Path(self._tmpdir.name) / "board.yaml"
+        path.write_text(yaml.safe_dump({"sim": board}, sort_keys=False), encoding="utf-8")
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "sim_target", "--config", str(path)],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            close_fds=True,
+        )
+        threading.Thread(target=self._drain, name="sim-stderr", daemon=True).start()
+        deadline = time.monotonic() + self.cfg.startup_timeout_s
+        while not self._ready.wait(0.05):
+            if self._proc.poll() is not None or time.monotonic() > deadline:
+                code = self._proc.poll()
+                self.stop()
+                tail = "\n".join(self.stderr_tail) or "(no output)"
+                why = (f"exited with status {code}" if code is not None
+                       else f"not ready after {self.cfg.startup_timeout_s:g} s")
+                raise BoardProcessError(f"virtual board process {why}; its stderr:\n{tail}")
+        if self._slave_fd >= 0:
+            # The board holds the slave now; closing ours lets its death show as EIO here.
+            os.close(self._slave_fd)
+            self._slave_fd = -1
+
+    def _drain(self) -> None:
+        proc = self._proc
+        if proc is None or proc.stderr is None:
+            return
+        for raw in proc.stderr:
+            line = raw.decode("utf-8", "replace").rstrip()
+            self.stderr_tail.append(line)
+            if "board_ready" in line:
+                self._ready.set()
+
+    def _open_link(self) -> Link:
+        if self._inner is None:
+            raise LinkLostError("the virtual board was not started")
+        if self._proc is not None and self._proc.poll() is not None:
+            raise LinkLostError(f"the virtual board process exited ({self._proc.returncode})")
+        return self._inner._open_link()
+
+    def stop(self) -> int | None:
+        """SIGTERM the board (SIGKILL after STOP_GRACE_S); its exit status."""
+        self.close()
+        proc, self._proc = self._proc, None
+        code: int | None = None
+        if proc is not None:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(STOP_GRACE_S)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+            code = proc.returncode
+        if isinstance(self._inner, PtyDriver):
+            self._inner.release()
+        if self._slave_fd >= 0:
+            os.close(self._slave_fd)
+            self._slave_fd = -1
+        if self._tmpdir is not None:
+            self._tmpdir.cleanup()
+            self._tmpdir = None
+        return code
+
+    def shutdown(self) -> None:
+        self.stop()
