@@ -325,7 +325,7 @@ class VirtualBoard:
         )
         self._last_sync_seq = msg.seq
         self._cmd_this_period = False
-        raw = self._read_adcs()
+        raw = self._read_adcs(now_us)
         self._last_raw = raw
         self._have_sample = True
         count = _wrap_i32(self.cal.mm_to_counts(self._outputs.y_mm) + self._encoder_offset)
@@ -344,7 +344,7 @@ class VirtualBoard:
         out.append(Sample(msg.seq, count, raw[0], raw[1], board_time, self.status(), self._fault))
         out.extend(fault_msgs)
 
-    def _read_adcs(self) -> tuple[int, int]:
+    def _read_adcs(self, now_us: int) -> tuple[int, int]:
         true_bar = (self._outputs.p_a_bar, self._outputs.p_b_bar)
         raw = [0, 0]
         for ch in (0, 1):
@@ -352,6 +352,9 @@ class VirtualBoard:
             noise = float(self._rng.standard_normal()) * self._noise[ch] if self._noise[ch] else 0.0
             value = self.cal.bar_to_adc(true_bar[ch] + self._offset[ch] + noise)
             inj = self._pressure_inj.get(ch)
+            if inj is not None and inj.until_us is not None and now_us >= inj.until_us:
+                del self._pressure_inj[ch]
+                inj = None
             if inj is not None:
                 if inj.raw is None:  # stuck at the first reading after the fault started
                     self._pressure_inj[ch] = _PressureInjection(inj.mode, value, inj.until_us)

@@ -22,8 +22,7 @@ import can
 import structlog
 from pydantic import ValidationError
 
-from firmware_protocol import CanDecoder, CanLink, Link, LinkError, SerialLink, encode_can
-from firmware_protocol.serial_codec import cobs_decode, cobs_encode, encode_serial
+from firmware_protocol import CanDecoder, CanLink, Link, LinkError, SerialLink
 from sim_target.config import (
     CanTransport,
     SerialTransport,
@@ -36,6 +35,7 @@ from sim_target.control import ControlServer
 from sim_target.core import SimCore, parse_fault
 from sim_target.faults import Outgoing
 from sim_target.plants.base import Plant, plant_class
+from sim_target.wire import can_frames, serial_bytes
 
 #: Upper bound of one wait, so control requests and signals are served within it.
 _MAX_WAIT_S = 0.02
@@ -118,24 +118,12 @@ class BoardProcess:
     def _send(self, out: Outgoing) -> None:
         if out.corrupt == "none":
             self.link.send(out.msg)
-        elif out.corrupt == "serial_crc":
-            # A bit error under the CRC: the frame's framing is intact, its CRC is wrong.
-            body = bytearray(cobs_decode(encode_serial(out.msg)[1:-1]))
-            body[-1] ^= 0x01
-            self._port.write(b"\x00" + cobs_encode(bytes(body)) + b"\x00")
+        elif self.serial:
+            # Written under the link: the link's encoder cannot produce a bad frame.
+            self._port.write(serial_bytes(out))
         else:
             assert self._bus is not None and isinstance(self.config.transport, CanTransport)
-            frames = encode_can(out.msg, self.config.transport.node_id)
-            first, second = frames[0], frames[-1]
-            if out.corrupt == "can_dlc":
-                frames[0] = can.Message(arbitration_id=first.arbitration_id, is_extended_id=False,
-                                        data=bytes(first.data)[:-1])
-            else:  # can_seq_mismatch: the second half claims the next sample's seq
-                data = bytearray(second.data)
-                data[0] = (data[0] + 1) % 256
-                frames[-1] = can.Message(arbitration_id=second.arbitration_id,
-                                         is_extended_id=False, data=bytes(data))
-            for frame in frames:
+            for frame in can_frames(out, self.config.transport.node_id):
                 self._bus.send(frame)
         self.sent += 1
 
