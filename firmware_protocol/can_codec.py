@@ -43,7 +43,7 @@ def can_id(message_type: type, node_id: int) -> int:
 def can_ids(message_type: type, node_id: int) -> tuple[int, ...]:
     """Every identifier `message_type` uses for `node_id` (two for SAMPLE: A then B)."""
     _check_node_id(node_id)
-    lay = LAYOUT_BY_TYPE.get(message_type)  # type: ignore[call-overload]
+    lay = LAYOUT_BY_TYPE.get(message_type)
     if lay is None:
         raise ValueError(f"{message_type!r} is not a firmware_protocol message type")
     return tuple(fr.function_code + node_id for fr in lay.can_frames)

@@ -251,7 +251,7 @@ def _check_table() -> None:
         raise AssertionError("duplicate CAN function code in LAYOUTS")
     for lay in LAYOUTS:
         names = {f.name for fr in lay.can_frames for f in fr.fields}
-        expected = set(lay.message_type.__dataclass_fields__)  # type: ignore[attr-defined]
+        expected = set(lay.message_type.__dataclass_fields__)
         if names != expected or {f.name for f in lay.serial_fields} != expected:
             raise AssertionError(f"{lay.name}: layout fields {names} != message fields")
         for fr in lay.can_frames:
