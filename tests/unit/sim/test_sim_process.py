@@ -1,0 +1,325 @@
+"""The virtual board as its own process, driven from this test process as a host would:
+over python-can udp_multicast (a unique ff11:: group per test) and over a pty pair.
+
+Waits are generous upper bounds for a loaded CI machine, never speed assertions.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import queue
+import random
+import select
+import signal
+import subprocess
+import sys
+import termios
+import threading
+import time
+import tty
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+import yaml
+
+from firmware_protocol import CanLink, Link, SerialLink
+from firmware_protocol.errors import CrcError
+from firmware_protocol.messages import (
+    PROTOCOL_VERSION,
+    BoardHeartbeat,
+    BoardState,
+    Command,
+    CommandAck,
+    CommandMsg,
+    CommandResult,
+    Fault,
+    FaultCode,
+    Hello,
+    Identify,
+    Message,
+    Sample,
+    Sync,
+    ValveCmd,
+)
+from sim_target.control import ControlError, query_status, send_fault
+
+WAIT_S = 10.0
+
+
+class BoardProc:
+    """A running `python -m sim_target` with its stderr log lines collected."""
+
+    def __init__(self, config_path: Path, argv: list[str] | None = None) -> None:
+        cmd = argv or [sys.executable, "-m", "sim_target", "--config", str(config_path)]
+        self.proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.log: list[dict[str, Any]] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.lines.put(line)
+
+    def wait_event(self, event: str, timeout_s: float = WAIT_S) -> dict[str, Any]:
+        while True:
+            try:
+                line = self.lines.get(timeout=timeout_s)
+            except queue.Empty:
+                raise AssertionError(f"no {event!r} log line; got {self.log}") from None
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                self.log.append({"raw": line})
+                continue
+            self.log.append(entry)
+            if entry.get("event") == event:
+                return entry
+
+    def stop(self, sig: int = signal.SIGTERM) -> int:
+        self.proc.send_signal(sig)
+        return self.proc.wait(WAIT_S)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(WAIT_S)
+
+
+def write_config(tmp_path: Path, transport: dict[str, Any], **extra: Any) -> Path:
+    cfg = {
+        "transport": transport,
+        "plant": {"name": "table1", "mass": "15kg"},
+        "y0_mm": 20.0,
+        "rng_seed": 5,
+        "control_socket": str(tmp_path / "ctl.sock"),
+        **extra,
+    }
+    path = tmp_path / "sim.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def recv_until(
+    link: Link, want: Callable[[Message], bool], timeout_s: float = WAIT_S
+) -> list[Message]:
+    """Everything received up to and including the first message `want` accepts."""
+    got: list[Message] = []
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        msg = link.recv(0.1)
+        if msg is None:
+            continue
+        got.append(msg)
+        if want(msg):
+            return got
+    raise AssertionError(f"nothing wanted arrived; got {got}")
+
+
+def hello_and_arm(link: Link) -> Identify:
+    link.send(Hello(PROTOCOL_VERSION, 1))
+    got = recv_until(link, lambda m: isinstance(m, Identify))
+    ident = got[-1]
+    assert isinstance(ident, Identify)
+    link.send(CommandMsg(Command.ARM))
+    ack = recv_until(link, lambda m: isinstance(m, CommandAck))[-1]
+    assert ack == CommandAck(Command.ARM, CommandResult.OK, BoardState.ARMED)
+    return ident
+
+
+def cycle(link: Link, seq: int, dac: int = 200) -> Sample:
+    link.send(Sync(seq))
+    sample = recv_until(link, lambda m: isinstance(m, Sample) and m.seq == seq)[-1]
+    link.send(ValveCmd(seq, dac))
+    assert isinstance(sample, Sample)
+    return sample
+
+
+# ---- CAN over udp_multicast ---------------------------------------------------------------
+
+
+@pytest.fixture
+def can_board(tmp_path: Path) -> Iterator[tuple[BoardProc, CanLink, Path]]:
+    group = f"ff11::1:{random.randint(0x1000, 0xFFFE):x}"
+    cfg = write_config(tmp_path, {"kind": "can", "interface": "udp_multicast", "channel": group,
+                                  "node_id": 5})
+    board = BoardProc(cfg)
+    link: CanLink | None = None
+    try:
+        ready = board.wait_event("board_ready")
+        assert ready["channel"] == group and ready["node_id"] == 5
+        link = CanLink(can.Bus(interface="udp_multicast", channel=group), 5, role="host")
+        yield board, link, tmp_path / "ctl.sock"
+    finally:
+        if link is not None:
+            link.close()
+        board.kill()
+
+
+def test_board_process_answers_syncs_over_udp_multicast(
+    can_board: tuple[BoardProc, CanLink, Path],
+) -> None:
+    board, link, _ = can_board
+    ident = hello_and_arm(link)
+    assert ident.protocol_version == PROTOCOL_VERSION and ident.command_timeout_ms == 300
+    got = [cycle(link, k) for k in range(5)]
+    assert [s.seq for s in got] == [0, 1, 2, 3, 4]
+    assert all(s.fault == FaultCode.NONE for s in got)
+    times = [s.board_time_us for s in got]
+    assert times == sorted(times)
+    assert board.stop(signal.SIGTERM) == 0
+    stopped = board.wait_event("board_stopped")
+    assert stopped["reason"] == "SIGTERM" and stopped["valve_volts"] == 0.0
+
+
+def test_control_channel_drops_a_reply_and_reports_status(
+    can_board: tuple[BoardProc, CanLink, Path],
+) -> None:
+    _, link, ctl = can_board
+    hello_and_arm(link)
+    cycle(link, 0)
+    send_fault(ctl, {"kind": "drop_replies", "count": 1})
+    link.send(Sync(1))
+    link.send(ValveCmd(1, 0))  # the host answers on time even without the sample
+    after = cycle(link, 2)
+    link.send(Sync(3))
+    seen = [m.seq for m in recv_until(link, lambda m: isinstance(m, Sample) and m.seq == 3)
+            if isinstance(m, Sample)]
+    assert after.seq == 2 and 1 not in seen
+    status = query_status(ctl)
+    assert status["dropped"] == 1 and status["state"] == "ARMED"
+
+
+def test_control_channel_refuses_a_bad_fault_naming_the_field(
+    can_board: tuple[BoardProc, CanLink, Path],
+) -> None:
+    _, _, ctl = can_board
+    with pytest.raises(ControlError, match="count"):
+        send_fault(ctl, {"kind": "drop_replies", "count": -1})
+
+
+def test_watchdog_trips_in_the_process_when_the_host_stops_commanding(
+    can_board: tuple[BoardProc, CanLink, Path],
+) -> None:
+    _, link, ctl = can_board
+    hello_and_arm(link)
+    cycle(link, 0)
+    got = recv_until(link, lambda m: isinstance(m, Fault))
+    fault = got[-1]
+    assert isinstance(fault, Fault) and fault.code == FaultCode.WATCHDOG
+    link.send(Sync(1))
+    sample = recv_until(link, lambda m: isinstance(m, Sample))[-1]
+    assert isinstance(sample, Sample) and sample.fault == FaultCode.WATCHDOG
+    assert query_status(ctl)["valve_volts"] == 0.0
+
+
+def test_board_reset_announces_boot_and_needs_hello_again(
+    can_board: tuple[BoardProc, CanLink, Path],
+) -> None:
+    _, link, ctl = can_board
+    hello_and_arm(link)
+    send_fault(ctl, {"kind": "board_reset"})
+    got = recv_until(link, lambda m: isinstance(m, BoardHeartbeat) and m.state == BoardState.BOOT)
+    faults = [m for m in got if isinstance(m, Fault)]
+    assert [f.code for f in faults] == [FaultCode.BOARD_RESET]
+    link.send(CommandMsg(Command.ARM))
+    ack = recv_until(link, lambda m: isinstance(m, CommandAck))[-1]
+    assert ack == CommandAck(Command.ARM, CommandResult.REFUSED_NOT_IDENTIFIED, BoardState.BOOT)
+
+
+def test_sigint_stops_the_board_cleanly(can_board: tuple[BoardProc, CanLink, Path]) -> None:
+    board, _, ctl = can_board
+    assert board.stop(signal.SIGINT) == 0
+    assert board.wait_event("board_stopped")["reason"] == "SIGINT"
+    assert not ctl.exists()  # the control socket is removed
+
+
+# ---- serial over a pty ----------------------------------------------------------------------
+
+
+class MasterPort:
+    """The pty master end as the pyserial-like port SerialLink needs."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.timeout: float | None = None
+
+    def read(self, size: int = 1) -> bytes:
+        ready, _, _ = select.select([self.fd], [], [], self.timeout)
+        return os.read(self.fd, size) if ready else b""
+
+    @property
+    def in_waiting(self) -> int:
+        buf = fcntl.ioctl(self.fd, termios.FIONREAD, b"\0\0\0\0")
+        return int.from_bytes(buf, sys.byteorder)
+
+    def write(self, data: bytes, /) -> int:
+        return os.write(self.fd, data)
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
+@pytest.fixture
+def pty_board(tmp_path: Path) -> Iterator[tuple[BoardProc, SerialLink, Path]]:
+    master, slave = os.openpty()
+    tty.setraw(slave)  # no echo or line discipline before the board configures the port
+    cfg = write_config(tmp_path, {"kind": "serial", "port": os.ttyname(slave), "baud": 115200})
+    board = BoardProc(cfg)
+    link = SerialLink(MasterPort(master), role="host")
+    try:
+        assert board.wait_event("board_ready")["transport"] == "serial"
+        yield board, link, tmp_path / "ctl.sock"
+    finally:
+        link.close()
+        os.close(slave)
+        board.kill()
+
+
+def test_board_process_answers_syncs_over_a_pty(
+    pty_board: tuple[BoardProc, SerialLink, Path],
+) -> None:
+    board, link, _ = pty_board
+    hello_and_arm(link)
+    got = [cycle(link, k, dac=-300) for k in range(5)]
+    assert [s.seq for s in got] == list(range(5))
+    assert board.stop() == 0
+
+
+def test_corrupted_serial_reply_shows_as_a_crc_error_at_the_host(
+    pty_board: tuple[BoardProc, SerialLink, Path],
+) -> None:
+    _, link, ctl = pty_board
+    hello_and_arm(link)
+    cycle(link, 0)
+    link.take_errors()
+    send_fault(ctl, {"kind": "corrupt_replies", "count": 1})
+    link.send(Sync(1))
+    link.send(ValveCmd(1, 0))
+    after = cycle(link, 2)
+    errors = link.take_errors()
+    assert after.seq == 2
+    assert len(errors) == 1 and isinstance(errors[0], CrcError)
+
+
+def test_hydrod_sim_runs_the_board_and_refuses_a_bad_config(tmp_path: Path) -> None:
+    bad = write_config(tmp_path, {"kind": "serial", "port": "/nonexistent"},
+                       command_timeout_ms=100)
+    proc = subprocess.run([sys.executable, "-m", "hydrod", "sim", "--config", str(bad)],
+                          capture_output=True, text=True, timeout=WAIT_S * 3)
+    assert proc.returncode == 2
+    assert "command_timeout_ms" in proc.stderr and "1.5 sample periods" in proc.stderr
+    group = f"ff11::1:{random.randint(0x1000, 0xFFFE):x}"
+    good = write_config(tmp_path, {"kind": "can", "interface": "udp_multicast", "channel": group})
+    board = BoardProc(good, [sys.executable, "-m", "hydrod", "sim", "--config", str(good)])
+    try:
+        board.wait_event("board_ready")
+        assert board.stop() == 0
+    finally:
+        board.kill()
