@@ -386,6 +386,13 @@ class SchedulingConfig(_Model):
 class HydrodConfig(_Model):
     link: LinkConfig
     period_s: float = Field(default=0.1, gt=0, le=10, allow_inf_nan=False)
+    time_scale: float = Field(
+        default=1.0,
+        ge=1.0,
+        le=1000.0,
+        description="run the loop this many times faster than period_s (plant time); only "
+        "with a lockstep virtual board, whose plant advances one period per SYNC",
+    )
     duration_s: PositiveFloat | None = Field(
         default=None, description="stop after this long (None: run)"
     )
@@ -419,14 +426,19 @@ class HydrodConfig(_Model):
     @property
     def sample_timeout_s(self) -> float:
         t = self.link.sample_timeout_s
-        return t if t is not None else min(self.period_s / 2, 0.05)
+        return t if t is not None else min(self.loop_period_s / 2, 0.05)
+
+    @property
+    def loop_period_s(self) -> float:
+        """The wall-clock period of the loop (period_s unless time_scale speeds it up)."""
+        return self.period_s / self.time_scale
 
     @model_validator(mode="after")
     def _cross_checks(self) -> HydrodConfig:
         t = self.link.sample_timeout_s
-        if t is not None and t >= self.period_s:
+        if t is not None and t >= self.loop_period_s:
             raise ValueError(
-                f"link.sample_timeout_s ({t}) must be < period_s ({self.period_s}): "
+                f"link.sample_timeout_s ({t}) must be < the loop period ({self.loop_period_s}): "
                 "a sample may not be awaited into the next cycle"
             )
         if isinstance(self.link, SimLinkConfig):
@@ -436,7 +448,14 @@ class HydrodConfig(_Model):
                     f"link.board.sample_period_s ({board_period}) must equal period_s "
                     f"({self.period_s})"
                 )
-        if self.scheduling.busy_wait_s >= self.period_s:
+        if self.time_scale != 1.0 and not (
+            isinstance(self.link, SimLinkConfig) and self.link.board.timing == "lockstep"
+        ):
+            raise ValueError(
+                f"time_scale ({self.time_scale}) != 1 needs link.kind 'sim' with "
+                "link.board.timing 'lockstep' (a real-time plant cannot be sped up)"
+            )
+        if self.scheduling.busy_wait_s >= self.loop_period_s:
             raise ValueError(
                 f"scheduling.busy_wait_s ({self.scheduling.busy_wait_s}) must be < period_s"
             )

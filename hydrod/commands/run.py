@@ -1,0 +1,38 @@
+"""`hydrod run --config FILE [--duration S] [--log-dir DIR]`: the daemon."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from hydrod.config import ConfigError, load_config
+from hydrod.daemon import EXIT_CONFIG, run_daemon, with_overrides
+
+
+def register(subparsers: Any) -> None:
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "run",
+        help="run the controller against a board (or the virtual board for `sim` configs)",
+        description="Run the fixed-rate control loop. With a `link.kind: sim` config the "
+        "virtual board process is started and stopped by hydrod itself. Exit status: 0 clean "
+        "stop (duration, SIGTERM, SIGINT), 1 fault, 2 invalid config, 3 board unreachable or "
+        "refused (e.g. protocol version mismatch). SIGUSR1 clears a held fault and re-arms.",
+    )
+    p.add_argument("--config", required=True, metavar="FILE", help="YAML config")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--log-dir", metavar="DIR", help="MCAP log directory (overrides the config)")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.duration is not None and not args.duration > 0:
+        print(f"hydrod run: --duration {args.duration}: must be > 0", file=sys.stderr)
+        return EXIT_CONFIG
+    try:
+        cfg = load_config(args.config)
+    except ConfigError as exc:
+        print(f"hydrod: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    cfg = with_overrides(cfg, duration_s=args.duration, log_dir=args.log_dir)
+    return run_daemon(cfg, source=str(args.config)).exit_code

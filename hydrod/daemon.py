@@ -1,0 +1,274 @@
+"""Wiring: config -> driver, controller, reference, logger, runtime -> ControlLoop.
+
+Start-up order matters for safety and for systemd: the board is connected and its protocol
+version checked before anything else touches it; READY=1 goes out only after that handshake;
+the board is armed last, after the logger is open, so that every commanded cycle is logged.
+A protocol mismatch is refused before the valve is ever commanded.
+
+Exit statuses: 0 clean stop (duration, SIGTERM, SIGINT), 1 a fault stopped the run,
+2 the config is invalid, 3 the board could not be reached or refused the handshake.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import structlog
+
+from firmware_protocol.errors import VersionMismatchError
+from hydrod import __version__
+from hydrod.config import FileReference, HydrodConfig, resolved_yaml
+from hydrod.control import (
+    ControlConfigError,
+    Controller,
+    ControllerParams,
+    FrictionVolts,
+    NominalModel,
+    PidGains,
+    ReferenceModel,
+    make_controller,
+)
+from hydrod.control.reference import FromSamples, Ramp, Reference, Sine, Square, Step
+from hydrod.drivers import BoardDriver, DriverError, make_driver
+from hydrod.logs.mcap_log import RunLogger
+from hydrod.logs.setup import configure_logging
+from hydrod.loop import ControlLoop, LoopResult, sample_fields, status_stream_for
+from hydrod.runtime import Notifier, apply_scheduling, freeze_gc
+
+EXIT_OK = 0
+EXIT_FAULT = 1
+EXIT_CONFIG = 2
+EXIT_BOARD = 3
+
+
+def controller_params(cfg: HydrodConfig) -> ControllerParams:
+    """Map the pydantic controller section onto hydrod.control's frozen dataclasses."""
+    c = cfg.controller
+    a = c.adaptation
+    T = cfg.period_s
+    q = cfg.calibration.encoder_mm_per_count
+    return ControllerParams(
+        mode=c.mode,
+        sample_period_s=T,
+        reference=ReferenceModel.second_order(c.reference_model.zeta,
+                                              c.reference_model.omega_n_rad_s, T),
+        nominal=NominalModel(c.nominal.a1, c.nominal.a2, c.nominal.b0, c.nominal.b1),
+        nominal_friction=FrictionVolts(c.friction.f_s_pos_volts, c.friction.f_s_neg_volts,
+                                       c.friction.f_c_pos_volts, c.friction.f_c_neg_volts),
+        initial_relative_error=c.initial_relative_error,
+        c=a.c,
+        gain_a=a.gain_a,
+        epsilon0_volts=a.epsilon0_volts,
+        encoder_quantum_mm=q,
+        v_zero_mm_s=a.velocity_zero_counts * q / T,
+        w_max_volts=min(c.w_max_volts, cfg.safety.max_valve_volts),
+        alpha0_bounds=a.alpha0_bounds,
+        friction_max_volts=a.friction_max_volts,
+        beta_max=a.beta_max,
+        gamma_scaling=a.gamma_scaling,
+        adapt=a.adapt,
+        pid=PidGains(c.pid.kp_v_per_mm, c.pid.ki_v_per_mm_s, c.pid.kd_v_s_per_mm, c.pid.tf_s),
+    )
+
+
+def make_reference(cfg: HydrodConfig) -> Reference:
+    """r(k) relative to the start position (the loop adds it when relative_to_start)."""
+    ref = cfg.reference
+    T = cfg.period_s
+    if ref.kind == "square":
+        return Square(ref.amplitude_mm, ref.period_s, ref.offset_mm, ref.start_high, T)
+    if ref.kind == "step":
+        return Step(ref.initial_mm, ref.final_mm, ref.at_s, T)
+    if ref.kind == "sine":
+        return Sine(ref.amplitude_mm, ref.period_s, ref.offset_mm, ref.phase_rad, T)
+    if ref.kind == "ramp":
+        return Ramp(ref.start_mm, ref.rate_mm_s, ref.end_mm, T)
+    assert isinstance(ref, FileReference)
+    return FromSamples(_read_reference_file(ref.path), T)
+
+
+def _read_reference_file(path: Path) -> list[float]:
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise ControlConfigError("reference.path", str(path),
+                                 f"cannot read: {exc.strerror or exc}") from None
+    values = []
+    for i, line in enumerate(lines, 1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        try:
+            values.append(float(text.split(",")[-1]))
+        except ValueError:
+            raise ControlConfigError("reference.path", f"{path}:{i}", f"not a number: {text!r}"
+                                     ) from None
+    return values
+
+
+@dataclass
+class Built:
+    controller: Controller
+    reference: Reference
+
+
+def build_control(cfg: HydrodConfig) -> Built:
+    """Controller and reference; ControlConfigError names the parameter (mapped to config)."""
+    return Built(make_controller(controller_params(cfg)), make_reference(cfg))
+
+
+def with_overrides(cfg: HydrodConfig, *, duration_s: float | None = None,
+                   log_dir: str | Path | None = None) -> HydrodConfig:
+    update: dict[str, Any] = {}
+    if duration_s is not None:
+        update["duration_s"] = duration_s
+    if log_dir is not None:
+        update["logging"] = cfg.logging.model_copy(update={"directory": Path(log_dir)})
+    return cfg.model_copy(update=update) if update else cfg
+
+
+@dataclass
+class RunOutcome:
+    exit_code: int
+    result: LoopResult | None
+    log_paths: list[Path]
+
+
+def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
+               configure_logs: bool = True) -> RunOutcome:
+    """Run one session to its end; never raises for board, link or config problems."""
+    if configure_logs:
+        configure_logging(json=cfg.logging.json_logs, level=cfg.logging.level)
+    log = structlog.get_logger("hydrod")
+    try:
+        built = build_control(cfg)
+    except ControlConfigError as exc:
+        log.error("config_invalid", source=source, error=str(exc))
+        print(f"hydrod: {source}: controller: {exc}", file=sys.stderr)
+        return RunOutcome(EXIT_CONFIG, None, [])
+
+    notifier = Notifier()
+    driver = make_driver(cfg.link)
+    logger: RunLogger | None = None
+    try:
+        try:
+            driver.start()
+            driver.connect()
+            ident = driver.handshake()
+        except VersionMismatchError as exc:
+            log.error("board_refused", reason="protocol_version", error=str(exc),
+                      local=exc.local, remote=exc.remote)
+            print(f"hydrod: {exc}", file=sys.stderr)
+            return RunOutcome(EXIT_BOARD, None, [])
+        except DriverError as exc:
+            log.error("board_unreachable", driver=driver.describe(), error=str(exc))
+            print(f"hydrod: board unreachable ({driver.describe()}): {exc}", file=sys.stderr)
+            return RunOutcome(EXIT_BOARD, None, [])
+        log.info("board_identified", driver=driver.describe(), board_id=ident.board_id,
+                 firmware=f"{ident.fw_major}.{ident.fw_minor}.{ident.fw_patch}",
+                 protocol_version=ident.protocol_version,
+                 command_timeout_ms=ident.command_timeout_ms)
+        rt = apply_scheduling(cfg.scheduling)
+        for warning in rt.warnings:
+            log.warning("realtime_degraded", detail=warning)
+        logger = RunLogger(
+            cfg.logging.directory,
+            sample_fields=sample_fields(built.controller),
+            metadata=_metadata(cfg, source, driver, rt.as_metadata()),
+            flush_interval_s=cfg.logging.flush_interval_s,
+            rotate_bytes=cfg.logging.rotate_bytes,
+            rotate_s=cfg.logging.rotate_s,
+            prefix=cfg.logging.prefix,
+        )
+        notifier.ready(f"board {ident.board_id} identified on {driver.describe()}")
+        loop = ControlLoop(cfg, driver, built.controller, built.reference, logger, log,
+                           notifier=notifier,
+                           status_stream=status_stream_for(cfg.logging.status_line))
+        previous = _install_signals(loop)
+        try:
+            try:
+                driver.arm()
+            except DriverError as exc:
+                log.error("arm_refused", error=str(exc))
+                loop.event("arm_refused", reason=str(exc))
+                print(f"hydrod: the board refused to arm: {exc}", file=sys.stderr)
+                return RunOutcome(EXIT_BOARD, None, logger.paths)
+            loop.event("armed", board_id=ident.board_id)
+            log.info("armed", period_s=cfg.period_s, loop_period_s=cfg.loop_period_s,
+                     log=str(logger.paths[-1]) if logger.paths else None)
+            if cfg.scheduling.gc_freeze:
+                freeze_gc()
+            result = loop.run(cfg.duration_s)
+        finally:
+            _restore_signals(previous)
+        if loop.status_stream is not None:
+            loop.status_stream.write("\n")
+        level = log.info if result.exit_code == 0 else log.error
+        level("finished", exit_code=result.exit_code, reason=result.reason,
+              cycles=result.cycles, samples=result.samples, missed=result.missed,
+              skipped=result.skipped,
+              fault=result.fault.reason.name if result.fault else None)
+        return RunOutcome(result.exit_code, result, logger.paths)
+    finally:
+        notifier.stopping()
+        if logger is not None:
+            logger.close()
+        driver.shutdown()
+        notifier.close()
+
+
+def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,
+              rt: dict[str, str]) -> dict[str, dict[str, str]]:
+    ident = driver.identify
+    run = {
+        "hydrod_version": __version__,
+        "source": source,
+        "driver": driver.describe(),
+        "pid": str(os.getpid()),
+        "started_utc_ns": str(time.time_ns()),
+        "period_s": repr(cfg.period_s),
+        "loop_period_s": repr(cfg.loop_period_s),
+    }
+    if ident is not None:
+        run.update(board_id=str(ident.board_id),
+                   firmware=f"{ident.fw_major}.{ident.fw_minor}.{ident.fw_patch}",
+                   protocol_version=str(ident.protocol_version),
+                   command_timeout_ms=str(ident.command_timeout_ms))
+    run.update({f"rt_{k}": v for k, v in rt.items()})
+    return {
+        "config": {"json": json.dumps(cfg.model_dump(mode="json")), "yaml": resolved_yaml(cfg),
+                   "source": source},
+        "run": run,
+    }
+
+
+_Handler = Any
+
+
+def _install_signals(loop: ControlLoop) -> dict[int, _Handler]:
+    def stop(signum: int, frame: FrameType | None) -> None:
+        loop.request_stop(signal.Signals(signum).name)
+
+    def reset(signum: int, frame: FrameType | None) -> None:
+        loop.request_reset()
+
+    previous: dict[int, _Handler] = {}
+    for sig, handler in ((signal.SIGTERM, stop), (signal.SIGINT, stop), (signal.SIGUSR1, reset)):
+        # Outside the main thread (tests) signals cannot be handled: run without.
+        with contextlib.suppress(ValueError):
+            previous[sig] = signal.signal(sig, handler)
+    return previous
+
+
+def _restore_signals(previous: dict[int, _Handler]) -> None:
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
