@@ -119,13 +119,18 @@ def square_wave_metrics(trace: Trace, half_period_samples: int, motion_window_s:
     }
 
 
-def parameter_drift(trace: Trace, n_params: int, window_s: float = 20.0) -> float:
-    """max_i |θ̂_i(end) - θ̂_i(end - window)| / max(|θ̂_i(end)|, 1e-3): relative settling."""
+def parameter_drift(trace: Trace, n_params: int, window_s: float = 20.0,
+                    floor: float = 0.1) -> float:
+    """max_i |θ̂_i(end) - θ̂_i(end - window)| / max(|θ̂_i(end)|, floor).
+
+    Relative change over the last `window_s`; `floor` (in the parameter's units, V for the
+    friction terms) keeps near-zero entries such as β̂·f̂ from inflating the figure.
+    """
     n = len(trace.telemetry)
     back = min(n - 1, round(window_s / trace.sample_period_s))
     worst = 0.0
     for i in range(n_params):
         col = trace.column(f"theta_{i}")
-        change = abs(col[-1] - col[-1 - back]) / max(abs(col[-1]), 1e-3)
+        change = abs(col[-1] - col[-1 - back]) / max(abs(col[-1]), floor)
         worst = max(worst, change)
     return worst

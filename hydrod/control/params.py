@@ -114,17 +114,28 @@ class ReferenceModel:
         return (self.b0 + self.b1) / (1.0 - self.a1 - self.a2)
 
     def settling_time_s(self, sample_period_s: float, band: float = 0.02) -> float:
-        """2 % settling time of the unit-step response (simulated, exact for the sampled model)."""
+        """2 % settling time of the unit-step response of the sampled model.
+
+        The crossing into the band is interpolated linearly between the last sample outside
+        it and the next one, so the figure is not rounded up to a whole sample.
+        """
+        xs = [0.0]
         x_prev = x = 0.0
-        last_outside = 0
         for k in range(1, 100_000):
             x_next = self.a1 * x + self.a2 * x_prev + self.b0 + (self.b1 if k > 1 else 0.0)
             x_prev, x = x, x_next
-            if abs(x - 1.0) > band:
-                last_outside = k
-            elif k - last_outside > 10_000:
+            xs.append(x)
+            if k > 200 and all(abs(v - 1.0) <= band for v in xs[-200:]):
                 break
-        return (last_outside + 1) * sample_period_s
+        last_out = max((k for k, v in enumerate(xs) if abs(v - 1.0) > band), default=-1)
+        if last_out < 0:
+            return 0.0
+        if last_out + 1 >= len(xs):
+            return math.inf
+        d_out = abs(xs[last_out] - 1.0) - band
+        d_in = band - abs(xs[last_out + 1] - 1.0)
+        frac = d_out / (d_out + d_in) if d_out + d_in > 0.0 else 1.0
+        return (last_out + frac) * sample_period_s
 
 
 @dataclass(frozen=True, slots=True)
