@@ -42,7 +42,7 @@ _MAY_BE_ZERO = frozenset(
         "viscous_friction_retract_n_s_per_m",
         "static_end_rise_frac",
         "stick_band_mm_s",
-        "end_stop_damping_n_s_per_m",
+        "end_stop_restitution",
         "limit_switch_band_mm",
     }
 )
@@ -92,8 +92,7 @@ class HydraulicParams:
     static_end_length_mm: float = 10.0  # decay length of that rise away from the ends
     stick_band_mm_s: float = 0.001  # Karnopp band: below it and under break-away force, it sticks
     # end stops and switches
-    end_stop_stiffness_n_per_mm: float = 1.0e5
-    end_stop_damping_n_s_per_m: float = 5000.0
+    end_stop_restitution: float = 0.3  # rigid stops; rebound speed / impact speed, <= 1
     limit_switch_band_mm: float = 1.0
     # numerics
     integration_step_s: float = 1.0e-4  # upper bound; each step uses ceil(dt/h) equal substeps
@@ -119,6 +118,12 @@ class HydraulicParams:
             "tank_pressure_bar",
             self.tank_pressure_bar,
             "must be < supply_pressure_bar",
+        )
+        self._check(
+            self.end_stop_restitution <= 1.0,
+            "end_stop_restitution",
+            self.end_stop_restitution,
+            "must be <= 1 (an impact cannot create energy)",
         )
         for name in ("overlap_extend_frac", "overlap_retract_frac"):
             value = getattr(self, name)
@@ -280,8 +285,7 @@ class HydraulicParams:
         p[_k.P_END_RISE] = self.static_end_rise_frac
         p[_k.P_END_LEN] = self.static_end_length_mm * 1e-3
         p[_k.P_STICK_BAND] = self.stick_band_mm_s * 1e-3
-        p[_k.P_STOP_K] = self.end_stop_stiffness_n_per_mm * 1e3
-        p[_k.P_STOP_C] = self.end_stop_damping_n_s_per_m
+        p[_k.P_STOP_E] = self.end_stop_restitution
         p.setflags(write=False)
         return p
 

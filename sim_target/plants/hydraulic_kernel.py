@@ -6,7 +6,8 @@ parameter dataclass into the flat SI vector `prm` (indices below) once per plant
 Scheme per substep h (see PLANTS.md, "Numerics"):
 1. spool: semi-implicit Euler of the second-order spool (ω_v·h ≈ 0.04, far inside stability);
 2. rod: velocity from the forces at the start of the substep (symplectic Euler), with the
-   Karnopp / zero-crossing stick logic, then the position from the new velocity;
+   Karnopp band and zero-crossing stick logic (a velocity that would cross zero stops there
+   unless the applied force exceeds break-away), then the position from the new velocity;
 3. chambers: linearly-implicit Euler of dp/dt = β/V·(q − A·ẋ − q_leak) with the new velocity
    and V at the mid-point position. The orifice terms are taken implicitly (their Jacobian is
    always ≥ 0), so the stiff pressure/flow coupling near Δp → 0 cannot go unstable; with the
@@ -65,9 +66,8 @@ P_STRIBECK_EXP = 25
 P_END_RISE = 26
 P_END_LEN = 27
 P_STICK_BAND = 28
-P_STOP_K = 29
-P_STOP_C = 30
-N_PARAM = 31
+P_STOP_E = 29  # end-stop coefficient of restitution
+N_PARAM = 30
 
 
 def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F64Array) -> F64Array:
@@ -107,8 +107,7 @@ def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F6
     end_rise = prm[P_END_RISE]
     end_len = prm[P_END_LEN]
     band = prm[P_STICK_BAND]
-    k_stop = prm[P_STOP_K]
-    c_stop = prm[P_STOP_C]
+    e_stop = prm[P_STOP_E]
 
     u = w_volts / prm[P_W_RATED]
     if u > 1.0:
@@ -135,14 +134,6 @@ def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F6
 
         # 2. rod: forces at the start of the substep
         force = pa * area_a - pb * area_b
-        if x < 0.0:
-            f_stop = -k_stop * x - c_stop * v
-            if f_stop > 0.0:  # a contact only pushes, never pulls the rod back
-                force += f_stop
-        elif x > stroke:
-            f_stop = -k_stop * (x - stroke) - c_stop * v
-            if f_stop < 0.0:
-                force += f_stop
         xc = min(max(x, 0.0), stroke)
         rise = 1.0 + end_rise * (math.exp(-xc / end_len) + math.exp(-(stroke - xc) / end_len))
         fs_pos = fs_pos0 * rise
@@ -162,14 +153,44 @@ def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F6
                 f_fric = (
                     -(fc_neg + (fs_neg - fc_neg) * math.exp(-((-v / v_st) ** st_exp))) + b_neg * v
                 )
-            vn = v + h_s * (force - f_fric) / m
+            acc = (force - f_fric) / m
+            vn = v + h_s * acc
             if vn * v <= 0.0:
-                # friction cannot reverse the motion: the rod stops inside this substep and
-                # the next substep decides break-away (no chatter through zero)
-                vn = 0.0
+                # the rod passes v = 0 inside this substep, at t0 = −v/acc
+                if -fs_neg <= force <= fs_pos:
+                    vn = 0.0  # friction cannot reverse the motion: it sticks (no chatter)
+                else:
+                    # the applied force beats break-away: it reverses (or goes on) for the
+                    # rest of the substep against static friction; with no friction this is
+                    # exactly v + h·F/m, so the oil springs keep symplectic Euler's energy
+                    t_rest = h_s + v / acc
+                    if force > 0.0:
+                        vn = t_rest * (force - fs_pos) / m
+                    else:
+                        vn = t_rest * (force + fs_neg) / m
             elif abs(vn) < band and -fs_neg <= force <= fs_pos:
                 vn = 0.0  # Karnopp stick band
         xn = x + h_s * vn
+        # rigid end stops: an impact reverses the velocity times the restitution e <= 1
+        # (so it can only remove energy); if the applied force would cancel that rebound
+        # within one substep the rod rests on the stop instead of micro-bouncing
+        if xn < 0.0:
+            vr = -e_stop * vn
+            if vr * m <= h_s * max(-force, 0.0):
+                xn = 0.0
+                vn = 0.0
+            else:
+                xn = -e_stop * xn
+                vn = vr
+        elif xn > stroke:
+            vr = -e_stop * vn
+            if -vr * m <= h_s * max(force, 0.0):
+                xn = stroke
+                vn = 0.0
+            else:
+                xn = stroke + e_stop * (stroke - xn)
+                vn = vr
+        dx = xn - x
         xm = 0.5 * (x + xn)
         x = xn
         v = vn
@@ -208,8 +229,9 @@ def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F6
         q_leak = leak * (pa - pb)  # across the piston, A -> B
         ga = beta / va
         gb = beta / vb
-        pa += h_s * ga * (qa - area_a * v - q_leak) / (1.0 + h_s * ga * ja)
-        pb += h_s * gb * (qb + area_b * v + q_leak) / (1.0 + h_s * gb * jb)
+        # displacement, not h·v: chamber volumes stay consistent with the position at impacts
+        pa += ga * (h_s * (qa - q_leak) - area_a * dx) / (1.0 + h_s * ga * ja)
+        pb += gb * (h_s * (qb + q_leak) + area_b * dx) / (1.0 + h_s * gb * jb)
         # the oil cavitates instead of going below the vapour floor
         if pa < pfloor:
             pa = pfloor
