@@ -1,0 +1,474 @@
+"""Crash-safe MCAP run logger: the control loop enqueues, a writer thread encodes and writes.
+
+File layout (documented in the README, "MCAP log schema"):
+
+- channel ``/hydrod/sample``: one JSON message per control cycle, a flat object of numbers whose
+  keys are the ``sample_fields`` given to :class:`RunLogger` (schema encoding ``jsonschema``).
+  NaN and ±inf are not valid JSON, so they are written as ``null``; the readers turn ``null``
+  back into NaN.
+- channel ``/hydrod/event``: one JSON object per event or fault (``kind``, then e.g. ``code``,
+  ``reason``, ``cycle``).
+- channel ``/hydrod/timing``: periodic timing statistics, a flat object of numbers.
+- metadata records: whatever the caller passes (the daemon passes ``config``), plus
+  ``versions`` (hydrod, python, numpy, python-can, mcap) unless the caller gave its own.
+
+Message log and publish times are the caller's UTC wall-clock nanoseconds.
+
+Crash safety: the writer thread ends the open chunk and flushes the file every
+``flush_interval_s`` (default 0.5 s), so a ``kill -9`` loses at most that much; the
+readers in :mod:`hydrod.logs.read` recover everything up to the last complete chunk.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import queue
+import re
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from datetime import UTC, datetime
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import IO, Any, Final
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+SAMPLE_TOPIC: Final = "/hydrod/sample"
+EVENT_TOPIC: Final = "/hydrod/event"
+TIMING_TOPIC: Final = "/hydrod/timing"
+SAMPLE_SCHEMA_NAME: Final = "hydrod.Sample"
+EVENT_SCHEMA_NAME: Final = "hydrod.Event"
+TIMING_SCHEMA_NAME: Final = "hydrod.Timing"
+PROFILE: Final = ""  # no ROS-style profile: plain JSON channels
+
+# Small chunks so that a chunk closes by size too, not only on the periodic flush.
+DEFAULT_CHUNK_BYTES: Final = 64 * 1024
+
+_FIELD_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+_NULLABLE_NUMBER: Final[dict[str, Any]] = {"type": ["number", "null"]}
+
+EVENT_SCHEMA: Final[dict[str, Any]] = {
+    "title": EVENT_SCHEMA_NAME,
+    "description": "A daemon event or fault. Non-finite numbers are written as null.",
+    "type": "object",
+    "properties": {
+        "kind": {"type": "string", "description": "event kind, e.g. 'fault', 'armed', 'stop'"},
+        "code": {"type": ["string", "integer", "null"], "description": "fault/reason code"},
+        "reason": {"type": ["string", "null"], "description": "human-readable reason"},
+        "cycle": {"type": ["integer", "null"], "description": "control cycle index"},
+    },
+    "required": ["kind"],
+    "additionalProperties": True,
+}
+
+TIMING_SCHEMA: Final[dict[str, Any]] = {
+    "title": TIMING_SCHEMA_NAME,
+    "description": "Periodic loop timing statistics (flat numbers; null = not finite).",
+    "type": "object",
+    "additionalProperties": _NULLABLE_NUMBER,
+}
+
+
+class RunLoggerError(RuntimeError):
+    """The writer thread failed (e.g. disk full); the message names the file and the cause."""
+
+
+def sample_schema(sample_fields: Sequence[str]) -> dict[str, Any]:
+    """The JSON schema of the sample channel: every field a number (null = NaN/inf)."""
+    return {
+        "title": SAMPLE_SCHEMA_NAME,
+        "description": "One control cycle. All fields are numbers; null stands for NaN/inf.",
+        "type": "object",
+        "properties": {name: dict(_NULLABLE_NUMBER) for name in sample_fields},
+        "required": list(sample_fields),
+        "additionalProperties": False,
+    }
+
+
+def collect_versions() -> dict[str, str]:
+    """Versions of the software that produced a log (the ``versions`` metadata record)."""
+    out = {"python": sys.version.split()[0]}
+    for dist in ("hydrod", "numpy", "python-can", "mcap"):
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def _json_default(obj: Any) -> Any:
+    # numpy scalars (np.int64, np.float32, np.bool_) arrive from the control core.
+    item = getattr(obj, "item", None)
+    if callable(item):
+        return item()
+    raise TypeError(f"cannot log value {obj!r} of type {type(obj).__name__}: not a number")
+
+
+_ENCODER = json.JSONEncoder(
+    separators=(",", ":"), allow_nan=True, default=_json_default, check_circular=False
+)
+
+
+def _nonfinite_to_null(text: str) -> str:
+    # Keys are validated identifiers (no ':'), so ':NaN' etc. can only be a value.
+    if "NaN" in text or "Infinity" in text:
+        text = text.replace(":NaN", ":null").replace(":-Infinity", ":null")
+        text = text.replace(":Infinity", ":null")
+    return text
+
+
+def _encode_stdlib(obj: dict[str, Any]) -> bytes:
+    return _nonfinite_to_null(_ENCODER.encode(obj)).encode()
+
+
+try:
+    import orjson
+
+    _ORJSON_OPTIONS: Final = orjson.OPT_SERIALIZE_NUMPY
+
+    def _encode_fast(obj: dict[str, Any]) -> bytes:
+        # orjson writes NaN/inf as null (what we want), floats as shortest round-trip repr,
+        # and is ~7x faster than the stdlib encoder (5 µs vs 36 µs for 60 fields).
+        try:
+            return orjson.dumps(obj, option=_ORJSON_OPTIONS)
+        except TypeError:  # e.g. np.float32, or an int beyond 64 bits: the stdlib path
+            return _encode_stdlib(obj)
+
+    JSON_BACKEND = "orjson"
+except ImportError:  # pragma: no cover - orjson is a dependency; keep working without it
+    _encode_fast = _encode_stdlib
+    JSON_BACKEND = "json"
+
+_BOOLS: Final = (bool, np.bool_)
+
+
+def encode_sample(sample_fields: Sequence[str], values: Sequence[Any]) -> bytes:
+    """Compact JSON of one sample; bools become 0/1, NaN/inf become null."""
+    vals = [int(v) if v.__class__ in _BOOLS else v for v in values]
+    return _encode_fast(dict(zip(sample_fields, vals, strict=True)))
+
+
+def _sanitize(obj: Any) -> Any:
+    """Make an event/timing payload valid JSON: non-finite floats -> None, recursively."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {str(k): _sanitize(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_sanitize(v) for v in obj]
+    item = getattr(obj, "item", None)
+    if callable(item):
+        return _sanitize(item())
+    return obj
+
+
+def encode_object(obj: Mapping[str, Any]) -> bytes:
+    """Compact JSON of an event or timing record (non-finite -> null, unknown types -> str)."""
+    return json.dumps(_sanitize(obj), separators=(",", ":"), allow_nan=False, default=str).encode()
+
+
+_SAMPLE, _EVENT, _TIMING = 0, 1, 2
+
+
+class _File:
+    """One open MCAP file with the three channels registered and the metadata written."""
+
+    def __init__(
+        self,
+        path: Path,
+        sample_fields: Sequence[str],
+        metadata: Mapping[str, Mapping[str, str]],
+        chunk_bytes: int,
+        compression: CompressionType,
+    ) -> None:
+        self.path = path
+        # "xb": never overwrite an existing log.
+        self.stream: IO[bytes] = open(path, "xb")  # noqa: SIM115 - closed in finish()
+        self.writer = Writer(self.stream, chunk_size=chunk_bytes, compression=compression)
+        from hydrod import __version__
+
+        self.writer.start(profile=PROFILE, library=f"hydrod/{__version__}")
+        ids = []
+        for name, schema, topic in (
+            (SAMPLE_SCHEMA_NAME, sample_schema(sample_fields), SAMPLE_TOPIC),
+            (EVENT_SCHEMA_NAME, EVENT_SCHEMA, EVENT_TOPIC),
+            (TIMING_SCHEMA_NAME, TIMING_SCHEMA, TIMING_TOPIC),
+        ):
+            sid = self.writer.register_schema(
+                name=name, encoding="jsonschema", data=json.dumps(schema).encode()
+            )
+            ids.append(self.writer.register_channel(topic=topic, message_encoding="json",
+                                                    schema_id=sid))
+        self.channel_ids = ids
+        self.sequence = [0, 0, 0]
+        for mname, record in metadata.items():
+            self.writer.add_metadata(mname, dict(record))
+        self.writer.flush()  # type: ignore[no-untyped-call]  # header, schemas and metadata are on disk before the first sample
+        self.first_log_time_ns: int | None = None
+
+    def add(self, kind: int, log_time_ns: int, data: bytes) -> None:
+        if self.first_log_time_ns is None:
+            self.first_log_time_ns = log_time_ns
+        self.writer.add_message(
+            channel_id=self.channel_ids[kind],
+            log_time=log_time_ns,
+            data=data,
+            publish_time=log_time_ns,
+            sequence=self.sequence[kind],
+        )
+        self.sequence[kind] += 1
+
+    def size(self) -> int:
+        return self.stream.tell()
+
+    def finish(self) -> None:
+        try:
+            self.writer.finish()  # type: ignore[no-untyped-call]
+            self.stream.flush()
+        finally:
+            self.stream.close()
+
+
+class RunLogger:
+    """Log a run to MCAP without ever blocking the caller.
+
+    ``log_sample``/``log_event``/``log_timing`` only put a tuple on an unbounded queue; the
+    writer thread encodes JSON, writes small zstd chunks and flushes every
+    ``flush_interval_s``. Files rotate when they exceed ``rotate_bytes`` or when a message is
+    more than ``rotate_s`` (log time) after the file's first message; every file carries the
+    same channels and metadata. Names: ``<prefix>-<UTC start>-<index>.mcap``.
+    """
+
+    def __init__(
+        self,
+        directory: Path,
+        *,
+        sample_fields: Sequence[str],
+        metadata: Mapping[str, Mapping[str, str]],
+        flush_interval_s: float = 0.5,
+        rotate_bytes: int | None = None,
+        rotate_s: float | None = None,
+        prefix: str = "run",
+        chunk_bytes: int = DEFAULT_CHUNK_BYTES,
+        compression: CompressionType = CompressionType.ZSTD,
+    ) -> None:
+        fields = list(sample_fields)
+        if not fields:
+            raise ValueError("sample_fields: empty; a sample needs at least one field")
+        for name in fields:
+            if not isinstance(name, str) or not _FIELD_NAME.match(name):
+                raise ValueError(
+                    f"sample_fields: {name!r} is not a valid field name "
+                    "(letters, digits and '_', not starting with a digit)"
+                )
+        dupes = sorted({n for n in fields if fields.count(n) > 1})
+        if dupes:
+            raise ValueError(f"sample_fields: duplicated names {dupes}")
+        if not (0.0 < flush_interval_s <= 1.0):
+            raise ValueError(
+                f"flush_interval_s: {flush_interval_s!r} must be in (0, 1] s "
+                "(a kill -9 may lose up to one interval)"
+            )
+        if rotate_bytes is not None and rotate_bytes <= 0:
+            raise ValueError(f"rotate_bytes: {rotate_bytes!r} must be positive or None")
+        if rotate_s is not None and rotate_s <= 0:
+            raise ValueError(f"rotate_s: {rotate_s!r} must be positive or None")
+        if not _FIELD_NAME.match(prefix.replace("-", "_")):
+            raise ValueError(f"prefix: {prefix!r} must be letters, digits, '_' or '-'")
+        meta: dict[str, dict[str, str]] = {}
+        for mname, record in metadata.items():
+            if not isinstance(record, Mapping):
+                raise TypeError(f"metadata[{mname!r}]: expected a mapping of str to str")
+            for key, value in record.items():
+                if not isinstance(key, str) or not isinstance(value, str):
+                    raise TypeError(
+                        f"metadata[{mname!r}][{key!r}]: {value!r} is not a string "
+                        "(MCAP metadata values are strings; serialise to JSON first)"
+                    )
+            meta[mname] = dict(record)
+        meta.setdefault("versions", collect_versions())
+
+        self._dir = Path(directory)
+        self._dir.mkdir(parents=True, exist_ok=True)
+        self._fields = fields
+        self._n_fields = len(fields)
+        self._meta = meta
+        self._flush_interval_s = flush_interval_s
+        self._rotate_bytes = rotate_bytes
+        self._rotate_ns = None if rotate_s is None else int(rotate_s * 1e9)
+        self._prefix = prefix
+        self._chunk_bytes = chunk_bytes
+        self._compression = compression
+        self._stamp = self._unique_stamp(time.time_ns())
+        self._index = 0
+        self._paths: list[Path] = []
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._dropped = 0
+        self._written = 0
+        self._error: BaseException | None = None
+        self._closed = False
+        self._writer_cpu_s = 0.0
+        self._close_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._file = self._open_next()  # fail here, in the caller, if the directory is unusable
+        self._thread = threading.Thread(target=self._run, name="hydrod-mcap-writer", daemon=True)
+        self._thread.start()
+
+    # -- producer side (control loop): enqueue only -------------------------------------------
+
+    def log_sample(self, log_time_ns: int, values: Sequence[float | int]) -> None:
+        """Enqueue one sample; ``values`` in ``sample_fields`` order. Never blocks."""
+        if len(values) != self._n_fields:
+            raise ValueError(
+                f"log_sample: got {len(values)} values for {self._n_fields} sample_fields"
+            )
+        self._put((_SAMPLE, log_time_ns, values))
+
+    def log_event(self, log_time_ns: int, event: Mapping[str, Any]) -> None:
+        """Enqueue one event/fault record (a JSON object with at least ``kind``)."""
+        if not isinstance(event.get("kind"), str):
+            raise ValueError(f"log_event: event needs a string 'kind', got {event!r}")
+        self._put((_EVENT, log_time_ns, dict(event)))
+
+    def log_timing(self, log_time_ns: int, stats: Mapping[str, float]) -> None:
+        """Enqueue one timing-statistics record (flat numbers)."""
+        self._put((_TIMING, log_time_ns, dict(stats)))
+
+    def _put(self, item: tuple[int, int, Any]) -> None:
+        if self._closed:
+            raise RuntimeError("RunLogger: log call after close()")
+        if self._error is not None:
+            self._dropped += 1  # the writer is dead; counted, and reported by close()
+            return
+        self._queue.put(item)
+
+    # -- properties ---------------------------------------------------------------------------
+
+    @property
+    def paths(self) -> list[Path]:
+        """Files written so far, in order (more than one after rotation)."""
+        return list(self._paths)
+
+    @property
+    def dropped(self) -> int:
+        """Records not written. Stays 0 unless the writer thread failed (see ``error``)."""
+        return self._dropped
+
+    @property
+    def written(self) -> int:
+        """Records handed to the MCAP writer so far (all channels)."""
+        return self._written
+
+    @property
+    def error(self) -> BaseException | None:
+        """The exception that stopped the writer thread, if any."""
+        return self._error
+
+    @property
+    def writer_cpu_s(self) -> float:
+        """CPU time the writer thread used (known after close(); for bench/log_cost.py)."""
+        return self._writer_cpu_s
+
+    @property
+    def sample_fields(self) -> list[str]:
+        return list(self._fields)
+
+    def close(self) -> None:
+        """Drain the queue, finish every file (summary and indexes), join the thread.
+
+        Idempotent. Raises :class:`RunLoggerError` (once) if the writer thread failed.
+        """
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        self._thread.join()
+        if self._error is not None:
+            self._count_leftovers()
+            raise RunLoggerError(
+                f"MCAP writer failed on {self._paths[-1] if self._paths else self._dir}: "
+                f"{self._error!r}; {self._dropped} records dropped"
+            ) from self._error
+
+    def __enter__(self) -> RunLogger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- writer thread ------------------------------------------------------------------------
+
+    def _unique_stamp(self, now_ns: int) -> str:
+        base = datetime.fromtimestamp(now_ns / 1e9, tz=UTC).strftime("%Y%m%dT%H%M%SZ")
+        stamp, n = base, 1
+        while any(self._dir.glob(f"{self._prefix}-{stamp}-*.mcap")):
+            n += 1
+            stamp = f"{base}.{n}"
+        return stamp
+
+    def _open_next(self) -> _File:
+        path = self._dir / f"{self._prefix}-{self._stamp}-{self._index:03d}.mcap"
+        self._index += 1
+        f = _File(path, self._fields, self._meta, self._chunk_bytes, self._compression)
+        self._paths.append(path)
+        return f
+
+    def _needs_rotation(self, log_time_ns: int) -> bool:
+        f = self._file
+        if f.first_log_time_ns is None:
+            return False  # never rotate to an empty file
+        if self._rotate_bytes is not None and f.size() >= self._rotate_bytes:
+            return True
+        return self._rotate_ns is not None and log_time_ns - f.first_log_time_ns >= self._rotate_ns
+
+    def _write(self, item: tuple[int, int, Any]) -> None:
+        kind, log_time_ns, payload = item
+        if self._needs_rotation(log_time_ns):
+            self._file.finish()
+            self._file = self._open_next()
+        data = encode_sample(self._fields, payload) if kind == _SAMPLE else encode_object(payload)
+        self._file.add(kind, log_time_ns, data)
+        self._written += 1
+
+    def _run(self) -> None:
+        # Wake once per flush interval (or on close) and write everything queued as one chunk:
+        # one wake-up per interval instead of one per sample keeps the writer's CPU low.
+        interval = self._flush_interval_s
+        next_flush = time.monotonic() + interval
+        try:
+            while True:
+                stopping = self._stop.wait(max(next_flush - time.monotonic(), 0.0))
+                while True:
+                    try:
+                        item = self._queue.get_nowait()
+                    except queue.Empty:
+                        break
+                    self._write(item)
+                if stopping:
+                    break
+                self._file.writer.flush()  # type: ignore[no-untyped-call]  # ends the chunk, writes it, flushes the stream
+                next_flush = max(next_flush + interval, time.monotonic())
+            self._file.finish()
+            self._writer_cpu_s = time.thread_time()
+        except BaseException as exc:  # surfaced by close(); the loop must not die with us
+            self._error = exc
+            with contextlib.suppress(OSError):
+                self._file.stream.close()
+            self._count_leftovers()
+
+    def _count_leftovers(self) -> None:
+        # After a writer failure whatever is still queued is lost: count it.
+        while True:
+            try:
+                left = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            del left
+            self._dropped += 1
