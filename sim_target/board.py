@@ -180,6 +180,10 @@ class VirtualBoard:
         return self._fault
 
     @property
+    def fault_info(self) -> int:
+        return self._fault_info
+
+    @property
     def valve_volts(self) -> float:
         """What the DAC drives into the valve now (0 V unless ARMED)."""
         return self.cal.dac_to_volts(self._dac_counts) if self._armed else 0.0

@@ -13,7 +13,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from firmware_protocol.messages import DEFAULT_COMMAND_TIMEOUT_MS, PROTOCOL_VERSION
 from firmware_protocol.scaling import Calibration
@@ -164,20 +172,27 @@ class SimConfig(_Model):
             raise ValueError("must be MAJOR.MINOR.PATCH with each part 0..255")
         return v
 
-    @model_validator(mode="after")
-    def _timeout_vs_period(self) -> SimConfig:
-        min_ms = 1.5 * self.sample_period_s * 1000
-        if self.command_timeout_ms < min_ms:
+    @field_validator("command_timeout_ms")
+    @classmethod
+    def _timeout_vs_period(cls, v: int, info: ValidationInfo) -> int:
+        period_s = info.data.get("sample_period_s")
+        if period_s is not None and v < 1.5 * period_s * 1000:
             raise ValueError(
-                f"command_timeout_ms={self.command_timeout_ms}: must be at least 1.5 sample "
-                f"periods ({min_ms:g} ms for sample_period_s={self.sample_period_s:g})"
+                f"must be at least 1.5 sample periods ({1.5 * period_s * 1000:g} ms for "
+                f"sample_period_s={period_s:g}), or the watchdog trips between two good commands"
             )
-        if self.over_pressure_bar > self.calibration.pressure_full_scale_bar:
+        return v
+
+    @field_validator("over_pressure_bar")
+    @classmethod
+    def _limit_within_span(cls, v: float, info: ValidationInfo) -> float:
+        cal = info.data.get("calibration")
+        if cal is not None and v > cal.pressure_full_scale_bar:
             raise ValueError(
-                f"over_pressure_bar={self.over_pressure_bar:g}: above the transducer full scale "
-                f"{self.calibration.pressure_full_scale_bar:g} bar, the board could never see it"
+                f"above the transducer full scale {cal.pressure_full_scale_bar:g} bar: the "
+                "board could never see it"
             )
-        return self
+        return v
 
     @property
     def firmware_tuple(self) -> tuple[int, int, int]:
@@ -195,10 +210,14 @@ def format_validation_error(exc: ValidationError, prefix: str = "") -> str:
     for err in exc.errors():
         loc = ".".join(str(p) for p in (prefix, *err["loc"]) if p != "")
         value = err.get("input")
+        reason = err["msg"].removeprefix("Value error, ")
+        if isinstance(value, dict) and err["type"] != "model_type":
+            # A check across fields of a section: its message names them, not one value.
+            lines.append(f"{loc or '<top>'}: {reason}")
+            continue
         shown = repr(value)
         if len(shown) > 60:
             shown = shown[:57] + "..."
-        reason = err["msg"].removeprefix("Value error, ")
         lines.append(f"{loc or '<top>'}: value={shown}: {reason}")
     return "\n".join(lines)
 

@@ -87,6 +87,11 @@ class BoardProcess:
         self.control = ControlServer(config.control_socket) if config.control_socket else None
         self._stop = False
         self.sent = 0
+        self._logged_state = self.core.board.state
+        self._logged_fault = self.core.board.fault
+        # Longer than the command timeout, so a board whose host vanished with its end of the
+        # wire has tripped (and logged) its watchdog before it gives up on the transport.
+        self._link_lost_s = max(_LINK_LOST_S, 2 * config.command_timeout_ms / 1000)
 
     def _open_transport(self) -> Link:
         t = self.config.transport
@@ -128,8 +133,25 @@ class BoardProcess:
         self.sent += 1
 
     def _flush(self) -> None:
+        self._log_changes()
         for out in self.core.due(now_us()):
             self._send(out)
+
+    def _log_changes(self) -> None:
+        """Log every state change and fault latch/clear (the record a HIL test reads)."""
+        b = self.core.board
+        state, fault = b.state, b.fault
+        if fault != self._logged_fault:
+            if fault.name == "NONE":
+                log.info("fault_cleared", was=self._logged_fault.name)
+            else:
+                log.warning("fault_latched", fault=fault.name, info=b.fault_info,
+                            valve_volts=b.valve_volts, board_time_us=b.board_time_us(now_us()))
+            self._logged_fault = fault
+        if state != self._logged_state:
+            log.info("state_changed", state=state.name, was=self._logged_state.name,
+                     valve_volts=b.valve_volts)
+            self._logged_state = state
 
     # ---- control -------------------------------------------------------------------------
 
@@ -191,10 +213,11 @@ class BoardProcess:
                     if failing_since is None:
                         failing_since = time.monotonic()
                         log.warning("link_error", error=str(exc))
-                    elif time.monotonic() - failing_since > _LINK_LOST_S:
+                    elif time.monotonic() - failing_since > self._link_lost_s:
                         log.error("link_lost", error=str(exc), **self.transport_details())
                         code = 3
                         break
+                    self._log_changes()
                     time.sleep(0.05)
         finally:
             self.shutdown(code)
