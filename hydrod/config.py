@@ -394,7 +394,8 @@ class HydrodConfig(_Model):
         "with a lockstep virtual board, whose plant advances one period per SYNC",
     )
     duration_s: PositiveFloat | None = Field(
-        default=None, description="stop after this long (None: run)"
+        default=None,
+        description="stop after this long in plant time (wall: /time_scale); None: run",
     )
     calibration: CalibrationConfig = CalibrationConfig()
     controller: ControllerConfig = ControllerConfig()

@@ -207,7 +207,8 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                      log=str(logger.paths[-1]) if logger.paths else None)
             if cfg.scheduling.gc_freeze:
                 freeze_gc()
-            result = loop.run(cfg.duration_s)
+            wall_s = None if cfg.duration_s is None else cfg.duration_s / cfg.time_scale
+            result = loop.run(wall_s)
         finally:
             _restore_signals(previous)
         if loop.status_stream is not None:

@@ -1,0 +1,132 @@
+"""`hydrod demo`: the daemon against the virtual board on the paper's square wave, then a summary.
+
+120 s of the paper's experiment (square wave 0 -> 20 mm, period 20 s, table1 15 kg plant,
+MRAC with static and Coulomb friction compensation, estimates started 40 % off) on a lockstep
+virtual board, run 5x faster than real time: 24 s of wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hydrod.config import HydrodConfig, parse_config
+from hydrod.daemon import run_daemon
+from hydrod.logs.read import read_run
+
+DEMO_CONFIG: dict[str, Any] = {
+    "link": {
+        "kind": "sim",
+        "transport": "serial",
+        "board": {
+            "timing": "lockstep",
+            "plant": {"name": "table1", "mass": "15kg"},
+            "y0_mm": 100.0,
+            "command_timeout_ms": 300,
+        },
+    },
+    "period_s": 0.1,
+    "time_scale": 5.0,
+    "duration_s": 120.0,
+    "controller": {"mode": "both", "initial_relative_error": 0.4},
+    "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
+    "logging": {"directory": "runs/demo", "prefix": "demo", "status_line": True},
+}
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "demo",
+        help="run the paper's square-wave experiment against the virtual board (<= 30 s)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--log-dir", metavar="DIR",
+                   help="where the MCAP log goes (default: a temporary directory)")
+    p.add_argument("--mode", choices=["pid", "none", "static", "coulomb", "both"],
+                   default="both", help="controller (default: both)")
+    p.add_argument("--mass", choices=["15kg", "1.5kg"], default="15kg")
+    p.set_defaults(func=main)
+
+
+def demo_config(log_dir: Path, mode: str = "both", mass: str = "15kg") -> HydrodConfig:
+    data: dict[str, Any] = {**DEMO_CONFIG}
+    data["link"] = {**data["link"], "board": {**data["link"]["board"],
+                                               "plant": {"name": "table1", "mass": mass}}}
+    data["logging"] = {**data["logging"], "directory": str(log_dir)}
+    data["controller"] = {**data["controller"], "mode": mode}
+    if mass == "1.5kg":
+        data["controller"]["nominal"] = {"a1": 1.7261, "a2": -0.7261, "b0": 0.0222, "b1": 0.0045}
+        data["reference"] = {**data["reference"], "amplitude_mm": 2.0}
+    return parse_config(data, "hydrod demo")
+
+
+def summarize(paths: list[Path]) -> str:
+    run = read_run(paths)
+    e = run.field("e_mm")
+    y = run.field("y_mm")
+    r = run.field("r_mm")
+    if e is None or y is None or r is None or run.n_samples == 0:
+        return "no samples were logged"
+    ok = np.isfinite(e)
+    missed = run.field("missed")
+    n_missed = int(np.nansum(missed)) if missed is not None else 0
+    lines = [f"log: {', '.join(str(p) for p in paths)}",
+             f"samples: {run.n_samples}  missed: {n_missed}"
+             f"  truncated: {run.truncated}",
+             f"tracking error e = x - y: RMS {math.sqrt(float(np.mean(e[ok] ** 2))):.4f} mm, "
+             f"max |e| {float(np.max(np.abs(e[ok]))):.4f} mm"]
+    n = run.n_samples
+    half = 100  # 10 s half periods at T = 0.1 s
+    rows = []
+    for start in range(0, n, half):
+        seg = slice(start, min(start + half, n))
+        es = e[seg][np.isfinite(e[seg])]
+        if es.size:
+            rms = math.sqrt(float(np.mean(es**2)))
+            rows.append(f"  t {start / 10:5.0f}-{min(start + half, n) / 10:5.0f} s  "
+                        f"r {r[seg][0] - y[0]:+6.1f} mm  RMS e {rms:.4f} mm  "
+                        f"final |e| {abs(es[-1]):.4f} mm")
+    lines.append("per half period (the error shrinks as the estimates adapt):")
+    lines.extend(rows)
+    names = ("f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts")
+    est = [run.field(nm) for nm in names]
+    if all(a is not None for a in est):
+        final = ", ".join(f"{nm.removesuffix('_volts')} {float(a[np.isfinite(a)][-1]):.3f} V"
+                          for nm, a in zip(names, est, strict=True) if a is not None)
+        lines.append(f"final friction estimates: {final} (plant: 1.0, 0.6, 0.5, 0.3 V)")
+    late = run.field("lateness_us")
+    s2c = run.field("sync_to_cmd_us")
+    if late is not None and s2c is not None:
+        lines.append(f"timing: lateness p99 {np.nanpercentile(late, 99):.0f} us, "
+                     f"SYNC->command p99 {np.nanpercentile(s2c, 99):.0f} us")
+    faults = [ev for ev in run.events if ev.get("kind") == "fault"]
+    lines.append("faults: " + (", ".join(str(f.get("reason")) for f in faults) or "none"))
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    tmp: tempfile.TemporaryDirectory[str] | None = None
+    if args.log_dir:
+        log_dir = Path(args.log_dir)
+    else:
+        tmp = tempfile.TemporaryDirectory(prefix="hydrod-demo-")
+        log_dir = Path(tmp.name)
+    try:
+        cfg = demo_config(log_dir, args.mode, args.mass)
+        print(f"hydrod demo: {cfg.duration_s:g} s of the paper's square wave on the virtual "
+              f"board (table1 {args.mass}, mode {args.mode}), {cfg.time_scale:g}x real time",
+              file=sys.stderr)
+        outcome = run_daemon(cfg, source="hydrod demo")
+        if outcome.log_paths:
+            print(summarize(outcome.log_paths))
+        return outcome.exit_code
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
