@@ -4,7 +4,7 @@ Kept free of objects so numba compiles it in nopython mode; `hydraulic.py` packs
 parameter dataclass into the flat SI vector `prm` (indices below) once per plant.
 
 Scheme per substep h (see PLANTS.md, "Numerics"):
-1. spool: semi-implicit Euler of the second-order spool (ω_v·h ≈ 0.04, far inside stability);
+1. spool: trapezoidal rule of the linear second-order spool (exact damping to O((ω_v·h)²));
 2. rod: velocity from the forces at the start of the substep (symplectic Euler), with the
    Karnopp band and zero-crossing stick logic (a velocity that would cross zero stops there
    unless the applied force exceeds break-away), then the position from the new velocity;
@@ -116,13 +116,21 @@ def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F6
         u = -1.0
     wv2 = wv * wv
     two_zw = 2.0 * zv * wv
+    # trapezoidal (Tustin) rule for the linear spool: keeps ζ and ω to O((ω·h)²), where
+    # semi-implicit Euler would add ~ω·h/2 of damping. (I − hM/2)·z⁺ = (I + hM/2)·z + h·b·u
+    hh = 0.5 * h_s
+    d00 = 1.0
+    d11 = 1.0 + hh * two_zw
+    inv_det = 1.0 / (d00 * d11 + hh * hh * wv2)
     min_va = 0.1 * v0a
     min_vb = 0.1 * v0b
 
     for _ in range(n_sub):
         # 1. spool (mechanically limited to its full travel)
-        vs += h_s * (wv2 * (u - xs) - two_zw * vs)
-        xs += h_s * vs
+        rx = xs + hh * vs
+        rv = vs + hh * (wv2 * (2.0 * u - xs) - two_zw * vs)
+        xs = (d11 * rx + hh * rv) * inv_det
+        vs = (d00 * rv - hh * wv2 * rx) * inv_det
         if xs > 1.0:
             xs = 1.0
             if vs > 0.0:
