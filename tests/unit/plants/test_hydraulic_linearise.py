@@ -59,7 +59,7 @@ def test_zoh_is_the_exact_discretisation_of_eq_1() -> None:
 
 @pytest.mark.parametrize("mass", ["15kg", "1.5kg"])
 @pytest.mark.parametrize("sign", [1.0, -1.0])
-def test_K_is_the_slope_of_the_simulated_steady_velocity(mass: str, sign: float) -> None:
+def test_gain_k_is_the_slope_of_the_simulated_steady_velocity(mass: str, sign: float) -> None:
     """K (mm/s per V) equals d v_ss/d w of the nonlinear plant at the operating point, measured
     by simulating ±0.05 V around it (to 1e-3: the curve is slightly concave)."""
     p = HydraulicParams.preset(mass)
