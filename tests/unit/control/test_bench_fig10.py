@@ -1,0 +1,41 @@
+"""`hydrod bench fig10`: the command runs the Fig. 10 scenario and emits the agreed JSON keys
+(a short run here; the real figures come from running the bench itself)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hydrod.cli import main
+
+KEYS = {"rms_mm", "rms_second_half_mm", "max_abs_mm", "steady_state_mm", "rms_motion_mm",
+        "rms_rest_mm", "friction_estimates_volts", "friction_true_volts", "param_drift",
+        "step_us"}
+
+
+def test_json_is_keyed_by_mass_and_mode_with_all_figures(
+        capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    out = tmp_path / "fig10.png"
+    code = main(["bench", "fig10", "--duration", "20", "--long", "30", "--tune-duration", "4",
+                 "--mass", "15kg", "--json", "--out", str(out)])
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert set(doc["15kg"]) == {"none", "static", "coulomb", "both", "pid"}
+    for mode, figures in doc["15kg"].items():
+        assert set(figures) >= KEYS, mode
+    assert doc["15kg"]["both"]["long_run"]["duration_s"] == pytest.approx(30.0)
+    assert doc["15kg"]["pid"]["pid_gains"]["kp_v_per_mm"] > 0.0
+    assert out.stat().st_size > 10_000  # a real PNG was written
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_fixed_pid_gains_skip_tuning_and_bad_gains_are_refused(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "fig10", "--duration", "10", "--mass", "1.5kg", "--no-plot",
+                 "--pid-gains", "1,0.5,0.1,0.2"]) == 0
+    assert "given by --pid-gains" in capsys.readouterr().out
+    assert main(["bench", "fig10", "--duration", "10", "--no-plot",
+                 "--pid-gains", "1,-2,0,0.2"]) == 2
+    assert "pid.ki_v_per_mm_s" in capsys.readouterr().err
