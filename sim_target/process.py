@@ -23,6 +23,7 @@ import structlog
 from pydantic import ValidationError
 
 from firmware_protocol import CanDecoder, CanLink, Link, LinkError, SerialLink
+from sim_target.board import discrete_period_s
 from sim_target.config import (
     CanTransport,
     SerialTransport,
@@ -69,6 +70,13 @@ def build_plant(config: SimConfig) -> Plant[Any]:
     return plant
 
 
+def warm_up(plant: Plant[Any], config: SimConfig) -> None:
+    """One throw-away step, so a JIT-compiled plant is compiled before the board is ready
+    (the first SYNC must be answered within SYNC_REPLY_MAX_US, not after a compile)."""
+    dt_s = discrete_period_s(plant) or config.sample_period_s
+    plant.step(plant.initial_state(config.y0_mm), 0.0, dt_s)
+
+
 def now_us() -> int:
     return time.monotonic_ns() // 1000
 
@@ -79,6 +87,7 @@ class BoardProcess:
     def __init__(self, config: SimConfig) -> None:
         self.config = config
         self.plant = build_plant(config)
+        warm_up(self.plant, config)
         self._bus: can.BusABC | None = None
         self._port: Any = None
         self.link = self._open_transport()

@@ -183,7 +183,7 @@ def test_lockstep_watchdog_runs_on_wall_time_not_on_syncs() -> None:
     for k in range(50):
         board.handle(Sync(k), 0)
         board.handle(ValveCmd(k, 10), 0)
-    assert board.fault == FaultCode.NONE
+    assert board.state == BoardState.ARMED
     board.tick(301 * MS)
     assert board.fault == FaultCode.WATCHDOG
 
@@ -345,7 +345,7 @@ def test_lockstep_advances_one_sample_period_per_sync_and_clocks_plant_time() ->
 
 def _lockstep_run(seed: int, plant: str, wall_jitter: bool) -> list[tuple[int, ...]]:
     board = armed_board(timing="lockstep", rng_seed=seed, plant={"name": plant, "mass": "15kg"})
-    rows = []
+    rows: list[tuple[int, ...]] = []
     for k in range(60):
         now = k * (37 if wall_jitter else 100) * MS // 10
         s = only_sample(board.handle(Sync(k % 256), now))

@@ -118,7 +118,7 @@ def test_corrupted_can_halves_never_combine() -> None:
     decoder = CanDecoder(4, accept="board")
 
     def feed_all(frames: list[Any]) -> list[Any]:
-        results = []
+        results: list[Any] = []
         for frame in frames:
             try:
                 results.append(decoder.feed(frame))
@@ -224,8 +224,7 @@ def test_out_of_range_pressure_reads_full_scale_and_latches_an_adc_fault() -> No
     inject(core, 2, kind="clear")
     sync_round(core, 1, 100 * MS)
     core.handle(CommandMsg(Command.RESET_FAULT), 101 * MS)
-    out = msgs(core.due(101 * MS))
-    assert out == [
+    assert msgs(core.due(101 * MS)) == [
         Fault(FaultCode.NONE, 0, 101 * MS),
         CommandAck(Command.RESET_FAULT, CommandResult.OK, BoardState.IDLE),
     ]

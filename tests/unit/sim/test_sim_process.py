@@ -79,8 +79,8 @@ class BoardProc:
                 self.log.append({"raw": line})
                 continue
             self.log.append(entry)
-            if entry.get("event") == event:
-                return entry
+            if isinstance(entry, dict) and entry.get("event") == event:
+                return dict(entry)
 
     def stop(self, sig: int = signal.SIGTERM) -> int:
         self.proc.send_signal(sig)
@@ -323,3 +323,71 @@ def test_hydrod_sim_runs_the_board_and_refuses_a_bad_config(tmp_path: Path) -> N
         assert board.stop() == 0
     finally:
         board.kill()
+
+
+def test_delay_silence_and_glitch_through_the_control_channel(
+    can_board: tuple[BoardProc, CanLink, Path],
+) -> None:
+    """Each shows on the bus as the real fault would: a late sample, no frames, a jump."""
+    _, link, ctl = can_board
+    hello_and_arm(link)
+    base = cycle(link, 0, dac=0).encoder_count
+    send_fault(ctl, {"kind": "delay_replies", "delay_ms": 150, "count": 1})
+    link.send(Sync(1))
+    link.send(ValveCmd(1, 0))
+    late = recv_until(link, lambda m: isinstance(m, Sample) and m.seq == 1)[-1]
+    assert isinstance(late, Sample)
+    assert query_status(ctl)["delayed"] == 1
+    send_fault(ctl, {"kind": "silence"})
+    link.send(Sync(2))
+    link.send(ValveCmd(2, 0))
+    link.send(Sync(3))
+    link.send(ValveCmd(3, 0))
+    # The control socket is another channel: resume only once the board has handled both
+    # SYNCs (else the resume could overtake a SYNC still queued on the bus).
+    end = time.monotonic() + WAIT_S
+    while query_status(ctl)["valid_cmds"] < 4 and time.monotonic() < end:
+        time.sleep(0.01)
+    send_fault(ctl, {"kind": "resume"})
+    send_fault(ctl, {"kind": "encoder_glitch", "counts": 321})
+    link.send(Sync(4))
+    got = recv_until(link, lambda m: isinstance(m, Sample) and m.seq == 4)
+    after = got[-1]
+    assert isinstance(after, Sample)
+    seen = [m.seq for m in got if isinstance(m, Sample)]
+    assert 2 not in seen and 3 not in seen
+    assert query_status(ctl)["silenced"] >= 2
+    assert after.encoder_count == base + 321
+
+
+def _lockstep_samples(tmp_path: Path, group: str) -> list[tuple[int, ...]]:
+    cfg = write_config(tmp_path, {"kind": "can", "interface": "udp_multicast", "channel": group},
+                       timing="lockstep", plant={"name": "hydraulic", "mass": "15kg"})
+    board = BoardProc(cfg)
+    rows: list[tuple[int, ...]] = []
+    try:
+        board.wait_event("board_ready")
+        link = CanLink(can.Bus(interface="udp_multicast", channel=group), 1, role="host")
+        try:
+            hello_and_arm(link)
+            for k in range(30):
+                s = cycle(link, k, dac=900 if k < 15 else -900)
+                rows.append((s.seq, s.encoder_count, s.p_a_raw, s.p_b_raw, s.board_time_us))
+        finally:
+            link.close()
+        assert board.stop() == 0
+    finally:
+        board.kill()
+    return rows
+
+
+def test_lockstep_process_runs_are_bit_identical(tmp_path: Path) -> None:
+    """Two board processes, the same command sequence: the same samples, bit for bit."""
+    group = f"ff11::1:{random.randint(0x1000, 0xFFFE):x}"
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    first = _lockstep_samples(tmp_path / "a", group)
+    second = _lockstep_samples(tmp_path / "b", group)
+    assert first == second
+    assert [r[4] for r in first] == [k * 100_000 for k in range(30)]
+    assert len({r[1] for r in first}) > 10
