@@ -24,7 +24,7 @@ _NODE_NAME = {"host": "HOST", "board": "BOARD"}
 def _signal(f: Field, start_bit: int, receiver: str) -> str:
     sign = "-" if f.signed else "+"
     return (
-        f' SG_ {f.name} : {start_bit}|{8 * f.size}@1{sign} (1,0) [{f.lo}|{f.hi}] '
+        f" SG_ {f.name} : {start_bit}|{8 * f.size}@1{sign} (1,0) [{f.lo}|{f.hi}] "
         f'"{f.unit}" {receiver}'
     )
 

@@ -262,3 +262,22 @@ def _check_table() -> None:
 
 
 _check_table()
+
+
+def _values_text(f: Field) -> str:
+    if f.kind is None:
+        return f"{f.lo}..{f.hi}" + (f" {f.unit}" if f.unit and f.unit != "count" else "")
+    if issubclass(f.kind, IntFlag):
+        return f"{f.kind.__name__} bits, mask 0x{f.hi:02X}"
+    return f"{f.kind.__name__} ({f.lo}..{f.hi})"
+
+
+def markdown_table(fields: tuple[Field, ...]) -> str:
+    """The byte-layout table PROTOCOL.md shows for `fields` (a test keeps the two equal)."""
+    rows = ["| Byte | Field | Type | Values |", "|---|---|---|---|"]
+    offset = 0
+    for f in fields:
+        span = str(offset) if f.size == 1 else f"{offset}..{offset + f.size - 1}"
+        rows.append(f"| {span} | {f.name} | {f.wire_type} | {_values_text(f)} |")
+        offset += f.size
+    return "\n".join(rows)
