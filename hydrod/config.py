@@ -335,6 +335,10 @@ class SafetyConfig(_Model):
         default=50, ge=2, description="encoder unchanged this many cycles while |w| >= stuck volts"
     )
     sensor_stuck_volts: PositiveFloat = 3.0
+    max_speed_mm_s: PositiveFloat = Field(
+        default=250.0,
+        description="a bigger encoder jump between two samples is a glitch (SENSOR_RANGE)",
+    )
     fault_policy: Literal["stop", "hold"] = Field(
         default="stop",
         description="stop: exit non-zero; hold: keep the valve null, wait for a reset",

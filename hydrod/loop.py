@@ -517,11 +517,17 @@ class ControlLoop:
 
     def _safe_stop(self) -> None:
         """Every way out: valve null, disarm (best effort, the link may be gone)."""
+        nulled = disarmed = False
         if self.driver.connected:
-            with contextlib.suppress(DriverError):
+            try:
                 self.driver.command(self.cycle & 0xFF, 0)
-            self.driver.disarm()
+                nulled = True
+            except DriverError:
+                pass
+            disarmed = self.driver.disarm()
         self.active = False
+        self._last_dac = 0
+        self.event("safe_stop", valve_null_sent=nulled, disarmed=disarmed)
 
     # ---- periodic housekeeping (outside the timed part of the cycle) --------------------------
 

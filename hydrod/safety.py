@@ -50,10 +50,6 @@ class Fault:
         }
 
 
-#: The fastest a cylinder can plausibly move; a bigger jump between two samples is a glitch.
-MAX_PLAUSIBLE_SPEED_MM_S = 2000.0
-
-
 class SafetyMonitor:
     """Checks each cycle against SafetyConfig; remembers the latched fault."""
 
@@ -121,7 +117,7 @@ class SafetyMonitor:
                 )
         if self._last_count is not None:
             jump_mm = abs(s.encoder_count - self._last_count) * self.cal.encoder_mm_per_count
-            if jump_mm > MAX_PLAUSIBLE_SPEED_MM_S * self.period_s:
+            if jump_mm > self.cfg.max_speed_mm_s * self.period_s:
                 return Fault(
                     FaultReason.SENSOR_RANGE,
                     f"encoder jumped {jump_mm:.3f} mm in one period (glitch)",

@@ -1,0 +1,159 @@
+"""Config validation: every bad config is refused with a line naming field path, value, reason."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hydrod.cli import main as cli_main
+from hydrod.config import ConfigError, HydrodConfig, load_config, parse_config
+from hydrod.daemon import build_control
+
+CONFIGS = Path(__file__).resolve().parents[3] / "configs"
+SIM = {"kind": "sim"}
+
+
+def errors_of(data: Any) -> list[str]:
+    with pytest.raises(ConfigError) as info:
+        parse_config(data)
+    return info.value.errors
+
+
+BAD_CONFIGS: list[tuple[str, dict[str, Any], str]] = [
+    ("node id above the CAN range", {"link": {"kind": "can", "node_id": 300}},
+     "link.node_id: 300 — must be <= 127"),
+    ("unknown key in a section", {"link": {"kind": "can", "nodeid": 3}},
+     "link.nodeid: 3 — unknown key"),
+    ("unknown top-level key", {"link": SIM, "perod_s": 0.1}, "perod_s: 0.1 — unknown key"),
+    ("unknown link kind", {"link": {"kind": "ethercat"}}, "link.kind: 'ethercat' — unknown kind"),
+    ("link without kind", {"link": {"port": "/dev/ttyS0"}}, "link.kind: (absent) — missing"),
+    ("serial link without a port", {"link": {"kind": "serial"}},
+     "link.port: (absent) — required field is missing"),
+    ("no link at all", {}, "link: (absent) — required field is missing"),
+    ("negative period", {"link": SIM, "period_s": -1}, "period_s: -1 — must be > 0"),
+    ("period not a number", {"link": SIM, "period_s": "fast"}, "period_s: 'fast' —"),
+    ("non-finite limit", {"link": SIM, "safety": {"max_pressure_bar": float("inf")}},
+     "safety.max_pressure_bar: inf — must be a finite number"),
+    ("soft limits reversed", {"link": SIM, "safety": {"position_min_mm": 50,
+                                                      "position_max_mm": 10}},
+     "position_min_mm (50.0) must be < position_max_mm (10.0)"),
+    ("unknown controller mode", {"link": SIM, "controller": {"mode": "lqr"}},
+     "controller.mode: 'lqr' —"),
+    ("c outside the paper's range", {"link": SIM, "controller": {"adaptation": {"c": 2}}},
+     "controller.adaptation.c: 2 — must be <= 0.99"),
+    ("nominal model without the integrator",
+     {"link": SIM, "controller": {"nominal": {"a1": 1.5, "a2": -0.9}}},
+     "controller.nominal: {...} — a1 + a2 = 0.6: must be 1"),
+    ("unknown reference kind", {"link": SIM, "reference": {"kind": "triangle"}},
+     "reference.kind: 'triangle' — unknown kind"),
+    ("FIFO priority out of range", {"link": SIM, "scheduling": {"fifo_priority": 120}},
+     "scheduling.fifo_priority: 120 — must be <= 99"),
+    ("flush interval too long for crash safety", {"link": SIM,
+                                                  "logging": {"flush_interval_s": 5}},
+     "logging.flush_interval_s: 5 — must be <= 1"),
+    ("unknown plant in the embedded board",
+     {"link": {"kind": "sim", "board": {"plant": {"name": "steam"}}}},
+     "link.board.plant.name: 'steam' — unknown plant"),
+    ("transport given for an embedded board (hydrod picks it)",
+     {"link": {"kind": "sim", "board": {"transport": {"kind": "serial", "port": "x"}}}},
+     "link.board: {...} — leave `transport` out"),
+    ("time_scale on a real-time link", {"link": {"kind": "can"}, "time_scale": 5},
+     "time_scale (5.0) != 1 needs link.kind 'sim'"),
+    ("sample timeout longer than the period", {"link": {"kind": "can",
+                                                        "sample_timeout_s": 0.2}},
+     "link.sample_timeout_s (0.2) must be < the loop period"),
+    ("valve limit beyond the DAC", {"link": SIM, "safety": {"max_valve_volts": 12}},
+     "exceeds the DAC full scale"),
+    ("bad list element", {"link": SIM, "scheduling": {"cpu_affinity": [0, -1]}},
+     "scheduling.cpu_affinity[1]: -1 — must be >= 0"),
+]
+
+
+@pytest.mark.parametrize(("case", "data", "expected"), BAD_CONFIGS,
+                         ids=[c[0] for c in BAD_CONFIGS])
+def test_bad_config_is_refused_naming_the_field(case: str, data: dict[str, Any],
+                                                expected: str) -> None:
+    """Each broken config gives an error line that contains the path, value and reason."""
+    lines = errors_of(data)
+    assert any(expected in line for line in lines), f"{case}: {lines}"
+
+
+def test_all_errors_are_reported_at_once() -> None:
+    """Two problems in one file give two lines, not just the first."""
+    lines = errors_of({"link": {"kind": "can", "node_id": 0}, "period_s": 0})
+    assert len(lines) == 2
+    assert lines[0].startswith("link.node_id: 0")
+    assert lines[1].startswith("period_s: 0")
+
+
+# configs/sim-board-*.yaml are standalone virtual-board configs (sim_target's), not hydrod's.
+DAEMON_CONFIGS = sorted(p for p in CONFIGS.glob("*.yaml") if not p.name.startswith("sim-board-"))
+
+
+@pytest.mark.parametrize("path", DAEMON_CONFIGS, ids=lambda p: p.name)
+def test_shipped_configs_are_valid_and_build_a_controller(path: Path) -> None:
+    """Every file in configs/ validates and maps onto the control core's parameters."""
+    cfg = load_config(path)
+    build_control(cfg)
+
+
+def test_embedded_board_samples_at_the_daemon_period() -> None:
+    """A sim board without its own sample_period_s takes period_s from the daemon."""
+    cfg = parse_config({"link": SIM, "period_s": 0.05})
+    assert cfg.link.board.sample_period_s == 0.05  # type: ignore[union-attr]
+
+
+def test_yaml_syntax_error_names_the_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("link:\n  kind: can\n   node_id: 3\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(bad)
+    assert "line 3" in info.value.errors[0]
+
+
+def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_config(tmp_path / "nope.yaml")
+    assert "cannot read the file" in info.value.errors[0]
+
+
+def test_check_config_prints_resolved_config_and_exits_0(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli_main(["check-config", str(CONFIGS / "sim-table1-15kg.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert "missed_sample_budget: 3" in out  # a default, filled in
+    assert "amplitude_mm: 20.0" in out
+
+
+def test_check_config_exits_1_with_the_errors(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("link: {kind: can, node_id: 300}\nsafety: {fault_policy: shrug}\n")
+    assert cli_main(["check-config", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert "link.node_id: 300 — must be <= 127" in err
+    assert "safety.fault_policy: 'shrug'" in err
+
+
+def test_config_schema_is_json_and_forbids_unknown_keys(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli_main(["config-schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    assert schema["additionalProperties"] is False
+    assert "link" in schema["required"]
+    assert schema == json.loads(json.dumps(HydrodConfig.model_json_schema()))
+
+
+def test_run_with_bad_config_exits_2_naming_the_field(tmp_path: Path) -> None:
+    """`hydrod run` on a broken config: exit status 2 and the field on stderr."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("link: {kind: serial, port: /dev/null, baudrate: -5}\n")
+    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config", str(bad)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "link.baudrate: -5 — must be > 0" in proc.stderr
