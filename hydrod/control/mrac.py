@@ -242,6 +242,9 @@ class MracController(Controller):
         self._initialised = True
 
     def step(self, r_mm: float, y_mm: float) -> float:
+        if not (math.isfinite(y_mm) and math.isfinite(r_mm)):
+            raise ValueError(f"r_mm={r_mm!r}, y_mm={y_mm!r}: reference and measurement must be "
+                             "finite (a NaN would poison the adapted parameters)")
         if not self._initialised:
             self.reset(y_mm)
         th = self.theta

@@ -143,3 +143,16 @@ def test_standstill_adapts_only_the_friction_terms() -> None:
     assert theta_before is not None
     assert c.theta[:3] == theta_before[:3]
     assert c.theta[3] > theta_before[3]  # the current s coefficient (≈ f̂_s+) grew
+
+
+@pytest.mark.parametrize("mode", ["pid", "both"])
+def test_non_finite_inputs_are_refused_before_they_reach_the_parameters(mode: str) -> None:
+    """A NaN measurement raises a ValueError naming it; θ̂ is untouched."""
+    c = make_controller(params(mode))
+    c.step(50.0, 50.0)
+    before = list(getattr(c, "theta", []))
+    with pytest.raises(ValueError, match="y_mm=nan"):
+        c.step(50.0, math.nan)
+    with pytest.raises(ValueError, match="r_mm=inf"):
+        c.step(math.inf, 50.0)
+    assert list(getattr(c, "theta", [])) == before
