@@ -6,7 +6,8 @@ and both pressure ADCs at SYNC and answers with SAMPLE, drives the valve DAC fro
 while ARMED (null otherwise), runs the command watchdog, and latches faults (FAULT frame on
 latch, FAULT with code NONE when RESET_FAULT clears it).
 
-Board decisions a firmware author has to make, made here:
+The rules are PROTOCOL.md's (sections 5, 8, 9 and 11); the decisions it leaves to the board
+firmware, and this board's choices, in short:
 
 * The valve is at null (0 V) whenever the board is not ARMED. ARM starts from null, the DAC
   then holds the last valid VALVE_CMD (a ZOH) until the next one or a trip.
@@ -38,6 +39,8 @@ Board decisions a firmware author has to make, made here:
   before it can ARM again. The encoder counter is re-referenced at reset (the simulated
   encoder behaves as a homed/absolute one, as at power-on), so earlier glitches are gone.
   A clean power-on (constructing the board) latches nothing.
+* Encoder and DAC faults exist only by injection: a glitch the counter detects latches
+  ENCODER (info 1 = quadrature error); a DAC read-back failure latches DAC (info = the count).
 
 Timing modes:
 
@@ -78,7 +81,7 @@ from firmware_protocol.messages import (
     ValveCmd,
 )
 from sim_target.config import SimConfig
-from sim_target.faults import BoardReset, Clear, EncoderGlitch, PressureFault
+from sim_target.faults import BoardReset, Clear, DacFailure, EncoderGlitch, PressureFault
 from sim_target.plants.base import Plant, PlantOutputs
 
 _U32 = 1 << 32
@@ -208,7 +211,7 @@ class VirtualBoard:
             s |= Status.LIMIT_RETRACTED
         if self._limits[1]:
             s |= Status.LIMIT_EXTENDED
-        if self._cmd_missed:
+        if self._cmd_missed and self._armed:
             s |= Status.CMD_MISSED
         return s
 
@@ -265,7 +268,9 @@ class VirtualBoard:
         return out
 
     def inject(
-        self, fault: PressureFault | EncoderGlitch | BoardReset | Clear, now_us: int
+        self,
+        fault: PressureFault | EncoderGlitch | DacFailure | BoardReset | Clear,
+        now_us: int,
     ) -> list[BoardMessage]:
         """Apply a board-internal fault (see sim_target.faults)."""
         out: list[BoardMessage] = []
@@ -281,6 +286,11 @@ class VirtualBoard:
             self._pressure_inj[ch] = _PressureInjection(fault.mode, raw, until)
         elif isinstance(fault, EncoderGlitch):
             self._encoder_offset += fault.counts
+            if fault.detected:
+                self._latch(FaultCode.ENCODER, 1, now_us, out)
+        elif isinstance(fault, DacFailure):
+            failed = self._dac_counts & 0xFFFF
+            self._latch(FaultCode.DAC, failed, now_us, out)
         elif isinstance(fault, BoardReset):
             self._power_on(now_us)
             self._latch(FaultCode.BOARD_RESET, 0, now_us, out)

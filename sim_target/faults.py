@@ -69,16 +69,26 @@ class PressureFault(_Fault):
 
 class EncoderGlitch(_Fault):
     """The encoder counter jumps by `counts` (lost quadrature edges, a noise burst); the jump
-    stays in the count, as on a real counter, until the board is reset."""
+    stays in the count, as on a real counter, until the board is reset. Lost edges go
+    unnoticed by a counter; `detected` = True emulates a counter that sees the quadrature
+    error (both channels changing at once) and latches ENCODER (info 1)."""
 
     kind: Literal["encoder_glitch"]
     counts: int = Field(ge=-(2**31), le=2**31 - 1)
+    detected: bool = False
 
     @model_validator(mode="after")
     def _nonzero(self) -> EncoderGlitch:
         if self.counts == 0:
             raise ValueError("counts=0: an encoder glitch must jump by a non-zero count")
         return self
+
+
+class DacFailure(_Fault):
+    """The DAC read-back differs from what was written: the board latches DAC (info = the
+    count that failed, as u16) and drives the valve to null."""
+
+    kind: Literal["dac_failure"]
 
 
 class BoardReset(_Fault):
@@ -113,6 +123,7 @@ FaultSpec = Annotated[
     | CorruptReplies
     | PressureFault
     | EncoderGlitch
+    | DacFailure
     | BoardReset
     | Silence
     | Resume
@@ -121,7 +132,7 @@ FaultSpec = Annotated[
 ]
 
 LINK_FAULTS = (DropReplies, DelayReplies, CorruptReplies, Silence, Resume, Clear)
-BOARD_FAULTS = (PressureFault, EncoderGlitch, BoardReset, Clear)
+BOARD_FAULTS = (PressureFault, EncoderGlitch, DacFailure, BoardReset, Clear)
 
 
 class ScheduledFault(BaseModel):

@@ -368,3 +368,12 @@ def test_lockstep_is_deterministic_for_identical_command_sequences(plant: str) -
 def test_samples_helper_sees_no_sample_without_sync() -> None:
     board = identified_board()
     assert samples(board.tick(10 * MS)) == []
+
+
+def test_cmd_missed_is_only_reported_while_armed() -> None:
+    board = armed_board()
+    board.handle(Sync(0), 0)
+    assert Status.CMD_MISSED in only_sample(board.handle(Sync(1), 100 * MS)).status
+    board.handle(CommandMsg(Command.DISARM), 150 * MS)
+    (beat,) = [m for m in board.tick(500 * MS) if isinstance(m, BoardHeartbeat)]
+    assert Status.CMD_MISSED not in beat.status

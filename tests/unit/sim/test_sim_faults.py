@@ -322,3 +322,23 @@ def test_bad_fault_specs_are_refused_naming_the_field(spec: dict[str, Any], fiel
     with pytest.raises(ValidationError) as info:
         parse_fault(spec)
     assert field in str(info.value)
+
+
+def test_detected_encoder_glitch_latches_an_encoder_fault() -> None:
+    core = make_core()
+    core.handle(CommandMsg(Command.ARM), 0)
+    core.due(0)
+    inject(core, 10, kind="encoder_glitch", counts=40, detected=True)
+    assert msgs(core.due(10)) == [Fault(FaultCode.ENCODER, 1, 10)]
+    assert core.board.state == BoardState.FAULT and core.board.valve_volts == 0.0
+
+
+def test_dac_failure_latches_a_dac_fault_with_the_failed_count_and_nulls_the_valve() -> None:
+    core = make_core()
+    core.handle(CommandMsg(Command.ARM), 0)
+    core.handle(Sync(0), 0)
+    core.handle(ValveCmd(0, -300), 0)
+    core.due(0)
+    inject(core, 10, kind="dac_failure")
+    assert msgs(core.due(10)) == [Fault(FaultCode.DAC, -300 & 0xFFFF, 10)]
+    assert core.board.valve_volts == 0.0
