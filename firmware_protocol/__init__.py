@@ -7,7 +7,6 @@ implementation, used by both ends (hydrod's driver and sim_target's virtual boar
 from __future__ import annotations
 
 from .can_codec import CanDecoder, can_id, can_ids, encode_can
-from .dbc import generate_dbc, packaged_dbc_path
 from .errors import (
     CrcError,
     DecodeError,
@@ -49,6 +48,7 @@ from .messages import (
     Sync,
     ValveCmd,
 )
+from .scaling import Calibration
 from .serial_codec import (
     StreamDecoder,
     cobs_decode,
@@ -74,6 +74,7 @@ __all__ = [
     "BoardHeartbeat",
     "BoardMessage",
     "BoardState",
+    "Calibration",
     "CanDecoder",
     "CanLink",
     "Command",
@@ -114,6 +115,4 @@ __all__ = [
     "decode_serial_frame",
     "encode_can",
     "encode_serial",
-    "generate_dbc",
-    "packaged_dbc_path",
 ]
