@@ -111,13 +111,26 @@ class Table1Params:
             raise bad("b0", "must be > 0 (positive valve voltage extends the cylinder)")
         if abs(self.b1) >= self.b0:
             raise bad("b1", f"|b1| must be < b0={self.b0!r} (minimum phase, zero inside |z|=1)")
-        positive = ("mass_kg", "sample_period_s", "w_max_volts", "stroke_mm", "supply_pressure_bar",
-                    "piston_area_mm2", "friction_force_n_per_volt")
+        positive = (
+            "mass_kg",
+            "sample_period_s",
+            "w_max_volts",
+            "stroke_mm",
+            "supply_pressure_bar",
+            "piston_area_mm2",
+            "friction_force_n_per_volt",
+        )
         for name in positive:
             if getattr(self, name) <= 0.0:
                 raise bad(name, "must be > 0")
-        nonneg = ("f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts",
-                  "v_static_mm_s", "limit_band_mm")
+        nonneg = (
+            "f_s_pos_volts",
+            "f_s_neg_volts",
+            "f_c_pos_volts",
+            "f_c_neg_volts",
+            "v_static_mm_s",
+            "limit_band_mm",
+        )
         for name in nonneg:
             if getattr(self, name) < 0.0:
                 raise bad(name, "must be >= 0")
@@ -263,8 +276,11 @@ class Table1Plant(Plant[Table1State]):
                 else:
                     f_fric = w - m
             y_next = y + d_next
-            force_n = (self._m_over_t2 * (d_next - d) + self._visc * d_next
-                       + self._params.friction_force_n_per_volt * f_fric)
+            force_n = (
+                self._m_over_t2 * (d_next - d)
+                + self._visc * d_next
+                + self._params.friction_force_n_per_volt * f_fric
+            )
             p_load = force_n * self._force_to_bar
             if y_next <= 0.0:
                 y_next = 0.0
