@@ -7,23 +7,41 @@ StreamDecoder.feed of the whole frame). Each figure is the per-message mean of t
 range. Prints a table per message type, the mean over types and the hot path (Sync, Sample,
 ValveCmd: what the 10 Hz..1 kHz loop sends every period).
 
-    /tmp/venv/bin/python bench/protocol.py [--n 20000] [--repeat 5]
+With --links it also measures the Links end to end in this process: SYNC -> SAMPLE round trip
+(a board thread answers every SYNC) and how far recv(timeout_s=1 ms) overshoots its deadline
+with nothing to receive, over an os.openpty pair and over python-can udp_multicast on an
+interface-local IPv6 group.
+
+    /tmp/venv/bin/python bench/protocol.py [--n 20000] [--repeat 5] [--links]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import random
+import select
+import statistics
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from enum import IntFlag
 from typing import Any
+
+import can
+import serial
 
 from firmware_protocol import (
     LAYOUTS,
     CanDecoder,
+    CanLink,
+    FaultCode,
+    Link,
     Message,
     Sample,
+    SerialLink,
+    Status,
     StreamDecoder,
     Sync,
     ValveCmd,
@@ -99,10 +117,117 @@ def encode_only(msgs: list[Message], encode: Callable[[Message], object]) -> Cal
     return run
 
 
+class _PtyMaster:
+    """The pty master fd as a SerialPort (the board end of the serial benchmark)."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.timeout: float | None = None
+
+    def read(self, size: int = 1) -> bytes:
+        ready, _, _ = select.select([self.fd], [], [], self.timeout)
+        return os.read(self.fd, size) if ready else b""
+
+    def write(self, data: bytes, /) -> int:
+        return os.write(self.fd, data)
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
+@contextmanager
+def serial_links() -> Iterator[tuple[Link, Link]]:
+    master_fd, slave_fd = os.openpty()
+    port = serial.Serial(os.ttyname(slave_fd), baudrate=115200)
+    os.close(slave_fd)
+    host, board = SerialLink(port, role="host"), SerialLink(_PtyMaster(master_fd), role="board")
+    try:
+        yield host, board
+    finally:
+        host.close()
+        board.close()
+
+
+@contextmanager
+def can_links() -> Iterator[tuple[Link, Link]]:
+    rng = random.Random()
+    group, port = f"ff11::1:{rng.randrange(0x1000, 0xFFFF):x}", rng.randrange(20000, 60000)
+
+    def bus() -> can.BusABC:
+        return can.Bus(interface="udp_multicast", channel=group, port=port, fd=False)
+
+    host, board = CanLink(bus(), 1, role="host"), CanLink(bus(), 1, role="board")
+    try:
+        yield host, board
+    finally:
+        host.close()
+        board.close()
+
+
+def _answer_syncs(board: Link, stop: threading.Event) -> None:
+    while not stop.is_set():
+        msg = board.recv(timeout_s=0.05)
+        if isinstance(msg, Sync):
+            board.send(
+                Sample(msg.seq, -msg.seq, 1, 2, msg.seq * 1000, Status.ARMED, FaultCode.NONE)
+            )
+
+
+def link_figures(host: Link, board: Link, n: int) -> tuple[list[float], list[float]]:
+    """SYNC->SAMPLE round trips and recv(1 ms) timeout overshoots, both in µs."""
+    stop = threading.Event()
+    thread = threading.Thread(target=_answer_syncs, args=(board, stop), daemon=True)
+    thread.start()
+    rtts: list[float] = []
+    try:
+        for i in range(n):
+            seq = i % 256
+            start = time.perf_counter()
+            host.send(Sync(seq))
+            while True:
+                msg = host.recv(timeout_s=1.0)
+                if msg is None:
+                    raise AssertionError(f"no SAMPLE for SYNC {seq} within 1 s")
+                if isinstance(msg, Sample) and msg.seq == seq:
+                    break
+            rtts.append((time.perf_counter() - start) * 1e6)
+    finally:
+        stop.set()
+        thread.join()
+    overshoots: list[float] = []
+    for _ in range(200):
+        start = time.perf_counter()
+        if host.recv(timeout_s=0.001) is not None:
+            raise AssertionError("unexpected message while measuring the timeout")
+        overshoots.append((time.perf_counter() - start - 0.001) * 1e6)
+    return rtts, overshoots
+
+
+def _pct(values: list[float], q: float) -> float:
+    return sorted(values)[min(len(values) - 1, int(q * len(values)))]
+
+
+def print_link_figures(n: int) -> None:
+    print()
+    print(f"links in one process ({n} SYNC->SAMPLE round trips; 200 empty recv(1 ms) calls), µs")
+    header = f"{'link':<22}{'rtt med':>9}{'rtt p99':>9}{'over med':>10}{'over max':>10}"
+    print(header)
+    print("-" * len(header))
+    for name, opener in (("serial (openpty)", serial_links), ("CAN (udp_multicast)", can_links)):
+        with opener() as (host, board):
+            rtts, over = link_figures(host, board, n)
+        print(
+            f"{name:<22}{statistics.median(rtts):>9.0f}{_pct(rtts, 0.99):>9.0f}"
+            f"{statistics.median(over):>10.0f}{max(over):>10.0f}"
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--n", type=int, default=20_000, help="round trips per run and type")
     parser.add_argument("--repeat", type=int, default=5, help="runs per figure (fastest kept)")
+    parser.add_argument("--links", action="store_true", help="also measure the Links")
+    parser.add_argument("--link-n", type=int, default=2000, help="round trips per Link")
     args = parser.parse_args(argv)
     rng = random.Random(1)
     print(
@@ -129,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     worst = max(max(v) for v in rows.values())
     verdict = "meets" if worst <= TARGET_US else "MISSES"
     print(f"worst round trip {worst:.2f} µs: {verdict} the {TARGET_US:g} µs target")
+    if args.links:
+        print_link_figures(args.link_n)
     return 0
 
 
