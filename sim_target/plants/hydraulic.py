@@ -246,7 +246,12 @@ class HydraulicParams:
         With α = A_B/A_A, force balance p_A·A_A = p_B·A_B and equal orifice coefficients
         on P->A and B->T give (p_s − p_A)·α² = p_B − p_t, independent of the opening: so
         p_B = (α²·p_s + p_t)/(1 + α³), p_A = α·p_B. The valve closes on these pressures.
+
+        With piston leakage (> 0) trapped pressures equalise through the seal, so the only
+        rest state is p_A = p_B with zero force: both at 0 bar gauge.
         """
+        if self.piston_leakage_l_min_per_bar > 0.0:
+            return 0.0, 0.0
         alpha = self.area_b_m2 / self.area_a_m2
         ps = self.supply_pressure_bar * _BAR_PA
         pt = self.tank_pressure_bar * _BAR_PA

@@ -328,6 +328,19 @@ def report(w_op_volts: float = DEFAULT_W_OP_VOLTS, sample_s: float = DEFAULT_SAM
         )
     for label, values in rows.items():
         lines.append(f"| {label} | " + " | ".join(values) + " |")
+    lines += ["", "As `controller:` config values (extending model):", "", "```yaml"]
+    for preset in MASS_PRESETS_KG:
+        p = HydraulicParams.preset(preset)
+        lm = linearise(p, w_op_volts, sample_s)
+        fv = friction_in_volts(p, w_op_volts, sample_s)
+        lines += [
+            f"# hydraulic, mass {preset}",
+            f"nominal: {{a1: {lm.a1:.6g}, a2: {lm.a2:.4g}, b0: {lm.b0:.5f}, b1: {lm.b1:.5f}}}",
+            f"friction: {{f_s_pos_volts: {fv.f_s_pos_volts:.4f}, "
+            f"f_s_neg_volts: {fv.f_s_neg_volts:.4f}, f_c_pos_volts: {fv.f_c_pos_volts:.4f}, "
+            f"f_c_neg_volts: {fv.f_c_neg_volts:.4f}}}",
+        ]
+    lines.append("```")
     return "\n".join(lines)
 
 

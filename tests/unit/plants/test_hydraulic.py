@@ -127,6 +127,19 @@ def test_rest_state_is_a_force_equilibrium_that_holds_bit_exactly(y0_mm: float) 
         assert (s.x_m, s.v_m_s, s.p_a_pa, s.p_b_pa) == (s0.x_m, 0.0, s0.p_a_pa, s0.p_b_pa)
 
 
+def test_with_piston_leakage_the_rest_state_is_equal_zero_gauge_pressures() -> None:
+    """A leaking piston seal equalises trapped pressures, so rest needs p_A = p_B and zero
+    force: both 0 bar gauge, which holds bit-exactly; the leak does flow once loaded."""
+    plant = HydraulicPlant.from_config({"piston_leakage_l_min_per_bar": 0.01})
+    s0 = plant.initial_state(100.0)
+    assert (s0.p_a_pa, s0.p_b_pa) == (0.0, 0.0)
+    assert run(plant, s0, 0.0, 5.0) == s0
+    stuck = replace(s0, p_a_pa=0.5 * BAR)  # 63 N: under static friction, so only oil leaks
+    after = plant.step(stuck, 0.0, 0.1)
+    assert after.x_m == s0.x_m
+    assert after.p_b_pa > 0.0 and after.p_a_pa < 0.5 * BAR
+
+
 # ---- steady velocity ---------------------------------------------------------------------
 
 

@@ -7,7 +7,7 @@ eq. 1-2 of the derivation, and the valve-referred friction against closed forms.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import pytest
@@ -133,3 +133,10 @@ def test_plants_md_shows_the_numbers_this_code_computes() -> None:
     `python -m sim_target.plants.linearise` when the model or its defaults change."""
     text = (REPO / "sim_target" / "PLANTS.md").read_text(encoding="utf-8")
     assert report() in text
+
+
+def test_plants_md_documents_every_parameter_with_its_default() -> None:
+    """Each HydraulicParams field has a row `| `name` | default | unit | meaning |`."""
+    text = (REPO / "sim_target" / "PLANTS.md").read_text(encoding="utf-8")
+    for f in fields(HydraulicParams):
+        assert f"| `{f.name}` | {f.default!r} |" in text, f.name
