@@ -40,7 +40,11 @@ def test_presets_carry_table1_coefficients_and_default_friction() -> None:
     p1 = Table1Params.preset("1.5kg")
     assert (p1.a1, p1.a2, p1.b0, p1.b1) == (1.7261, -0.7261, 0.0222, 0.0045)
     assert (p15.f_s_pos_volts, p15.f_s_neg_volts, p15.f_c_pos_volts, p15.f_c_neg_volts) == (
-        1.0, 0.6, 0.5, 0.3)
+        1.0,
+        0.6,
+        0.5,
+        0.3,
+    )
     assert p15.sample_period_s == T
     assert p15.tau_s == pytest.approx(3.12, abs=0.01)  # derivation §1
 
