@@ -1,0 +1,200 @@
+"""The control loop against the real virtual board: every fault ends with the valve null.
+
+Each scenario runs the loop (lockstep board, 20 ms wall period) until it ends on its own, then
+asks the still-running board for its state: disarmed (IDLE or FAULT) with 0 V at the valve,
+and checks the last VALVE_CMD hydrod sent, the latched reason, and the MCAP log.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from firmware_protocol.messages import FaultCode
+from hydrod.logs.read import read_run
+from hydrod.loop import LoopResult
+from hydrod.safety import FaultReason
+
+from daemon_session import Session, session, sim_config
+
+
+def assert_safe(s: Session, result: LoopResult, reason: FaultReason) -> None:
+    """Exit 1, the reason latched and logged, last command null, the board disarmed at 0 V."""
+    assert result.exit_code == 1, result
+    assert result.fault is not None and result.fault.reason == reason, result.fault
+    assert s.driver.sent_commands[-1].dac_counts == 0
+    status = s.board_status()
+    assert status["state"] in ("BOOT", "IDLE", "FAULT"), status  # not ARMED
+    assert status["valve_volts"] == 0.0
+    s.logger.close()
+    run = read_run(s.logger.paths)
+    faults = [e for e in run.events if e["kind"] == "fault"]
+    assert faults and faults[0]["reason"] == reason.name
+    assert any(e["kind"] == "safe_stop" for e in run.events)
+    fault_code = run.field("fault_code")
+    assert fault_code is not None and fault_code[-1] == int(reason)
+    dac = run.field("dac_counts")
+    assert dac is not None and dac[-1] == 0
+
+
+def test_clean_run_logs_every_cycle_without_gaps(tmp_path: Path) -> None:
+    """3 s of plant time: 30 cycles, cycle index and SYNC seq contiguous, nothing missed."""
+    with session(sim_config(tmp_path)) as s:
+        result = s.loop.run(30 * s.cfg.loop_period_s + 0.005)
+        assert result.exit_code == 0 and result.reason == "duration"
+        assert s.board_status()["valve_volts"] == 0.0  # safe stop at the end, too
+        s.logger.close()
+        run = read_run(s.logger.paths)
+    cycle = run.samples["cycle"]
+    assert run.n_samples == 30
+    assert np.array_equal(cycle, np.arange(30))
+    assert np.array_equal(run.samples["seq"], np.arange(30) % 256)
+    assert run.field("missed").sum() == 0  # type: ignore[union-attr]
+    y, r = run.field("y_mm"), run.field("r_mm")
+    assert y is not None and r is not None
+    assert r[0] == pytest.approx(y[0] + 20.0)  # the square wave starts relative to the rod
+    assert y[-1] > y[0] + 5.0  # and the rod follows it
+
+
+def test_dropped_replies_beyond_the_budget_fault_missed_samples(tmp_path: Path) -> None:
+    """5 dropped SAMPLEs in a row with a budget of 3 -> MISSED_SAMPLES, valve null."""
+    cfg = sim_config(tmp_path, faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
+                                                                       "count": 5}}])
+    with session(cfg) as s:
+        result = s.loop.run(5.0)
+        assert_safe(s, result, FaultReason.MISSED_SAMPLES)
+        assert result.missed == 3
+
+
+def test_isolated_missed_sample_is_tolerated_and_logged(tmp_path: Path) -> None:
+    """One dropped reply: the cycle is logged with missed=1 and NaN measurements; no fault."""
+    cfg = sim_config(tmp_path, faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
+                                                                       "count": 1}}])
+    with session(cfg) as s:
+        result = s.loop.run(25 * s.cfg.loop_period_s)
+        assert result.exit_code == 0 and result.missed == 1
+        s.logger.close()
+        run = read_run(s.logger.paths)
+    missed = run.field("missed")
+    y = run.field("y_mm")
+    assert missed is not None and y is not None
+    (idx,) = np.nonzero(missed)
+    assert len(idx) == 1 and np.isnan(y[idx[0]])
+    assert np.array_equal(run.samples["cycle"], np.arange(run.n_samples))
+
+
+def test_late_reply_is_dropped_not_taken_for_the_next_cycle(tmp_path: Path) -> None:
+    """A SAMPLE delayed past its cycle is counted late and skipped: the next cycle still gets
+    its own SAMPLE (no sequence fault, no off-by-one control)."""
+    cfg = sim_config(tmp_path, faults=[{"after_syncs": 10, "fault": {
+        "kind": "delay_replies", "delay_ms": 15, "count": 1}}])
+    with session(cfg) as s:
+        result = s.loop.run(25 * s.cfg.loop_period_s)
+        assert result.exit_code == 0, result
+        assert result.missed == 1
+        assert s.driver.late_samples == 1
+
+
+def test_pressure_out_of_range_is_a_board_fault(tmp_path: Path) -> None:
+    """A transducer reading full scale: the board latches ADC; hydrod latches BOARD_FAULT."""
+    cfg = sim_config(tmp_path, faults=[{"after_syncs": 12, "fault": {
+        "kind": "pressure", "channel": "a", "mode": "out_of_range"}}])
+    with session(cfg) as s:
+        result = s.loop.run(5.0)
+        assert_safe(s, result, FaultReason.BOARD_FAULT)
+        assert result.fault is not None and result.fault.board_code == FaultCode.ADC
+
+
+def test_encoder_glitch_is_a_sensor_fault(tmp_path: Path) -> None:
+    """A 60 mm jump in one period (max_speed 250 mm/s allows 25 mm) -> SENSOR_RANGE."""
+    cfg = sim_config(tmp_path, faults=[{"after_syncs": 12, "fault": {
+        "kind": "encoder_glitch", "counts": 60_000}}])
+    with session(cfg) as s:
+        assert_safe(s, s.loop.run(5.0), FaultReason.SENSOR_RANGE)
+
+
+def test_leaving_the_soft_limits_faults(tmp_path: Path) -> None:
+    """The square wave drives the rod to 120 mm; a 110 mm soft limit stops it."""
+    cfg = sim_config(tmp_path, safety={"position_max_mm": 110.0})
+    with session(cfg) as s:
+        result = s.loop.run(10.0)
+        assert_safe(s, result, FaultReason.SOFT_LIMIT)
+        assert s.board_status()["y_mm"] < 115.0
+
+
+def test_board_reset_without_auto_rearm_stops(tmp_path: Path) -> None:
+    """A board reset mid-run is a fault (default policy: stop, no automatic re-arm)."""
+    cfg = sim_config(tmp_path, faults=[{"after_syncs": 12, "fault": {"kind": "board_reset"}}])
+    with session(cfg) as s:
+        result = s.loop.run(5.0)
+        assert_safe(s, result, FaultReason.BOARD_FAULT)
+        assert result.fault is not None and result.fault.board_code == FaultCode.BOARD_RESET
+
+
+def test_board_reset_with_auto_rearm_handshakes_again_and_resumes(tmp_path: Path) -> None:
+    """With reconnect.auto_rearm the daemon says HELLO again, re-arms and keeps controlling."""
+    cfg = sim_config(tmp_path, faults=[{"after_syncs": 12, "fault": {"kind": "board_reset"}}],
+                     link={"kind": "sim", "transport": "serial",
+                           "reconnect": {"auto_rearm": True},
+                           "board": {"timing": "lockstep", "plant": {"name": "table1"},
+                                     "y0_mm": 100.0,
+                                     "control_socket": str(tmp_path / "board.sock"),
+                                     "faults": [{"after_syncs": 12,
+                                                 "fault": {"kind": "board_reset"}}]}})
+    with session(cfg) as s:
+        result = s.loop.run(40 * s.cfg.loop_period_s)
+        assert result.exit_code == 0, result
+        assert s.board_status()["state"] == "IDLE"  # disarmed by the clean stop
+        s.logger.close()
+        kinds = [e["kind"] for e in read_run(s.logger.paths).events]
+    assert kinds.index("fault") < kinds.index("rearmed")
+
+
+def test_hold_policy_waits_for_a_reset_then_resumes(tmp_path: Path) -> None:
+    """fault_policy hold: after the fault the loop keeps sampling with the valve null; a reset
+    request (SIGUSR1 in the daemon) re-arms it."""
+    cfg = sim_config(tmp_path, safety={"fault_policy": "hold"},
+                     faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
+                                                           "count": 4}}])
+    with session(cfg) as s:
+        timer = threading.Timer(1.0, s.loop.request_reset)
+        timer.start()
+        try:
+            result = s.loop.run(2.0)
+        finally:
+            timer.cancel()
+        assert result.exit_code == 0, result
+        s.logger.close()
+        run = read_run(s.logger.paths)
+    kinds = [e["kind"] for e in run.events]
+    assert "fault" in kinds and "rearmed" in kinds
+    dac = run.field("dac_counts")
+    fault_code = run.field("fault_code")
+    assert dac is not None and fault_code is not None
+    held = fault_code == int(FaultReason.MISSED_SAMPLES)
+    assert held.sum() > 5 and np.all(dac[held] == 0)  # valve null all through the hold
+    assert fault_code[-1] == 0 and np.any(dac[-10:] != 0)  # controlling again
+
+
+def test_board_process_killed_is_link_loss(tmp_path: Path) -> None:
+    """SIGKILL of the board mid-run: the pty goes dead -> LINK_LOST, exit 1, log readable."""
+    cfg = sim_config(tmp_path)
+    with session(cfg) as s:
+        import os
+        import signal
+
+        pid = s.driver.pid  # type: ignore[attr-defined]
+        timer = threading.Timer(0.5, os.kill, (pid, signal.SIGKILL))
+        timer.start()
+        result = s.loop.run(10.0)
+        timer.join()
+        assert result.exit_code == 1
+        assert result.fault is not None
+        assert result.fault.reason in (FaultReason.LINK_LOST, FaultReason.MISSED_SAMPLES)
+        s.logger.close()
+        run = read_run(s.logger.paths)
+    assert run.n_samples > 10
+    assert [e for e in run.events if e["kind"] == "fault"]
