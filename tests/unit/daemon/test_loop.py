@@ -12,13 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from daemon_session import Session, session, sim_config
 
 from firmware_protocol.messages import FaultCode
 from hydrod.logs.read import read_run
 from hydrod.loop import LoopResult
 from hydrod.safety import FaultReason
-
-from daemon_session import Session, session, sim_config
 
 
 def assert_safe(s: Session, result: LoopResult, reason: FaultReason) -> None:

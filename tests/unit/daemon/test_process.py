@@ -1,0 +1,115 @@
+"""`hydrod run` as a process: SIGTERM, sd_notify, version refusal; and the systemd unit."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from hydrod.config import parse_config
+from hydrod.daemon import EXIT_BOARD, run_daemon
+from hydrod.logs.read import read_run
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+def write_config(tmp_path: Path, **board: object) -> Path:
+    data = {
+        "link": {"kind": "sim", "transport": "serial",
+                 "board": {"plant": {"name": "table1"}, "y0_mm": 100.0, **board}},
+        "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
+        "logging": {"directory": str(tmp_path / "runs"), "json_logs": True},
+    }
+    path = tmp_path / "hydrod.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_sigterm_stops_cleanly_with_exit_0_and_a_complete_log(tmp_path: Path) -> None:
+    """SIGTERM mid-run: valve null, disarm, 'finished' logged, exit 0, log not truncated;
+    READY=1 arrives on NOTIFY_SOCKET only after the board handshake, STOPPING=1 at the end."""
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify_path = str(tmp_path / "notify.sock")
+    notify.bind(notify_path)
+    notify.settimeout(20)
+    env = {**os.environ, "NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "400000"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hydrod", "run", "--config", str(write_config(tmp_path))],
+        stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        messages = [notify.recv(4096).decode()]
+        assert messages[0].startswith("READY=1")
+        # Watchdog pets come from the running loop (WATCHDOG_USEC/4 = 100 ms apart).
+        messages.append(notify.recv(4096).decode())
+        assert messages[1] == "WATCHDOG=1"
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    notify.settimeout(0.5)
+    rest = []
+    try:
+        while True:
+            rest.append(notify.recv(4096).decode())
+    except TimeoutError:
+        pass
+    assert rest[-1] == "STOPPING=1"
+    assert '"event": "finished"' in err and '"reason": "SIGTERM"' in err
+    run = read_run(sorted((tmp_path / "runs").glob("*.mcap")))
+    assert not run.truncated
+    kinds = [e["kind"] for e in run.events]
+    assert kinds[-2:] == ["safe_stop", "finished"]
+    safe = run.events[-2]
+    assert safe["valve_null_sent"] is True and safe["disarmed"] is True
+    assert run.n_samples >= 8
+    assert "config" in run.metadata and "run" in run.metadata
+
+
+def test_protocol_version_mismatch_is_refused_before_any_command(tmp_path: Path) -> None:
+    """A board speaking protocol v2: exit 3 with a clear message, no log, valve never commanded
+    (nothing was armed, so there is no run log at all)."""
+    cfg = parse_config(yaml.safe_load(write_config(tmp_path, protocol_version=2).read_text()))
+    outcome = run_daemon(cfg, configure_logs=False)
+    assert outcome.exit_code == EXIT_BOARD
+    assert outcome.log_paths == []
+    assert not (tmp_path / "runs").exists() or not list((tmp_path / "runs").iterdir())
+
+
+def test_unreachable_can_bus_exits_3_naming_the_bus(tmp_path: Path) -> None:
+    """A socketcan interface that does not exist: exit 3, the bus named on stderr."""
+    path = tmp_path / "can.yaml"
+    path.write_text(yaml.safe_dump({"link": {"kind": "can", "interface": "socketcan",
+                                             "channel": "nocan7"},
+                                    "logging": {"directory": str(tmp_path / "runs")}}))
+    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config", str(path)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == EXIT_BOARD
+    assert "nocan7" in proc.stderr
+
+
+def test_systemd_unit_scores_at_most_2_in_systemd_analyze_security() -> None:
+    """configs/hydrod.service: Type=notify with a watchdog, exposure <= 2.0 (offline)."""
+    tool = shutil.which("systemd-analyze")
+    if tool is None:
+        pytest.skip("systemd-analyze is not installed (apt-get install systemd)")
+    unit = REPO / "configs" / "hydrod.service"
+    text = unit.read_text()
+    for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "User=hydrod",
+                 "RestrictAddressFamilies=AF_CAN AF_UNIX", "LimitRTPRIO=", "LimitMEMLOCK="):
+        assert line in text
+    proc = subprocess.run([tool, "security", "--offline=true", str(unit)],
+                          capture_output=True, text=True, timeout=60)
+    line = next(ln for ln in proc.stdout.splitlines() if "Overall exposure level" in ln)
+    score = float(line.split(":", 1)[1].split()[0])
+    assert score <= 2.0, line

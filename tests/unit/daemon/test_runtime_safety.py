@@ -1,0 +1,152 @@
+"""Real-time set-up, sd_notify and the per-cycle safety checks (pure parts)."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+from pathlib import Path
+
+import pytest
+
+from firmware_protocol.messages import FaultCode, Sample, Status
+from firmware_protocol.scaling import Calibration
+from hydrod.config import SafetyConfig, SchedulingConfig
+from hydrod.runtime import Notifier, apply_scheduling
+from hydrod.safety import FaultReason, SafetyMonitor
+
+CAL = Calibration()
+
+
+def sample(seq: int = 5, count: int = 100_000, p_a: int = 500, p_b: int = 500,
+           status: Status = Status.ARMED, fault: FaultCode = FaultCode.NONE) -> Sample:
+    return Sample(seq, count, p_a, p_b, 0, status, fault)
+
+
+def monitor(**kw: object) -> SafetyMonitor:
+    return SafetyMonitor(SafetyConfig(**kw), CAL, 0.1)  # type: ignore[arg-type]
+
+
+def check(m: SafetyMonitor, s: Sample, expected_seq: int = 5) -> FaultReason | None:
+    f = m.check_sample(expected_seq, s, CAL.counts_to_mm(s.encoder_count),
+                       CAL.adc_to_bar(s.p_a_raw), CAL.adc_to_bar(s.p_b_raw))
+    return f.reason if f else None
+
+
+def test_a_sample_for_another_sync_is_a_sequence_fault() -> None:
+    assert check(monitor(), sample(seq=7)) == FaultReason.SEQUENCE
+
+
+def test_board_fault_bit_or_code_is_a_board_fault() -> None:
+    assert check(monitor(), sample(fault=FaultCode.WATCHDOG)) == FaultReason.BOARD_FAULT
+    assert check(monitor(), sample(status=Status.FAULT_LATCHED)) == FaultReason.BOARD_FAULT
+
+
+def test_saturated_pressure_adc_is_out_of_range() -> None:
+    assert check(monitor(), sample(p_b=CAL.adc_max)) == FaultReason.SENSOR_RANGE
+
+
+def test_over_pressure_and_soft_limits() -> None:
+    assert check(monitor(max_pressure_bar=100), sample(p_a=CAL.bar_to_adc(120))) \
+        == FaultReason.OVER_PRESSURE
+    assert check(monitor(position_max_mm=50), sample(count=60_000)) == FaultReason.SOFT_LIMIT
+    assert check(monitor(position_min_mm=150), sample(count=100_000)) == FaultReason.SOFT_LIMIT
+    assert check(monitor(), sample()) is None
+
+
+def test_encoder_jump_faster_than_max_speed_is_a_glitch() -> None:
+    m = monitor(max_speed_mm_s=100.0)  # 10 mm per 0.1 s period
+    assert check(m, sample(count=100_000)) is None
+    assert check(m, sample(count=109_000)) is None
+    assert check(m, sample(count=120_000)) == FaultReason.SENSOR_RANGE
+
+
+def test_missed_samples_fault_at_the_budget_and_reset_on_a_good_one() -> None:
+    m = monitor(missed_sample_budget=3)
+    assert m.on_missed() is None and m.on_missed() is None
+    check(m, sample())  # a good sample resets the count
+    assert m.on_missed() is None and m.on_missed() is None
+    f = m.on_missed()
+    assert f is not None and f.reason == FaultReason.MISSED_SAMPLES
+
+
+def test_overrun_budget_counts_consecutive_overruns() -> None:
+    m = monitor(overrun_budget=2)
+    assert m.on_overrun(True) is None
+    assert m.on_overrun(False) is None
+    assert m.on_overrun(True) is None
+    f = m.on_overrun(True)
+    assert f is not None and f.reason == FaultReason.OVERRUN
+
+
+@pytest.mark.parametrize("w", [math.nan, math.inf, -math.inf])
+def test_non_finite_command_is_nulled_and_a_fault(w: float) -> None:
+    w_out, f = monitor().check_command(w, True)
+    assert w_out == 0.0 and f is not None and f.reason == FaultReason.NON_FINITE
+
+
+def test_command_is_clamped_to_the_valve_limit() -> None:
+    assert monitor(max_valve_volts=5).check_command(7.5, True) == (5.0, None)
+    assert monitor(max_valve_volts=5).check_command(-7.5, True) == (-5.0, None)
+
+
+def test_encoder_stuck_while_driven_hard_is_a_fault() -> None:
+    m = monitor(sensor_stuck_cycles=3, sensor_stuck_volts=2.0)
+    assert m.check_command(5.0, False)[1] is None
+    assert m.check_command(5.0, False)[1] is None
+    w, f = m.check_command(5.0, False)
+    assert w == 0.0 and f is not None and f.reason == FaultReason.SENSOR_STUCK
+    m2 = monitor(sensor_stuck_cycles=3, sensor_stuck_volts=2.0)
+    for _ in range(10):  # a small command at rest is not "stuck"
+        assert m2.check_command(1.0, False)[1] is None
+
+
+def test_first_fault_stays_latched() -> None:
+    m = monitor()
+    first = m.check_command(math.nan, True)[1]
+    assert first is not None
+    m.latch(first)
+    later = m.on_overrun(True)
+    assert m.latch(later or first) is first
+
+
+def test_notifier_speaks_the_notify_socket_datagram_protocol(tmp_path: Path) -> None:
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    path = str(tmp_path / "n.sock")
+    server.bind(path)
+    server.settimeout(2)
+    n = Notifier(path)
+    assert n.enabled
+    n.ready("board 1")
+    n.watchdog()
+    n.stopping()
+    got = [server.recv(1024).decode() for _ in range(3)]
+    assert got == ["READY=1\nSTATUS=board 1", "WATCHDOG=1", "STOPPING=1"]
+    n.close()
+
+
+def test_notifier_abstract_namespace_and_absent_socket() -> None:
+    name = f"hydrod-test-{os.getpid()}"
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind("\0" + name)
+    server.settimeout(2)
+    Notifier("@" + name).notify("READY=1")
+    assert server.recv(64) == b"READY=1"
+    off = Notifier("")
+    assert not off.enabled and off.notify("READY=1") is False
+
+
+def test_scheduling_applies_what_is_permitted_and_warns_about_the_rest() -> None:
+    """SCHED_FIFO where permitted (root here); an absent CPU is refused with a warning."""
+    before = os.sched_getscheduler(0), os.sched_getaffinity(0)
+    try:
+        report = apply_scheduling(SchedulingConfig(fifo_priority=10, cpu_affinity=[4096]))
+        assert any("cpu_affinity [4096] not applied" in w for w in report.warnings)
+        if os.geteuid() == 0:
+            assert report.fifo_priority == 10
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+        else:
+            assert any("SCHED_FIFO" in w for w in report.warnings)
+    finally:
+        os.sched_setscheduler(0, before[0], os.sched_param(0))
+        os.sched_setaffinity(0, before[1])
