@@ -8,6 +8,8 @@ import contextlib
 import random
 
 import can
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from protocol_strategies import random_message, sender_of
 
 from firmware_protocol import (
@@ -29,6 +31,15 @@ from firmware_protocol import (
     encode_serial,
 )
 
+CHECK_SAMPLE = Sample(
+    seq=77,
+    encoder_count=-5,
+    p_a_raw=1,
+    p_b_raw=2,
+    board_time_us=3,
+    status=Status.ARMED,
+    fault=FaultCode.NONE,
+)
 CAN_FRAMES = 60_000
 SERIAL_STREAMS = 50_000
 
@@ -79,15 +90,7 @@ def test_can_decoders_survive_random_and_mutated_frames() -> None:
     messages = example_messages(400, seed=1)
     valid = [f for m in messages for f in encode_can(m, 1)]
     decoders = {"board": CanDecoder(1, accept="board"), "host": CanDecoder(1, accept="host")}
-    check = Sample(
-        seq=77,
-        encoder_count=-5,
-        p_a_raw=1,
-        p_b_raw=2,
-        board_time_us=3,
-        status=Status.ARMED,
-        fault=FaultCode.NONE,
-    )
+    check = CHECK_SAMPLE
     check_frames = encode_can(check, 1)
     errors = 0
     for i in range(CAN_FRAMES):
@@ -160,3 +163,31 @@ def test_serial_decoders_survive_random_and_mutated_streams() -> None:
 def test_the_fuzzers_examples_cover_every_message_type() -> None:
     kinds = {type(m) for m in example_messages(400, seed=1)}
     assert len(kinds) == 10, kinds
+
+
+@settings(max_examples=300, deadline=None)
+@given(chunks=st.lists(st.binary(max_size=80), max_size=12))
+def test_stream_decoder_never_raises_and_stays_bounded_on_any_bytes(chunks: list[bytes]) -> None:
+    decoder = StreamDecoder(accept="board")
+    for chunk in chunks:
+        decoder.feed(chunk)
+        assert len(decoder._buf) <= decoder.max_frame_bytes
+    assert decoder.feed(encode_serial(CHECK_SAMPLE))[-1] == CHECK_SAMPLE
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    ident=st.integers(0, 0x7FF),
+    data=st.binary(max_size=8),
+    extended=st.booleans(),
+    remote=st.booleans(),
+)
+def test_can_decoder_raises_only_protocol_errors_on_any_frame(
+    ident: int, data: bytes, extended: bool, remote: bool
+) -> None:
+    frame = can.Message(
+        arbitration_id=ident, data=data, is_extended_id=extended, is_remote_frame=remote
+    )
+    for accept in ("host", "board"):
+        with contextlib.suppress(ProtocolError):
+            CanDecoder(1, accept=accept).feed(frame)  # type: ignore[arg-type]
