@@ -69,6 +69,8 @@ P_STICK_BAND = 28
 P_STOP_E = 29  # end-stop coefficient of restitution
 N_PARAM = 30
 
+_TINY = 1.0e-100  # far below any physical resolution, far above the subnormal range
+
 
 def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F64Array) -> F64Array:
     """Advance `state` by `n_sub` substeps of `h_s` with the valve voltage held at `w_volts`."""
@@ -245,6 +247,14 @@ def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F6
             pa = pfloor
         if pb < pfloor:
             pb = pfloor
+        # exponential decays (a chamber draining to tank, the settling spool) would run into
+        # subnormal floats after a few seconds, which x86 handles ~100x slower: snap them
+        if abs(pa - pt) < _TINY:
+            pa = pt
+        if abs(pb - pt) < _TINY:
+            pb = pt
+        if abs(vs) < _TINY:
+            vs = 0.0
 
     out = np.empty(N_STATE)
     out[S_X_M] = x
