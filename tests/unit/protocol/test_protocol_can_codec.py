@@ -253,7 +253,8 @@ class _FilterProbe(can.BusABC):  # type: ignore[misc]
     """The smallest bus on which python-can's own software filter logic can be asked."""
 
     def __init__(self, filters: list[dict[str, int | bool]]) -> None:
-        super().__init__(channel=None, can_filters=filters)
+        # python-can types filters as TypedDicts; the codec returns plain dicts of that shape.
+        super().__init__(channel=None, can_filters=filters)  # type: ignore[arg-type]
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         raise NotImplementedError

@@ -40,6 +40,8 @@ def test_dbc_has_every_can_frame_of_node_1_with_its_dlc_and_sender(db: Any) -> N
 def test_other_node_ids_map_by_adding_the_node_id() -> None:
     node5 = cantools.database.load_string(generate_dbc(5), strict=True)
     node1 = cantools.database.load_string(generate_dbc(1), strict=True)
+    assert isinstance(node5, cantools.database.can.Database)
+    assert isinstance(node1, cantools.database.can.Database)
     assert sorted(m.frame_id - 5 for m in node5.messages) == sorted(
         m.frame_id - 1 for m in node1.messages
     )

@@ -59,6 +59,7 @@ def feed_or_none(decoder: CanDecoder, frame: can.Message) -> Message | None:
 
 def random_can_frame(rng: random.Random, valid: list[can.Message]) -> can.Message:
     kind = rng.random()
+    data: bytes | bytearray
     if kind < 0.4:  # pure garbage, biased to this node's ids so it reaches the decoders
         ident = rng.choice([rng.randrange(0x800), rng.randrange(16) * 0x80 + 1])
         data = rng.randbytes(rng.randrange(9))

@@ -144,7 +144,7 @@ def test_stream_decodes_however_the_bytes_are_split(msgs: list, cut: st.DataObje
 
 def test_out_of_range_is_refused_on_encode() -> None:
     with pytest.raises(EncodeError, match=r"Sample\.p_a_raw=65536: out of range 0\.\.65535"):
-        encode_serial(dataclasses.replace(extreme_messages(LAYOUTS[2])[0], p_a_raw=65536))
+        encode_serial(dataclasses.replace(SAMPLE, p_a_raw=65536))
     with pytest.raises(EncodeError, match="not a firmware_protocol message"):
         encode_serial(object())  # type: ignore[arg-type]
 
