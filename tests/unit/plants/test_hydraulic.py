@@ -385,6 +385,16 @@ def test_any_dt_is_split_into_equal_substeps_no_longer_than_the_step() -> None:
     assert one.p_a_pa == pytest.approx(many.p_a_pa, rel=1e-9)
 
 
+@pytest.mark.parametrize("w_volts", [10.0, -10.0, 3.0])
+def test_long_holds_never_leave_subnormal_numbers_in_the_state(w_volts: float) -> None:
+    """Held against a stop, a chamber drains towards tank and the spool settles: those decays
+    are snapped before they reach subnormal floats (which x86 computes ~100x slower)."""
+    plant = HydraulicPlant()
+    s = run(plant, plant.initial_state(100.0), w_volts, 10.0)
+    for value in (s.x_m, s.v_m_s, s.p_a_pa, s.p_b_pa, s.spool_frac, s.spool_rate_per_s):
+        assert value == 0.0 or abs(value) >= 1e-100, s
+
+
 def test_same_inputs_give_bit_identical_states() -> None:
     """Determinism: the same input sequence (odd dts included) gives identical states."""
     plant_a, plant_b = HydraulicPlant(), HydraulicPlant.from_config({"mass": "15kg"})
