@@ -98,6 +98,14 @@ class LogCost:
     json_backend: str
 
 
+def rows_from_run(path: Path) -> tuple[list[str], list[list[float | int]]]:
+    """The sample rows of a recorded run (e.g. from `hydrod run`), to replay through a logger."""
+    run = read_run(path)
+    cols = [run.samples[f] for f in run.sample_fields]
+    rows = [[c[i].item() for c in cols] for i in range(run.n_samples)]
+    return run.sample_fields, rows
+
+
 def measure_log_cost(
     n_samples: int = 3000,
     *,
@@ -106,15 +114,24 @@ def measure_log_cost(
     rate_hz: float = 10.0,
     feed_hz: float = 400.0,
     directory: Path | None = None,
+    recorded: Path | None = None,
 ) -> LogCost:
-    """Measure logging cost and size; ``feed_hz`` compresses time, chunking stays as at 10 Hz."""
+    """Measure logging cost and size; ``feed_hz`` compresses time, chunking stays as at 10 Hz.
+
+    ``recorded``: replay the samples of this run log (cycled to ``n_samples``) instead of the
+    synthetic source.
+    """
     from hydrod.logs.mcap_log import JSON_BACKEND
 
-    fields = sample_fields(n_fields)
-    source = SampleSource(fields)
+    if recorded is not None:
+        fields, recorded_rows = rows_from_run(recorded)
+        rows = [recorded_rows[k % len(recorded_rows)] for k in range(n_samples)]
+    else:
+        fields = sample_fields(n_fields)
+        source = SampleSource(fields)
+        rows = [source.next() for _ in range(n_samples)]
     scaled_flush = flush_interval_s * rate_hz / feed_hz
     period_ns = int(1e9 / feed_hz)
-    rows = [source.next() for _ in range(n_samples)]
 
     def feed(logger: RunLogger | None, enqueue_ns: np.ndarray) -> float:
         """Run the paced producer loop; returns the process CPU time it took."""
@@ -175,11 +192,15 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=3000)
     ap.add_argument("--fields", type=int, default=60)
     ap.add_argument("--flush-interval", type=float, nargs="*", default=[0.5, 1.0])
+    ap.add_argument("--from", dest="recorded", type=Path, metavar="RUN.mcap",
+                    help="replay the samples of a recorded run instead of synthetic ones")
     args = ap.parse_args()
     for fi in args.flush_interval:
-        cost = measure_log_cost(args.samples, n_fields=args.fields, flush_interval_s=fi)
+        cost = measure_log_cost(args.samples, n_fields=args.fields, flush_interval_s=fi,
+                                recorded=args.recorded)
+        what = f"samples of {args.recorded}" if args.recorded else "synthetic samples"
         print(f"--- flush every {fi} s at 10 Hz ({cost.samples_per_chunk:.0f} samples/chunk), "
-              f"{cost.fields} fields, {cost.samples} samples, JSON via {cost.json_backend}")
+              f"{cost.fields} fields, {cost.samples} {what}, JSON via {cost.json_backend}")
         for key, value in asdict(cost).items():
             if isinstance(value, float):
                 print(f"  {key:26s} {value:12.2f}")

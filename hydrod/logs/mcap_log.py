@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import IO, Any, Final
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 SAMPLE_TOPIC: Final = "/hydrod/sample"
 EVENT_TOPIC: Final = "/hydrod/event"
@@ -50,6 +50,7 @@ PROFILE: Final = ""  # no ROS-style profile: plain JSON channels
 DEFAULT_CHUNK_BYTES: Final = 64 * 1024
 
 _FIELD_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_PREFIX = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 _NULLABLE_NUMBER: Final[dict[str, Any]] = {"type": ["number", "null"]}
 
@@ -190,7 +191,10 @@ class _File:
         self.path = path
         # "xb": never overwrite an existing log.
         self.stream: IO[bytes] = open(path, "xb")  # noqa: SIM115 - closed in finish()
-        self.writer = Writer(self.stream, chunk_size=chunk_bytes, compression=compression)
+        # No per-message index records: with chunks of a few samples they would cost ~20 B per
+        # sample (6 % of the file) and buy nothing; readers seek by the chunk index.
+        self.writer = Writer(self.stream, chunk_size=chunk_bytes, compression=compression,
+                             index_types=IndexType.CHUNK | IndexType.METADATA)
         from hydrod import __version__
 
         self.writer.start(profile=PROFILE, library=f"hydrod/{__version__}")
@@ -279,8 +283,8 @@ class RunLogger:
             raise ValueError(f"rotate_bytes: {rotate_bytes!r} must be positive or None")
         if rotate_s is not None and rotate_s <= 0:
             raise ValueError(f"rotate_s: {rotate_s!r} must be positive or None")
-        if not _FIELD_NAME.match(prefix.replace("-", "_")):
-            raise ValueError(f"prefix: {prefix!r} must be letters, digits, '_' or '-'")
+        if not _PREFIX.match(prefix):
+            raise ValueError(f"prefix: {prefix!r} must be letters, digits, '_', '.' or '-'")
         meta: dict[str, dict[str, str]] = {}
         for mname, record in metadata.items():
             if not isinstance(record, Mapping):
