@@ -15,7 +15,8 @@ Typical use (the ``rig`` fixture in conftest.py builds a `Rig` and closes it aft
 
 Transports:
 - ``transport="udp"``: python-can udp_multicast on a fresh interface-local group
-  ``ff11::1:<random 16-bit hex>`` per config (never another group: others leave the host);
+  ``ff11::1:<random 16-bit hex>`` and its own UDP port per config (never another group: others
+  leave the host; the port because a group alone does not isolate, see `new_udp_port`);
 - ``transport="serial"``: a pty bridge process (`PtyBridge`: two pty pairs and a select() copy
   loop between their masters), the board opening one slave path and the daemon the other;
 - ``transport="vcan"``: socketcan on vcan0 (only where it exists).
@@ -119,15 +120,29 @@ def new_multicast_group() -> str:
     return f"ff11::1:{secrets.randbits(16):x}"
 
 
-def can_link(interface: str, channel: str, node_id: int = 1) -> dict[str, Any]:
+def new_udp_port() -> int:
+    """A random UDP port for one udp_multicast bus.
+
+    A group alone does not isolate two buses: python-can binds its socket to ("", port) and
+    Linux delivers a datagram to every socket bound to that port that any socket of the host
+    joined the group for (IPV6_MULTICAST_ALL is on by default). Two tests on different groups
+    but python-can's default port 43113 hear each other's boards, so each bus gets its own port.
+    """
+    return 20000 + secrets.randbelow(30000)
+
+
+def can_link(interface: str, channel: str, node_id: int = 1,
+             bus_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The daemon's `link:` for a python-can bus."""
     return {"kind": "can", "interface": interface, "channel": channel, "bitrate": None,
-            "node_id": node_id}
+            "node_id": node_id, "bus_kwargs": dict(bus_kwargs or {})}
 
 
-def can_transport(interface: str, channel: str, node_id: int = 1) -> dict[str, Any]:
+def can_transport(interface: str, channel: str, node_id: int = 1,
+                  bus_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The board's `sim.transport:` for a python-can bus."""
-    return {"kind": "can", "interface": interface, "channel": channel, "node_id": node_id}
+    return {"kind": "can", "interface": interface, "channel": channel, "node_id": node_id,
+            "bus_kwargs": dict(bus_kwargs or {})}
 
 
 # ---- processes -------------------------------------------------------------------------------
@@ -372,6 +387,9 @@ class Rig:
         self.procs: list[Proc] = []
         self.bridges: list[PtyBridge] = []
         self.control_socket: str | None = None
+        #: the udp_multicast group and port of the last `udp` config (for bus listeners)
+        self.group: str | None = None
+        self.udp_port: int | None = None
         self._n = 0
 
     # -- configs
@@ -383,9 +401,9 @@ class Rig:
         """Write a config for one board + one daemon run into `workdir` and return its path.
 
         `base` (a file, by default configs/sim-udp-table1-15kg.yaml, or a mapping) gets the
-        transport set up (`udp`: a fresh ff11:: group for both ends; `serial`: a new pty bridge;
-        `vcan`: socketcan vcan0), JSON structlog on, no tty status line, the log directory,
-        a control socket for the board (`control`), then `overrides` deep-merged on top.
+        transport set up (`udp`: a fresh ff11:: group and port for both ends; `serial`: a new
+        pty bridge; `vcan`: socketcan vcan0), JSON structlog on, no tty status line, the log
+        directory, a control socket for the board (`control`), then `overrides` deep-merged.
         """
         data = load_yaml(base) if isinstance(base, str | Path) else copy.deepcopy(dict(base))
         self._n += 1
@@ -394,9 +412,11 @@ class Rig:
                         "status_line": False},
         }
         if transport == "udp":
-            group = new_multicast_group()
-            setup["link"] = Replace(can_link("udp_multicast", group))
-            setup["sim"] = {"transport": Replace(can_transport("udp_multicast", group))}
+            self.group, self.udp_port = new_multicast_group(), new_udp_port()
+            kw = {"port": self.udp_port}
+            setup["link"] = Replace(can_link("udp_multicast", self.group, bus_kwargs=kw))
+            setup["sim"] = {"transport": Replace(can_transport("udp_multicast", self.group,
+                                                               bus_kwargs=kw))}
         elif transport == "vcan":
             setup["link"] = Replace(can_link("socketcan", "vcan0"))
             setup["sim"] = {"transport": Replace(can_transport("socketcan", "vcan0"))}
