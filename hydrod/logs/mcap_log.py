@@ -35,7 +35,6 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import IO, Any, Final
 
-import numpy as np
 from mcap.writer import CompressionType, IndexType, Writer
 
 SAMPLE_TOPIC: Final = "/hydrod/sample"
@@ -125,6 +124,7 @@ def _nonfinite_to_null(text: str) -> str:
 
 
 def _encode_stdlib(obj: dict[str, Any]) -> bytes:
+    obj = {k: (v.item() if hasattr(v, "item") else v) for k, v in obj.items()}
     return _nonfinite_to_null(_ENCODER.encode(obj)).encode()
 
 
@@ -146,13 +146,14 @@ except ImportError:  # pragma: no cover - orjson is a dependency; keep working w
     _encode_fast = _encode_stdlib
     JSON_BACKEND = "json"
 
-_BOOLS: Final = (bool, np.bool_)
-
-
 def encode_sample(sample_fields: Sequence[str], values: Sequence[Any]) -> bytes:
     """Compact JSON of one sample; bools become 0/1, NaN/inf become null."""
-    vals = [int(v) if v.__class__ in _BOOLS else v for v in values]
-    return _encode_fast(dict(zip(sample_fields, vals, strict=True)))
+    data = _encode_fast(dict(zip(sample_fields, values, strict=True)))
+    # Keys are identifiers (no ':'), so ':true'/':false' can only be a boolean value; one
+    # bytes.replace is 10x cheaper than converting every value in Python.
+    if b":t" in data or b":f" in data:
+        data = data.replace(b":true", b":1").replace(b":false", b":0")
+    return data
 
 
 def _sanitize(obj: Any) -> Any:
@@ -175,6 +176,44 @@ def encode_object(obj: Mapping[str, Any]) -> bytes:
 
 
 _SAMPLE, _EVENT, _TIMING = 0, 1, 2
+
+ZSTD_LEVEL: Final = 1
+
+
+class _ReusedZstd:
+    """Stands in for the ``zstandard`` module inside ``mcap.writer``.
+
+    mcap's Writer calls ``zstandard.compress(chunk)``, which builds a new compressor per call:
+    34 µs for a 5-sample chunk, against 2-13 µs with a reused context. Same zstd frames (any
+    reader decodes them). Level 1: on chunks of 5-10 JSON samples it is both the fastest and
+    smaller than the default level 3 (measured: 259 vs 266 B per sample).
+    """
+
+    def __init__(self, module: Any, level: int) -> None:
+        self._module = module
+        self._level = level
+        self._local = threading.local()
+
+    def compress(self, data: bytes) -> bytes:
+        cctx = getattr(self._local, "cctx", None)
+        if cctx is None:
+            cctx = self._local.cctx = self._module.ZstdCompressor(level=self._level)
+        result: bytes = cctx.compress(data)
+        return result
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._module, name)
+
+
+def _install_reused_zstd() -> None:
+    import mcap.writer as mcap_writer
+
+    current = getattr(mcap_writer, "zstandard", None)
+    if current is not None and not isinstance(current, _ReusedZstd):
+        mcap_writer.zstandard = _ReusedZstd(current, ZSTD_LEVEL)  # type: ignore[attr-defined,assignment]
+
+
+_install_reused_zstd()
 
 
 class _File:
