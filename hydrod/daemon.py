@@ -141,6 +141,8 @@ class RunOutcome:
     exit_code: int
     result: LoopResult | None
     log_paths: list[Path]
+    #: CPU time the MCAP writer thread used (encode + write), for the logging-cost figures
+    log_writer_cpu_s: float | None = None
 
 
 def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
@@ -218,7 +220,8 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
               cycles=result.cycles, samples=result.samples, missed=result.missed,
               skipped=result.skipped,
               fault=result.fault.reason.name if result.fault else None)
-        return RunOutcome(result.exit_code, result, logger.paths)
+        logger.close()
+        return RunOutcome(result.exit_code, result, logger.paths, logger.writer_cpu_s)
     finally:
         notifier.stopping()
         if logger is not None:

@@ -19,6 +19,7 @@ from firmware_protocol.errors import EncodeError, LinkError, ProtocolError
 from firmware_protocol.link import Link
 from firmware_protocol.messages import (
     PROTOCOL_VERSION,
+    SEQ_MODULO,
     BoardHeartbeat,
     BoardState,
     Command,
@@ -36,9 +37,6 @@ from firmware_protocol.messages import (
     ValveCmd,
 )
 from firmware_protocol.version import check_version
-
-#: How many recently sent SYNC sequence numbers count as "ours" when a late SAMPLE arrives.
-RECENT_SEQS = 8
 
 
 class DriverError(Exception):
@@ -67,7 +65,6 @@ class BoardDriver(ABC):
         self._faults: deque[Fault] = deque(maxlen=64)
         self.last_heartbeat: BoardHeartbeat | None = None
         self.late_samples = 0  # SAMPLEs for an earlier SYNC that arrived after their cycle
-        self._recent: deque[int] = deque(maxlen=RECENT_SEQS)
         self._hb_counter = 0
         self.sent_commands: deque[ValveCmd] = deque(maxlen=4)
 
@@ -182,15 +179,14 @@ class BoardDriver(ABC):
     # ---- the cycle ------------------------------------------------------------------
 
     def sync(self, seq: int) -> None:
-        self._recent.append(seq)
         self._send(Sync(seq=seq))
 
     def read(self, seq: int, timeout_s: float) -> Sample | None:
         """The SAMPLE answering SYNC `seq`, or None after `timeout_s`.
 
-        A late SAMPLE of one of the last few SYNCs is counted and dropped (its cycle was already
-        counted as missed); a SAMPLE with any other sequence number is returned, so the caller
-        sees the sequence error.
+        A late SAMPLE of an earlier SYNC (up to half the 8-bit sequence space behind) is counted
+        and dropped, its cycle was already counted as missed; a SAMPLE ahead of `seq` is
+        returned, so the caller sees the sequence error.
         """
         deadline = time.monotonic() + timeout_s
         while True:
@@ -199,7 +195,9 @@ class BoardDriver(ABC):
             if isinstance(msg, Sample):
                 if msg.seq == seq:
                     return msg
-                if msg.seq in self._recent:
+                if 0 < (seq - msg.seq) % SEQ_MODULO < SEQ_MODULO // 2:
+                    # Behind the current SYNC: a late reply whose cycle was already counted
+                    # as missed. Ahead of it (never sent) is returned: a sequence error.
                     self.late_samples += 1
                     continue
                 return msg

@@ -1,0 +1,172 @@
+"""Loop timing of the whole daemon against the virtual board process.
+
+Scenarios: 10 Hz and 1 kHz, lockstep table1 15 kg plant over a pty, each with and without a
+busy process (a spinning child) on the other core. The daemon is pinned to the last CPU with
+SCHED_FIFO 80, mlockall and a short final busy-wait (degrading with a warning where not
+permitted); the board process (SCHED_FIFO 70, standing in for a DSP with its own hardware) and
+the busy process (SCHED_OTHER) share the other CPU.
+
+Prints, per scenario: wake-up lateness median / p99 / max, SYNC->command p99, missed and
+skipped cycles, the logger's cost per sample (the loop's enqueue, measured here in a separate
+micro-benchmark on the same record, and the writer thread's CPU per sample from the run) and
+the log size per hour extrapolated from the run.
+
+Targets (issue 5): 10 Hz p99 lateness <= 100 us, max <= 2 ms; 1 kHz <= 0.1 % missed cycles;
+SYNC->command p99 <= 1 ms; logging <= 50 us per sample and <= 10 MB per hour.
+
+    python bench/loop_timing.py [--seconds-10hz 30] [--seconds-1khz 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing as mp
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hydrod.config import HydrodConfig, parse_config
+from hydrod.daemon import build_control, run_daemon
+from hydrod.logs.mcap_log import RunLogger
+from hydrod.logs.read import read_run
+from hydrod.loop import sample_fields
+
+
+def _spin(cpu: int) -> None:
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # an ordinary busy process
+    os.sched_setaffinity(0, [cpu])
+    while True:
+        pass
+
+
+def scenario_config(rate_hz: int, seconds: float, log_dir: Path, daemon_cpu: int
+                    ) -> HydrodConfig:
+    period = 1.0 / rate_hz
+    plant: dict[str, Any] = {"name": "table1", "mass": "15kg"}
+    if rate_hz != 10:
+        plant["sample_period_s"] = period  # a timing bench: the same plant, sampled faster
+    return parse_config({
+        "link": {"kind": "sim", "transport": "serial",
+                 "board": {"timing": "lockstep", "plant": plant, "y0_mm": 100.0,
+                           "transducers": {"a": {"noise_bar": 0.2}, "b": {"noise_bar": 0.2}}},
+                 # The board's own reply time dominates at 1 kHz: wait up to 80 % of a period.
+                 "sample_timeout_s": min(period * 0.8, 0.02)},
+        "period_s": period,
+        "duration_s": seconds,
+        "controller": {"mode": "both"},
+        "reference": {"kind": "square", "amplitude_mm": 5.0, "period_s": 4.0},
+        # A timing bench: count misses instead of stopping at the first few, and the table1
+        # plant sampled at 1 kHz moves 100x more per second than a real one (no glitch check).
+        "safety": {"missed_sample_budget": 1000, "overrun_budget": 1000,
+                   "max_speed_mm_s": 1e6, "position_min_mm": 1.0, "position_max_mm": 199.0},
+        "logging": {"directory": str(log_dir), "status_line": False, "json_logs": True,
+                    "level": "error"},
+        "scheduling": {"fifo_priority": 80, "cpu_affinity": [daemon_cpu], "mlockall": True,
+                       "busy_wait_s": min(0.0002, period / 10)},
+    }, f"bench {rate_hz} Hz")
+
+
+def enqueue_cost_us(cfg: HydrodConfig, n: int = 20_000) -> float:
+    """The loop's share of logging: one log_sample() call on a full record, in µs."""
+    ctl = build_control(cfg).controller
+    fields = sample_fields(ctl)
+    values = [float(i) + 0.123456 for i in range(len(fields))]
+    with tempfile.TemporaryDirectory() as tmp:
+        logger = RunLogger(Path(tmp), sample_fields=fields, metadata={"config": {"bench": "1"}})
+        t0 = time.perf_counter()
+        for _ in range(n):
+            logger.log_sample(time.time_ns(), values)
+        dt = time.perf_counter() - t0
+        logger.close()
+    return dt / n * 1e6
+
+
+def run_scenario(rate_hz: int, seconds: float, busy: bool) -> dict[str, float]:
+    cpus = sorted(os.sched_getaffinity(0))
+    daemon_cpu, other_cpu = cpus[-1], cpus[0]
+    spinner = None
+    if busy:
+        spinner = mp.get_context("fork").Process(target=_spin, args=(other_cpu,), daemon=True)
+        spinner.start()
+    try:
+        # The board process inherits this process's CPU and SCHED_FIFO (it stands in for a
+        # DSP with its own hardware); run_daemon then moves the daemon to its own CPU.
+        os.sched_setaffinity(0, [other_cpu])
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
+        except PermissionError:
+            print("  (not permitted: the board process runs SCHED_OTHER)")
+        with tempfile.TemporaryDirectory(prefix="hydrod-bench-") as tmp:
+            cfg = scenario_config(rate_hz, seconds, Path(tmp), daemon_cpu)
+            outcome = run_daemon(cfg, source="bench")
+            run = read_run(outcome.log_paths)
+            size = sum(p.stat().st_size for p in outcome.log_paths)
+    finally:
+        if spinner is not None:
+            spinner.kill()
+            spinner.join()
+        # run_daemon applied SCHED_FIFO/affinity to this process: undo for the next scenario.
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setaffinity(0, cpus)
+    late = run.field("lateness_us")
+    s2c = run.field("sync_to_cmd_us")
+    s2s = run.field("sync_to_sample_us")
+    assert late is not None and s2c is not None and s2s is not None
+    assert outcome.result is not None
+    res = outcome.result
+    planned = res.cycles  # every deadline, including skipped ones
+    missed = res.missed + res.skipped
+    return {
+        "rate_hz": rate_hz, "busy": float(busy), "cycles": float(planned),
+        "exit": float(outcome.exit_code),
+        "late_med": float(np.median(late)), "late_p99": float(np.percentile(late, 99)),
+        "late_max": float(np.max(late)), "s2c_p99": float(np.nanpercentile(s2c, 99)),
+        "s2s_p99": float(np.nanpercentile(s2s, 99)),
+        "host_p99": float(np.nanpercentile(s2c - s2s, 99)),
+        "missed": float(res.missed), "skipped": float(res.skipped),
+        "missed_pct": 100.0 * missed / planned if planned else math.nan,
+        "writer_us": (outcome.log_writer_cpu_s or math.nan) / max(run.n_samples, 1) * 1e6,
+        "mb_per_h": size / seconds * 3600 / 1e6,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds-10hz", type=float, default=30.0)
+    ap.add_argument("--seconds-1khz", type=float, default=20.0)
+    args = ap.parse_args()
+    rows = []
+    for rate, seconds in ((10, args.seconds_10hz), (1000, args.seconds_1khz)):
+        for busy in (False, True):
+            print(f"running {rate} Hz{' + busy core' if busy else ''} for {seconds:g} s ...",
+                  flush=True)
+            rows.append(run_scenario(rate, seconds, busy))
+    enq = enqueue_cost_us(scenario_config(10, 1.0, Path(tempfile.gettempdir()), 0))
+    hdr = (f"{'scenario':<14}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}"
+           f"{'S->C p99':>10}{'S->S p99':>10}{'host p99':>10}"
+           f"{'missed':>8}{'skipped':>8}{'miss %':>8}{'writer':>9}{'MB/h':>7}")
+    print()
+    print(hdr)
+    print(f"{'':<14}{'':>8}{'us':>10}{'us':>9}{'us':>9}{'us':>10}{'us':>10}{'us':>10}"
+          f"{'':>8}{'':>8}{'':>8}{'us/smp':>9}{'':>7}")
+    for r in rows:
+        name = f"{int(r['rate_hz'])} Hz{' busy' if r['busy'] else ''}"
+        print(f"{name:<14}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
+              f"{r['late_max']:>9.1f}{r['s2c_p99']:>10.1f}{r['s2s_p99']:>10.1f}"
+              f"{r['host_p99']:>10.1f}{r['missed']:>8.0f}"
+              f"{r['skipped']:>8.0f}{r['missed_pct']:>8.3f}{r['writer_us']:>9.1f}"
+              f"{r['mb_per_h']:>7.2f}")
+    print(f"\nlogging cost in the loop (log_sample enqueue): {enq:.2f} us per sample")
+    print("S->C = SYNC->command, S->S = SYNC->sample (the board's reply), host = sample->command")
+    print("targets: 10 Hz p99 <= 100 us, max <= 2000 us; 1 kHz missed <= 0.1 %; "
+          "S->C p99 <= 1000 us; logging <= 50 us/sample, <= 10 MB/h")
+
+
+if __name__ == "__main__":
+    main()
