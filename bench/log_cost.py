@@ -192,15 +192,18 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=3000)
     ap.add_argument("--fields", type=int, default=60)
     ap.add_argument("--flush-interval", type=float, nargs="*", default=[0.5, 1.0])
+    ap.add_argument("--feed-hz", type=float, default=400.0,
+                    help="real feed rate (10 = true real time: caches cold, as on the rig)")
     ap.add_argument("--from", dest="recorded", type=Path, metavar="RUN.mcap",
                     help="replay the samples of a recorded run instead of synthetic ones")
     args = ap.parse_args()
     for fi in args.flush_interval:
         cost = measure_log_cost(args.samples, n_fields=args.fields, flush_interval_s=fi,
-                                recorded=args.recorded)
+                                recorded=args.recorded, feed_hz=args.feed_hz)
         what = f"samples of {args.recorded}" if args.recorded else "synthetic samples"
         print(f"--- flush every {fi} s at 10 Hz ({cost.samples_per_chunk:.0f} samples/chunk), "
-              f"{cost.fields} fields, {cost.samples} {what}, JSON via {cost.json_backend}")
+              f"{cost.fields} fields, {cost.samples} {what} fed at {args.feed_hz:g} Hz, "
+              f"JSON via {cost.json_backend}")
         for key, value in asdict(cost).items():
             if isinstance(value, float):
                 print(f"  {key:26s} {value:12.2f}")
