@@ -1,0 +1,255 @@
+"""The identification sequence: break-away, excitation + least squares, positioning,
+break-away at mid-stroke and near both ends, constant-velocity runs; then the result.
+
+Order matters: the first (coarse) break-away needs no model; the relay excitation needs only
+the break-away levels; the least-squares model then paces the positioning and the
+constant-velocity runs. The valve is nulled on every way out (the caller closes the target).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from hydrod.identify.experiments import (
+    Breakaway,
+    DirModel,
+    MotionModel,
+    VelocityController,
+    VelocityPoint,
+    breakaway,
+    constant_velocity,
+    excite,
+    fine_breakaway,
+    move_to,
+    settle,
+)
+from hydrod.identify.fit import ArxFit, FitError, LineFit, fit_arx_friction, fit_line
+from hydrod.identify.session import IdentificationError, PistonAreas, SafetyLimits, Session
+from hydrod.identify.target import IdentTarget
+
+
+@dataclass(frozen=True, slots=True)
+class IdentOptions:
+    """Tuning of the experiments; the defaults suit a 10 Hz rig."""
+
+    coarse_ramp_volts_s: float = 0.5  # 0.05 V per sample at 10 Hz
+    fine_ramp_volts_s: float = 0.05
+    detect_counts: int = 3  # "the encoder moved": this many counts from rest
+    moving_threshold_counts: int = 11  # |Δcount| per sample above this = moving (LS rows)
+    end_margin_mm: float = 10.0  # the end break-away tests sit this far inside the soft limits
+    guard_mm: float = 8.0  # experiments keep this far from the soft limits
+    excitation_legs: int = 12
+    excitation_target_speed_mm_s: float = 20.0
+    velocity_steps: int = 2  # speeds per direction, evenly from min to max
+    velocity_repeats: int = 12  # runs per speed and direction (averages the pressure noise)
+    #: lowest speed of the Coulomb/viscous fit: above the Stribeck region (the paper saw
+    #: static friction dominate below about 8 mm/s; below ~2x that the motion is unstable)
+    min_speed_mm_s: float = 20.0
+    max_speed_mm_s: float = 60.0
+    velocity_min_window_samples: int = 15
+    seed: int = 0x5A
+
+    def __post_init__(self) -> None:
+        for name in ("coarse_ramp_volts_s", "fine_ramp_volts_s", "end_margin_mm", "guard_mm",
+                     "excitation_target_speed_mm_s", "max_speed_mm_s", "min_speed_mm_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}={value!r}: must be a positive number")
+        if self.fine_ramp_volts_s >= self.coarse_ramp_volts_s:
+            raise ValueError(
+                f"fine_ramp_volts_s={self.fine_ramp_volts_s!r}: must be below "
+                f"coarse_ramp_volts_s={self.coarse_ramp_volts_s!r}"
+            )
+        if self.velocity_steps < 2:
+            raise ValueError(f"velocity_steps={self.velocity_steps!r}: need at least 2 speeds")
+        if self.velocity_repeats < 1:
+            raise ValueError(f"velocity_repeats={self.velocity_repeats!r}: must be >= 1")
+
+
+@dataclass(frozen=True, slots=True)
+class DirectionFit:
+    """Fig. 8b for one direction: v = K·(w − f_c) in volts, F = F_c + B·|v| in N."""
+
+    direction: int
+    K_mm_s_per_volt: float
+    f_c_volts: float
+    volts_residual_mm_s: float
+    F_c_n: float | None
+    B_n_s_per_mm: float | None
+    force_residual_n: float | None
+    points_used: int
+    points_rejected: int  # runs that were not steady
+
+
+@dataclass(slots=True)
+class IdentificationResult:
+    period_s: float
+    arx: ArxFit
+    coarse: list[Breakaway] = field(default_factory=list)
+    breakaways: list[Breakaway] = field(default_factory=list)  # mid + ends, fine ramp
+    velocity_points: list[VelocityPoint] = field(default_factory=list)
+    velocity_fits: dict[int, DirectionFit] = field(default_factory=dict)
+    mid_mm: float = 0.0
+    samples: int = 0
+
+    def breakaway_at(self, position_mm: float, direction: int) -> Breakaway:
+        cands = [b for b in self.breakaways if b.direction == direction]
+        if not cands:
+            raise IdentificationError(f"no break-away test in direction {direction:+d}")
+        return min(cands, key=lambda b: abs(b.position_mm - position_mm))
+
+    # The controller's nominal values: static friction at mid-stroke, Coulomb from Fig. 8b.
+    @property
+    def f_s_pos_volts(self) -> float:
+        return self.breakaway_at(self.mid_mm, 1).volts
+
+    @property
+    def f_s_neg_volts(self) -> float:
+        return self.breakaway_at(self.mid_mm, -1).volts
+
+    @property
+    def f_c_pos_volts(self) -> float:
+        return self.velocity_fits[1].f_c_volts
+
+    @property
+    def f_c_neg_volts(self) -> float:
+        return self.velocity_fits[-1].f_c_volts
+
+
+def _direction_fit(
+    points: list[VelocityPoint], direction: int, period_s: float, q_mm: float
+) -> DirectionFit:
+    all_pts = [p for p in points if p.direction == direction]
+    # Only steady runs are points of the friction-velocity curve: a run whose speed ripples
+    # (an oscillating drive) samples the force at random phases.
+    pts = [p for p in all_pts if p.steady(period_s, q_mm)]
+    if len({round(p.v_mm_s, 3) for p in pts}) < 2:
+        raise IdentificationError(
+            f"constant-velocity runs, direction {direction:+d}: only {len(pts)} of "
+            f"{len(all_pts)} runs were steady (speed ripple <= 0.1 %); need two speeds"
+        )
+    try:
+        vf: LineFit = fit_line([abs(p.w_volts) for p in pts], [abs(p.v_mm_s) for p in pts])
+    except FitError as exc:
+        raise IdentificationError(
+            f"constant-velocity fit, direction {direction:+d}: {exc}"
+        ) from None
+    if vf.slope <= 0:
+        raise IdentificationError(
+            f"constant-velocity fit, direction {direction:+d}: speed does not grow with the "
+            f"command (slope {vf.slope:.4g} mm/s per V)"
+        )
+    F_c = B = res = None
+    forces = [p.force_n for p in pts]
+    if all(f is not None for f in forces):
+        ff = fit_line([abs(p.v_mm_s) for p in pts],
+                      [direction * f for f in forces if f is not None])
+        F_c, B, res = ff.intercept, ff.slope, ff.residual_rms
+    return DirectionFit(
+        direction=direction,
+        K_mm_s_per_volt=vf.slope,
+        f_c_volts=-vf.intercept / vf.slope,
+        volts_residual_mm_s=vf.residual_rms,
+        F_c_n=F_c,
+        B_n_s_per_mm=B,
+        force_residual_n=res,
+        points_used=len(pts),
+        points_rejected=len(all_pts) - len(pts),
+    )
+
+
+def identify(
+    target: IdentTarget,
+    limits: SafetyLimits,
+    areas: PistonAreas | None = None,
+    options: IdentOptions | None = None,
+) -> IdentificationResult:
+    """Run the whole identification on `target`; the valve is null when it returns or raises."""
+    opt = options or IdentOptions()
+    session = Session(target, limits, areas)
+    T = target.period_s
+    q = target.mm_per_count
+    coarse_ramp = opt.coarse_ramp_volts_s * T
+    fine_ramp = opt.fine_ramp_volts_s * T
+    lo = limits.position_min_mm + opt.guard_mm
+    hi = limits.position_max_mm - opt.guard_mm
+    if hi - lo < 4 * opt.end_margin_mm:
+        raise IdentificationError(
+            f"soft limits [{limits.position_min_mm:g}, {limits.position_max_mm:g}] mm leave too "
+            f"little room ({hi - lo:.1f} mm after the {opt.guard_mm:g} mm guards)"
+        )
+    mid = 0.5 * (lo + hi)
+    try:
+        session.start()
+        settle(session)
+        # 1. Coarse break-away where the rod stands: levels for the excitation.
+        coarse = [breakaway(session, d, coarse_ramp, creep_samples=0) for d in (1, -1)]
+        # 2. Relay + PRBS around mid-stroke, least squares.
+        span = 0.35 * (hi - lo)
+        rec = excite(session, mid, span, coarse[0].volts, coarse[1].volts,
+                     legs=opt.excitation_legs,
+                     target_speed_mm_s=opt.excitation_target_speed_mm_s, seed=opt.seed)
+        threshold = opt.moving_threshold_counts * q
+        try:
+            arx = fit_arx_friction(rec.y_mm, rec.w_volts, threshold, rec.in_leg)
+        except FitError as exc:
+            raise IdentificationError(f"least-squares fit: {exc}") from None
+        model = MotionModel(
+            DirModel(arx.pos.a, arx.pos.b0, arx.pos.b1, coarse[0].volts,
+                     max(arx.pos.f_c_volts, 0.0)),
+            DirModel(arx.neg.a, arx.neg.b0, arx.neg.b1, coarse[1].volts,
+                     max(arx.neg.f_c_volts, 0.0)),
+        )
+        ctl = VelocityController(model, threshold, limits.max_valve_volts)
+        result = IdentificationResult(period_s=T, arx=arx, coarse=coarse, mid_mm=mid)
+        # 3. Break-away at mid-stroke and near both ends (Fig. 8a).
+        v_pos = min(opt.max_speed_mm_s, 30.0)
+        for pos, dirs in ((mid, (1, -1)),
+                          (limits.position_min_mm + opt.end_margin_mm, (-1, 1)),
+                          (limits.position_max_mm - opt.end_margin_mm, (1, -1))):
+            move_to(session, ctl, pos, v_pos)
+            for d in dirs:
+                result.breakaways.append(fine_breakaway(session, d, coarse_ramp, fine_ramp))
+        # Refine the loop's static friction with the mid-stroke values.
+        model = MotionModel(
+            dataclasses.replace(model.pos, f_s_volts=result.f_s_pos_volts),
+            dataclasses.replace(model.neg, f_s_volts=result.f_s_neg_volts),
+        )
+        ctl = VelocityController(model, threshold, limits.max_valve_volts)
+        # 4. Constant-velocity runs in both directions (Fig. 8b).
+        K = min(arx.pos.k_mm_s_per_volt(T), arx.neg.k_mm_s_per_volt(T))
+        if not K > 0:
+            K = math.inf  # no integrator gain from the fit: the stroke limits the speed
+        run_len = hi - lo
+        # the fastest run still needs the minimum window plus ~15 samples to get up to speed
+        v_room = run_len / ((opt.velocity_min_window_samples + 20) * T)
+        v_top = min(opt.max_speed_mm_s, v_room,
+                    K * (0.8 * limits.max_valve_volts - max(model.pos.f_c_volts,
+                                                             model.neg.f_c_volts)))
+        if not v_top > 0:
+            raise IdentificationError(f"no usable speed for the constant-velocity runs ({v_top})")
+        v_lo = opt.min_speed_mm_s if opt.min_speed_mm_s <= 0.6 * v_top else 0.4 * v_top
+        n_v = opt.velocity_steps
+        # Per direction, the lowest speed moves up when a run there was not steady (a drive
+        # can oscillate just above the Stribeck region); the steps spread up to v_top.
+        low = {1: v_lo, -1: v_lo}
+        for i in range(n_v):
+            for _rep in range(opt.velocity_repeats):
+                for d in (1, -1):
+                    v = low[d] + (v_top - low[d]) * i / (n_v - 1)
+                    start, end = (lo, hi) if d > 0 else (hi, lo)
+                    point = constant_velocity(session, ctl, d, v, start, end)
+                    result.velocity_points.append(point)
+                    if i == 0 and not point.steady(T, q):
+                        low[d] = min(1.15 * low[d], 0.8 * v_top)
+        for d in (1, -1):
+            result.velocity_fits[d] = _direction_fit(result.velocity_points, d, T, q)
+        move_to(session, ctl, mid, v_pos)
+        result.samples = session.samples
+        return result
+    finally:
+        with contextlib.suppress(Exception):
+            target.command(0.0)
