@@ -306,3 +306,44 @@ def test_writer_flushes_on_its_own_without_close(tmp_path: Path) -> None:
         seen = read_run(logger.paths[0]).n_samples
     logger.close()
     assert seen == 5
+
+
+def test_a_failing_disk_is_reported_by_close_and_counts_dropped_records(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """If writing fails (e.g. ENOSPC) the loop is not killed: records are counted as dropped
+    and close() raises RunLoggerError naming the file and the cause."""
+    import errno
+
+    from hydrod.logs import RunLoggerError
+    from hydrod.logs.mcap_log import _File
+
+    def full(self: _File, kind: int, log_time_ns: int, data: bytes) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    logger = RunLogger(tmp_path, sample_fields=["a"], metadata={}, flush_interval_s=0.05)
+    monkeypatch.setattr(_File, "add", full)
+    logger.log_sample(T0_NS, [1.0])
+    deadline = time.monotonic() + 10.0  # liveness bound, not a timing assertion
+    while logger.error is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    for k in range(3):
+        logger.log_sample(T0_NS + k, [2.0])  # must not raise in the loop
+    with pytest.raises(RunLoggerError, match="No space left on device"):
+        logger.close()
+    assert logger.dropped == 3
+    assert isinstance(logger.error, OSError)
+
+
+def test_a_rotated_set_whose_last_file_was_cut_reads_back(tmp_path: Path) -> None:
+    """A crash after rotation: complete files plus a truncated last one, read as one run."""
+    logger = _write_run(tmp_path / "logs", 55, rotate_s=2.0, chunk_bytes=512)
+    assert len(logger.paths) == 3  # 0-1.9 s, 2-3.9 s, 4-5.5 s
+    last = logger.paths[-1]
+    data = last.read_bytes()
+    last.write_bytes(data[: len(data) // 2])
+    run = read_run(logger.paths)
+    assert run.truncated
+    assert [f.truncated for f in run.files] == [False, False, True]
+    cycles = run.samples["cycle"].tolist()
+    assert cycles[:40] == list(range(40)) and cycles == list(range(len(cycles)))
