@@ -11,9 +11,12 @@ Exit codes: 0 clean stop, 2 bad config, 3 transport could not be opened or was l
 
 from __future__ import annotations
 
+import gc
 import signal
+import statistics
 import sys
 import time
+from collections import deque
 from collections.abc import Sequence
 from types import FrameType
 from typing import Any
@@ -22,7 +25,7 @@ import can
 import structlog
 from pydantic import ValidationError
 
-from firmware_protocol import CanDecoder, CanLink, Link, LinkError, SerialLink
+from firmware_protocol import CanDecoder, CanLink, Link, LinkError, SerialLink, Sync
 from sim_target.board import discrete_period_s
 from sim_target.config import (
     CanTransport,
@@ -81,6 +84,30 @@ def now_us() -> int:
     return time.monotonic_ns() // 1000
 
 
+class _Stats:
+    """Mean, max and the median of the most recent values (bounded memory)."""
+
+    def __init__(self, keep: int = 1024) -> None:
+        self.n = 0
+        self.total = 0
+        self.max = 0
+        self._recent: deque[int] = deque(maxlen=keep)
+
+    def add(self, value: int) -> None:
+        self.n += 1
+        self.total += value
+        self.max = max(self.max, value)
+        self._recent.append(value)
+
+    @property
+    def mean(self) -> float:
+        return self.total / self.n if self.n else 0.0
+
+    @property
+    def median(self) -> float:
+        return float(statistics.median(self._recent)) if self._recent else 0.0
+
+
 class BoardProcess:
     """One running board: transport, control channel and core."""
 
@@ -96,6 +123,8 @@ class BoardProcess:
         self.control = ControlServer(config.control_socket) if config.control_socket else None
         self._stop = False
         self.sent = 0
+        #: decode-to-sent time of SYNC replies (the board side of SYNC_REPLY_MAX_US)
+        self._reply_us = _Stats()
         self._logged_state = self.core.board.state
         self._logged_fault = self.core.board.fault
         # Longer than the command timeout, so a board whose host vanished with its end of the
@@ -188,6 +217,9 @@ class BoardProcess:
             "dropped": s.dropped, "delayed": s.delayed, "corrupted": s.corrupted,
             "silenced": s.silenced, "silent": s.silent, "sent": self.sent,
             "link_errors": self.link.error_count,
+            "sync_reply_us_mean": round(self._reply_us.mean, 1),
+            "sync_reply_us_median": self._reply_us.median,
+            "sync_reply_us_max": self._reply_us.max,
         }
 
     # ---- loop ----------------------------------------------------------------------------
@@ -202,6 +234,10 @@ class BoardProcess:
                  command_timeout_ms=c.command_timeout_ms, control_socket=c.control_socket)
         failing_since: float | None = None
         code = 0
+        # Start-up objects (imports, numba, pydantic schemas) never die: keep them out of the
+        # collector's scans, so a collection does not land in a SYNC reply.
+        gc.collect()
+        gc.freeze()
         try:
             while not self._stop:
                 try:
@@ -215,8 +251,11 @@ class BoardProcess:
                     wait_s = (self.core.next_deadline_us() - now_us()) / 1e6
                     msg = self.link.recv(min(max(wait_s, 0.0), _MAX_WAIT_S))
                     if msg is not None:
-                        self.core.handle(msg, now_us())  # type: ignore[arg-type]
+                        t_rx = now_us()
+                        self.core.handle(msg, t_rx)  # type: ignore[arg-type]
                         self._flush()
+                        if isinstance(msg, Sync):
+                            self._reply_us.add(now_us() - t_rx)
                     failing_since = None
                 except (LinkError, OSError, can.CanError) as exc:
                     if failing_since is None:

@@ -6,16 +6,13 @@ Waits are generous upper bounds for a loaded CI machine, never speed assertions.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import queue
 import random
-import select
 import signal
 import subprocess
 import sys
-import termios
 import threading
 import time
 import tty
@@ -47,6 +44,7 @@ from firmware_protocol.messages import (
     ValveCmd,
 )
 from sim_target.control import ControlError, query_status, send_fault
+from sim_target.ptyport import PtyMasterPort
 
 WAIT_S = 10.0
 
@@ -243,36 +241,13 @@ def test_sigint_stops_the_board_cleanly(can_board: tuple[BoardProc, CanLink, Pat
 # ---- serial over a pty ----------------------------------------------------------------------
 
 
-class MasterPort:
-    """The pty master end as the pyserial-like port SerialLink needs."""
-
-    def __init__(self, fd: int) -> None:
-        self.fd = fd
-        self.timeout: float | None = None
-
-    def read(self, size: int = 1) -> bytes:
-        ready, _, _ = select.select([self.fd], [], [], self.timeout)
-        return os.read(self.fd, size) if ready else b""
-
-    @property
-    def in_waiting(self) -> int:
-        buf = fcntl.ioctl(self.fd, termios.FIONREAD, b"\0\0\0\0")
-        return int.from_bytes(buf, sys.byteorder)
-
-    def write(self, data: bytes, /) -> int:
-        return os.write(self.fd, data)
-
-    def close(self) -> None:
-        os.close(self.fd)
-
-
 @pytest.fixture
 def pty_board(tmp_path: Path) -> Iterator[tuple[BoardProc, SerialLink, Path]]:
     master, slave = os.openpty()
     tty.setraw(slave)  # no echo or line discipline before the board configures the port
     cfg = write_config(tmp_path, {"kind": "serial", "port": os.ttyname(slave), "baud": 115200})
     board = BoardProc(cfg)
-    link = SerialLink(MasterPort(master), role="host")
+    link = SerialLink(PtyMasterPort(master), role="host")
     try:
         assert board.wait_event("board_ready")["transport"] == "serial"
         yield board, link, tmp_path / "ctl.sock"
