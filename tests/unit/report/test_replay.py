@@ -1,4 +1,5 @@
-"""Specification of `hydrod replay`: bit-for-bit re-run of the controller on a logged run."""
+"""Specification of hydrod.report.replay (a simpler replay than hydrod.replay, which backs the
+`hydrod replay` command): bit-for-bit re-run of the controller on a logged run."""
 
 from __future__ import annotations
 
@@ -7,9 +8,7 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-from hydrod.cli import main
 from hydrod.config import parse_config
 from hydrod.daemon import build_control
 from hydrod.logs import RunLogger, read_run
@@ -86,18 +85,3 @@ def test_one_ulp_difference_names_the_first_cycle_and_quantity(tmp_path: Path) -
     assert not result.exact
     assert result.mismatch is not None
     assert (result.mismatch.cycle, result.mismatch.quantity) == (77, "theta_2")
-
-
-def test_cli_exit_status_and_messages(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """0 on an exact match, 1 on a mismatch (named), 2 when the log cannot be replayed."""
-    good = closed_loop_log(tmp_path / "good")
-    assert main(["replay", str(good)]) == 0
-    assert "exact: 240 cycles" in capsys.readouterr().out
-    bad = closed_loop_log(tmp_path / "bad", corrupt=(12, "w_volts"))
-    assert main(["replay", str(bad)]) == 1
-    assert "MISMATCH at cycle 12: w_volts" in capsys.readouterr().out
-    no_config = closed_loop_log(tmp_path / "nocfg", n=20, with_config=False)
-    assert main(["replay", str(no_config)]) == 2
-    assert "no resolved config" in capsys.readouterr().err
-    assert main(["replay", str(tmp_path / "missing.mcap")]) == 2
-    assert "no such file" in capsys.readouterr().err
