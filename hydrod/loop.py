@@ -230,6 +230,7 @@ class ControlLoop:
         self._e_index = tf.index("e_mm") if "e_mm" in tf else None
         # state
         self.cycle = 0
+        self._seq = 0
         self.active = True  # armed and controlling (False: faulted/holding, valve null)
         self.samples = 0
         self.missed = 0
@@ -327,6 +328,7 @@ class ControlLoop:
             self._try_reset()
 
         # read
+        self._seq = seq  # a null command outside the cycle must answer the last SYNC sent
         t_sync = clock()
         try:
             self.driver.sync(seq)
@@ -431,7 +433,7 @@ class ControlLoop:
         self.active = False
         if send_null:
             with contextlib.suppress(DriverError):
-                self.driver.command(self.cycle & 0xFF, 0)
+                self.driver.command(self._seq, 0)
         self._last_dac = 0
         disarmed = self.driver.disarm() if self.driver.connected else False
         self.log.error("fault", reason=latched.reason.name, code=int(latched.reason),
@@ -520,7 +522,7 @@ class ControlLoop:
         nulled = disarmed = False
         if self.driver.connected:
             try:
-                self.driver.command(self.cycle & 0xFF, 0)
+                self.driver.command(self._seq, 0)
                 nulled = True
             except DriverError:
                 pass
