@@ -149,15 +149,34 @@ def fig_friction(run: RunData, cmp: FrictionComparison) -> Figure:
         ax.plot(t, smooth, color="0.15", lw=1.6,
                 label=f"from pressures, {SMOOTH_SAMPLES}-sample moving average")
         drew = True
-    if est_n is not None:
+    # The curve of σ is drawn in newtons with the documented factor when it is explicit (config
+    # or plant). A factor derived from the nominal model can be far off (Table 1's b0 for 15 kg
+    # is suspect, see the derivation): then σ is drawn on its own volt axis, aligned with the
+    # least-squares factor the data imply, and both factors are printed.
+    fitted = cmp.fitted_n_per_volt()
+    k_plot: float | None = None
+    if est_n is not None and cmp.factor_is_explicit:
+        assert facts.n_per_volt is not None
+        k_plot = facts.n_per_volt
         ax.plot(t, est_n, color="tab:red", lw=1.6,
-                label=f"adaptive estimate σ × {facts.n_per_volt:.4g} N/V")
+                label=f"adaptive estimate σ × {k_plot:.4g} N/V ({facts.source['n_per_volt']})")
+        drew = True
+    elif cmp.estimated_volts is not None and cmp.measured_n is not None and fitted:
+        k_plot = fitted
+        ax.plot(t, cmp.estimated_volts * fitted, color="tab:red", lw=1.6,
+                label=f"adaptive estimate σ, right axis [V] (aligned by LS fit {fitted:.4g} N/V)")
+        drew = True
+    elif est_n is not None:
+        assert facts.n_per_volt is not None
+        k_plot = facts.n_per_volt
+        ax.plot(t, est_n, color="tab:red", lw=1.6,
+                label=f"adaptive estimate σ × {k_plot:.4g} N/V")
         drew = True
     if drew:
         ax.set_ylabel("friction force [N]")
         ax.axhline(0.0, color="0.3", lw=0.8)
-        if facts.n_per_volt:
-            k = facts.n_per_volt
+        if k_plot:
+            k = k_plot
 
             def to_volts(n: Any) -> Any:
                 return n / k
@@ -166,7 +185,7 @@ def fig_friction(run: RunData, cmp: FrictionComparison) -> Figure:
                 return v * k
 
             sec = ax.secondary_yaxis("right", functions=(to_volts, to_newtons))
-            sec.set_ylabel("valve-referred [V]")
+            sec.set_ylabel("valve-referred σ [V]")
         ax.legend(loc="upper right")
     elif cmp.estimated_volts is not None:
         ax.plot(t, cmp.estimated_volts, color="tab:red", label="adaptive estimate σ")
@@ -188,6 +207,10 @@ def fig_friction(run: RunData, cmp: FrictionComparison) -> Figure:
         by_source.setdefault(src, []).append(key)
     for src, keys in by_source.items():
         notes.append(f"{', '.join(keys)} from {src}")
+    if facts.n_per_volt is not None and fitted is not None and not cmp.factor_is_explicit:
+        notes.append(f"documented factor {facts.n_per_volt:.4g} N/V "
+                     f"({facts.source.get('n_per_volt')}) vs least-squares fit "
+                     f"{fitted:.4g} N/V: RMS/correlation in the title use the documented one")
     if stats["rms_difference_n"] is not None:
         notes.append(f"statistics over {stats['samples']} samples in motion "
                      f"(|v| > {stats['moving_threshold_mm_s']} mm/s)")

@@ -173,6 +173,33 @@ class FrictionComparison:
             return None
         return self.estimated_volts * self.facts.n_per_volt
 
+    def _moving(self) -> np.ndarray | None:
+        if self.measured_n is None or self.estimated_volts is None:
+            return None
+        ok: np.ndarray = np.isfinite(self.measured_n) & np.isfinite(self.estimated_volts)
+        if self.v_mm_s is not None:
+            ok &= np.abs(np.nan_to_num(self.v_mm_s)) > MOVING_MM_S
+        return ok
+
+    def fitted_n_per_volt(self) -> float | None:
+        """Least-squares F ≈ k·σ over the moving samples: the factor the data imply.
+
+        Shown next to the documented factor, never instead of it without saying so.
+        """
+        ok = self._moving()
+        if ok is None or ok.sum() < 3:
+            return None
+        assert self.measured_n is not None and self.estimated_volts is not None
+        sig = self.estimated_volts[ok]
+        den = float(np.dot(sig, sig))
+        return float(np.dot(self.measured_n[ok], sig) / den) if den > 0 else None
+
+    @property
+    def factor_is_explicit(self) -> bool:
+        """True when N/V is given (config or plant), not derived from the nominal model."""
+        src = self.facts.source.get("n_per_volt", "")
+        return bool(src) and not src.startswith("nominal model")
+
     def stats(self) -> dict[str, Any]:
         """RMS of measured − estimated (N) and their correlation, over the samples in motion.
 
@@ -180,7 +207,8 @@ class FrictionComparison:
         so only moving samples (|v| > MOVING_MM_S, or all if v was not logged) are compared.
         """
         out: dict[str, Any] = {"rms_difference_n": None, "correlation": None, "samples": 0,
-                               "moving_threshold_mm_s": MOVING_MM_S}
+                               "moving_threshold_mm_s": MOVING_MM_S,
+                               "fitted_n_per_volt": None}
         est = self.estimated_n
         if self.measured_n is None or est is None:
             return out
@@ -188,6 +216,7 @@ class FrictionComparison:
         if self.v_mm_s is not None:
             ok &= np.abs(np.nan_to_num(self.v_mm_s)) > MOVING_MM_S
         out["samples"] = int(ok.sum())
+        out["fitted_n_per_volt"] = self.fitted_n_per_volt()
         if ok.sum() < 3:
             return out
         d = self.measured_n[ok] - est[ok]

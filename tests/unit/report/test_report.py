@@ -210,3 +210,13 @@ def test_cli_rejects_missing_and_non_mcap_files(tmp_path: Path,
     junk.write_bytes(b"PK\x03\x04 zip, not mcap")
     assert main(["report", str(junk), "--json"]) == 1
     assert "not an MCAP file" in capsys.readouterr().err
+
+
+def test_fitted_factor_recovers_the_constructed_newton_per_volt(tmp_path: Path) -> None:
+    """The least-squares N/V over moving samples is the factor the pressures were built with."""
+    config = {k: v for k, v in CONFIG.items() if k != "rig"}
+    config["rig"] = {"piston_area_a_mm2": AREA_A, "piston_area_b_mm2": AREA_B, "mass_kg": MASS}
+    cmp = compare_friction(read_run(write(tmp_path, square_run(), MRAC_FIELDS, config=config)))
+    assert not cmp.factor_is_explicit  # only the nominal model's m·K/τ is available
+    assert cmp.fitted_n_per_volt() == pytest.approx(N_PER_V, rel=1e-9)
+    assert cmp.stats()["fitted_n_per_volt"] == pytest.approx(N_PER_V, rel=1e-9)
