@@ -1,0 +1,89 @@
+"""`hydrod identify` over the real board path: the daemon's driver, a virtual board process.
+
+The board runs in lockstep (its plant advances one period per SYNC) over a pty, so the whole
+identification takes seconds; it is the same driver, protocol and safety checks as on a rig.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from hydrod.cli import main
+from hydrod.commands.identify import limits_from_config, plant_target
+from hydrod.config import load_config
+from hydrod.identify import IdentOptions, identify
+from hydrod.identify.board_target import BoardFaultError, BoardTarget
+from sim_target.plants.table1 import TABLE1_COEFFICIENTS
+
+pytestmark = pytest.mark.slow
+
+
+def board_config(tmp_path: Path, **board: Any) -> Path:
+    data = {
+        "link": {
+            "kind": "sim",
+            "transport": "serial",
+            "board": {"timing": "lockstep", "plant": {"name": "table1", "mass": "15kg"},
+                      "y0_mm": 100.0, **board},
+        },
+        "period_s": 0.1,
+        "time_scale": 1000,
+        "safety": {"position_min_mm": 5.0, "position_max_mm": 195.0},
+    }
+    path = tmp_path / "board.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    return path
+
+
+def test_identification_over_the_virtual_board_recovers_table1(tmp_path: Path) -> None:
+    """Driver + protocol + board process: Table 1 within 5 %, friction within 5 %."""
+    cfg = load_config(board_config(tmp_path))
+    target = BoardTarget(cfg)
+    target.open()
+    try:
+        result = identify(target, limits_from_config(cfg), plant_target(cfg)[1],
+                          IdentOptions(velocity_repeats=1))
+    finally:
+        target.close()
+    assert target.missed == 0
+    _, a1, a2, b0, b1 = TABLE1_COEFFICIENTS["15kg"]
+    arx = result.arx
+    assert abs(arx.a1 - a1) <= 0.05 * abs(a1)
+    assert abs(arx.a2 - a2) <= 0.05 * abs(a2)
+    assert abs(arx.b0 - b0) <= 0.05 * abs(b0)
+    assert abs(arx.b1 - b1) <= 0.05 * abs(b0)
+    for got, true in ((result.f_s_pos_volts, 1.0), (result.f_s_neg_volts, 0.6),
+                      (result.f_c_pos_volts, 0.5), (result.f_c_neg_volts, 0.3)):
+        assert abs(got - true) <= 0.05 * true
+
+
+def test_a_board_fault_stops_the_identification_with_the_valve_null(tmp_path: Path) -> None:
+    """A pressure transducer failing mid-run: BoardFaultError, board disarmed and stopped."""
+    path = board_config(tmp_path, faults=[
+        {"after_syncs": 60, "fault": {"kind": "pressure", "channel": "a", "mode": "out_of_range"}}
+    ])
+    cfg = load_config(path)
+    target = BoardTarget(cfg)
+    target.open()
+    try:
+        with pytest.raises(BoardFaultError):
+            identify(target, limits_from_config(cfg), None, IdentOptions(velocity_repeats=1))
+        assert target.safety.latched is not None
+        last = target.driver.sent_commands[-1]
+        assert last.dac_counts == 0
+    finally:
+        target.close()
+    assert not target.driver.connected
+
+
+def test_cli_board_path_exit_status_on_a_fault(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    path = board_config(tmp_path, faults=[
+        {"after_syncs": 40, "fault": {"kind": "pressure", "channel": "b", "mode": "out_of_range"}}
+    ])
+    assert main(["identify", "--config", str(path)]) == 1
+    assert "failed" in capsys.readouterr().err
