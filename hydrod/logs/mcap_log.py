@@ -270,6 +270,9 @@ class _File:
     def size(self) -> int:
         return self.stream.tell()
 
+    def flush(self) -> None:
+        self.writer.flush()  # type: ignore[no-untyped-call]  # ends the chunk, flushes
+
     def finish(self) -> None:
         try:
             self.writer.finish()  # type: ignore[no-untyped-call]
@@ -467,7 +470,10 @@ class RunLogger:
         f = self._file
         if f.first_log_time_ns is None:
             return False  # never rotate to an empty file
-        if self._rotate_bytes is not None and f.size() >= self._rotate_bytes:
+        # The size (a tell() syscall) is looked at every 16th record: rotation by size needs no
+        # finer granularity, and the writer saves a syscall per sample.
+        if (self._rotate_bytes is not None and (self._written & 15) == 0
+                and f.size() >= self._rotate_bytes):
             return True
         return self._rotate_ns is not None and log_time_ns - f.first_log_time_ns >= self._rotate_ns
 
@@ -496,7 +502,7 @@ class RunLogger:
                     self._write(item)
                 if stopping:
                     break
-                self._file.writer.flush()  # type: ignore[no-untyped-call]  # ends the chunk, writes it, flushes the stream
+                self._file.flush()  # ends the chunk, writes it, flushes the stream
                 next_flush = max(next_flush + interval, time.monotonic())
             self._file.finish()
             self._writer_cpu_s = time.thread_time()
