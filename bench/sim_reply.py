@@ -72,8 +72,12 @@ def run_one(transport: str, plant: str, cycles: int, period_s: float) -> dict[st
     ctl = str(tmp / "ctl.sock")
     master = slave = -1
     if transport == "udp_multicast":
+        # A distinct port, not only a group: python-can binds the wildcard address, so on
+        # Linux every socket on a port hears every joined group's traffic.
         group = f"ff11::1:{random.randint(0x1000, 0xFFFE):x}"
-        tcfg: dict[str, Any] = {"kind": "can", "interface": "udp_multicast", "channel": group}
+        port = random.randint(20000, 60000)
+        tcfg: dict[str, Any] = {"kind": "can", "interface": "udp_multicast", "channel": group,
+                                "bus_kwargs": {"port": port}}
     else:
         master, slave = os.openpty()
         tty.setraw(slave)
@@ -90,7 +94,8 @@ def run_one(transport: str, plant: str, cycles: int, period_s: float) -> dict[st
         _wait_ready(proc)
         link: Link
         if transport == "udp_multicast":
-            link = CanLink(can.Bus(interface="udp_multicast", channel=group), 1, role="host")
+            bus = can.Bus(interface="udp_multicast", channel=group, port=port)
+            link = CanLink(bus, 1, role="host")
         else:
             link = SerialLink(PtyMasterPort(master), role="host")
         link.send(Hello(PROTOCOL_VERSION, 1))

@@ -1,11 +1,14 @@
 # The virtual board on python-can's udp_multicast bus (no SocketCAN needed).
 # Run:  hydrod sim --config configs/sim-board-udp.yaml   (or python -m sim_target --config ...)
 # The group must be interface-local IPv6 (ff11::...): other groups leave the host.
+# python-can binds the wildcard address, so on Linux every bus on the same UDP port hears
+# every group's traffic: runs that must not hear each other need distinct ports, too.
 transport:
   kind: can
   interface: udp_multicast
   channel: "ff11::1:3"
   node_id: 1
+  bus_kwargs: {port: 43113}   # python-can's default port; hydrod must use the same
 timing: realtime          # or lockstep: one sample period of plant time per SYNC
 sample_period_s: 0.1
 plant:

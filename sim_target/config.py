@@ -45,7 +45,8 @@ class CanTransport(_Model):
     channel: str = Field(min_length=1)
     bitrate: int | None = Field(default=None, gt=0)
     node_id: int = Field(default=1, ge=1, le=127)
-    #: extra keyword arguments for can.Bus (e.g. receive_own_messages, fd)
+    #: extra keyword arguments for can.Bus (e.g. udp_multicast's `port`: on Linux only a
+    #: distinct port isolates two udp_multicast buses, the group alone does not)
     bus_kwargs: dict[str, Any] = Field(default_factory=dict)
 
     @model_validator(mode="after")

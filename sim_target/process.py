@@ -149,7 +149,8 @@ class BoardProcess:
         t = self.config.transport
         if isinstance(t, CanTransport):
             return {"transport": "can", "interface": t.interface, "channel": t.channel,
-                    "node_id": t.node_id, "bitrate": t.bitrate}
+                    "node_id": t.node_id, "bitrate": t.bitrate,
+                    "bus_kwargs": {k: v for k, v in t.bus_kwargs.items() if k != "can_filters"}}
         return {"transport": "serial", "port": t.port, "baud": t.baud}
 
     def request_stop(self, signum: int, frame: FrameType | None) -> None:

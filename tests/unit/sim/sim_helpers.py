@@ -56,3 +56,21 @@ def only_sample(msgs: list[BoardMessage]) -> Sample:
     found = samples(msgs)
     assert len(found) == 1, msgs
     return found[0]
+
+
+def udp_endpoint() -> tuple[str, int]:
+    """A fresh udp_multicast (group, port) for one test.
+
+    The group alone does not isolate tests: python-can binds its socket to the wildcard
+    address, and Linux delivers every joined group's datagrams to every socket bound to that
+    port (IPV6_MULTICAST_ALL). A distinct port does.
+    """
+    import random
+
+    rnd = random.SystemRandom()
+    return f"ff11::1:{rnd.randint(0x1000, 0xFFFE):x}", rnd.randint(20000, 60000)
+
+
+def udp_transport(group: str, port: int, node_id: int = 1) -> dict[str, Any]:
+    return {"kind": "can", "interface": "udp_multicast", "channel": group, "node_id": node_id,
+            "bus_kwargs": {"port": port}}

@@ -1,5 +1,5 @@
 """The virtual board as its own process, driven from this test process as a host would:
-over python-can udp_multicast (a unique ff11:: group per test) and over a pty pair.
+over python-can udp_multicast (a unique ff11:: group and port per test) and over a pty pair.
 
 Waits are generous upper bounds for a loaded CI machine, never speed assertions.
 """
@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import queue
-import random
 import signal
 import subprocess
 import sys
@@ -23,6 +22,7 @@ from typing import Any
 import can
 import pytest
 import yaml
+from sim_helpers import udp_endpoint, udp_transport
 
 from firmware_protocol import CanLink, Link, SerialLink
 from firmware_protocol.errors import CrcError
@@ -144,15 +144,15 @@ def cycle(link: Link, seq: int, dac: int = 200) -> Sample:
 
 @pytest.fixture
 def can_board(tmp_path: Path) -> Iterator[tuple[BoardProc, CanLink, Path]]:
-    group = f"ff11::1:{random.randint(0x1000, 0xFFFE):x}"
-    cfg = write_config(tmp_path, {"kind": "can", "interface": "udp_multicast", "channel": group,
-                                  "node_id": 5})
+    group, port = udp_endpoint()
+    cfg = write_config(tmp_path, udp_transport(group, port, node_id=5))
     board = BoardProc(cfg)
     link: CanLink | None = None
     try:
         ready = board.wait_event("board_ready")
         assert ready["channel"] == group and ready["node_id"] == 5
-        link = CanLink(can.Bus(interface="udp_multicast", channel=group), 5, role="host")
+        bus = can.Bus(interface="udp_multicast", channel=group, port=port)
+        link = CanLink(bus, 5, role="host")
         yield board, link, tmp_path / "ctl.sock"
     finally:
         if link is not None:
@@ -290,8 +290,7 @@ def test_hydrod_sim_runs_the_board_and_refuses_a_bad_config(tmp_path: Path) -> N
                           capture_output=True, text=True, timeout=WAIT_S * 3)
     assert proc.returncode == 2
     assert "command_timeout_ms" in proc.stderr and "1.5 sample periods" in proc.stderr
-    group = f"ff11::1:{random.randint(0x1000, 0xFFFE):x}"
-    good = write_config(tmp_path, {"kind": "can", "interface": "udp_multicast", "channel": group})
+    good = write_config(tmp_path, udp_transport(*udp_endpoint()))
     board = BoardProc(good, [sys.executable, "-m", "hydrod", "sim", "--config", str(good)])
     try:
         board.wait_event("board_ready")
@@ -335,14 +334,15 @@ def test_delay_silence_and_glitch_through_the_control_channel(
     assert after.encoder_count == base + 321
 
 
-def _lockstep_samples(tmp_path: Path, group: str) -> list[tuple[int, ...]]:
-    cfg = write_config(tmp_path, {"kind": "can", "interface": "udp_multicast", "channel": group},
+def _lockstep_samples(tmp_path: Path, group: str, port: int) -> list[tuple[int, ...]]:
+    cfg = write_config(tmp_path, udp_transport(group, port),
                        timing="lockstep", plant={"name": "hydraulic", "mass": "15kg"})
     board = BoardProc(cfg)
     rows: list[tuple[int, ...]] = []
     try:
         board.wait_event("board_ready")
-        link = CanLink(can.Bus(interface="udp_multicast", channel=group), 1, role="host")
+        bus = can.Bus(interface="udp_multicast", channel=group, port=port)
+        link = CanLink(bus, 1, role="host")
         try:
             hello_and_arm(link)
             for k in range(30):
@@ -358,11 +358,11 @@ def _lockstep_samples(tmp_path: Path, group: str) -> list[tuple[int, ...]]:
 
 def test_lockstep_process_runs_are_bit_identical(tmp_path: Path) -> None:
     """Two board processes, the same command sequence: the same samples, bit for bit."""
-    group = f"ff11::1:{random.randint(0x1000, 0xFFFE):x}"
+    group, port = udp_endpoint()
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
-    first = _lockstep_samples(tmp_path / "a", group)
-    second = _lockstep_samples(tmp_path / "b", group)
+    first = _lockstep_samples(tmp_path / "a", group, port)
+    second = _lockstep_samples(tmp_path / "b", group, port)
     assert first == second
     assert [r[4] for r in first] == [k * 100_000 for k in range(30)]
     assert len({r[1] for r in first}) > 10
