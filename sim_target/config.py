@@ -26,7 +26,7 @@ from pydantic import (
 from firmware_protocol.messages import DEFAULT_COMMAND_TIMEOUT_MS, PROTOCOL_VERSION
 from firmware_protocol.scaling import Calibration
 from sim_target.faults import ScheduledFault
-from sim_target.plants.base import plant_names
+from sim_target.plants.base import plant_class, plant_names
 
 
 class SimConfigError(ValueError):
@@ -93,6 +93,17 @@ class PlantConfig(BaseModel):
         data = self.model_dump()
         data.pop("name")
         return data
+
+    def build(self) -> Any:
+        """The plant this section describes (the plant's own from_config checks its keys)."""
+        cls: Any = plant_class(self.name)
+        return cls.from_config(self.mapping())
+
+    @model_validator(mode="after")
+    def _plant_accepts_it(self) -> PlantConfig:
+        # Build it once now, so a bad plant key fails at config load with the other errors.
+        self.build()
+        return self
 
 
 def _import_builtin_plants() -> None:
@@ -171,6 +182,18 @@ class SimConfig(_Model):
         m = _FW_RE.match(v)
         if not m or any(int(g) > 255 for g in m.groups()):
             raise ValueError("must be MAJOR.MINOR.PATCH with each part 0..255")
+        return v
+
+    @field_validator("y0_mm")
+    @classmethod
+    def _within_stroke(cls, v: float, info: ValidationInfo) -> float:
+        plant = info.data.get("plant")
+        if plant is not None:
+            stroke_mm = plant.build().stroke_mm
+            if not 0.0 <= v <= stroke_mm:
+                raise ValueError(
+                    f"must lie within the {plant.name} plant's stroke [0, {stroke_mm:g}] mm"
+                )
         return v
 
     @field_validator("command_timeout_ms")

@@ -38,7 +38,7 @@ from sim_target.config import (
 from sim_target.control import ControlServer
 from sim_target.core import SimCore, parse_fault
 from sim_target.faults import Outgoing
-from sim_target.plants.base import Plant, plant_class
+from sim_target.plants.base import Plant
 from sim_target.wire import can_frames, serial_bytes
 
 #: Upper bound of one wait, so control requests and signals are served within it.
@@ -68,8 +68,7 @@ def configure_logging() -> None:
 
 
 def build_plant(config: SimConfig) -> Plant[Any]:
-    cls: Any = plant_class(config.plant.name)
-    plant: Plant[Any] = cls.from_config(config.plant.mapping())
+    plant: Plant[Any] = config.plant.build()
     return plant
 
 

@@ -65,6 +65,9 @@ def test_shipped_example_configs_are_valid(name: str) -> None:
         ({"timing": "fast"}, "timing", "realtime"),
         ({"plant": {"name": "bathtub"}}, "plant.name", "unknown plant 'bathtub'"),
         ({"colour": "red"}, "colour", "Extra inputs"),
+        ({"plant": {"name": "table1", "wat": 1}}, "plant", "'wat'"),
+        ({"plant": {"name": "hydraulic", "bore_mm": -1}}, "plant", "bore_mm"),
+        ({"y0_mm": 500}, "y0_mm", "stroke"),
         ({"transport": {"kind": "can", "interface": "udp_multicast", "channel": "239.0.0.1"}},
          "transport.can", "ff11"),
         ({"transport": {"kind": "can", "interface": "x", "channel": "y", "node_id": 200}},
@@ -88,7 +91,7 @@ def test_invalid_configs_name_field_value_and_reason(
     text = str(info.value)
     assert field in text and reason in text, text
     # Cross-field checks name their fields in the reason; a missing field has no value.
-    if field not in ("faults.0", "transport", "transport.can", "transport.serial.port"):
+    if field not in ("faults.0", "transport", "transport.can", "transport.serial.port", "plant"):
         assert "value=" in text, text
 
 
