@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TextIO
 
+from firmware_protocol.errors import ProtocolError
 from firmware_protocol.messages import FaultCode, HostState, Sample
 from firmware_protocol.scaling import Calibration
 from hydrod.config import HydrodConfig
@@ -416,9 +417,9 @@ class ControlLoop:
 
         if latched is not None and not self.active:
             if self._recovering(latched):
-                if latched.board_code == FaultCode.BOARD_RESET:
-                    self._try_reset()  # handshake again and re-arm (auto_rearm)
-            elif self.cfg.safety.fault_policy == "stop":
+                # The board reset or went silent: reopen, HELLO again and re-arm (auto_rearm).
+                return self._reconnect()
+            if self.cfg.safety.fault_policy == "stop":
                 return self._fault_exit(latched)
         return None
 
@@ -443,10 +444,11 @@ class ControlLoop:
                    detail=latched.detail, board_code=latched.board_code.name, disarmed=disarmed)
 
     def _recovering(self, fault: Fault) -> bool:
-        """A link loss or board reset with auto re-arm keeps the loop alive (to reconnect)."""
+        """A lost, silent or reset board with auto re-arm keeps the loop alive (to reconnect);
+        a link loss itself is handled where it is seen (_on_link_lost)."""
         rc = self.cfg.link.reconnect
         return (rc.enabled and rc.auto_rearm
-                and (fault.reason == FaultReason.LINK_LOST
+                and (fault.reason == FaultReason.MISSED_SAMPLES
                      or fault.board_code == FaultCode.BOARD_RESET))
 
     def _fault_exit(self, fault: Fault) -> LoopResult:
@@ -480,7 +482,7 @@ class ControlLoop:
                 if rc.auto_rearm:
                     self._rearm(handshake=False)
                 return None
-            except DriverError as exc:
+            except (DriverError, ProtocolError) as exc:
                 self.driver.close()
                 self.throttle.warn("reconnect_failed", self.clock(), attempt=attempt,
                                    error=str(exc), retry_in_s=backoff)

@@ -40,7 +40,10 @@ def assert_safe(s: Session, result: LoopResult, reason: FaultReason) -> None:
 
 
 def test_clean_run_logs_every_cycle_without_gaps(tmp_path: Path) -> None:
-    """3 s of plant time: 30 cycles, cycle index and SYNC seq contiguous, nothing missed."""
+    """3 s of plant time: 30 cycles, each logged with seq = cycle mod 256, nothing missed.
+
+    The only gaps allowed in the cycle index are deadlines the loop reports as skipped (a
+    wake-up a whole period late on this shared machine: skipped, never queued up)."""
     with session(sim_config(tmp_path)) as s:
         result = s.loop.run(30 * s.cfg.loop_period_s + 0.005)
         assert result.exit_code == 0 and result.reason == "duration"
@@ -48,9 +51,11 @@ def test_clean_run_logs_every_cycle_without_gaps(tmp_path: Path) -> None:
         s.logger.close()
         run = read_run(s.logger.paths)
     cycle = run.samples["cycle"]
-    assert run.n_samples == 30
-    assert np.array_equal(cycle, np.arange(30))
-    assert np.array_equal(run.samples["seq"], np.arange(30) % 256)
+    assert result.cycles == 30
+    assert run.n_samples + result.skipped == 30
+    assert cycle[0] == 0 and np.all(np.diff(cycle) >= 1)
+    assert int(np.sum(np.diff(cycle) - 1)) == result.skipped
+    assert np.array_equal(run.samples["seq"], cycle % 256)
     assert run.field("missed").sum() == 0  # type: ignore[union-attr]
     y, r = run.field("y_mm"), run.field("r_mm")
     assert y is not None and r is not None
@@ -82,7 +87,7 @@ def test_isolated_missed_sample_is_tolerated_and_logged(tmp_path: Path) -> None:
     assert missed is not None and y is not None
     (idx,) = np.nonzero(missed)
     assert len(idx) == 1 and np.isnan(y[idx[0]])
-    assert np.array_equal(run.samples["cycle"], np.arange(run.n_samples))
+    assert run.n_samples + result.skipped == result.cycles  # the missed cycle is logged too
 
 
 def test_late_reply_is_dropped_not_taken_for_the_next_cycle(tmp_path: Path) -> None:
@@ -197,3 +202,30 @@ def test_board_process_killed_is_link_loss(tmp_path: Path) -> None:
         run = read_run(s.logger.paths)
     assert run.n_samples > 10
     assert [e for e in run.events if e["kind"] == "fault"]
+
+
+def test_silent_board_on_can_with_auto_rearm_reconnects_and_resumes(tmp_path: Path) -> None:
+    """CAN (udp_multicast): the board goes silent for 0.6 s -> MISSED_SAMPLES, valve null;
+    with reconnect.auto_rearm the daemon reopens the bus, says HELLO, re-arms and controls."""
+    board = {"timing": "lockstep", "plant": {"name": "table1"}, "y0_mm": 100.0,
+             "control_socket": str(tmp_path / "board.sock"),
+             "faults": [{"after_syncs": 10, "fault": {"kind": "silence", "duration_ms": 600}}]}
+    cfg = sim_config(tmp_path, link={"kind": "sim", "transport": "can",
+                                     "handshake_timeout_s": 0.3,
+                                     "reconnect": {"auto_rearm": True,
+                                                   "initial_backoff_s": 0.1},
+                                     "board": board})
+    with session(cfg) as s:
+        result = s.loop.run(3.0)
+        assert result.exit_code == 0, result
+        s.logger.close()
+        run = read_run(s.logger.paths)
+    kinds = [e["kind"] for e in run.events]
+    assert kinds.index("fault") < kinds.index("reconnected") < kinds.index("rearmed")
+    fault = next(e for e in run.events if e["kind"] == "fault")
+    assert fault["reason"] == "MISSED_SAMPLES"
+    dac = run.field("dac_counts")
+    code = run.field("fault_code")
+    assert dac is not None and code is not None
+    assert np.all(dac[code != 0] == 0)  # null while the fault was latched
+    assert code[-1] == 0 and np.any(dac[-10:] != 0)  # and controlling again at the end
