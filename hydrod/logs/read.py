@@ -151,17 +151,19 @@ def _decode_json(data: bytes) -> dict[str, Any]:
 
 
 def _expand(paths: str | Path | Iterable[str | Path]) -> list[Path]:
-    if isinstance(paths, str | Path):
-        p = Path(paths)
+    """Files in order; a directory stands for its ``*.mcap`` files, sorted by name."""
+    given = [Path(paths)] if isinstance(paths, str | Path) else [Path(p) for p in paths]
+    if not given:
+        raise LogReadError("no log files given")
+    out: list[Path] = []
+    for p in given:
         if p.is_dir():
             found = sorted(p.glob("*.mcap"))
             if not found:
                 raise LogReadError(f"{p}: directory holds no .mcap files")
-            return found
-        return [p]
-    out = [Path(p) for p in paths]
-    if not out:
-        raise LogReadError("no log files given")
+            out.extend(found)
+        else:
+            out.append(p)
     return out
 
 
