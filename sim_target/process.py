@@ -107,11 +107,29 @@ class _Stats:
         return float(statistics.median(self._recent)) if self._recent else 0.0
 
 
+class StopRequest:
+    """Set by SIGTERM / SIGINT; installed before start-up so a signal during it is clean too."""
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+
+    def __bool__(self) -> bool:
+        return self.signal_name is not None
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        self.signal_name = signal.Signals(signum).name
+
+    def install(self) -> None:
+        signal.signal(signal.SIGTERM, self)
+        signal.signal(signal.SIGINT, self)
+
+
 class BoardProcess:
     """One running board: transport, control channel and core."""
 
-    def __init__(self, config: SimConfig) -> None:
+    def __init__(self, config: SimConfig, stop: StopRequest | None = None) -> None:
         self.config = config
+        self._stop = stop if stop is not None else StopRequest()
         self.plant = build_plant(config)
         warm_up(self.plant, config)
         self._bus: can.BusABC | None = None
@@ -120,7 +138,6 @@ class BoardProcess:
         self.serial = isinstance(config.transport, SerialTransport)
         self.core = SimCore(config, self.plant, start_us=now_us(), serial=self.serial)
         self.control = ControlServer(config.control_socket) if config.control_socket else None
-        self._stop = False
         self.sent = 0
         #: decode-to-sent time of SYNC replies (the board side of SYNC_REPLY_MAX_US)
         self._reply_us = _Stats()
@@ -151,10 +168,6 @@ class BoardProcess:
                     "node_id": t.node_id, "bitrate": t.bitrate,
                     "bus_kwargs": {k: v for k, v in t.bus_kwargs.items() if k != "can_filters"}}
         return {"transport": "serial", "port": t.port, "baud": t.baud}
-
-    def request_stop(self, signum: int, frame: FrameType | None) -> None:
-        self._stop = True
-        self._signal = signal.Signals(signum).name
 
     # ---- wire ----------------------------------------------------------------------------
 
@@ -225,8 +238,7 @@ class BoardProcess:
     # ---- loop ----------------------------------------------------------------------------
 
     def run(self) -> int:
-        signal.signal(signal.SIGTERM, self.request_stop)
-        signal.signal(signal.SIGINT, self.request_stop)
+        self._stop.install()
         c = self.config
         log.info("board_ready", **self.transport_details(), plant=c.plant.name,
                  mass=c.plant.mass, timing=c.timing, board_id=c.board_id,
@@ -278,13 +290,15 @@ class BoardProcess:
         self.link.close()
         if self.control is not None:
             self.control.close()
-        log.info("board_stopped", reason=getattr(self, "_signal", "error" if code else "stop"),
+        log.info("board_stopped", reason=self._stop.signal_name or ("error" if code else "stop"),
                  exit_code=code, **self.status())
 
 
 def run(config_path: str) -> int:
     """Load the config, run the board until SIGTERM / SIGINT; the process exit status."""
     configure_logging()
+    stop = StopRequest()
+    stop.install()
     try:
         config = load_sim_config(config_path)
     except SimConfigError as exc:
@@ -292,7 +306,7 @@ def run(config_path: str) -> int:
         print(f"sim_target: invalid config {config_path}:\n{exc}", file=sys.stderr)
         return 2
     try:
-        proc = BoardProcess(config)
+        proc = BoardProcess(config, stop)
     except (ValueError, TypeError) as exc:  # a plant's from_config refusing its mapping
         log.error("config_invalid", path=config_path, error=str(exc))
         print(f"sim_target: invalid config {config_path}: {exc}", file=sys.stderr)

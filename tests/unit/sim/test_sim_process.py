@@ -366,3 +366,11 @@ def test_lockstep_process_runs_are_bit_identical(tmp_path: Path) -> None:
     assert first == second
     assert [r[4] for r in first] == [k * 100_000 for k in range(30)]
     assert len({r[1] for r in first}) > 10
+
+
+def test_a_serial_port_that_cannot_be_opened_exits_3_naming_it(tmp_path: Path) -> None:
+    cfg = write_config(tmp_path, {"kind": "serial", "port": str(tmp_path / "no-such-tty")})
+    proc = subprocess.run([sys.executable, "-m", "sim_target", "--config", str(cfg)],
+                          capture_output=True, text=True, timeout=WAIT_S * 3)
+    assert proc.returncode == 3
+    assert "no-such-tty" in proc.stderr and "transport_failed" in proc.stderr
