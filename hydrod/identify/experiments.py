@@ -79,12 +79,30 @@ class VelocityController:
         self._m_int = 0.0
         self._ref_sign = 0
 
+    def stopping_distance_mm(self, d_mm: float) -> float:
+        """How far the model says the rod travels while this loop brakes it from D = d_mm
+        (the loop's own law, saturated at ±w_max): the margin a run must leave to an end."""
+        direction = 1 if d_mm > 0 else -1
+        md = self.model.for_direction(direction)
+        d, m_prev, travelled = abs(d_mm), 0.0, 0.0
+        fc = md.f_c_volts
+        for _ in range(200):
+            if d <= self.moving_mm:
+                break
+            m = (d * (1 - self.gain) - md.a * d - md.b1 * m_prev) / max(md.b0, 1e-9)
+            m = max(m, -self.w_max - fc)  # the command saturates; friction helps braking
+            d = max(md.a * d + md.b0 * m + md.b1 * m_prev, 0.0)
+            m_prev = m
+            travelled += d
+        return travelled
+
     def __call__(self, d_mm: float, d_ref_mm: float) -> float:
         ref_sign = (d_ref_mm > 0) - (d_ref_mm < 0)
-        if ref_sign != self._ref_sign:
+        moving = abs(d_mm) > self.moving_mm
+        if ref_sign != self._ref_sign or not moving:
+            # At rest the break-away compensation acts, not the speed integral.
             self._m_int = 0.0
             self._ref_sign = ref_sign
-        moving = abs(d_mm) > self.moving_mm
         md = self.model.for_direction(d_ref_mm if ref_sign else d_mm)
         d_des = d_mm + self.gain * (d_ref_mm - d_mm)
         # A model with b0 near zero (b1 carrying the gain) must not blow up the command.
@@ -399,6 +417,10 @@ def excite(
     return ExcitationRecord(ys, ws, in_leg, legs, dict(excess))
 
 
+class ShortWindowError(IdentificationError):
+    """A constant-velocity run found too little stroke left for its measuring window."""
+
+
 # ---- constant velocity (Coulomb + viscous, Fig. 8b) ------------------------------------------
 
 
@@ -444,9 +466,11 @@ def constant_velocity(
     move_to(session, ctl, start_mm, v_max_mm_s=max(speed_mm_s, 5.0))
     ctl.reset()
     d_ref = direction * speed_mm_s * T
-    latest_hold = end_mm - direction * (min_window_samples + 2) * speed_mm_s * T
+    latest_hold = end_mm - direction * ((min_window_samples + 2) * speed_mm_s * T
+                                        + ctl.stopping_distance_mm(d_ref))
     ds: list[float] = []
     wv: list[float] = []
+    settled = False
     for _ in range(max_accel_samples):
         w = ctl(session.d_mm, d_ref)
         session.step(w)
@@ -462,15 +486,23 @@ def constant_velocity(
                         4.0 * session.q_mm * ctl.gain / ctl.model.for_direction(direction).b0)
             if (max(tail_d) - min(tail_d) <= tol_d and max(tail_w) - min(tail_w) <= tol_w
                     and abs(statistics.fmean(tail_d) - d_ref) <= 0.05 * abs(d_ref)):
+                settled = True
                 break
         if direction * (session.last.y_mm - latest_hold) >= 0:
             break
+    if not settled:
+        brake(session, ctl)
+        raise ShortWindowError(
+            f"constant-velocity run at {direction * speed_mm_s:.1f} mm/s: the speed had not "
+            f"settled by {session.last.y_mm:.1f} mm, too late for a window before "
+            f"{end_mm:.1f} mm"
+        )
     # The window: the command is held constant at the settled loop's mean command.
     w_hold = statistics.fmean(wv[-8:])
     y_start = session.last.y_mm
     ys = [y_start]
     forces: list[float] = []
-    stop_at = end_mm - direction * 2 * abs(session.d_mm)
+    stop_at = end_mm - direction * (abs(session.d_mm) + ctl.stopping_distance_mm(session.d_mm))
     for _ in range(max_window_samples):
         if direction * (session.last.y_mm - stop_at) >= 0:
             break
@@ -482,7 +514,7 @@ def constant_velocity(
     n = len(ys) - 1
     brake(session, ctl)
     if n < min_window_samples:
-        raise IdentificationError(
+        raise ShortWindowError(
             f"constant-velocity run at {direction * speed_mm_s:.1f} mm/s: only {n} samples at "
             f"constant command before {end_mm:.1f} mm (need {min_window_samples}); lower the "
             "speed or widen the soft limits"

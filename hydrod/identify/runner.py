@@ -17,6 +17,7 @@ from hydrod.identify.experiments import (
     Breakaway,
     DirModel,
     MotionModel,
+    ShortWindowError,
     VelocityController,
     VelocityPoint,
     breakaway,
@@ -48,8 +49,8 @@ class IdentOptions:
     #: lowest speed of the Coulomb/viscous fit: above the Stribeck region (the paper saw
     #: static friction dominate below about 8 mm/s; below ~2x that the motion is unstable)
     min_speed_mm_s: float = 20.0
-    max_speed_mm_s: float = 60.0
-    velocity_min_window_samples: int = 15
+    max_speed_mm_s: float = 100.0
+    velocity_min_window_samples: int = 10
     seed: int = 0x5A
 
     def __post_init__(self) -> None:
@@ -224,8 +225,9 @@ def identify(
         if not K > 0:
             K = math.inf  # no integrator gain from the fit: the stroke limits the speed
         run_len = hi - lo
-        # the fastest run still needs the minimum window plus ~15 samples to get up to speed
-        v_room = run_len / ((opt.velocity_min_window_samples + 20) * T)
+        # The fastest run needs the minimum window plus ~10 samples to get up to speed and
+        # stop; where a plant takes longer, the top speed comes down run by run (below).
+        v_room = run_len / ((opt.velocity_min_window_samples + 10) * T)
         v_top = min(opt.max_speed_mm_s, v_room,
                     K * (0.8 * limits.max_valve_volts - max(model.pos.f_c_volts,
                                                              model.neg.f_c_volts)))
@@ -234,17 +236,37 @@ def identify(
         v_lo = opt.min_speed_mm_s if opt.min_speed_mm_s <= 0.6 * v_top else 0.4 * v_top
         n_v = opt.velocity_steps
         # Per direction, the lowest speed moves up when a run there was not steady (a drive
-        # can oscillate just above the Stribeck region); the steps spread up to v_top.
+        # can oscillate just above the Stribeck region), and the top speed down when the
+        # stroke left too short a window; the steps spread between the two.
         low = {1: v_lo, -1: v_lo}
+        top = {1: v_top, -1: v_top}
         for i in range(n_v):
             for _rep in range(opt.velocity_repeats):
                 for d in (1, -1):
-                    v = low[d] + (v_top - low[d]) * i / (n_v - 1)
                     start, end = (lo, hi) if d > 0 else (hi, lo)
-                    point = constant_velocity(session, ctl, d, v, start, end)
+                    for _attempt in range(8):
+                        v = low[d] + (top[d] - low[d]) * i / (n_v - 1)
+                        try:
+                            point = constant_velocity(
+                                session, ctl, d, v, start, end,
+                                min_window_samples=opt.velocity_min_window_samples)
+                        except ShortWindowError:
+                            # At the lowest step the speed would not settle (an oscillating
+                            # drive): go faster; at the others the stroke ran out: go slower.
+                            if i == 0:
+                                low[d] = min(1.15 * low[d], 0.8 * top[d])
+                            else:
+                                top[d] = max(0.85 * top[d], 1.2 * low[d])
+                            continue
+                        break
+                    else:
+                        raise IdentificationError(
+                            f"constant-velocity runs, direction {d:+d}: no speed left a "
+                            f"window of {opt.velocity_min_window_samples} samples"
+                        )
                     result.velocity_points.append(point)
                     if i == 0 and not point.steady(T, q):
-                        low[d] = min(1.15 * low[d], 0.8 * v_top)
+                        low[d] = min(1.15 * low[d], 0.8 * top[d])
         for d in (1, -1):
             result.velocity_fits[d] = _direction_fit(result.velocity_points, d, T, q)
         move_to(session, ctl, mid, v_pos)

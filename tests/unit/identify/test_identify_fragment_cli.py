@@ -10,6 +10,7 @@ from ident_builders import LIMITS, areas_from_plant, table1_target
 
 from hydrod.cli import main
 from hydrod.config import ConfigError, load_config
+from hydrod.daemon import build_control
 from hydrod.identify import identify
 from hydrod.identify.fragment import (
     fragment_text,
@@ -45,6 +46,7 @@ def test_fragment_merged_into_a_shipped_config_validates(fragment_yaml: str) -> 
     base = yaml.safe_load(BASE.read_text(encoding="utf-8"))
     data = yaml.safe_load(fragment_yaml)
     cfg = merged_config(base, data)
+    build_control(cfg)  # what `hydrod run` builds its controller from
     assert cfg.controller.nominal.b0 == data["controller"]["nominal"]["b0"]
     assert cfg.controller.friction.f_s_pos_volts == data["controller"]["friction"][
         "f_s_pos_volts"]
