@@ -1,8 +1,10 @@
 """Kind `sim`: start the virtual board process (`python -m sim_target`) and talk to it.
 
 Transport `serial`: a fresh pty pair, the board opens the slave path, hydrod keeps the master.
-Transport `can`: a fresh random interface-local udp_multicast group (ff11::1:xxxx), so
-concurrent runs on one host never hear each other. The board is ready when it logs
+Transport `can`: a fresh random interface-local udp_multicast group (ff11::1:xxxx) on a
+random UDP port, so concurrent runs on one host never hear each other (python-can binds to
+("", port) and Linux delivers every group joined on the host to every socket on that port, so
+the group alone does not separate them). The board is ready when it logs
 `board_ready` on stderr; it is stopped with SIGTERM (SIGKILL after a grace period).
 """
 
@@ -39,6 +41,11 @@ def random_group() -> str:
     return f"ff11::1:{random.randrange(0x1000, 0xFFFF):x}"
 
 
+def random_port() -> int:
+    """A random UDP port below the ephemeral range (32768-), where no OS-picked port sits."""
+    return random.randrange(20000, 32768)
+
+
 class SimDriver(BoardDriver):
     kind = "sim"
 
@@ -71,12 +78,12 @@ class SimDriver(BoardDriver):
             transport: dict[str, Any] = {"kind": "serial", "port": os.ttyname(slave)}
             self._inner = PtyDriver(master, self.cfg.handshake_timeout_s)
         else:
-            group = random_group()
+            group, port = random_group(), random_port()
             transport = {"kind": "can", "interface": "udp_multicast", "channel": group,
-                         "node_id": 1}
+                         "node_id": 1, "bus_kwargs": {"port": port}}
             self._inner = CanDriver(
                 CanLinkConfig(kind="can", interface="udp_multicast", channel=group,
-                              bitrate=None, node_id=1)
+                              bitrate=None, node_id=1, bus_kwargs={"port": port})
             )
         self.board_transport = transport
         board = self.cfg.board.model_dump(mode="json")
