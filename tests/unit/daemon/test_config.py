@@ -157,3 +157,26 @@ def test_run_with_bad_config_exits_2_naming_the_field(tmp_path: Path) -> None:
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "link.baudrate: -5 — must be > 0" in proc.stderr
+
+
+def test_file_reference_reads_one_value_per_sample(tmp_path: Path) -> None:
+    """`reference: {kind: file}`: one r per line (or `t,r` rows), comments and blanks skipped;
+    the last value is held."""
+    from hydrod.daemon import make_reference
+
+    path = tmp_path / "r.csv"
+    path.write_text("# t_s, r_mm\n0.0, 1.5\n0.1, 2.5\n\n0.2, 3.0  # last\n")
+    cfg = parse_config({"link": SIM, "reference": {"kind": "file", "path": str(path)}})
+    ref = make_reference(cfg)
+    assert [ref(k) for k in range(5)] == [1.5, 2.5, 3.0, 3.0, 3.0]
+
+
+def test_file_reference_with_a_bad_line_names_file_and_line(tmp_path: Path) -> None:
+    from hydrod.control import ControlConfigError
+    from hydrod.daemon import make_reference
+
+    path = tmp_path / "r.txt"
+    path.write_text("1.0\nabc\n")
+    cfg = parse_config({"link": SIM, "reference": {"kind": "file", "path": str(path)}})
+    with pytest.raises(ControlConfigError, match=r"r\.txt:2"):
+        make_reference(cfg)
