@@ -1,0 +1,132 @@
+"""`hydrod replay` fails on the first value a log does not reproduce: it names the cycle, the
+quantity and both values (repr), and exits 1. A one-ulp change is enough."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+from replay_logs import at_cycle, rewrite, stepped_cycle
+
+from hydrod.cli import main
+from hydrod.replay import replay
+
+
+@pytest.fixture()
+def run(paper_run: list[Path]) -> list[Path]:
+    return paper_run
+
+
+def ulp_up(name: str) -> Any:
+    def change(s: dict[str, Any]) -> None:
+        s[name] = math.nextafter(s[name], math.inf)
+    return change
+
+
+def replay_cli(path: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    code = main(["replay", str(path)])
+    return code, capsys.readouterr().out
+
+
+def test_the_unaltered_copy_still_matches(run: list[Path], tmp_path: Path) -> None:
+    """The rewriter itself changes nothing: the baseline for the specs below."""
+    copy = rewrite(run, tmp_path / "copy.mcap")
+    assert replay(copy).match
+
+
+def test_one_ulp_in_w_volts_names_that_cycle_and_quantity(
+        run: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    original: dict[str, Any] = {}
+
+    def change(s: dict[str, Any]) -> None:
+        original["w"] = s["w_volts"]
+        s["w_volts"] = math.nextafter(s["w_volts"], math.inf)
+
+    k = stepped_cycle(run, 17)
+    bad = rewrite(run, tmp_path / "w.mcap", sample=at_cycle(k, change))
+    code, out = replay_cli(bad, capsys)
+    assert code == 1
+    assert f"MISMATCH at cycle {k}: w_volts (controller)" in out
+    w = original["w"]
+    assert f"logged {math.nextafter(w, math.inf)!r}" in out and f"replayed {w!r}" in out
+    res = replay(bad)
+    assert res.mismatch is not None and res.mismatch.cycle == k
+    assert res.mismatch.quantity == "w_volts"
+    assert res.mismatch.replayed == w  # the replay reproduces the original, unaltered value
+
+
+def test_an_altered_telemetry_field_is_named(run: list[Path], tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """theta_4 (a friction coefficient estimate) one ulp off."""
+    k = stepped_cycle(run, 25)
+    bad = rewrite(run, tmp_path / "theta.mcap", sample=at_cycle(k, ulp_up("theta_4")))
+    code, out = replay_cli(bad, capsys)
+    assert code == 1 and f"MISMATCH at cycle {k}: theta_4 (controller)" in out
+
+
+def test_the_sign_of_zero_counts(run: list[Path], tmp_path: Path) -> None:
+    """Bit patterns, not ==: at the first step x(0) = y(0) after the reset, so e(0) = +0.0;
+    a logged -0.0 (equal under ==) is a mismatch."""
+    def negate(s: dict[str, Any]) -> None:
+        assert s["e_mm"] == 0.0
+        s["e_mm"] = -s["e_mm"]
+
+    k = stepped_cycle(run)  # the first step, right after the reset
+    res = replay(rewrite(run, tmp_path / "zero.mcap", sample=at_cycle(k, negate)))
+    assert res.mismatch is not None and (res.mismatch.cycle, res.mismatch.quantity) == (k, "e_mm")
+    assert repr(res.mismatch.logged) == "-0.0" and repr(res.mismatch.replayed) == "0.0"
+
+
+def test_an_altered_dac_count_is_a_command_mismatch(run: list[Path], tmp_path: Path) -> None:
+    def plus_one(s: dict[str, Any]) -> None:
+        s["dac_counts"] += 1
+
+    k = stepped_cycle(run, 12)
+    res = replay(rewrite(run, tmp_path / "dac.mcap", sample=at_cycle(k, plus_one)))
+    assert res.mismatch is not None
+    assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
+        k, "dac_counts", "command")
+
+
+def test_a_measurement_that_does_not_follow_from_the_counts_is_named(
+        run: list[Path], tmp_path: Path) -> None:
+    """y_mm must be the calibration of encoder_count (the controller's input is checked too)."""
+    k = stepped_cycle(run, 9)
+    res = replay(rewrite(run, tmp_path / "y.mcap", sample=at_cycle(k, ulp_up("y_mm"))))
+    assert res.mismatch is not None
+    assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
+        k, "y_mm", "estimate")
+
+
+def test_a_reference_value_off_the_trajectory_is_named(run: list[Path], tmp_path: Path) -> None:
+    k = stepped_cycle(run, 30)
+    res = replay(rewrite(run, tmp_path / "r.mcap", sample=at_cycle(k, ulp_up("r_mm"))))
+    assert res.mismatch is not None
+    assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
+        k, "r_mm", "reference")
+
+
+def test_json_output_carries_the_first_mismatch(run: list[Path], tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    k = stepped_cycle(run, 5)
+    bad = rewrite(run, tmp_path / "w.mcap", sample=at_cycle(k, ulp_up("w_volts")))
+    assert main(["replay", str(bad), "--json"]) == 1
+    out = json.loads(capsys.readouterr().out)
+    mm = out["first_mismatch"]
+    assert out["match"] is False and mm["cycle"] == k and mm["quantity"] == "w_volts"
+    assert float(mm["logged"]) == math.nextafter(float(mm["replayed"]), math.inf)
+    assert mm["logged_bits"] != mm["replayed_bits"]
+
+
+def test_a_lost_rearm_event_is_a_loop_state_mismatch(held_run: list[Path],
+                                                     tmp_path: Path) -> None:
+    """Without the 'rearmed' event the log shows the controller running in a hold."""
+    assert replay(held_run).match
+    bad = rewrite(held_run, tmp_path / "norearm.mcap",
+                  event=lambda e: None if e["kind"] == "rearmed" else e)
+    res = replay(bad)
+    assert res.mismatch is not None and res.mismatch.quantity == "stepped"
+    assert "holding" in res.mismatch.detail
