@@ -69,4 +69,6 @@ def plant_class(name: str) -> type[Plant[Any]]:
     try:
         return _REGISTRY[name]
     except KeyError:
-        raise ValueError(f"unknown plant {name!r}; known plants: {', '.join(plant_names())}") from None
+        raise ValueError(
+            f"unknown plant {name!r}; known plants: {', '.join(plant_names())}"
+        ) from None
