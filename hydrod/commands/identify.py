@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from hydrod.config import ConfigError, HydrodConfig, SimLinkConfig, load_config
@@ -153,6 +155,12 @@ def main(args: argparse.Namespace) -> int:
         print(f"hydrod identify: {exc}", file=sys.stderr)
         return EXIT_BOARD
     areas = override or areas
+
+    def on_sigterm(signum: int, frame: FrameType | None) -> None:
+        # Unwind through the `finally` below: valve null, disarm, stop the board process.
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
         result = identify(target, limits, areas, options)
     except (IdentificationError, TargetError) as exc:
@@ -160,6 +168,7 @@ def main(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     finally:
         target.close()
+        signal.signal(signal.SIGTERM, previous)
     text = fragment_text(result, source)
     if args.out:
         try:
