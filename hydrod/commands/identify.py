@@ -57,7 +57,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--rod-mm", type=float, metavar="MM", help="rod diameter (with --bore-mm)")
     p.add_argument("--velocity-repeats", type=int, metavar="N",
                    help=f"constant-velocity runs per speed and direction (default "
-                   f"{IdentOptions().velocity_repeats}; more average the pressure noise)")
+                   f"{IdentOptions().velocity_repeats}; more average the pressure noise, fewer "
+                   "shorten the run: at 10 Hz the default takes ~10 min on the hydraulic "
+                   "15 kg plant)")
     p.set_defaults(func=main)
 
 
@@ -162,7 +164,9 @@ def main(args: argparse.Namespace) -> int:
 
     previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
-        result = identify(target, limits, areas, options)
+        result = identify(target, limits, areas, options,
+                          progress=lambda line: print(f"hydrod identify: {line}",
+                                                      file=sys.stderr, flush=True))
     except (IdentificationError, TargetError) as exc:
         print(f"hydrod identify: failed: {exc}", file=sys.stderr)
         return EXIT_FAILED

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from hydrod.identify.experiments import (
@@ -167,10 +168,19 @@ def identify(
     limits: SafetyLimits,
     areas: PistonAreas | None = None,
     options: IdentOptions | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> IdentificationResult:
-    """Run the whole identification on `target`; the valve is null when it returns or raises."""
+    """Run the whole identification on `target`; the valve is null when it returns or raises.
+
+    `progress`, if given, is called with a short line at the start of every phase.
+    """
     opt = options or IdentOptions()
     session = Session(target, limits, areas)
+
+    def phase(text: str) -> None:
+        if progress is not None:
+            progress(f"[{session.samples:6d} samples] {text}")
+
     T = target.period_s
     q = target.mm_per_count
     coarse_ramp = opt.coarse_ramp_volts_s * T
@@ -187,9 +197,11 @@ def identify(
         session.start()
         settle(session)
         # 1. Coarse break-away where the rod stands: levels for the excitation.
+        phase(f"coarse break-away at {session.last.y_mm:.1f} mm")
         coarse = [breakaway(session, d, coarse_ramp, creep_samples=0) for d in (1, -1)]
         # 2. Relay + PRBS around mid-stroke, least squares.
         span = 0.35 * (hi - lo)
+        phase(f"relay + PRBS excitation around {mid:.1f} mm")
         rec = excite(session, mid, span, coarse[0].volts, coarse[1].volts,
                      legs=opt.excitation_legs,
                      target_speed_mm_s=opt.excitation_target_speed_mm_s, seed=opt.seed)
@@ -211,6 +223,7 @@ def identify(
         for pos, dirs in ((mid, (1, -1)),
                           (limits.position_min_mm + opt.end_margin_mm, (-1, 1)),
                           (limits.position_max_mm - opt.end_margin_mm, (1, -1))):
+            phase(f"break-away tests at {pos:.1f} mm")
             move_to(session, ctl, pos, v_pos)
             for d in dirs:
                 result.breakaways.append(fine_breakaway(session, d, coarse_ramp, fine_ramp))
@@ -246,6 +259,7 @@ def identify(
                     start, end = (lo, hi) if d > 0 else (hi, lo)
                     for _attempt in range(8):
                         v = low[d] + (top[d] - low[d]) * i / (n_v - 1)
+                        phase(f"constant velocity {d * v:+.1f} mm/s")
                         try:
                             point = constant_velocity(
                                 session, ctl, d, v, start, end,
