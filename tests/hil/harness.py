@@ -262,6 +262,20 @@ class Proc:
                                        f"{''.join(self._lines[-25:])}")
                 self._cond.wait(min(left, 0.2))
 
+    def wait_for_stdout(self, text: str, timeout_s: float = DEFAULT_START_TIMEOUT_S) -> None:
+        """Until `text` appears on stdout (for tools that say they are ready there)."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while text not in "".join(self._out):
+                if self.popen.poll() is not None and not any(t.is_alive() for t in self._readers):
+                    raise HarnessError(f"{self.name} exited ({self.popen.returncode}) before "
+                                       f"printing {text!r}:\n{''.join(self._lines[-25:])}")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise HarnessError(f"{self.name}: no {text!r} on stdout within "
+                                       f"{timeout_s:g} s:\n{''.join(self._out[-25:])}")
+                self._cond.wait(min(left, 0.2))
+
     def wait(self, timeout_s: float) -> int:
         """The exit status; HarnessError (after killing it) if still running at `timeout_s`."""
         try:
