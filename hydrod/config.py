@@ -130,7 +130,12 @@ class SimLinkConfig(_LinkCommon):
     @classmethod
     def _fill_transport(cls, v: Any) -> Any:
         if isinstance(v, Mapping):
-            if "transport" in v:
+            # The placeholder itself is accepted so that a resolved config reads back in.
+            given = v.get("transport")
+            placeholder = SIM_TRANSPORT_PLACEHOLDER["port"]
+            if given is not None and not (
+                isinstance(given, Mapping) and given.get("port") == placeholder
+            ):
                 raise ValueError("leave `transport` out: hydrod run picks it (link.transport)")
             data = dict(v)
             data["transport"] = SIM_TRANSPORT_PLACEHOLDER
@@ -585,4 +590,8 @@ def load_config(path: str | Path) -> HydrodConfig:
 
 def resolved_yaml(cfg: HydrodConfig) -> str:
     """The config with every default filled in, as YAML (check-config, MCAP metadata)."""
-    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+    data = cfg.model_dump(mode="json")
+    board = data["link"].get("board")
+    if isinstance(board, dict):
+        board.pop("transport", None)  # chosen at run time (link.transport)
+    return yaml.safe_dump(data, sort_keys=False)

@@ -180,3 +180,15 @@ def test_file_reference_with_a_bad_line_names_file_and_line(tmp_path: Path) -> N
     cfg = parse_config({"link": SIM, "reference": {"kind": "file", "path": str(path)}})
     with pytest.raises(ControlConfigError, match=r"r\.txt:2"):
         make_reference(cfg)
+
+
+@pytest.mark.parametrize("path", DAEMON_CONFIGS, ids=lambda p: p.name)
+def test_resolved_config_reads_back_to_the_same_config(path: Path) -> None:
+    """check-config's output (and the MCAP metadata's JSON) is itself a valid config."""
+    import yaml
+
+    from hydrod.config import resolved_yaml
+
+    cfg = load_config(path)
+    assert parse_config(yaml.safe_load(resolved_yaml(cfg))) == cfg
+    assert parse_config(cfg.model_dump(mode="json")) == cfg
