@@ -374,3 +374,20 @@ def test_a_serial_port_that_cannot_be_opened_exits_3_naming_it(tmp_path: Path) -
                           capture_output=True, text=True, timeout=WAIT_S * 3)
     assert proc.returncode == 3
     assert "no-such-tty" in proc.stderr and "transport_failed" in proc.stderr
+
+
+def test_control_cli_injects_reports_and_refuses(
+    can_board: tuple[BoardProc, CanLink, Path],
+) -> None:
+    _, _, ctl = can_board
+
+    def cli(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "sim_target.control", str(ctl), *args],
+                              capture_output=True, text=True, timeout=WAIT_S * 3)
+
+    assert cli("fault", "drop_replies", "count=2").returncode == 0
+    assert cli("fault", '{"kind": "silence", "duration_ms": 10}').returncode == 0
+    status = cli("status")
+    assert status.returncode == 0 and json.loads(status.stdout)["state"] == "BOOT"
+    bad = cli("fault", "delay_replies", "delay_ms=-5")
+    assert bad.returncode == 1 and "delay_ms" in bad.stderr
