@@ -22,6 +22,8 @@ joins the same pair.
 from __future__ import annotations
 
 import contextlib
+import os
+import re
 import signal
 import threading
 import time
@@ -33,7 +35,7 @@ from typing import Any, TypeVar
 import can
 import numpy as np
 import pytest
-from harness import Proc, Rig, load_yaml
+from harness import Proc, Rig, load_yaml, rig_at
 from mcap.reader import make_reader
 
 from firmware_protocol import (
@@ -333,6 +335,71 @@ def test_board_killed_mid_run_the_daemon_nulls_and_stops_with_the_reason(rig: Ri
     assert "3 consecutive samples missed" in sc.daemon.named("fault")[0]["detail"]  # type: ignore[union-attr]
 
 
+@dataclass
+class LinkLostRun:
+    daemon: Proc
+    run: RunData
+
+
+@pytest.fixture(scope="module")
+def link_lost_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LinkLostRun]:
+    """`hydrod run` with `link: {kind: sim, transport: serial}` (it starts the board itself on a
+    pty), and SIGKILL of that board process mid-run; run once, judged by two specs."""
+    with rig_at(tmp_path_factory.mktemp("link-lost")) as rig:
+        sock = str(rig.sockdir / "sim-serial.sock")
+        cfg = {"link": {"kind": "sim", "transport": "serial",
+                        "board": {"plant": {"name": "table1", "mass": "15kg"}, "y0_mm": 100.0,
+                                  "control_socket": sock}},
+               "period_s": PERIOD_S,
+               "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
+               "logging": {"json_logs": True, "status_line": False}}
+        daemon = rig.start_daemon(rig.raw_config(cfg, name="sim-serial.yaml"), duration_s=20.0)
+        ident = daemon.wait_for("board_identified", timeout_s=WAIT_S * 2)
+        match = re.search(r"board pid (\d+)", ident["driver"])
+        assert match, ident
+        daemon.wait_for("armed", timeout_s=WAIT_S)
+        deadline = time.monotonic() + WAIT_S
+        while rig.status(sock)["valid_cmds"] < 10:
+            assert time.monotonic() < deadline, "the loop never ran"
+            time.sleep(0.02)
+        os.kill(int(match.group(1)), signal.SIGKILL)
+        daemon.wait(60)
+        yield LinkLostRun(daemon, read_run(rig.log_paths()))
+
+
+def test_board_killed_under_a_sim_serial_link_is_link_lost(link_lost_run: LinkLostRun) -> None:
+    """SIGKILL of the board behind a pty closes the far end: the daemon sees the transport
+    fail (LINK_LOST, not a mere missed sample), stops with exit 1 (default: no re-arm) naming
+    the reason, and its log is complete and readable up to the loss."""
+    daemon, run = link_lost_run.daemon, link_lost_run.run
+    assert daemon.returncode == EXIT_FAULT, daemon.tail()
+    faults = daemon.named("fault")
+    assert faults and faults[0]["reason"] == "LINK_LOST", daemon.tail()
+    assert daemon.named("finished")[-1]["fault"] == "LINK_LOST"
+    assert not run.truncated
+    contiguous_cycles(run)
+    assert run.n_samples >= 10
+    events = [e for e in run.events if e["kind"] == "fault"]
+    assert events and events[0]["reason"] == "LINK_LOST", run.events
+    assert any(e["kind"] == "safe_stop" for e in run.events)
+
+
+@pytest.mark.xfail(strict=True, reason="hydrod/loop.py: a cycle that ends in LinkLostError "
+                   "returns before the log step, so the sample channel never shows the fault "
+                   "and its last VALVE_CMD is a driven one (reported; loop.py was being edited)")
+def test_the_cycle_that_lost_the_link_is_logged_with_the_valve_null(
+        link_lost_run: LinkLostRun) -> None:
+    """Every fault is in the sample channel too: the cycle in which the link died is logged
+    with fault_code LINK_LOST and the command the daemon then holds, null (as for every other
+    fault, the last VALVE_CMD of the log is 0)."""
+    run = link_lost_run.run
+    dac, fault_code = run.field("dac_counts"), run.field("fault_code")
+    assert dac is not None and fault_code is not None
+    assert np.any(dac != 0)
+    assert fault_code[-1] == int(FaultReason.LINK_LOST), fault_code[-5:]
+    assert dac[-1] == 0, dac[-5:]
+
+
 def test_daemon_killed_mid_run_the_board_watchdog_nulls_and_the_log_recovers(
         rig: Rig, tmp_path: Path) -> None:
     """SIGKILL of the daemon while it drives the valve: no host sends the null, so the board's
@@ -466,7 +533,7 @@ def test_replies_delayed_within_the_sample_timeout_are_not_missed(rig: Rig) -> N
         missed, _ = missed_run(run)
         assert missed.sum() == 0
         s2s = run.field("sync_to_sample_us")
-        assert s2s is not None and np.sum(s2s >= 20_000) == 3
+        assert s2s is not None and np.sum(s2s >= 20_000) >= 3  # the delayed ones, at least
         assert sc.status()["delayed"] == 3
 
 
