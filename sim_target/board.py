@@ -46,7 +46,9 @@ Timing modes:
 
 * realtime: the plant lives on the wall clock. Before every event the plant is advanced to
   the event time with the command held so far, then the event applies (an exact ZOH). A
-  discrete plant (table1) advances in whole steps of its period as time passes.
+  discrete plant (table1) advances in whole steps of its period as time passes, on a grid
+  placed half a period after the first SYNC of a session (each host period then holds one
+  step, driven by that period's command, whatever the phase of the host's clock).
 * lockstep: the plant advances exactly one sample period per SYNC (from the second SYNC on),
   with the command held over the period that SYNC closes; the board clock counts plant time,
   so identical command sequences give bit-identical samples (the noise generator is seeded
@@ -141,6 +143,11 @@ class VirtualBoard:
                 f"of the {plant.name} plant's period {dp:g} s"
             )
         self._t0_us = start_us
+        # Realtime discrete plant: its step grid is put half a period after the first SYNC of a
+        # session, so each host period (VALVE_CMD shortly after SYNC) holds exactly one plant
+        # step driven by that period's command, as in the discrete model, whatever the phase.
+        self._grid_offset_us = 0
+        self._align_grid = self._plant_step_us is not None and not self._lockstep
         self._plant_state: Any = plant.initial_state(config.y0_mm)
         self._plant_time_us = 0  # since power-on
         self._outputs: PlantOutputs = plant.outputs(self._plant_state)
@@ -307,7 +314,7 @@ class VirtualBoard:
     def _advance_realtime(self, now_us: int, out: list[BoardMessage]) -> None:
         if self._lockstep:
             return
-        target = now_us - self._t0_us
+        target = now_us - self._t0_us - self._grid_offset_us
         dt_us = target - self._plant_time_us
         if dt_us <= 0:
             return
@@ -332,6 +339,11 @@ class VirtualBoard:
 
     def _on_sync(self, msg: Sync, now_us: int, out: list[BoardMessage]) -> None:
         self.syncs += 1
+        if self._align_grid and self._plant_step_us:
+            self._align_grid = False
+            step = self._plant_step_us
+            since_step = now_us - self._t0_us - self._grid_offset_us - self._plant_time_us
+            self._grid_offset_us += since_step - step // 2
         if self._lockstep and self._last_sync_seq is not None:
             self._step_plant(self._period_us, now_us, out)
         self._cmd_missed = (
@@ -421,6 +433,7 @@ class VirtualBoard:
         if msg.protocol_version == ours:
             self._identified = True
             self._disarm()
+            self._align_grid = self._plant_step_us is not None and not self._lockstep
         timeout_ms = self.config.command_timeout_ms
         out.append(Identify(ours, self.config.board_id, major, minor, patch, timeout_ms))
 

@@ -377,3 +377,16 @@ def test_cmd_missed_is_only_reported_while_armed() -> None:
     board.handle(CommandMsg(Command.DISARM), 150 * MS)
     (beat,) = [m for m in board.tick(500 * MS) if isinstance(m, BoardHeartbeat)]
     assert Status.CMD_MISSED not in beat.status
+
+
+def test_realtime_discrete_plant_steps_half_a_period_after_the_sync() -> None:
+    """The step grid follows the host's SYNC phase: a command sent just after SYNC k drives
+    the step that SYNC k+1 sees, even when power-on was just before a period boundary."""
+    board = armed_board(timing="realtime", start_us=0)
+    y0 = board.plant_outputs.y_mm
+    board.handle(Sync(0), 99_500)  # an unaligned grid would step at 100 ms, before the command
+    board.handle(ValveCmd(0, 2000), 100_500)
+    board.tick(149_000)
+    assert board.plant_outputs.y_mm == y0  # not stepped yet
+    moved = only_sample(board.handle(Sync(1), 199_500))
+    assert moved.encoder_count > board.cal.mm_to_counts(y0)
