@@ -229,6 +229,14 @@ def first_fault_index(run: RunData) -> int:
     return int(idx[0])
 
 
+def fault_detail(sc: Scenario) -> str:
+    """The `detail` of the daemon's first structlog `fault` line."""
+    assert sc.daemon is not None
+    faults = sc.daemon.named("fault")
+    assert faults, sc.daemon.tail()
+    return str(faults[0]["detail"])
+
+
 def assert_board_disarmed_at_null(sc: Scenario, *, states: tuple[str, ...] = ("IDLE", "FAULT",
                                                                                "BOOT")) -> None:
     """The board itself says: not ARMED, 0 V at the valve (control channel and structlog)."""
@@ -332,7 +340,7 @@ def test_board_killed_mid_run_the_daemon_nulls_and_stops_with_the_reason(rig: Ri
     k = first_fault_index(run)
     # The last cycles are the budget's missed ones, nothing after the fault cycle is "sampled".
     assert np.all(missed[k - 2: k + 1] == 1) and missed.sum() == 3, missed[-6:]
-    assert "3 consecutive samples missed" in sc.daemon.named("fault")[0]["detail"]  # type: ignore[union-attr]
+    assert "3 consecutive samples missed" in fault_detail(sc)
 
 
 @dataclass
@@ -614,7 +622,7 @@ def test_encoder_glitch_is_a_sensor_range_fault(rig: Rig) -> None:
     period): hydrod calls it a glitch, SENSOR_RANGE, before the controller acts on it."""
     with run_fault(rig, {"kind": "encoder_glitch", "counts": 60_000}, duration_s=20.0) as sc:
         run = assert_stopped_on(sc, FaultReason.SENSOR_RANGE)
-        assert "glitch" in sc.daemon.named("fault")[0]["detail"]  # type: ignore[union-attr]
+        assert "glitch" in fault_detail(sc)
         y = run.field("y_mm")
         assert y is not None
         k = first_fault_index(run)
