@@ -15,6 +15,7 @@ from sim_target.config import SimConfig
 from sim_target.faults import (
     BOARD_FAULTS,
     LINK_FAULTS,
+    BoardReset,
     FaultSpec,
     Outgoing,
     ReplyShaper,
@@ -59,6 +60,8 @@ class SimCore:
         self.fired.append((now_us, fault))
         if isinstance(fault, LINK_FAULTS):
             self.shaper.inject(fault, now_us)
+        if isinstance(fault, BoardReset):
+            self.shaper.discard_pending()  # a reset clears the transmit FIFO
         if isinstance(fault, BOARD_FAULTS):
             out = self.board.inject(fault, now_us)
             self.shaper.shape(out, now_us, self._serial)

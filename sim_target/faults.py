@@ -207,6 +207,12 @@ class ReplyShaper:
             self._silent = False
             self._silent_until_us = None
 
+    def discard_pending(self) -> int:
+        """Forget frames waiting to be sent (a reset clears the transmit FIFO)."""
+        n = len(self._pending)
+        self._pending.clear()
+        return n
+
     def next_deadline_us(self) -> int | None:
         times = [self._pending[0].due_us] if self._pending else []
         if self._silent_until_us is not None:

@@ -342,3 +342,14 @@ def test_dac_failure_latches_a_dac_fault_with_the_failed_count_and_nulls_the_val
     inject(core, 10, kind="dac_failure")
     assert msgs(core.due(10)) == [Fault(FaultCode.DAC, -300 & 0xFFFF, 10)]
     assert core.board.valve_volts == 0.0
+
+
+def test_board_reset_discards_replies_still_waiting_in_the_transmit_queue() -> None:
+    core = make_core()
+    inject(core, 0, kind="delay_replies", delay_ms=100)
+    assert sync_round(core, 0, 0) == []
+    inject(core, 10 * MS, kind="board_reset")
+    core.tick(200 * MS)
+    out = msgs(core.due(200 * MS))
+    assert not any(isinstance(m, Sample) for m in out)
+    assert isinstance(out[0], Fault) and out[0].code == FaultCode.BOARD_RESET
