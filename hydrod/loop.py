@@ -331,11 +331,14 @@ class ControlLoop:
         # read
         self._seq = seq  # a null command outside the cycle must answer the last SYNC sent
         t_sync = clock()
+        link_lost: str | None = None  # the cycle is still logged (valve null, LINK_LOST)
+        sample: Sample | None
         try:
             self.driver.sync(seq)
             sample = self.driver.read(seq, self.sample_timeout_s)
         except LinkLostError as exc:
-            return self._on_link_lost(str(exc))
+            link_lost, sample = str(exc), None
+            self._latch_link_lost(link_lost)
         t_sample = clock()
         for f in self.driver.take_faults():
             board_fault = Fault(FaultReason.BOARD_FAULT,
@@ -350,9 +353,10 @@ class ControlLoop:
         tel: Sequence[float] = self._nan_tel
         if sample is None:
             self.missed += 1
-            self.throttle.warn("sample_missed", t_sample, cycle=cycle, seq=seq,
-                               timeout_s=self.sample_timeout_s)
-            fault = self.safety.on_missed()
+            if link_lost is None:
+                self.throttle.warn("sample_missed", t_sample, cycle=cycle, seq=seq,
+                                   timeout_s=self.sample_timeout_s)
+                fault = self.safety.on_missed()
             # Hold the previous command for an isolated miss (what a ZOH does); null on a fault.
             dac = self._last_dac if (self.active and fault is None) else 0
             y = v = p_a = p_b = NAN
@@ -380,10 +384,12 @@ class ControlLoop:
         t_compute = clock()
 
         # write
-        try:
-            self.driver.command(seq, dac)
-        except LinkLostError as exc:
-            return self._on_link_lost(str(exc))
+        if link_lost is None:
+            try:
+                self.driver.command(seq, dac)
+            except LinkLostError as exc:
+                link_lost, dac = str(exc), 0
+                self._latch_link_lost(link_lost)
         t_cmd = clock()
         self._last_dac = dac
         if fault is not None and self.active:
@@ -415,6 +421,8 @@ class ControlLoop:
             self._e_mm = tel[self._e_index]
         self._w_volts = dac * self.cal.dac_volts_per_count
 
+        if link_lost is not None:
+            return self._after_link_lost()
         if latched is not None and not self.active:
             if self._recovering(latched):
                 # The board reset or went silent: reopen, HELLO again and re-arm (auto_rearm).
@@ -445,7 +453,7 @@ class ControlLoop:
 
     def _recovering(self, fault: Fault) -> bool:
         """A lost, silent or reset board with auto re-arm keeps the loop alive (to reconnect);
-        a link loss itself is handled where it is seen (_on_link_lost)."""
+        a link loss itself is handled where it is seen (_after_link_lost)."""
         rc = self.cfg.link.reconnect
         return (rc.enabled and rc.auto_rearm
                 and (fault.reason == FaultReason.MISSED_SAMPLES
@@ -455,16 +463,20 @@ class ControlLoop:
         self._safe_stop()
         return LoopResult(1, f"fault {fault.reason.name}: {fault.detail}", fault=fault)
 
-    def _on_link_lost(self, detail: str) -> LoopResult | None:
+    def _latch_link_lost(self, detail: str) -> None:
         fault = Fault(FaultReason.LINK_LOST, detail)
         if self.active:
-            self._enter_fault(fault, send_null=False)
+            self._enter_fault(fault, send_null=False)  # the link is gone: nothing to send
         else:
             self.safety.latch(fault)
         self.driver.close()
+
+    def _after_link_lost(self) -> LoopResult | None:
+        """After the cycle that lost the link was logged: stop, or reconnect per policy."""
         rc = self.cfg.link.reconnect
+        fault = self.safety.latched or Fault(FaultReason.LINK_LOST, "link lost")
         if not rc.enabled or (self.cfg.safety.fault_policy == "stop" and not rc.auto_rearm):
-            return self._fault_exit(self.safety.latched or fault)
+            return self._fault_exit(fault)
         return self._reconnect()
 
     def _reconnect(self) -> LoopResult | None:

@@ -44,15 +44,21 @@ def test_clean_run_logs_every_cycle_without_gaps(tmp_path: Path) -> None:
 
     The only gaps allowed in the cycle index are deadlines the loop reports as skipped (a
     wake-up a whole period late on this shared machine: skipped, never queued up)."""
-    with session(sim_config(tmp_path)) as s:
+    # A generous reply window: this spec is about bookkeeping, not the shared machine's speed.
+    cfg = sim_config(tmp_path, link={"kind": "sim", "transport": "serial",
+                                     "sample_timeout_s": 0.018,
+                                     "board": {"timing": "lockstep", "plant": {"name": "table1"},
+                                               "y0_mm": 100.0,
+                                               "control_socket": str(tmp_path / "board.sock")}})
+    with session(cfg) as s:
         result = s.loop.run(30 * s.cfg.loop_period_s + 0.005)
         assert result.exit_code == 0 and result.reason == "duration"
         assert s.board_status()["valve_volts"] == 0.0  # safe stop at the end, too
         s.logger.close()
         run = read_run(s.logger.paths)
     cycle = run.samples["cycle"]
-    assert result.cycles == 30
-    assert run.n_samples + result.skipped == 30
+    assert 30 <= result.cycles <= 31  # a skip at the very end may step over the last deadline
+    assert run.n_samples + result.skipped == result.cycles
     assert cycle[0] == 0 and np.all(np.diff(cycle) >= 1)
     assert int(np.sum(np.diff(cycle) - 1)) == result.skipped
     assert np.array_equal(run.samples["seq"], cycle % 256)
@@ -201,7 +207,12 @@ def test_board_process_killed_is_link_loss(tmp_path: Path) -> None:
         s.logger.close()
         run = read_run(s.logger.paths)
     assert run.n_samples > 10
-    assert [e for e in run.events if e["kind"] == "fault"]
+    faults = [e for e in run.events if e["kind"] == "fault"]
+    assert faults
+    # The cycle that found the link dead is logged too: its fault code, the valve null.
+    fault_code, dac = run.field("fault_code"), run.field("dac_counts")
+    assert fault_code is not None and dac is not None
+    assert fault_code[-1] == faults[0]["code"] and dac[-1] == 0
 
 
 def test_silent_board_on_can_with_auto_rearm_reconnects_and_resumes(tmp_path: Path) -> None:
