@@ -717,6 +717,31 @@ def test_board_reset_with_auto_rearm_reconnects_and_resumes(rig: Rig) -> None:
         assert_board_disarmed_at_null(sc, states=("IDLE",))
 
 
+def test_silent_board_with_auto_rearm_is_rearmed_when_it_answers_again(rig: Rig) -> None:
+    """The board's transmitter goes dead for 0.8 s (it still hears the host). With
+    link.reconnect.auto_rearm the daemon faults MISSED_SAMPLES (valve null, disarm), then
+    reconnects once the board answers, re-arms and controls to the end of --duration."""
+    overrides = {"link": {"reconnect": {"auto_rearm": True}}}
+    with run_fault(rig, {"kind": "silence", "duration_ms": 800}, duration_s=5.0,
+                   overrides=overrides) as sc:
+        daemon = sc.daemon
+        assert daemon is not None
+        assert sc.exit_code == EXIT_OK, daemon.tail()
+        assert daemon.named("fault")[0]["reason"] == "MISSED_SAMPLES"
+        assert daemon.named("rearmed"), daemon.tail()
+        run = sc.log()
+        code, dac = run.field("fault_code"), run.field("dac_counts")
+        assert code is not None and dac is not None
+        k = first_fault_index(run)
+        assert np.all(dac[code != 0] == 0)  # null for as long as the fault was latched
+        assert code[-1] == 0 and np.any(dac[k:] != 0)
+        kinds = [e["kind"] for e in run.events]
+        assert kinds.index("fault") < kinds.index("rearmed")
+        assert sc.status()["silenced"] > 0
+        assert_bus_ends_null(sc)
+        assert_board_disarmed_at_null(sc, states=("IDLE",))
+
+
 # ---- protocol version -----------------------------------------------------------------------
 
 
