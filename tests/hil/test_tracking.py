@@ -19,15 +19,30 @@ bounds are stated per test.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 import pytest
 from harness import Proc, Rig, deep_merge, unwrap_u8
 
+from firmware_protocol import CanLink
+from firmware_protocol.messages import (
+    PROTOCOL_VERSION,
+    Command,
+    CommandAck,
+    CommandMsg,
+    Hello,
+    Identify,
+    Sample,
+    Sync,
+    ValveCmd,
+)
+from firmware_protocol.scaling import Calibration
 from hydrod.config import HydrodConfig, load_config
 from hydrod.control.experiments import Trace, simulate, square_wave_metrics
 from hydrod.control.reference import Square
@@ -231,3 +246,146 @@ def test_hydraulic_15kg_tracks_the_square_wave_for_30_s_over_the_bus(
     for key in ("p_a_bar", "p_b_bar"):
         p = t.run.samples[key]
         assert np.all(p > 0.0) and np.all(p < t.cfg.sim.over_pressure_bar)
+
+
+# ---- the board's side of the discrete loop ------------------------------------------------
+
+
+def _await(link: CanLink, kind: type, timeout_s: float = 5.0) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = link.recv(0.05)
+        if isinstance(msg, kind):
+            return msg
+    raise AssertionError(f"no {kind.__name__} from the board within {timeout_s} s")
+
+
+class Host:
+    """This test process as the host: firmware_protocol's CanLink on the board's bus, SYNCs
+    sent at chosen times of the board's own µs clock, the command 20 ms after each SYNC."""
+
+    CMD_AFTER_SYNC_US = 20_000
+
+    def __init__(self, rig: Rig) -> None:
+        assert rig.group is not None and rig.udp_port is not None
+        self.bus = can.Bus(interface="udp_multicast", channel=rig.group, port=rig.udp_port)
+        self.link = CanLink(self.bus, 1, role="host")
+        self.cal = Calibration()
+        self.seq = 0
+        # The board's clock against ours, from one SYNC (before the session proper: HELLO
+        # starts a new session afterwards).
+        self.link.send(Hello(PROTOCOL_VERSION, 7))
+        _await(self.link, Identify)
+        t_host_us = time.monotonic_ns() // 1000
+        self.link.send(Sync(self.seq))
+        self.board_minus_host_us = int(_await(self.link, Sample).board_time_us) - t_host_us
+        self.seq += 1
+
+    def start_session(self) -> None:
+        self.link.send(Hello(PROTOCOL_VERSION, 7))
+        _await(self.link, Identify)
+        self.link.send(CommandMsg(Command.ARM))
+        assert _await(self.link, CommandAck).state.name == "ARMED"
+
+    def end_session(self) -> None:
+        self.link.send(CommandMsg(Command.DISARM))
+        _await(self.link, CommandAck)
+
+    def board_now_us(self) -> int:
+        return time.monotonic_ns() // 1000 + self.board_minus_host_us
+
+    def _until(self, board_us: int) -> None:
+        while self.board_now_us() < board_us:
+            time.sleep(0.0002)
+
+    def period(self, sync_board_us: int, w_volts: float) -> int:
+        """One host period: SYNC at `sync_board_us` (board clock), its SAMPLE's encoder count,
+        then the command `w_volts` 20 ms after the SYNC."""
+        self._until(sync_board_us)
+        self.link.send(Sync(self.seq & 0xFF))
+        count = int(_await(self.link, Sample).encoder_count)
+        self._until(sync_board_us + self.CMD_AFTER_SYNC_US)
+        self.link.send(ValveCmd(self.seq & 0xFF, self.cal.volts_to_dac(w_volts)))
+        self.seq += 1
+        return count
+
+    def pulse_response(self, first_sync_board_us: int, T_us: int) -> tuple[int, int, list[int]]:
+        """Periods from `first_sync_board_us` every T_us; once the rod has rested 3 samples,
+        +5 V for one period. (increment into the pulse SYNC, increment to the next, counts)."""
+        counts: list[int] = []
+        pulse_at: int | None = None
+        for i in range(40):
+            at_rest = len(counts) >= 2 and counts[-1] == counts[-2]
+            counts.append(self.period(first_sync_board_us + i * T_us, 0.0 if pulse_at is not None
+                                      or not at_rest else 5.0))
+            if pulse_at is None and at_rest:
+                pulse_at = i
+            if pulse_at is not None and i == pulse_at + 1:
+                break
+        assert pulse_at is not None, f"the rod never came to rest: {counts}"
+        return (counts[pulse_at] - counts[pulse_at - 1], counts[pulse_at + 1] - counts[pulse_at],
+                counts)
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+def _expected_first_increment_counts(cfg: HydrodConfig) -> int:
+    p = Table1Params.preset("15kg")
+    return round(p.b0 * (5.0 - p.f_s_pos_volts) / cfg.calibration.encoder_mm_per_count)
+
+
+def test_a_command_drives_the_next_sample_whatever_the_sync_phase(rig: Rig) -> None:
+    """The discrete model y(k+1) = f(y(k), m(k)) needs the command sent after SYNC k to drive
+    the plant until SYNC k+1. This test is the host itself (`Host`) and runs two sessions whose
+    SYNCs sit at different phases of the board's own µs clock: 10 ms before a whole period of
+    board time (the command, 20 ms after the SYNC, then lands after that boundary), and mid-way.
+    From rest, one +5 V command must show at the very next SYNC as the table1 increment
+    b0·(5 V - f_s+) = 0.2174 mm/V · 4 V = 0.870 mm (870 counts), the SYNC before showing none.
+    (A board stepping its discrete plant on its own clock delays the command by one period at
+    the first phase, and the MRAC, designed for d = 1, then oscillates with tens of mm of error.)"""
+    cfg_path = rig.config()
+    expected = _expected_first_increment_counts(load_config(cfg_path))
+    rig.start_board(cfg_path)
+    T_us = round(PERIOD_S * 1e6)
+    host = Host(rig)
+    try:
+        for phase_us in (90_000, 40_000):
+            host.start_session()
+            first = (host.board_now_us() // T_us + 2) * T_us + phase_us
+            before, after, counts = host.pulse_response(first, T_us)
+            assert before == 0, (phase_us, counts)
+            assert abs(after - expected) <= 2, (
+                f"SYNC at {phase_us / 1000} ms of the board's period: +5 V moved the rod "
+                f"{after} counts by the next SYNC, expected {expected} (counts {counts})")
+            host.end_session()
+    finally:
+        host.close()
+
+
+@pytest.mark.xfail(strict=True, reason="sim_target/board.py anchors the realtime discrete "
+                   "plant's step grid once per session (first SYNC after HELLO), so a host that "
+                   "moves its SYNCs gets a one-period extra delay for the rest of the session")
+def test_a_command_drives_the_next_sample_after_the_host_shifts_its_syncs(rig: Rig) -> None:
+    """PROTOCOL.md §8: the sample period is 'set by the host alone, by when it sends SYNC'; the
+    board makes no assumption about it. So after a host moves its SYNC schedule within a
+    session (here by 45 ms, once: a loop restarted after a stall, clock drift on a rig), a
+    command must still drive the next sample: the same 870-count response as above."""
+    cfg_path = rig.config()
+    expected = _expected_first_increment_counts(load_config(cfg_path))
+    rig.start_board(cfg_path)
+    T_us = round(PERIOD_S * 1e6)
+    host = Host(rig)
+    try:
+        host.start_session()
+        first = (host.board_now_us() // T_us + 2) * T_us
+        for i in range(3):
+            host.period(first + i * T_us, 0.0)
+        before, after, counts = host.pulse_response(first + 3 * T_us + 45_000, T_us)
+        assert before == 0, counts
+        assert abs(after - expected) <= 2, (
+            f"after a 45 ms shift of the SYNC schedule +5 V moved the rod {after} counts by "
+            f"the next SYNC, expected {expected} (counts {counts})")
+        host.end_session()
+    finally:
+        host.close()
