@@ -126,9 +126,10 @@ def new_udp_port() -> int:
     A group alone does not isolate two buses: python-can binds its socket to ("", port) and
     Linux delivers a datagram to every socket bound to that port that any socket of the host
     joined the group for (IPV6_MULTICAST_ALL is on by default). Two tests on different groups
-    but python-can's default port 43113 hear each other's boards, so each bus gets its own port.
+    but python-can's default port 43113 hear each other's boards, so each bus gets its own port,
+    below the ephemeral range (32768-) where no OS-picked port sits.
     """
-    return 20000 + secrets.randbelow(30000)
+    return 20000 + secrets.randbelow(32768 - 20000)
 
 
 def can_link(interface: str, channel: str, node_id: int = 1,
