@@ -392,9 +392,6 @@ def test_board_killed_under_a_sim_serial_link_is_link_lost(link_lost_run: LinkLo
     assert any(e["kind"] == "safe_stop" for e in run.events)
 
 
-@pytest.mark.xfail(strict=True, reason="hydrod/loop.py: a cycle that ends in LinkLostError "
-                   "returns before the log step, so the sample channel never shows the fault "
-                   "and its last VALVE_CMD is a driven one (reported; loop.py was being edited)")
 def test_the_cycle_that_lost_the_link_is_logged_with_the_valve_null(
         link_lost_run: LinkLostRun) -> None:
     """Every fault is in the sample channel too: the cycle in which the link died is logged
