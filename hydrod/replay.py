@@ -418,6 +418,7 @@ class _Replayer:
     def _cycle(self, cycle: int, s: Mapping[str, Any], stepped: bool) -> Mismatch | None:
         res = self.res
         missed = s["missed"] == 1
+        count_changed = True
         if missed:
             res.missed += 1
             if stepped:
@@ -427,6 +428,10 @@ class _Replayer:
             bad = self._estimate(cycle, s)
             if bad is not None:
                 return bad
+            # The loop remembers every SAMPLE's count, stepped or not (stuck-encoder check).
+            enc = s["encoder_count"]
+            count_changed = self.last_count is None or enc != self.last_count
+            self.last_count = enc
         if not stepped:
             for name in self.tel_fields:
                 if s[name] is not None:
@@ -450,9 +455,6 @@ class _Replayer:
             return Mismatch(cycle, "stepped", "loop", True, False,
                             "the controller ran while the loop was holding after a fault "
                             "(no 'rearmed' event since)")
-        enc = s["encoder_count"]
-        count_changed = self.last_count is None or enc != self.last_count
-        self.last_count = enc
         y_mm = s["y_mm"]
         r_mm = s["r_mm"]
         if self.r0_mm is None:
