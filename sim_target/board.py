@@ -148,6 +148,7 @@ class VirtualBoard:
         # step driven by that period's command, as in the discrete model, whatever the phase.
         self._grid_offset_us = 0
         self._align_grid = self._plant_step_us is not None and not self._lockstep
+        self._last_sync_us: int | None = None
         self._plant_state: Any = plant.initial_state(config.y0_mm)
         self._plant_time_us = 0  # since power-on
         self._outputs: PlantOutputs = plant.outputs(self._plant_state)
@@ -339,11 +340,20 @@ class VirtualBoard:
 
     def _on_sync(self, msg: Sync, now_us: int, out: list[BoardMessage]) -> None:
         self.syncs += 1
-        if self._align_grid and self._plant_step_us:
-            self._align_grid = False
+        if self._plant_step_us and not self._lockstep:
             step = self._plant_step_us
             since_step = now_us - self._t0_us - self._grid_offset_us - self._plant_time_us
-            self._grid_offset_us += since_step - step // 2
+            # Re-align also when a host syncing at the plant's period has moved its SYNCs so
+            # that the next step would come before this period's command (PROTOCOL.md §8: the
+            # period is set by the host alone). Only for SYNCs about one step apart: at another
+            # period re-aligning would keep shifting the grid and the plant would lose time.
+            moved = (self._last_sync_us is not None
+                     and abs(now_us - self._last_sync_us - step) < step // 4
+                     and step - since_step < step // 4)
+            if self._align_grid or moved:
+                self._align_grid = False
+                self._grid_offset_us += since_step - step // 2
+            self._last_sync_us = now_us
         if self._lockstep and self._last_sync_seq is not None:
             self._step_plant(self._period_us, now_us, out)
         self._cmd_missed = (
