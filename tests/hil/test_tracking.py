@@ -363,9 +363,6 @@ def test_a_command_drives_the_next_sample_whatever_the_sync_phase(rig: Rig) -> N
         host.close()
 
 
-@pytest.mark.xfail(strict=True, reason="sim_target/board.py anchors the realtime discrete "
-                   "plant's step grid once per session (first SYNC after HELLO), so a host that "
-                   "moves its SYNCs gets a one-period extra delay for the rest of the session")
 def test_a_command_drives_the_next_sample_after_the_host_shifts_its_syncs(rig: Rig) -> None:
     """PROTOCOL.md §8: the sample period is 'set by the host alone, by when it sends SYNC'; the
     board makes no assumption about it. So after a host moves its SYNC schedule within a
