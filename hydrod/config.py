@@ -588,10 +588,20 @@ def load_config(path: str | Path) -> HydrodConfig:
     return parse_config(data, str(p))
 
 
-def resolved_yaml(cfg: HydrodConfig) -> str:
-    """The config with every default filled in, as YAML (check-config, MCAP metadata)."""
+def resolved_data(cfg: HydrodConfig) -> dict[str, Any]:
+    """The config with every default filled in, as plain data that `parse_config` takes back
+    to the same config (check-config, MCAP metadata).
+
+    An embedded board's `transport` is left out: `hydrod run` picks it at start, so the model
+    only holds a placeholder, which is no part of what the user configured.
+    """
     data = cfg.model_dump(mode="json")
     board = data["link"].get("board")
     if isinstance(board, dict):
-        board.pop("transport", None)  # chosen at run time (link.transport)
-    return yaml.safe_dump(data, sort_keys=False)
+        board.pop("transport", None)
+    return data
+
+
+def resolved_yaml(cfg: HydrodConfig) -> str:
+    """`resolved_data` as YAML."""
+    return yaml.safe_dump(resolved_data(cfg), sort_keys=False)

@@ -26,7 +26,7 @@ import structlog
 
 from firmware_protocol.errors import VersionMismatchError
 from hydrod import __version__
-from hydrod.config import FileReference, HydrodConfig, resolved_yaml
+from hydrod.config import FileReference, HydrodConfig, resolved_data, resolved_yaml
 from hydrod.control import (
     ControlConfigError,
     Controller,
@@ -249,7 +249,7 @@ def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,
                    command_timeout_ms=str(ident.command_timeout_ms))
     run.update({f"rt_{k}": v for k, v in rt.items()})
     return {
-        "config": {"json": json.dumps(cfg.model_dump(mode="json")), "yaml": resolved_yaml(cfg),
+        "config": {"json": json.dumps(resolved_data(cfg)), "yaml": resolved_yaml(cfg),
                    "source": source},
         "run": run,
     }

@@ -288,14 +288,6 @@ def config_from_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) 
     if mode not in MODES:
         raise ReplayInputError(f"{path}: config controller.mode {mode!r}: unknown controller "
                                f"mode (this hydrod knows {', '.join(MODES)})")
-    link = data.get("link")
-    if isinstance(link, dict) and link.get("kind") == "sim":
-        board = link.get("board")
-        if isinstance(board, dict):
-            # The resolved config carries the placeholder transport that `hydrod run` fills
-            # in; the config model refuses it as input, and replay does not need the link.
-            data = {**data, "link": {**link, "board": {k: v for k, v in board.items()
-                                                       if k != "transport"}}}
     try:
         return parse_config(data, f"{path}: config metadata")
     except ConfigError as exc:

@@ -7,7 +7,7 @@ import json
 import sys
 from typing import Any
 
-from hydrod.config import ConfigError, HydrodConfig, load_config, resolved_yaml
+from hydrod.config import ConfigError, HydrodConfig, load_config, resolved_data, resolved_yaml
 from hydrod.control import ControlConfigError
 from hydrod.daemon import build_control
 
@@ -37,7 +37,7 @@ def check_config(args: argparse.Namespace) -> int:
         print(f"{args.file}: invalid config\n  controller: {exc}", file=sys.stderr)
         return 1
     if args.json:
-        print(json.dumps(cfg.model_dump(mode="json"), indent=2))
+        print(json.dumps(resolved_data(cfg), indent=2))
     else:
         sys.stdout.write(resolved_yaml(cfg))
     return 0

@@ -113,3 +113,18 @@ def test_systemd_unit_scores_at_most_2_in_systemd_analyze_security() -> None:
     line = next(ln for ln in proc.stdout.splitlines() if "Overall exposure level" in ln)
     score = float(line.split(":", 1)[1].split()[0])
     assert score <= 2.0, line
+
+
+def test_a_sim_runs_logged_config_validates_back_to_the_same_config(tmp_path: Path) -> None:
+    """The MCAP 'config' metadata of a `link.kind: sim` run (its json and its yaml) is a config
+    `parse_config` accepts and that equals the run's; the board's transport, picked by
+    `hydrod run` at start, is not part of it (no placeholder a reader has to drop)."""
+    cfg = parse_config(yaml.safe_load(write_config(tmp_path).read_text()))
+    cfg = cfg.model_copy(update={"duration_s": 0.3})
+    outcome = run_daemon(cfg, configure_logs=False)
+    assert outcome.exit_code == 0
+    record = read_run(outcome.log_paths).metadata["config"]
+    for text in (record["json"], record["yaml"]):
+        data = yaml.safe_load(text)  # JSON is YAML
+        assert "transport" not in data["link"]["board"]
+        assert parse_config(data) == cfg
