@@ -241,6 +241,7 @@ class ControlLoop:
         self._last_dac = 0
         self._last_count: int | None = None
         self._stop_reason: str | None = None
+        self._end_ns: int | None = None  # monotonic end of the run's duration (None: run on)
         self._reset_requested = False
         self._window = TimingStats()
         self._run_stats = TimingStats()
@@ -269,6 +270,7 @@ class ControlLoop:
         period = self.period_ns
         start = self.clock()
         end = None if duration_s is None else start + round(duration_s * 1e9)
+        self._end_ns = end
         deadline = start + period
         self._window_start_ns = start
         self._last_wd_ns = start
@@ -484,7 +486,7 @@ class ControlLoop:
         rc = self.cfg.link.reconnect
         backoff = rc.initial_backoff_s
         attempt = 0
-        while self._stop_reason is None:
+        while not self._should_stop():
             attempt += 1
             try:
                 self.driver.connect()
@@ -501,11 +503,19 @@ class ControlLoop:
             if rc.max_attempts and attempt >= rc.max_attempts:
                 return self._fault_exit(self.safety.latched
                                         or Fault(FaultReason.LINK_LOST, "reconnect gave up"))
-            wake = time.monotonic() + backoff
-            while self._stop_reason is None and time.monotonic() < wake:
-                time.sleep(0.05)  # stay responsive to SIGTERM while backing off
+            wake = self.clock() + round(backoff * 1e9)
+            while not self._should_stop() and self.clock() < wake:
+                time.sleep(0.05)  # stay responsive to SIGTERM and the duration while backing off
             backoff = min(backoff * 2, rc.max_backoff_s)
         return None
+
+    def _should_stop(self) -> bool:
+        """A stop was requested or the run's duration is over; for the waits outside the cycle
+        (reconnect), which the deadline check at the top of the loop does not see."""
+        if (self._stop_reason is None and self._end_ns is not None
+                and self.clock() >= self._end_ns):
+            self._stop_reason = "duration"
+        return self._stop_reason is not None
 
     def _rearm(self, handshake: bool = True) -> None:
         if handshake:

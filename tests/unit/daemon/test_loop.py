@@ -240,3 +240,40 @@ def test_silent_board_on_can_with_auto_rearm_reconnects_and_resumes(tmp_path: Pa
     assert dac is not None and code is not None
     assert np.all(dac[code != 0] == 0)  # null while the fault was latched
     assert code[-1] == 0 and np.any(dac[-10:] != 0)  # and controlling again at the end
+
+
+def _run_with_hang_guard(s: Session, duration_s: float, guard_s: float = 60.0) -> LoopResult:
+    """s.loop.run(duration_s) in a thread; a run still going after `guard_s` (many times its
+    duration) is stopped and the spec fails (this catches a hang, it measures no speed)."""
+    out: list[LoopResult] = []
+    thread = threading.Thread(target=lambda: out.append(s.loop.run(duration_s)), daemon=True)
+    thread.start()
+    thread.join(guard_s)
+    if thread.is_alive():
+        s.loop.request_stop("test guard")
+        thread.join(30.0)
+        pytest.fail(f"a {duration_s} s run was still going after {guard_s} s")
+    return out[0]
+
+
+def test_duration_ends_the_run_while_reconnecting_to_a_silent_board(tmp_path: Path) -> None:
+    """auto_rearm, and the board goes silent for good: the loop faults MISSED_SAMPLES and keeps
+    trying to reconnect; the run's duration still ends it (reason 'duration'), valve null."""
+    board = {"timing": "lockstep", "plant": {"name": "table1"}, "y0_mm": 100.0,
+             "control_socket": str(tmp_path / "board.sock"),
+             "faults": [{"after_syncs": 10, "fault": {"kind": "silence"}}]}
+    cfg = sim_config(tmp_path, link={"kind": "sim", "transport": "can",
+                                     "handshake_timeout_s": 0.3,
+                                     "reconnect": {"auto_rearm": True,
+                                                   "initial_backoff_s": 0.1},
+                                     "board": board})
+    with session(cfg) as s:
+        result = _run_with_hang_guard(s, 2.0)
+        assert result.reason == "duration", result
+        assert result.fault is not None and result.fault.reason == FaultReason.MISSED_SAMPLES
+        assert s.driver.sent_commands[-1].dac_counts == 0
+        assert s.board_status()["valve_volts"] == 0.0
+        s.logger.close()
+        run = read_run(s.logger.paths)
+    kinds = [e["kind"] for e in run.events]
+    assert "fault" in kinds and "rearmed" not in kinds and kinds[-1] == "finished"
