@@ -5,8 +5,10 @@ version checked before anything else touches it; READY=1 goes out only after tha
 the board is armed last, after the logger is open, so that every commanded cycle is logged.
 A protocol mismatch is refused before the valve is ever commanded.
 
-Exit statuses: 0 clean stop (duration, SIGTERM, SIGINT), 1 a fault stopped the run,
-2 the config is invalid, 3 the board could not be reached or refused the handshake.
+Exit statuses: 0 clean stop (duration, SIGTERM, SIGINT), 1 a fault stopped the run or was
+still latched when the duration ended (fault_policy hold; SIGTERM/SIGINT while holding is a
+clean stop, 0, with the fault in the finished line), 2 the config is invalid, 3 the board could
+not be reached or refused the handshake.
 """
 
 from __future__ import annotations
@@ -215,11 +217,15 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
             _restore_signals(previous)
         if loop.status_stream is not None:
             loop.status_stream.write("\n")
-        level = log.info if result.exit_code == 0 else log.error
+        # A clean stop while a fault is held is not an error, but must not look like no fault.
+        level = (log.error if result.exit_code != 0
+                 else log.warning if result.fault is not None else log.info)
         level("finished", exit_code=result.exit_code, reason=result.reason,
               cycles=result.cycles, samples=result.samples, missed=result.missed,
               skipped=result.skipped,
-              fault=result.fault.reason.name if result.fault else None)
+              fault=result.fault.reason.name if result.fault else None,
+              fault_code=int(result.fault.reason) if result.fault else 0,
+              fault_detail=result.fault.detail if result.fault else None)
         logger.close()
         return RunOutcome(result.exit_code, result, logger.paths, logger.writer_cpu_s)
     finally:

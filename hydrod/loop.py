@@ -310,7 +310,10 @@ class ControlLoop:
                 self._safe_stop()
         if result is None:
             reason = self._stop_reason or "stopped"
-            result = LoopResult(0, reason)
+            # Reaching the duration while a fault is latched (holding, or still reconnecting)
+            # is a faulted run; a stop request (SIGTERM/SIGINT) is a clean stop either way.
+            failed = reason == "duration" and self.safety.latched is not None
+            result = LoopResult(1 if failed else 0, reason)
         result.cycles = self.cycle
         result.samples = self.samples
         result.missed = self.missed
@@ -319,7 +322,10 @@ class ControlLoop:
         result.timing = self._run_stats.summary()
         self.event("finished", exit_code=result.exit_code, reason=result.reason,
                    cycles=result.cycles, samples=result.samples, missed=result.missed,
-                   skipped=result.skipped)
+                   skipped=result.skipped,
+                   fault=result.fault.reason.name if result.fault else None,
+                   fault_code=int(result.fault.reason) if result.fault else 0,
+                   fault_detail=result.fault.detail if result.fault else None)
         return result
 
     def _cycle(self, deadline: int, late_ns: int) -> LoopResult | None:

@@ -270,6 +270,7 @@ def test_duration_ends_the_run_while_reconnecting_to_a_silent_board(tmp_path: Pa
     with session(cfg) as s:
         result = _run_with_hang_guard(s, 2.0)
         assert result.reason == "duration", result
+        assert result.exit_code == 1  # the fault is still latched at the end
         assert result.fault is not None and result.fault.reason == FaultReason.MISSED_SAMPLES
         assert s.driver.sent_commands[-1].dac_counts == 0
         assert s.board_status()["valve_volts"] == 0.0
@@ -277,3 +278,56 @@ def test_duration_ends_the_run_while_reconnecting_to_a_silent_board(tmp_path: Pa
         run = read_run(s.logger.paths)
     kinds = [e["kind"] for e in run.events]
     assert "fault" in kinds and "rearmed" not in kinds and kinds[-1] == "finished"
+
+
+def test_hold_policy_reaching_the_duration_with_a_fault_latched_exits_1(tmp_path: Path) -> None:
+    """fault_policy hold and no reset: the run holds with the valve null until its duration;
+    a fault still latched at the end is a fault (exit 1), named in the finished event."""
+    cfg = sim_config(tmp_path, safety={"fault_policy": "hold"},
+                     faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
+                                                           "count": 4}}])
+    with session(cfg) as s:
+        result = s.loop.run(2.0)
+        assert result.exit_code == 1, result
+        assert result.reason == "duration"
+        assert result.fault is not None and result.fault.reason == FaultReason.MISSED_SAMPLES
+        assert s.board_status()["valve_volts"] == 0.0
+        s.logger.close()
+        run = read_run(s.logger.paths)
+    finished = run.events[-1]
+    assert finished["kind"] == "finished" and finished["exit_code"] == 1
+    assert finished["fault"] == "MISSED_SAMPLES"
+    assert finished["fault_code"] == int(FaultReason.MISSED_SAMPLES)
+
+
+def test_stop_request_while_holding_is_clean_but_names_the_latched_fault(tmp_path: Path) -> None:
+    """SIGTERM/SIGINT while holding a fault: a clean stop (exit 0, what systemd expects of a
+    stop), and the finished event still carries the fault that was latched."""
+    cfg = sim_config(tmp_path, safety={"fault_policy": "hold"},
+                     faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
+                                                           "count": 4}}])
+    with session(cfg) as s:
+        timer = threading.Timer(1.0, s.loop.request_stop, ("SIGTERM",))
+        timer.start()
+        try:
+            result = _run_with_hang_guard(s, 30.0)
+        finally:
+            timer.cancel()
+        assert result.exit_code == 0 and result.reason == "SIGTERM", result
+        assert result.fault is not None and result.fault.reason == FaultReason.MISSED_SAMPLES
+        s.logger.close()
+        run = read_run(s.logger.paths)
+    finished = run.events[-1]
+    assert finished["kind"] == "finished" and finished["exit_code"] == 0
+    assert finished["fault"] == "MISSED_SAMPLES"
+
+
+def test_clean_run_finishes_without_a_fault(tmp_path: Path) -> None:
+    """No fault: the finished event says so (fault None, fault_code 0)."""
+    cfg = sim_config(tmp_path)
+    with session(cfg) as s:
+        assert s.loop.run(10 * s.cfg.loop_period_s).exit_code == 0
+        s.logger.close()
+        finished = read_run(s.logger.paths).events[-1]
+    assert finished["kind"] == "finished"
+    assert finished["fault"] is None and finished["fault_code"] == 0

@@ -17,6 +17,7 @@ import yaml
 from hydrod.config import parse_config
 from hydrod.daemon import EXIT_BOARD, run_daemon
 from hydrod.logs.read import read_run
+from hydrod.safety import FaultReason
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -128,3 +129,56 @@ def test_a_sim_runs_logged_config_validates_back_to_the_same_config(tmp_path: Pa
         data = yaml.safe_load(text)  # JSON is YAML
         assert "transport" not in data["link"]["board"]
         assert parse_config(data) == cfg
+
+
+def _holding_config(tmp_path: Path) -> Path:
+    """fault_policy hold; the board drops 4 replies (budget 3) after 10 SYNCs: MISSED_SAMPLES
+    latched about 1 s into the run, and no reset ever comes."""
+    path = write_config(tmp_path, faults=[{"after_syncs": 10, "fault": {
+        "kind": "drop_replies", "count": 4}}])
+    data = yaml.safe_load(path.read_text())
+    data["safety"] = {"fault_policy": "hold"}
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _finished_line(stderr: str) -> dict[str, object]:
+    import json
+
+    lines = [json.loads(ln) for ln in stderr.splitlines() if ln.startswith("{")]
+    return next(ln for ln in lines if ln.get("event") == "finished")
+
+
+def test_hold_run_ending_at_its_duration_with_a_fault_latched_exits_1(tmp_path: Path) -> None:
+    """`hydrod run --duration` with fault_policy hold: a fault still latched when the duration
+    is over makes the exit status 1, and the finished line names it."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "hydrod", "run", "--config", str(_holding_config(tmp_path)),
+         "--duration", "2.5"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1, proc.stderr
+    finished = _finished_line(proc.stderr)
+    assert finished["reason"] == "duration" and finished["fault"] == "MISSED_SAMPLES"
+
+
+def test_sigterm_while_holding_a_fault_exits_0_and_names_the_fault(tmp_path: Path) -> None:
+    """SIGTERM while holding: a clean stop (exit 0), and the finished line carries the fault."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hydrod", "run", "--config", str(_holding_config(tmp_path))],
+        stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # wait for the fault, then stop the daemon
+            lines.append(line)
+            if '"event": "fault"' in line:
+                break
+        proc.send_signal(signal.SIGTERM)
+        _, rest = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    err = "".join(lines) + rest
+    assert proc.returncode == 0, err
+    finished = _finished_line(err)
+    assert finished["reason"] == "SIGTERM" and finished["fault"] == "MISSED_SAMPLES"
+    assert finished["fault_code"] == int(FaultReason.MISSED_SAMPLES)
