@@ -56,6 +56,10 @@ TIMING_WINDOW_NS = 1_000_000_000
 WARN_INTERVAL_NS = 5_000_000_000
 #: The live status line is refreshed at most this often (2 Hz).
 STATUS_INTERVAL_NS = 500_000_000
+#: How long to wait for the DISARM ack of a board that did not answer the last SYNC (killed,
+#: unplugged, or silent): it is still sent, but waiting the handshake timeout for an ack that
+#: will not come only delays the exit (a board that is alive acks within a few ms).
+SILENT_BOARD_ACK_S = 0.2
 
 
 def sample_fields(controller: Controller) -> list[str]:
@@ -243,6 +247,7 @@ class ControlLoop:
         self._stop_reason: str | None = None
         self._end_ns: int | None = None  # monotonic end of the run's duration (None: run on)
         self._reset_requested = False
+        self._board_silent = False  # no SAMPLE answered the last SYNC (or the link died)
         self._window = TimingStats()
         self._run_stats = TimingStats()
         self._window_start_ns = 0
@@ -346,8 +351,10 @@ class ControlLoop:
             sample = self.driver.read(seq, self.sample_timeout_s)
         except LinkLostError as exc:
             link_lost, sample = str(exc), None
+            self._board_silent = True
             self._latch_link_lost(link_lost)
         t_sample = clock()
+        self._board_silent = sample is None
         for f in self.driver.take_faults():
             board_fault = Fault(FaultReason.BOARD_FAULT,
                                 f"board FAULT frame {f.code.name} (info {f.info})", f.code)
@@ -397,6 +404,7 @@ class ControlLoop:
                 self.driver.command(seq, dac)
             except LinkLostError as exc:
                 link_lost, dac = str(exc), 0
+                self._board_silent = True
                 self._latch_link_lost(link_lost)
         t_cmd = clock()
         self._last_dac = dac
@@ -452,7 +460,7 @@ class ControlLoop:
             with contextlib.suppress(DriverError):
                 self.driver.command(self._seq, 0)
         self._last_dac = 0
-        disarmed = self.driver.disarm() if self.driver.connected else False
+        disarmed = self._disarm() if self.driver.connected else False
         self.log.error("fault", reason=latched.reason.name, code=int(latched.reason),
                        board_code=latched.board_code.name, detail=latched.detail,
                        cycle=self.cycle, disarmed=disarmed)
@@ -497,6 +505,7 @@ class ControlLoop:
             try:
                 self.driver.connect()
                 ident = self.driver.handshake()
+                self._board_silent = False  # it answered HELLO
                 self.event("reconnected", attempt=attempt, board_id=ident.board_id)
                 self.log.info("reconnected", attempt=attempt)
                 if rc.auto_rearm:
@@ -547,6 +556,10 @@ class ControlLoop:
             self.log.error("reset_refused", error=str(exc))
             self.event("reset_refused", reason=str(exc))
 
+    def _disarm(self) -> bool:
+        """DISARM; a board known to be silent gets only a short wait for its ack."""
+        return self.driver.disarm(SILENT_BOARD_ACK_S if self._board_silent else None)
+
     def _safe_stop(self) -> None:
         """Every way out: valve null, disarm (best effort, the link may be gone)."""
         nulled = disarmed = False
@@ -556,7 +569,7 @@ class ControlLoop:
                 nulled = True
             except DriverError:
                 pass
-            disarmed = self.driver.disarm()
+            disarmed = self._disarm()
         self.active = False
         self._last_dac = 0
         self.event("safe_stop", valve_null_sent=nulled, disarmed=disarmed)

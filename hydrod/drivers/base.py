@@ -148,9 +148,10 @@ class BoardDriver(ABC):
         self.identify = ident
         return ident
 
-    def _command(self, command: Command) -> CommandAck:
+    def _command(self, command: Command, timeout_s: float | None = None) -> CommandAck:
         self._send(CommandMsg(command=command))
-        deadline = time.monotonic() + self.handshake_timeout_s
+        wait_s = self.handshake_timeout_s if timeout_s is None else timeout_s
+        deadline = time.monotonic() + wait_s
         while True:
             ack = self._await(CommandAck, max(deadline - time.monotonic(), 1e-3),
                               f"ack of {command.name}")
@@ -168,10 +169,11 @@ class BoardDriver(ABC):
     def reset_fault(self) -> CommandAck:
         return self._command(Command.RESET_FAULT)
 
-    def disarm(self) -> bool:
-        """Best effort (the loop calls it on every way out); True when the board acknowledged."""
+    def disarm(self, ack_timeout_s: float | None = None) -> bool:
+        """Best effort (the loop calls it on every way out); True when the board acknowledged
+        within `ack_timeout_s` (default: handshake_timeout_s)."""
         try:
-            ack = self._command(Command.DISARM)
+            ack = self._command(Command.DISARM, ack_timeout_s)
         except (DriverError, EncodeError):
             return False
         return ack.result == CommandResult.OK

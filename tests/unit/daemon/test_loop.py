@@ -331,3 +331,30 @@ def test_clean_run_finishes_without_a_fault(tmp_path: Path) -> None:
         finished = read_run(s.logger.paths).events[-1]
     assert finished["kind"] == "finished"
     assert finished["fault"] is None and finished["fault_code"] == 0
+
+
+def test_board_killed_on_can_the_loop_does_not_wait_out_disarm_acks(tmp_path: Path) -> None:
+    """SIGKILL of the board on CAN is silence: MISSED_SAMPLES, exit 1. The daemon still sends
+    the null command and DISARM, but does not wait the handshake timeout for acks from a board
+    it knows is silent: with a 60 s handshake_timeout_s the run still ends (the guard is a
+    hang detector, far above the bounded wait), the last command null, DISARM unanswered."""
+    import os
+    import signal
+
+    cfg = sim_config(tmp_path, transport="can",
+                     link={"kind": "sim", "transport": "can", "handshake_timeout_s": 60.0})
+    with session(cfg) as s:
+        pid = s.driver.pid  # type: ignore[attr-defined]
+        timer = threading.Timer(0.5, os.kill, (pid, signal.SIGKILL))
+        timer.start()
+        result = _run_with_hang_guard(s, 10.0, guard_s=30.0)
+        timer.join()
+        assert result.exit_code == 1, result
+        assert result.fault is not None and result.fault.reason == FaultReason.MISSED_SAMPLES
+        assert s.driver.sent_commands[-1].dac_counts == 0
+        s.logger.close()
+        run = read_run(s.logger.paths)
+    fault = next(e for e in run.events if e["kind"] == "fault")
+    safe = next(e for e in run.events if e["kind"] == "safe_stop")
+    assert fault["disarmed"] is False and safe["disarmed"] is False  # sent, never acknowledged
+    assert safe["valve_null_sent"] is True
