@@ -18,7 +18,7 @@ import numpy as np
 
 from hydrod.config import HydrodConfig, parse_config
 from hydrod.daemon import run_daemon
-from hydrod.logs.read import read_run
+from hydrod.logs.read import RunData, read_run
 
 DEMO_CONFIG: dict[str, Any] = {
     "link": {
@@ -75,23 +75,24 @@ def summarize(paths: list[Path]) -> str:
     if e is None or y is None or r is None or run.n_samples == 0:
         return "no samples were logged"
     ok = np.isfinite(e)
-    missed = run.field("missed")
-    n_missed = int(np.nansum(missed)) if missed is not None else 0
-    lines = [f"log: {', '.join(str(p) for p in paths)}",
-             f"samples: {run.n_samples}  missed: {n_missed}"
-             f"  truncated: {run.truncated}",
+    lines = [f"log: {', '.join(str(p) for p in paths)}", _counts(run),
              f"tracking error e = x - y: RMS {math.sqrt(float(np.mean(e[ok] ** 2))):.4f} mm, "
              f"max |e| {float(np.max(np.abs(e[ok]))):.4f} mm"]
-    n = run.n_samples
-    half = 100  # 10 s half periods at T = 0.1 s
+    cfg = run.config() or {}
+    period_s = float(cfg.get("period_s", 0.1))
+    half_s = float((cfg.get("reference") or {}).get("period_s", 20.0)) / 2
+    # Time from the cycle index: a missed or skipped cycle still takes its period.
+    t_s = run.samples["cycle"].astype(np.float64) * period_s
+    y0 = float(y[np.isfinite(y)][0]) if np.isfinite(y).any() else 0.0
     rows = []
-    for start in range(0, n, half):
-        seg = slice(start, min(start + half, n))
+    for k in range(int(t_s[-1] // half_s) + 1):
+        seg = (t_s >= k * half_s) & (t_s < (k + 1) * half_s)
         es = e[seg][np.isfinite(e[seg])]
-        if es.size:
+        rs = r[seg][np.isfinite(r[seg])]
+        if es.size and rs.size:
             rms = math.sqrt(float(np.mean(es**2)))
-            rows.append(f"  t {start / 10:5.0f}-{min(start + half, n) / 10:5.0f} s  "
-                        f"r {r[seg][0] - y[0]:+6.1f} mm  RMS e {rms:.4f} mm  "
+            rows.append(f"  t {k * half_s:5.0f}-{min((k + 1) * half_s, t_s[-1] + period_s):5.0f} s"
+                        f"  r {rs[0] - y0:+6.1f} mm  RMS e {rms:.4f} mm  "
                         f"final |e| {abs(es[-1]):.4f} mm")
     lines.append("per half period (the error shrinks as the estimates adapt):")
     lines.extend(rows)
@@ -109,6 +110,27 @@ def summarize(paths: list[Path]) -> str:
     faults = [ev for ev in run.events if ev.get("kind") == "fault"]
     lines.append("faults: " + (", ".join(str(f.get("reason")) for f in faults) or "none"))
     return "\n".join(lines)
+
+
+def _counts(run: RunData) -> str:
+    """Cycles, SAMPLEs received, missed and skipped cycles, as the loop counted them.
+
+    The loop's finished event has them; a log without one (truncated) is counted from its
+    sample channel, where every cycle run is one message and a missed one has missed = 1.
+    """
+    finished = next((ev for ev in reversed(run.events) if ev.get("kind") == "finished"), None)
+    if finished is not None:
+        counts = {k: int(finished.get(k, 0)) for k in ("cycles", "samples", "missed", "skipped")}
+    else:
+        missed = run.field("missed")
+        n_missed = int(np.nansum(missed)) if missed is not None else 0
+        cycle = run.samples.get("cycle")
+        n_cycles = int(cycle[-1]) + 1 if cycle is not None and len(cycle) else 0
+        counts = {"cycles": n_cycles, "samples": run.n_samples - n_missed, "missed": n_missed,
+                  "skipped": n_cycles - run.n_samples}
+    return (f"cycles: {counts['cycles']}  samples: {counts['samples']}  "
+            f"missed: {counts['missed']}  skipped: {counts['skipped']}  "
+            f"truncated: {run.truncated}")
 
 
 def main(args: argparse.Namespace) -> int:
