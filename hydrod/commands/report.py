@@ -45,7 +45,8 @@ def _table(summary: dict[str, Any], figures: list[Path]) -> str:
     rows = [
         ("cycles", "cycles", ""),
         ("missing_cycles", "missing cycles", ""),
-        ("duration_s", "duration", "s"),
+        ("duration_s", "duration (plant time)", "s"),
+        ("wall_duration_s", "duration (wall clock)", "s"),
         ("rms_error_mm", "RMS error", "mm"),
         ("rms_error_second_half_mm", "RMS error, 2nd half", "mm"),
         ("max_abs_error_mm", "max |error|", "mm"),

@@ -1,7 +1,8 @@
 """PNG figures of a run, laid out like the paper's Fig. 9, 10 and 12, plus a timing histogram.
 
-Every figure degrades gracefully: a quantity the run did not log (e.g. θ̂ in a PID run) is
-named in the panel instead of drawn.
+Time axes are plant time (cycle × period_s, see summary.time_axis); the timing histogram is of
+wall-clock quantities. Every figure degrades gracefully: a quantity the run did not log (e.g. θ̂
+in a PID run) is named in the panel instead of drawn.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from matplotlib.figure import Figure
 
 from hydrod.logs.read import RunData
 from hydrod.report.friction import FrictionComparison
-from hydrod.report.summary import time_s
+from hydrod.report.summary import time_axis
 
 _STYLE: dict[str, Any] = {
     "font.size": 11,
@@ -51,7 +52,8 @@ def _title(run: RunData, what: str) -> str:
 
 def fig_displacement(run: RunData) -> Figure:
     """Fig. 9: (a) reference r, model output x and measured y; (b) θ̂ trajectories."""
-    t = time_s(run)
+    axis = time_axis(run)
+    t = axis.t_s
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(11, 8), sharex=True,
                                    gridspec_kw={"height_ratios": [1.2, 1]})
     drawn = False
@@ -81,14 +83,15 @@ def fig_displacement(run: RunData) -> Figure:
         ax2.set_title("(b) On-line parameter estimation θ̂(k)")
     else:
         _missing(ax2, "no θ̂ (theta_*) in this log — e.g. a PID run")
-    ax2.set_xlabel("time [s]")
+    ax2.set_xlabel(axis.label)
     fig.tight_layout()
     return fig
 
 
 def fig_error(run: RunData) -> Figure:
     """Fig. 10: the tracking error e = y − x, with the valve command below for context."""
-    t = time_s(run)
+    axis = time_axis(run)
+    t = axis.t_s
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(11, 7), sharex=True,
                                    gridspec_kw={"height_ratios": [1.4, 1]})
     e = run.field("e_mm")
@@ -117,7 +120,7 @@ def fig_error(run: RunData) -> Figure:
         ax2.legend(loc="upper right", ncol=3)
     else:
         _missing(ax2, "no valve command fields in this log")
-    ax2.set_xlabel("time [s]")
+    ax2.set_xlabel(axis.label)
     fig.tight_layout()
     return fig
 
@@ -216,7 +219,7 @@ def fig_friction(run: RunData, cmp: FrictionComparison) -> Figure:
                      f"(|v| > {stats['moving_threshold_mm_s']} mm/s)")
     if notes:
         fig.text(0.01, 0.01, "\n".join(notes), fontsize=8.5, color="0.3", va="bottom")
-    ax.set_xlabel("time [s]")
+    ax.set_xlabel(time_axis(run).label)
     fig.tight_layout(rect=(0, 0.03 + 0.025 * len(notes), 1, 1))
     return fig
 

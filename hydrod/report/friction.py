@@ -1,7 +1,8 @@
 """Friction from the measured pressures against the adaptation's estimate (the paper's Fig. 12).
 
 Measured:  F = p_A·A_A − p_B·A_B − m·a   (N; p in bar, A in mm², 1 bar·mm² = 0.1 N; a from the
-           second time derivative of the measured position y).
+           second derivative of the measured position y in plant time, so that a run sped up
+           by ``time_scale`` does not get a time_scale² too large m·a).
 Estimated: the adaptation's friction compensation σ (``sigma_volts``), which is referred to the
            valve input in volts, converted to newtons with a factor ``n_per_volt``.
 

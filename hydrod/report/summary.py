@@ -26,8 +26,69 @@ class Steps:
     continuous: bool  # r changes nearly every sample (ramp/sine): no plateaus
 
 
+@dataclass(frozen=True)
+class TimeAxis:
+    """The run's time axis in plant time (s since the first logged sample) and how it was got.
+
+    ``basis`` is one of ``"cycle"`` ((cycle − first cycle) × period_s), ``"monotonic"`` or
+    ``"log_time"`` (both scaled by ``time_scale``); ``time_scale`` is the config's (1 if absent).
+    """
+
+    t_s: np.ndarray
+    basis: str
+    time_scale: float
+    period_s: float | None
+
+    @property
+    def label(self) -> str:
+        """An axis label that says what the seconds are."""
+        if self.time_scale != 1.0:
+            return f"plant time [s]  (run at {self.time_scale:g}× real time)"
+        return "time [s]"
+
+
+def _positive(v: Any) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    return float(v) if math.isfinite(v) and v > 0 else None
+
+
+def time_axis(run: RunData) -> TimeAxis:
+    """Plant time of every sample: t = (cycle − first cycle) × period_s.
+
+    The plant advances one period per cycle whatever the wall clock does: in lockstep with
+    ``time_scale`` ≠ 1 the loop runs faster than real time, and in real time a skipped deadline
+    still advances the cycle index. So the cycle index with the config's ``period_s`` is the
+    plant's clock. Without it (no ``cycle`` field, no ``period_s`` in the config, or cycles not
+    increasing), monotonic time (else the log time) × ``time_scale`` stands in.
+    """
+    cfg = run.config() or {}
+    period_s = _positive(cfg.get("period_s"))
+    scale = _positive(cfg.get("time_scale")) or 1.0
+    n = run.n_samples
+    if n == 0:
+        return TimeAxis(np.zeros(0), "cycle", scale, period_s)
+    cycle = run.samples.get("cycle")
+    if period_s is not None and cycle is not None and cycle.size == n:
+        c = cycle.astype(np.float64)
+        if np.all(np.isfinite(c)) and np.all(np.diff(c) > 0):
+            return TimeAxis((c - c[0]) * period_s, "cycle", scale, period_s)
+    t_ns = run.samples.get("t_mono_ns")
+    basis = "monotonic"
+    if t_ns is None or t_ns.size != n or not np.all(np.isfinite(t_ns.astype(np.float64))):
+        t_ns, basis = run.sample_log_time_ns, "log_time"
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    wall_s = (t_ns - t_ns[0]).astype(np.float64) / 1e9
+    return TimeAxis(wall_s * scale, basis, scale, period_s)
+
+
 def time_s(run: RunData) -> np.ndarray:
-    """Seconds since the first sample: monotonic time if logged, else log (wall) time."""
+    """Plant time in seconds since the first sample (see :func:`time_axis`)."""
+    return time_axis(run).t_s
+
+
+def wall_time_s(run: RunData) -> np.ndarray:
+    """Wall (monotonic, else log) seconds since the first sample: for the loop's own timing."""
     t_ns = run.samples.get("t_mono_ns")
     if t_ns is None or t_ns.size == 0 or not np.all(np.isfinite(t_ns.astype(np.float64))):
         t_ns = run.sample_log_time_ns
@@ -38,8 +99,12 @@ def time_s(run: RunData) -> np.ndarray:
     return out
 
 
-def find_steps(r_mm: np.ndarray) -> Steps:
-    """Steps are samples where r changes; a plateau is the run of samples between two steps."""
+def find_steps(r_mm: np.ndarray, t_s: np.ndarray | None = None) -> Steps:
+    """Steps are samples where r changes; a plateau is the run of samples between two steps.
+
+    Plateau lengths (to tell a complete last plateau from one cut short) are measured in
+    ``t_s`` when given (plant time: missing cycles still count), else in samples.
+    """
     if r_mm.size < 2:
         return Steps(np.zeros(0, dtype=int), np.zeros(0, dtype=int), False)
     dr = np.abs(np.diff(r_mm))
@@ -51,7 +116,11 @@ def find_steps(r_mm: np.ndarray) -> Steps:
     # typical plateau (a run stopped mid-plateau has not reached its steady state).
     ends: list[int] = [int(i) for i in changed - 1]
     starts = [0, *(int(i) for i in changed)]
-    lengths = np.diff([*starts, int(r_mm.size)])
+    if t_s is not None and t_s.size == r_mm.size:
+        dt = float(np.median(np.diff(t_s)))
+        lengths = np.diff([*(float(t_s[i]) for i in starts), float(t_s[-1]) + dt])
+    else:
+        lengths = np.diff([*starts, int(r_mm.size)])
     if lengths.size and lengths[-1] >= 0.9 * np.median(lengths[:-1] if lengths.size > 1
                                                        else lengths):
         ends.append(int(r_mm.size) - 1)
@@ -108,23 +177,34 @@ def faults(run: RunData) -> list[dict[str, Any]]:
 def summarize(run: RunData) -> dict[str, Any]:
     """The run's figures of merit (errors in mm, times in µs). None = not computable.
 
+    Every time-based window is in plant time (:func:`time_axis`), not wall time: a lockstep
+    run at ``time_scale`` 5 lasts a fifth of its plant time on the wall clock.
+
+    - ``duration_s``: plant time from the first to the last sample; ``wall_duration_s``: the
+      same on the wall clock; ``time_basis``: how the plant time was got (``cycle``: from
+      cycle × period_s), ``time_scale``: the config's.
     - ``cycles``: samples logged; ``missing_cycles``: see :func:`missing_cycles`.
     - ``rms_error_mm``, ``max_abs_error_mm``: over the whole run, of ``e_mm`` (y − x);
-      ``rms_error_second_half_mm``: over the second half of the run (by time).
+      ``rms_error_second_half_mm``: over the second half of the run (by plant time).
     - ``steady_state_error_mm``: mean |e| at the last sample of each reference plateau.
     - ``rms_error_motion_mm``: RMS of e in the first 3 s after each reference step (and after
       the start);
       ``rms_error_rest_mm``: RMS of e at all other samples.
-    - ``lateness_p99_us``: 99th percentile of the loop's wake-up lateness.
+    - ``lateness_p99_us``: 99th percentile of the loop's wake-up lateness (wall clock).
     - ``faults``: fault events (cycle, code, reason, log time).
     """
-    t = time_s(run)
+    axis = time_axis(run)
+    t = axis.t_s
+    wall = wall_time_s(run)
     e = run.field("e_mm")
     r = run.field("r_mm")
     out: dict[str, Any] = {
         "cycles": run.n_samples,
         "missing_cycles": missing_cycles(run),
         "duration_s": _round(float(t[-1]) if t.size else 0.0, 3),
+        "wall_duration_s": _round(float(wall[-1]) if wall.size else 0.0, 3),
+        "time_basis": axis.basis,
+        "time_scale": axis.time_scale,
         "truncated": run.truncated,
         "rms_error_mm": None,
         "rms_error_second_half_mm": None,
@@ -142,7 +222,7 @@ def summarize(run: RunData) -> dict[str, Any]:
         fin = e[np.isfinite(e)]
         out["max_abs_error_mm"] = _round(float(np.max(np.abs(fin))) if fin.size else None)
         if r is not None:
-            steps = find_steps(r)
+            steps = find_steps(r, t)
             if steps.plateau_ends.size:
                 ends = np.abs(e[steps.plateau_ends])
                 ends = ends[np.isfinite(ends)]
