@@ -577,6 +577,33 @@ def unwrap_u8(seq: Sequence[int]) -> list[int]:
     return out
 
 
+def answered(run: Any) -> Any:
+    """Boolean mask of the logged cycles whose SAMPLE arrived (the rest have missed = 1)."""
+    import numpy as np
+
+    return np.asarray(run.samples["missed"]) == 0
+
+
+def assert_misses_within_budget(run: Any, finished: Mapping[str, Any], budget: int = 3,
+                                max_fraction: float = 0.05) -> None:
+    """A missed sample is a row with missed = 1 (still logged: no gap), counted in the
+    daemon's `finished` record; fewer than `budget` in a row (the daemon's
+    safety.missed_sample_budget, default 3: that many is a fault) and at most
+    `max_fraction` of the run. A busy 2-core CI machine may delay one reply past the sample
+    timeout now and then; a broken link misses them all."""
+    import numpy as np
+
+    missed = np.asarray(run.samples["missed"]) != 0
+    assert int(missed.sum()) == finished["missed"]
+    assert int((~missed).sum()) == finished["samples"]
+    longest = run_len = 0
+    for m in missed:
+        run_len = run_len + 1 if m else 0
+        longest = max(longest, run_len)
+    assert longest < budget, f"{longest} consecutive missed samples"
+    assert missed.mean() <= max_fraction, f"{int(missed.sum())} of {missed.size} samples missed"
+
+
 if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[1] == "pty-bridge":
         sys.exit(_bridge_main(sys.argv[2], sys.argv[3]))

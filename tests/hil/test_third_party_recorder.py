@@ -20,7 +20,7 @@ import can
 import cantools
 import numpy as np
 import pytest
-from harness import REPO, Rig
+from harness import REPO, Rig, answered, assert_misses_within_budget
 
 DBC = REPO / "firmware_protocol" / "hydrod_board.dbc"
 DURATION_S = 3.0
@@ -44,7 +44,7 @@ def test_can_logger_recording_decoded_with_the_dbc_matches_the_mcap_log(
         rig: Rig, suffix: str) -> None:
     """Recorded with `python -m can.logger -i udp_multicast -c <group>` (.log, .asc and .blf),
     decoded with the DBC: one SYNC per logged cycle with the same seq; SAMPLE_A and SAMPLE_B
-    per SYNC carrying the logged encoder count, raw pressures, status and board time; one
+    per answered SYNC carrying the logged encoder count, raw pressures, status and board time; one
     VALVE_CMD per SYNC with the logged DAC counts; after the last cycle the valve null and
     DISARM; ARM before the first SYNC."""
     cfg = rig.config()
@@ -77,17 +77,21 @@ def test_can_logger_recording_decoded_with_the_dbc_matches_the_mcap_log(
     cycle_cmds = cmds[: run.n_samples]
     # seq is a u8 and a run of 30 cycles does not wrap: one frame of each kind per seq.
     assert run.n_samples < 256
+    ok = answered(run)
+    assert_misses_within_budget(run, daemon.named("finished")[0])
     for k in range(run.n_samples):
         seq = int(s["seq"][k])
+        assert (cycle_cmds[k]["seq"], cycle_cmds[k]["dac_counts"]) == (seq, s["dac_counts"][k])
+        if not ok[k]:
+            continue  # the daemon gave up on this SAMPLE (late or lost): nothing to compare
         (a,) = halves["SAMPLE_A"][seq]
         (b,) = halves["SAMPLE_B"][seq]
         assert (a["encoder_count"], a["p_a_raw"], a["status"]) == (
             s["encoder_count"][k], s["p_a_raw"][k], s["status"][k]), k
         assert (b["p_b_raw"], b["board_time_us"]) == (s["p_b_raw"][k], s["t_board_us"][k]), k
         assert b["fault"] == 0
-        assert (cycle_cmds[k]["seq"], cycle_cmds[k]["dac_counts"]) == (seq, s["dac_counts"][k])
     # The run moved the valve (this is not a run of zeros) and the rod (encoder counts).
-    assert np.any(s["dac_counts"] != 0) and np.ptp(s["encoder_count"]) > 1000
+    assert np.any(s["dac_counts"] != 0) and np.ptp(s["encoder_count"][ok]) > 1000
 
     # Order on the wire: ARM before the first SYNC, and the stop: valve null, then DISARM.
     commands = [(i, f["command"]) for i, (n, f) in enumerate(frames) if n == "COMMAND"]

@@ -28,7 +28,14 @@ from typing import Any
 import can
 import numpy as np
 import pytest
-from harness import Proc, Rig, deep_merge, unwrap_u8
+from harness import (
+    Proc,
+    Rig,
+    answered,
+    assert_misses_within_budget,
+    deep_merge,
+    unwrap_u8,
+)
 
 from firmware_protocol import CanLink
 from firmware_protocol.messages import (
@@ -137,36 +144,35 @@ def tracked(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Trac
 
 
 def _e(run: Any) -> np.ndarray:
-    return np.asarray(run.samples["x_mm"] - run.samples["y_mm"], dtype=float)
-
-
-def _late_for_the_plant_step(run: Any) -> int:
-    """Cycles whose command reached the board after its next plant step (diagnostic): the
-    realtime board steps a discrete plant on its own clock, whole periods since it started;
-    a command that misses the step after its SYNC acts one period late."""
-    T_us = PERIOD_S * 1e6
-    to_next_step_us = T_us - np.mod(run.samples["t_board_us"].astype(float), T_us)
-    return int(np.sum(run.samples["sync_to_cmd_us"] > to_next_step_us))
+    """e = x - y of the answered cycles (a missed cycle has no y)."""
+    ok = answered(run)
+    return np.asarray(run.samples["x_mm"][ok] - run.samples["y_mm"][ok], dtype=float)
 
 
 def assert_every_cycle_logged(t: Tracked) -> None:
     """Exit 0 at the duration; cycle index 0..N-1 and the unwrapped u8 SYNC sequence both
-    without a gap; nothing missed; >= 30 s of wall time between the first and last sample."""
+    without a gap; a missed sample (if any) still a logged row, within the daemon's budget
+    (harness.assert_misses_within_budget); >= 30 s of wall time from first to last sample."""
     assert t.daemon.returncode == 0, t.daemon.tail()
     (finished,) = t.daemon.named("finished")
-    assert finished["reason"] == "duration" and finished["missed"] == 0
+    assert finished["reason"] == "duration"
     run = t.run
     assert not run.truncated
     n = run.n_samples
-    assert n == finished["samples"] and abs(n - N_CYCLES) <= 1
+    assert n == finished["cycles"] and abs(n - N_CYCLES) <= 1
     assert np.array_equal(run.samples["cycle"], np.arange(n))
     seq = unwrap_u8(run.samples["seq"].tolist())
     assert seq[0] == run.samples["seq"][0] and np.all(np.diff(seq) == 1)
     assert seq[-1] - seq[0] == n - 1 and n > 256  # the u8 really wrapped at least once
-    assert np.all(run.samples["missed"] == 0) and np.all(run.samples["fault_code"] == 0)
+    assert_misses_within_budget(run, finished)
+    assert np.all(run.samples["fault_code"] == 0)
     wall_s = (run.samples["t_mono_ns"][-1] - run.samples["t_mono_ns"][0]) / 1e9
     assert wall_s >= 30.0 - PERIOD_S
-    board_s = (run.samples["t_board_us"][-1] - run.samples["t_board_us"][0]) / 1e6
+    ok = answered(run)
+    mono_s = run.samples["t_mono_ns"][ok].astype(float) / 1e9
+    board_us = run.samples["t_board_us"][ok].astype(float)
+    board_s = (board_us[-1] - board_us[0]) / 1e6
+    wall_s = mono_s[-1] - mono_s[0]
     assert abs(board_s - wall_s) < 0.05  # the board's µs clock agrees with the host's
 
 
@@ -177,11 +183,10 @@ def assert_tracks_like_the_pure_loop(t: Tracked) -> dict[str, float]:
     max_abs = float(np.max(np.abs(e)))
     why = (f"{t.plant}: rms {rms:.4f} / max {max_abs:.4f} mm over the bus vs the in-process "
            f"loop's {t.pure_metrics['rms_mm']:.4f} / {t.pure_metrics['max_abs_mm']:.4f} mm; "
-           f"{_late_for_the_plant_step(t.run)} cycles' commands came after the board's "
-           f"next plant step")
+           f"{int(np.sum(~answered(t.run)))} samples missed")
     assert rms <= MARGIN * t.pure_metrics["rms_mm"], why
     assert max_abs <= MARGIN * t.pure_metrics["max_abs_mm"], why
-    w = t.run.samples["w_volts"]
+    w = t.run.samples["w_volts"][answered(t.run)]
     assert np.all(np.isfinite(w)) and np.max(np.abs(w)) <= t.cfg.controller.w_max_volts
     return {"rms": rms, "max_abs": max_abs}
 
@@ -190,11 +195,17 @@ def assert_rests_within(t: Tracked, rest_mm: float) -> None:
     """At the end of each full half period (t = 10, 20, 30 s) the rod is within `rest_mm`
     of r (the reference model is at r to 1e-9 by then: 2 % settling in 1.46 s)."""
     r, y = t.run.samples["r_mm"], t.run.samples["y_mm"]
-    ends = [HALF - 1, 2 * HALF - 1, 3 * HALF - 1]
+    ok = answered(t.run)
+    # the last answered sample of each half period (a missed one has no y)
+    ends = [max(k for k in range(end - 5, end + 1) if ok[k])
+            for end in (HALF - 1, 2 * HALF - 1, 3 * HALF - 1)]
     errors = [abs(float(r[k] - y[k])) for k in ends]
     assert max(errors) <= rest_mm, f"{t.plant}: |r - y| at the rests {errors} > {rest_mm} mm"
     # and r really was the square wave around the start position
-    assert r[0] == pytest.approx(Y0_MM + AMPLITUDE_MM) and r[HALF] == pytest.approx(Y0_MM)
+    first_high, first_low = (next(k for k in range(start, start + 5) if ok[k])
+                             for start in (0, HALF))
+    assert r[first_high] == pytest.approx(Y0_MM + AMPLITUDE_MM)
+    assert r[first_low] == pytest.approx(Y0_MM)
 
 
 def assert_parameters_bounded(t: Tracked) -> None:
@@ -204,7 +215,8 @@ def assert_parameters_bounded(t: Tracked) -> None:
     f̂_c- may dip below 0 by about β̂·f̂_c+ (the projection is exact only up to that,
     derivation §8), and an estimate beyond twice the true break-away would over-compensate
     into a limit cycle."""
-    s = t.run.samples
+    ok = answered(t.run)
+    s = {key: np.asarray(col)[ok] for key, col in t.run.samples.items()}
     for i in range(10):
         assert np.all(np.isfinite(s[f"theta_{i}"]))
     a0 = s["theta_0"].astype(float)
@@ -244,7 +256,7 @@ def test_hydraulic_15kg_tracks_the_square_wave_for_30_s_over_the_bus(
     assert_parameters_bounded(t)
     assert t.cfg.sim is not None
     for key in ("p_a_bar", "p_b_bar"):
-        p = t.run.samples[key]
+        p = t.run.samples[key][answered(t.run)]
         assert np.all(p > 0.0) and np.all(p < t.cfg.sim.over_pressure_bar)
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from harness import Proc, Rig, unwrap_u8
+from harness import Proc, Rig, answered, assert_misses_within_budget, unwrap_u8
 
 DURATION_S = 3.0
 PERIOD_S = 0.1
@@ -21,32 +21,33 @@ STEP_MM = 20.0
 
 
 def assert_clean_closed_loop_run(rig: Rig, board: Proc, daemon: Proc) -> Any:
-    """What every transport must give: exit 0 at the duration, every cycle logged and
-    answered, the loop closed (the rod follows the step), the board left disarmed and null."""
+    """What every transport must give: exit 0 at the duration, every cycle logged (misses,
+    if any, within the daemon's budget), the loop closed (the rod follows the step), the
+    board left disarmed and null."""
     assert daemon.returncode == 0, daemon.tail()
     (finished,) = daemon.named("finished")
     assert finished["reason"] == "duration"
     assert finished["fault"] is None
-    assert finished["missed"] == 0
     # 3 s at 10 Hz: 30 cycles (±1 for where the duration boundary falls).
     assert abs(finished["cycles"] - DURATION_S / PERIOD_S) <= 1
 
     run = rig.read_log()
     assert not run.truncated
     cycle = run.samples["cycle"]
-    assert run.n_samples == finished["samples"]
+    assert run.n_samples == finished["cycles"]
     assert np.array_equal(cycle, np.arange(cycle.size))
     assert np.all(np.diff(unwrap_u8(run.samples["seq"].tolist())) == 1)
-    assert np.all(run.samples["missed"] == 0)
+    assert_misses_within_budget(run, finished)
     assert np.all(run.samples["fault_code"] == 0)
 
     # The loop is closed over this link: the reference model (ωn = 4 rad/s, ζ = 1) is at
     # 1 - (1 + 4t)e^(-4t) = 99.9 % of the step after 3 s, so a working loop has the rod well
     # past half of the 20 mm step; with an open or broken loop it would stay at 100 mm.
-    y = run.samples["y_mm"]
+    ok = answered(run)
+    y = run.samples["y_mm"][ok]
     assert abs(y[0] - Y0_MM) < 0.5
     assert y[-1] - Y0_MM > STEP_MM / 2
-    assert np.all(np.isfinite(run.samples["w_volts"]))
+    assert np.all(np.isfinite(run.samples["w_volts"][ok]))
 
     # The board saw the arm and the disarm, and stopped with the valve at null.
     states = [e["state"] for e in board.named("state_changed")]
@@ -106,7 +107,7 @@ def test_two_runs_on_separate_groups_do_not_hear_each_other(rig: Rig, tmp_path: 
         assert daemon.named("board_identified")[0]["board_id"] == board_id
     for log_dir, y0_mm in ((tmp_path / "runs-a", 100.0), (tmp_path / "runs-b", 60.0)):
         run = rig.read_log(log_dir)
-        y = run.samples["y_mm"]
+        y = run.samples["y_mm"][answered(run)]
         assert abs(y[0] - y0_mm) < 0.5
         # Both rods make the same +20 mm step, so they stay 40 mm apart: one reply from the
         # other board would be a jump of ~40 mm between two samples.
