@@ -2,16 +2,16 @@
 
 Transport `serial`: a fresh pty pair, the board opens the slave path, hydrod keeps the master.
 Transport `can`: a fresh random interface-local udp_multicast group (ff11::1:xxxx) on a
-random UDP port, so concurrent runs on one host never hear each other (python-can binds to
-("", port) and Linux delivers every group joined on the host to every socket on that port, so
-the group alone does not separate them). The board is ready when it logs
-`board_ready` on stderr; it is stopped with SIGTERM (SIGKILL after a grace period).
+random UDP port below the ephemeral range (hydrod.drivers.udp_ports), so concurrent runs on one
+host never hear each other (python-can binds to ("", port) and Linux delivers every group
+joined on the host to every socket on that port, so the group alone does not separate them).
+The board is ready when it logs `board_ready` on stderr; it is stopped with SIGTERM (SIGKILL
+after a grace period).
 """
 
 from __future__ import annotations
 
 import os
-import random
 import subprocess
 import sys
 import tempfile
@@ -29,21 +29,13 @@ from hydrod.config import CanLinkConfig, SimLinkConfig
 from hydrod.drivers.base import BoardDriver, DriverError, LinkLostError
 from hydrod.drivers.can_driver import CanDriver
 from hydrod.drivers.serial_driver import PtyDriver
+from hydrod.drivers.udp_ports import private_multicast_group, private_udp_port
 
 STOP_GRACE_S = 5.0
 
 
 class BoardProcessError(DriverError):
     """The virtual board process did not start (its last stderr lines are in the message)."""
-
-
-def random_group() -> str:
-    return f"ff11::1:{random.randrange(0x1000, 0xFFFF):x}"
-
-
-def random_port() -> int:
-    """A random UDP port below the ephemeral range (32768-), where no OS-picked port sits."""
-    return random.randrange(20000, 32768)
 
 
 class SimDriver(BoardDriver):
@@ -78,7 +70,7 @@ class SimDriver(BoardDriver):
             transport: dict[str, Any] = {"kind": "serial", "port": os.ttyname(slave)}
             self._inner = PtyDriver(master, self.cfg.handshake_timeout_s)
         else:
-            group, port = random_group(), random_port()
+            group, port = private_multicast_group(), private_udp_port()
             transport = {"kind": "can", "interface": "udp_multicast", "channel": group,
                          "node_id": 1, "bus_kwargs": {"port": port}}
             self._inner = CanDriver(

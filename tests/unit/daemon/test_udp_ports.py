@@ -1,0 +1,53 @@
+"""Private udp_multicast buses: one helper draws their ports, below the kernel's ephemeral range.
+
+python-can's udp_multicast binds ("", port) and Linux delivers a group's datagrams to every
+socket on that port, so each private bus needs its own port; one in the ephemeral range could
+be taken at any moment by a socket the OS numbered itself. `hydrod run` (kind sim, transport
+can) and the HIL harness draw from the same function.
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+from hydrod.drivers import udp_ports
+from hydrod.drivers.udp_ports import ephemeral_port_floor, private_multicast_group, private_udp_port
+
+
+def test_ports_are_drawn_below_this_machines_ephemeral_range() -> None:
+    """Whatever the draw, 20000 <= port < the first port of ip_local_port_range."""
+    floor = ephemeral_port_floor()
+    rng = random.Random(7)
+    ports = {private_udp_port(rng) for _ in range(2000)}
+    assert min(ports) >= udp_ports.LOWEST_PORT and max(ports) < floor
+    assert len(ports) > 1000  # spread over the range, not a fixed port
+
+
+def test_the_floor_is_read_from_the_kernel_setting(tmp_path: Path) -> None:
+    """A host whose ephemeral range starts at 40000 gets ports below 40000, one where it starts
+    at 32768 below 32768; an unreadable setting falls back to Linux's default, 32768."""
+    for text, floor in (("40000\t60999\n", 40000), ("32768 60999", 32768)):
+        path = tmp_path / "range"
+        path.write_text(text)
+        assert ephemeral_port_floor(path) == floor
+        rng = random.Random(1)
+        assert all(private_udp_port(rng, path) < floor for _ in range(500))
+    assert ephemeral_port_floor(tmp_path / "absent") == 32768
+
+
+def test_groups_are_interface_local() -> None:
+    """ff11::1:xxxx, never a group that leaves the host."""
+    rng = random.Random(3)
+    for _ in range(200):
+        group = private_multicast_group(rng)
+        assert group.startswith("ff11::1:") and 0x1000 <= int(group.rsplit(":", 1)[1], 16) <= 0xFFFF
+
+
+def test_sim_driver_draws_from_this_helper() -> None:
+    """One function everywhere: the sim driver's ports and groups come from it."""
+    from hydrod.drivers import sim_driver
+
+    names = vars(sim_driver)
+    assert names["private_udp_port"] is private_udp_port
+    assert names["private_multicast_group"] is private_multicast_group
