@@ -199,6 +199,11 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                            status_stream=status_stream_for(cfg.logging.status_line))
         previous = _install_signals(loop)
         try:
+            # Collect before arming, not after: between ARM and the first VALVE_CMD the board's
+            # command watchdog is running, and on a loaded 2-core PC this first full collection
+            # took 0.46 s (demo faulted WATCHDOG at cycle 0 with a 300 ms board timeout).
+            if cfg.scheduling.gc_freeze:
+                freeze_gc()
             try:
                 driver.arm()
             except DriverError as exc:
@@ -209,8 +214,6 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
             loop.event("armed", board_id=ident.board_id)
             log.info("armed", period_s=cfg.period_s, loop_period_s=cfg.loop_period_s,
                      log=str(logger.paths[-1]) if logger.paths else None)
-            if cfg.scheduling.gc_freeze:
-                freeze_gc()
             wall_s = None if cfg.duration_s is None else cfg.duration_s / cfg.time_scale
             result = loop.run(wall_s)
         finally:
