@@ -10,8 +10,16 @@ link:
 period_s: 0.1
 controller:
   mode: both
-  nominal: {a1: 1.7261, a2: -0.7261, b0: 0.0222, b1: 0.0045}
+  # The hydraulic plant's own linearisation (extending, w_op 3 V, T = period_s) and its
+  # valve-referred friction (mostly the valve overlap), from `python -m
+  # sim_target.plants.linearise` (sim_target/PLANTS.md); tests/unit/daemon/test_config.py
+  # recomputes them from the plant. Not Table 1's model: this plant is an integrator
+  # (K 18.55 mm/s/V, tau 3.8 ms << T) with the same gain for both loads.
+  nominal: {a1: 1.0, a2: -2.88746e-12, b0: 1.78559, b1: 0.0698297}
+  friction: {f_s_pos_volts: 1.002, f_s_neg_volts: 0.8018, f_c_pos_volts: 0.99701,
+             f_c_neg_volts: 0.79694}
   initial_relative_error: 0.4   # the paper's 40 % initial error
-reference: {kind: square, amplitude_mm: 2.0, period_s: 20.0}
+# 20 mm as for 15 kg (Table 1 configs use 2 mm for their 10x smaller 1.5 kg gain; this one is equal)
+reference: {kind: square, amplitude_mm: 20.0, period_s: 20.0}
 safety: {position_min_mm: 5.0, position_max_mm: 195.0}
 logging: {directory: runs}

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from hydrod.cli import main as cli_main
-from hydrod.config import ConfigError, HydrodConfig, load_config, parse_config
+from hydrod.config import ConfigError, HydrodConfig, SimLinkConfig, load_config, parse_config
 from hydrod.daemon import build_control
 
 CONFIGS = Path(__file__).resolve().parents[3] / "configs"
@@ -192,3 +192,40 @@ def test_resolved_config_reads_back_to_the_same_config(path: Path) -> None:
     cfg = load_config(path)
     assert parse_config(yaml.safe_load(resolved_yaml(cfg))) == cfg
     assert parse_config(cfg.model_dump(mode="json")) == cfg
+
+
+def _runs_the_hydraulic_plant(path: Path) -> bool:
+    link = load_config(path).link
+    return isinstance(link, SimLinkConfig) and link.board.plant.name == "hydraulic"
+
+
+HYDRAULIC_CONFIGS = [p for p in DAEMON_CONFIGS if _runs_the_hydraulic_plant(p)]
+
+
+def test_the_hydraulic_sim_configs_are_all_checked() -> None:
+    """The spec below covers the two shipped hydraulic-plant configs (it cannot pass empty)."""
+    assert {p.name for p in HYDRAULIC_CONFIGS} >= {"sim-15kg.yaml", "sim-1.5kg.yaml"}
+
+
+@pytest.mark.parametrize("path", HYDRAULIC_CONFIGS, ids=lambda p: p.name)
+def test_hydraulic_configs_give_the_controller_the_plants_own_linearisation(path: Path) -> None:
+    """A config that runs the `hydraulic` plant gives the MRAC that plant's nominal model and
+    valve-referred friction, as sim_target.plants.linearise computes them from the board's own
+    plant parameters at the daemon's period (extending direction, w_op = 3 V, as PLANTS.md
+    recommends), to the digits the file gives (6 significant, friction 5): not Table 1's
+    model, and it cannot drift when the plant changes."""
+    from sim_target.plants.hydraulic import HydraulicParams
+    from sim_target.plants.linearise import friction_in_volts, linearise
+
+    cfg = load_config(path)
+    assert isinstance(cfg.link, SimLinkConfig)
+    params = HydraulicParams.from_mapping(cfg.link.board.plant.mapping())
+    lm = linearise(params, 3.0, cfg.period_s)
+    fv = friction_in_volts(params, 3.0, cfg.period_s)
+    nom, fr = cfg.controller.nominal, cfg.controller.friction
+    assert nom.a1 == pytest.approx(lm.a1, abs=1e-9)
+    assert nom.a2 == pytest.approx(lm.a2, abs=1e-9)
+    assert nom.b0 == pytest.approx(lm.b0, rel=1e-5)
+    assert nom.b1 == pytest.approx(lm.b1, rel=1e-5)
+    for name in ("f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts"):
+        assert getattr(fr, name) == pytest.approx(getattr(fv, name), rel=1e-4), name
