@@ -7,6 +7,9 @@ counted and skipped, never raised; transport failures raise LinkError.
 
 from __future__ import annotations
 
+import io
+import os
+import select
 import time
 from abc import ABC, abstractmethod
 from collections import deque
@@ -17,11 +20,13 @@ import can
 
 from .can_codec import CanDecoder, encode_can
 from .errors import DecodeError, EncodeError, LinkError, ProtocolError
-from .messages import BOARD_MESSAGES, HOST_MESSAGES, Message
+from .messages import BOARD_MESSAGES, HOST_MESSAGES, Message, Sync
 from .serial_codec import MAX_KEPT_ERRORS, StreamDecoder, encode_serial
 
 Role = Literal["host", "board"]
 _TRANSPORT_ERRORS: Final = (can.CanError, OSError)
+#: One os.read takes everything already waiting (a SAMPLE frame is 21 bytes).
+_READ_CHUNK: Final = 4096
 
 
 class Link(ABC):
@@ -149,7 +154,11 @@ class CanLink(Link):
 
 
 class SerialPort(Protocol):
-    """What SerialLink needs of a pyserial-like port."""
+    """What SerialLink needs of a pyserial-like port.
+
+    A port that also has ``fileno()`` (pyserial's POSIX ``Serial``, hydrod's pty port) is read
+    and written on that descriptor directly; others go through ``read``/``write``.
+    """
 
     timeout: float | None
 
@@ -169,16 +178,69 @@ class SerialLink(Link):
         self._decoder = StreamDecoder(accept=self.peer)
         self._ready: deque[Message] = deque()
         self._seen_errors = 0
+        self._use_fd = True  # until the port turns out to have no fileno()
+        self._sync_frames: dict[int, bytes] = {}
 
     def _send(self, msg: Message) -> None:
-        frame = encode_serial(msg)
+        if type(msg) is Sync:
+            # 256 possible frames, one per cycle: encoded once. The encoder is pure Python and,
+            # run once per 100 ms with cold caches, costs ~100 µs of the SYNC's departure.
+            frame = self._sync_frames.get(msg.seq)
+            if frame is None:
+                frame = self._sync_frames[msg.seq] = encode_serial(msg)
+        else:
+            frame = encode_serial(msg)
         try:
-            self._port.write(frame)
+            fd = self._fileno()
+            if fd is None:
+                self._port.write(frame)
+                return
+            # One write(2): pyserial's write adds a select() per call and the loop's hot path
+            # is cold on a shared machine, where every extra syscall costs tens of µs.
+            try:
+                n = os.write(fd, frame)
+            except BlockingIOError:  # a non-blocking fd with a full buffer (pyserial's)
+                n = 0
+            if n < len(frame):
+                self._port.write(frame[n:])  # the port's own (waiting) write for the rest
         except _TRANSPORT_ERRORS as exc:
             raise LinkError(f"serial send of {type(msg).__name__} failed: {exc}") from exc
 
+    def _fileno(self) -> int | None:
+        """The port's descriptor, or None for a port without one (then read()/write())."""
+        if not self._use_fd:
+            return None
+        fileno = getattr(self._port, "fileno", None)
+        if fileno is None:
+            self._use_fd = False
+            return None
+        try:
+            fd = fileno()
+        except io.UnsupportedOperation:  # e.g. pyserial's loop:// (before other OSErrors)
+            self._use_fd = False
+            return None
+        # Asked every call (a dict lookup): a port closed under the link raises here
+        # (pyserial: PortNotOpenError) instead of reading a descriptor number reused elsewhere.
+        return int(fd)
+
+    def _read_fd(self, fd: int, wait_s: float | None) -> bytes:
+        # select() (µs timeout, unlike poll's ms) and one read of all that is waiting.
+        ready, _, _ = select.select([fd], [], [], wait_s)
+        if not ready:
+            return b""
+        try:
+            data = os.read(fd, _READ_CHUNK)
+        except BlockingIOError:  # a spurious wake-up on a non-blocking fd
+            return b""
+        if not data:
+            raise OSError("the port reports data but reads none (device disconnected?)")
+        return data
+
     def _read(self, wait_s: float | None) -> bytes:
         try:
+            fd = self._fileno()
+            if fd is not None:
+                return self._read_fd(fd, wait_s)
             # pyserial's read(n) waits for all n bytes, so block for one byte only and then
             # take whatever else is already waiting.
             self._port.timeout = wait_s

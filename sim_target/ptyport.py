@@ -21,6 +21,12 @@ class PtyMasterPort:
         self.timeout: float | None = None
         self._closed = False
 
+    def fileno(self) -> int:
+        """The descriptor (SerialLink reads and writes it directly)."""
+        if self._closed:
+            raise OSError("pty master port is closed")
+        return self.fd
+
     def read(self, size: int = 1) -> bytes:
         ready, _, _ = select.select([self.fd], [], [], self.timeout)
         return os.read(self.fd, size) if ready else b""

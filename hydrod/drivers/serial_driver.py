@@ -44,6 +44,12 @@ class FdPort:
         self.fd = fd
         self.timeout: float | None = None
 
+    def fileno(self) -> int:
+        """The descriptor (SerialLink reads and writes it directly: fewer syscalls)."""
+        if self.fd < 0:
+            raise OSError("pty port is closed")
+        return self.fd
+
     @property
     def in_waiting(self) -> int:
         buf = fcntl.ioctl(self.fd, termios.FIONREAD, b"\0\0\0\0")
