@@ -1,8 +1,8 @@
 """`hydrod demo`: the daemon against the virtual board on the paper's square wave, then a summary.
 
-120 s of the paper's experiment (square wave 0 -> 20 mm, period 20 s, table1 15 kg plant,
+100 s of the paper's experiment (square wave 0 -> 20 mm, period 20 s, table1 15 kg plant,
 MRAC with static and Coulomb friction compensation, estimates started 40 % off) on a lockstep
-virtual board, run 5x faster than real time: 24 s of wall time.
+virtual board, run 4x faster than real time: 25 s of wall time.
 """
 
 from __future__ import annotations
@@ -20,10 +20,22 @@ from hydrod.config import HydrodConfig, parse_config
 from hydrod.daemon import run_daemon
 from hydrod.logs.read import RunData, read_run
 
+# Why these timings: the demo must get through on a busy laptop. At 5x (a 20 ms loop period)
+# with the real-time default sample timeout (half the period, 10 ms) it faulted MISSED_SAMPLES
+# at load 5 on 2 cores. In lockstep the plant does not advance without a SYNC, so a SAMPLE that
+# is late within the period costs wall time only: the demo waits for it 90 % of the loop period
+# (compute takes ~0.1 ms of the rest). At 4x the loop period is 25 ms, so the board may be
+# silent 2 x 25 + 22.5 = 72.5 ms before the missed-sample budget (3, unchanged) trips. Real-time
+# runs keep their defaults: this is the demo's own config.
+DEMO_TIME_SCALE = 4.0
+DEMO_SAMPLE_TIMEOUT_FRACTION = 0.9  # of the wall-clock loop period, lockstep only
+_PERIOD_S = 0.1
+
 DEMO_CONFIG: dict[str, Any] = {
     "link": {
         "kind": "sim",
         "transport": "serial",
+        "sample_timeout_s": DEMO_SAMPLE_TIMEOUT_FRACTION * _PERIOD_S / DEMO_TIME_SCALE,
         "board": {
             "timing": "lockstep",
             "plant": {"name": "table1", "mass": "15kg"},
@@ -31,9 +43,9 @@ DEMO_CONFIG: dict[str, Any] = {
             "command_timeout_ms": 300,
         },
     },
-    "period_s": 0.1,
-    "time_scale": 5.0,
-    "duration_s": 120.0,
+    "period_s": _PERIOD_S,
+    "time_scale": DEMO_TIME_SCALE,
+    "duration_s": 100.0,
     "controller": {"mode": "both", "initial_relative_error": 0.4},
     "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
     "logging": {"directory": "runs/demo", "prefix": "demo", "status_line": True},
@@ -75,9 +87,12 @@ def summarize(paths: list[Path]) -> str:
     if e is None or y is None or r is None or run.n_samples == 0:
         return "no samples were logged"
     ok = np.isfinite(e)
-    lines = [f"log: {', '.join(str(p) for p in paths)}", _counts(run),
-             f"tracking error e = x - y: RMS {math.sqrt(float(np.mean(e[ok] ** 2))):.4f} mm, "
-             f"max |e| {float(np.max(np.abs(e[ok]))):.4f} mm"]
+    lines = [f"log: {', '.join(str(p) for p in paths)}", _counts(run)]
+    if ok.any():
+        lines.append(f"tracking error e = x - y: RMS {math.sqrt(float(np.mean(e[ok] ** 2))):.4f}"
+                     f" mm, max |e| {float(np.max(np.abs(e[ok]))):.4f} mm")
+    else:  # e.g. a fault before the first controlled cycle: say so, then the faults
+        lines.append("tracking error: no controlled cycle was logged")
     cfg = run.config() or {}
     period_s = float(cfg.get("period_s", 0.1))
     half_s = float((cfg.get("reference") or {}).get("period_s", 20.0)) / 2
@@ -94,17 +109,19 @@ def summarize(paths: list[Path]) -> str:
             rows.append(f"  t {k * half_s:5.0f}-{min((k + 1) * half_s, t_s[-1] + period_s):5.0f} s"
                         f"  r {rs[0] - y0:+6.1f} mm  RMS e {rms:.4f} mm  "
                         f"final |e| {abs(es[-1]):.4f} mm")
-    lines.append("per half period (the error shrinks as the estimates adapt):")
-    lines.extend(rows)
+    if rows:
+        lines.append("per half period (the error shrinks as the estimates adapt):")
+        lines.extend(rows)
     names = ("f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts")
     est = [run.field(nm) for nm in names]
-    if all(a is not None for a in est):
+    if all(a is not None and np.isfinite(a).any() for a in est):
         final = ", ".join(f"{nm.removesuffix('_volts')} {float(a[np.isfinite(a)][-1]):.3f} V"
                           for nm, a in zip(names, est, strict=True) if a is not None)
         lines.append(f"final friction estimates: {final} (plant: 1.0, 0.6, 0.5, 0.3 V)")
     late = run.field("lateness_us")
     s2c = run.field("sync_to_cmd_us")
-    if late is not None and s2c is not None:
+    if late is not None and s2c is not None and np.isfinite(late).any() \
+            and np.isfinite(s2c).any():
         lines.append(f"timing: lateness p99 {np.nanpercentile(late, 99):.0f} us, "
                      f"SYNC->command p99 {np.nanpercentile(s2c, 99):.0f} us")
     faults = [ev for ev in run.events if ev.get("kind") == "fault"]
