@@ -29,13 +29,15 @@ import re
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import IO, Any, Final
 
-from mcap.writer import CompressionType, IndexType, Writer
+from mcap.writer import CompressionType
+
+from hydrod.logs.mcap_writer import ChunkWriter
 
 SAMPLE_TOPIC: Final = "/hydrod/sample"
 EVENT_TOPIC: Final = "/hydrod/event"
@@ -216,6 +218,22 @@ def _install_reused_zstd() -> None:
 _install_reused_zstd()
 
 
+def _chunk_codec(compression: CompressionType) -> tuple[str, Callable[[bytes], bytes] | None]:
+    """The chunk compression name and function for ChunkWriter."""
+    if compression == CompressionType.ZSTD:
+        import zstandard
+
+        return "zstd", _ReusedZstd(zstandard, ZSTD_LEVEL).compress
+    if compression == CompressionType.LZ4:
+        try:
+            import lz4.frame  # type: ignore[import-untyped,import-not-found,unused-ignore]
+        except ImportError as exc:
+            raise ValueError("compression=LZ4: the lz4 package is not installed") from exc
+        compress: Callable[[bytes], bytes] = lz4.frame.compress
+        return "lz4", compress
+    return "", None
+
+
 class _File:
     """One open MCAP file with the three channels registered and the metadata written."""
 
@@ -232,8 +250,9 @@ class _File:
         self.stream: IO[bytes] = open(path, "xb")  # noqa: SIM115 - closed in finish()
         # No per-message index records: with chunks of a few samples they would cost ~20 B per
         # sample (6 % of the file) and buy nothing; readers seek by the chunk index.
-        self.writer = Writer(self.stream, chunk_size=chunk_bytes, compression=compression,
-                             index_types=IndexType.CHUNK | IndexType.METADATA)
+        name, compress = _chunk_codec(compression)
+        self.writer = ChunkWriter(self.stream, chunk_bytes=chunk_bytes, compression=name,
+                                  compress=compress)
         from hydrod import __version__
 
         self.writer.start(profile=PROFILE, library=f"hydrod/{__version__}")
@@ -252,7 +271,7 @@ class _File:
         self.sequence = [0, 0, 0]
         for mname, record in metadata.items():
             self.writer.add_metadata(mname, dict(record))
-        self.writer.flush()  # type: ignore[no-untyped-call]  # header, schemas and metadata are on disk before the first sample
+        self.writer.flush()  # header, schemas and metadata are on disk before the first sample
         self.first_log_time_ns: int | None = None
 
     def add(self, kind: int, log_time_ns: int, data: bytes) -> None:
@@ -268,14 +287,14 @@ class _File:
         self.sequence[kind] += 1
 
     def size(self) -> int:
-        return self.stream.tell()
+        return self.writer.offset
 
     def flush(self) -> None:
-        self.writer.flush()  # type: ignore[no-untyped-call]  # ends the chunk, flushes
+        self.writer.flush()  # ends the chunk, flushes
 
     def finish(self) -> None:
         try:
-            self.writer.finish()  # type: ignore[no-untyped-call]
+            self.writer.finish()
             self.stream.flush()
         finally:
             self.stream.close()
@@ -470,8 +489,7 @@ class RunLogger:
         f = self._file
         if f.first_log_time_ns is None:
             return False  # never rotate to an empty file
-        # The size (a tell() syscall) is looked at every 16th record: rotation by size needs no
-        # finer granularity, and the writer saves a syscall per sample.
+        # The size is looked at every 16th record: rotation by size needs no finer granularity.
         if (self._rotate_bytes is not None and (self._written & 15) == 0
                 and f.size() >= self._rotate_bytes):
             return True
