@@ -1,8 +1,8 @@
 """`hydrod demo`: the daemon against the virtual board on the paper's square wave, then a summary.
 
-100 s of the paper's experiment (square wave 0 -> 20 mm, period 20 s, table1 15 kg plant,
+80 s of the paper's experiment (square wave 0 -> 20 mm, period 20 s, table1 15 kg plant,
 MRAC with static and Coulomb friction compensation, estimates started 40 % off) on a lockstep
-virtual board, run 4x faster than real time: 25 s of wall time.
+virtual board, run 4x faster than real time: 20 s of wall time, plus start-up.
 """
 
 from __future__ import annotations
@@ -26,7 +26,9 @@ from hydrod.logs.read import RunData, read_run
 # is late within the period costs wall time only: the demo waits for it 90 % of the loop period
 # (compute takes ~0.1 ms of the rest). At 4x the loop period is 25 ms, so the board may be
 # silent 2 x 25 + 22.5 = 72.5 ms before the missed-sample budget (3, unchanged) trips. Real-time
-# runs keep their defaults: this is the demo's own config.
+# runs keep their defaults: this is the demo's own config. 80 s of plant time = 20 s of wall
+# time: start-up (two Python processes importing numpy, pydantic, numba) took 3.8 s with two
+# busy processes on 2 cores, and the whole command must stay within 30 s.
 DEMO_TIME_SCALE = 4.0
 DEMO_SAMPLE_TIMEOUT_FRACTION = 0.9  # of the wall-clock loop period, lockstep only
 _PERIOD_S = 0.1
@@ -45,7 +47,7 @@ DEMO_CONFIG: dict[str, Any] = {
     },
     "period_s": _PERIOD_S,
     "time_scale": DEMO_TIME_SCALE,
-    "duration_s": 100.0,
+    "duration_s": 80.0,
     "controller": {"mode": "both", "initial_relative_error": 0.4},
     "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
     "logging": {"directory": "runs/demo", "prefix": "demo", "status_line": True},

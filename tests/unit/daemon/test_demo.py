@@ -55,13 +55,13 @@ def _demo_like(tmp_path: Path, duration_s: float, faults: list[dict[str, object]
 def test_demo_waits_most_of_its_lockstep_period_for_a_sample() -> None:
     """The demo is lockstep (the plant waits for each SYNC), so it waits for a SAMPLE 90 % of
     its wall-clock loop period, not the real-time default of half of it; the safety budget is
-    unchanged, and 100 s of plant time at 4x leave room for start-up within 30 s of wall time."""
+    unchanged, and 80 s of plant time at 4x leave room for start-up within 30 s of wall time."""
     cfg = demo_config(Path("unused"))
     assert cfg.link.kind == "sim" and cfg.link.board.timing == "lockstep"
     assert cfg.sample_timeout_s == pytest.approx(DEMO_SAMPLE_TIMEOUT_FRACTION * cfg.loop_period_s)
     assert cfg.sample_timeout_s > min(cfg.loop_period_s / 2, 0.05)
     assert cfg.safety.missed_sample_budget == SafetyConfig().missed_sample_budget
-    assert cfg.duration_s is not None and cfg.duration_s / cfg.time_scale <= 25.0
+    assert cfg.duration_s is not None and cfg.duration_s / cfg.time_scale <= 20.0
     realtime = copy.deepcopy(DEMO_CONFIG)
     del realtime["link"]["sample_timeout_s"], realtime["time_scale"]
     realtime["link"]["board"]["timing"] = "realtime"
