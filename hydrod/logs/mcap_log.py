@@ -15,8 +15,9 @@ File layout (documented in the README, "MCAP log schema"):
 Message log and publish times are the caller's UTC wall-clock nanoseconds.
 
 Crash safety: the writer thread ends the open chunk and flushes the file every
-``flush_interval_s`` (default 0.5 s), so a ``kill -9`` loses at most that much; the
-readers in :mod:`hydrod.logs.read` recover everything up to the last complete chunk.
+``flush_interval_s`` (default 0.9 s), so a ``kill -9`` loses at most that much plus the time
+to write one chunk (< 1 ms); the readers in :mod:`hydrod.logs.read` recover everything up to
+the last complete chunk.
 """
 
 from __future__ import annotations
@@ -316,7 +317,7 @@ class RunLogger:
         *,
         sample_fields: Sequence[str],
         metadata: Mapping[str, Mapping[str, str]],
-        flush_interval_s: float = 0.5,
+        flush_interval_s: float = 0.9,
         rotate_bytes: int | None = None,
         rotate_s: float | None = None,
         prefix: str = "run",
@@ -509,15 +510,16 @@ class RunLogger:
         # one wake-up per interval instead of one per sample keeps the writer's CPU low.
         interval = self._flush_interval_s
         next_flush = time.monotonic() + interval
+        q = self._queue
         try:
             while True:
                 stopping = self._stop.wait(max(next_flush - time.monotonic(), 0.0))
-                while True:
-                    try:
-                        item = self._queue.get_nowait()
-                    except queue.Empty:
-                        break
-                    self._write(item)
+                # Drain by count, not until queue.Empty: an exception per wake-up is not free
+                # when the code runs once a second with cold caches. Items put meanwhile are
+                # taken at the next wake-up (or by the loop below on close).
+                while n := q.qsize():
+                    for _ in range(n):
+                        self._write(q.get_nowait())
                 if stopping:
                     break
                 self._file.flush()  # ends the chunk, writes it, flushes the stream

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from hydrod.config import LoggingConfig
 from hydrod.logs import (
     EVENT_TOPIC,
     SAMPLE_TOPIC,
@@ -191,7 +192,7 @@ import sys, time
 from pathlib import Path
 from hydrod.logs import RunLogger
 logger = RunLogger(Path(sys.argv[1]), sample_fields=["cycle", "y_mm"], metadata={},
-                   flush_interval_s=0.5)
+                   flush_interval_s=float(sys.argv[2]))
 next_t = time.monotonic()
 k = 0
 while True:
@@ -204,9 +205,15 @@ while True:
 """
 
 
-def test_kill_9_of_a_process_logging_at_10_hz_loses_at_most_one_second(tmp_path: Path) -> None:
-    """A real kill -9 after ~3 s: the file reads back, missing at most the last second."""
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(tmp_path)],
+@pytest.mark.parametrize(
+    "flush_interval_s", [0.5, LoggingConfig.model_fields["flush_interval_s"].default],
+    ids=["0.5s", "daemon-default"])
+def test_kill_9_of_a_process_logging_at_10_hz_loses_at_most_one_second(
+    tmp_path: Path, flush_interval_s: float
+) -> None:
+    """A real kill -9 after ~3 s: the file reads back, missing at most the last second
+    (with the daemon's default flush interval too)."""
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(tmp_path), str(flush_interval_s)],
                             stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     last_logged_ns = 0
