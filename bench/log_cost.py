@@ -93,9 +93,33 @@ class LogCost:
     enqueue_max_us: float
     writer_cpu_per_sample_us: float
     total_per_sample_us: float  # process CPU with logging minus the same loop without
-    bytes_per_sample: float
+    bytes_per_sample: float  # whole files / samples (a short run: the fixed part included)
     mb_per_hour_10hz: float
     json_backend: str
+
+
+def file_bytes_split(paths: list[Path]) -> tuple[int, int]:
+    """(bytes that grow with the samples, bytes a file has once) of finished MCAP files.
+
+    The growing part is the chunk records and their chunk index records; the rest (magic,
+    header, schemas, channels, metadata, statistics, summary, footer) is paid once per file,
+    i.e. once per hour with the daemon's rotate_s. A short run extrapolated to an hour must
+    not count that part once per run.
+    """
+    from mcap.data_stream import RecordBuilder
+    from mcap.reader import make_reader
+
+    growing = total = 0
+    for path in paths:
+        total += path.stat().st_size
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        assert summary is not None, f"{path}: no summary (an unfinished file)"
+        for ci in summary.chunk_indexes:
+            builder = RecordBuilder()
+            ci.write(builder)
+            growing += ci.chunk_length + len(builder.end())  # type: ignore[no-untyped-call]
+    return growing, total - growing
 
 
 def rows_from_run(path: Path) -> tuple[list[str], list[list[float | int]]]:
@@ -166,6 +190,7 @@ def measure_log_cost(
         enqueue_ns = np.empty(n_samples, dtype=np.int64)
         logging_cpu_s = feed(logger, enqueue_ns)
         size = sum(p.stat().st_size for p in logger.paths)
+        growing, once = file_bytes_split(logger.paths)
         run = read_run(logger.paths)
         assert run.n_samples == n_samples, (run.n_samples, n_samples)
         assert logger.dropped == 0
@@ -182,7 +207,8 @@ def measure_log_cost(
         writer_cpu_per_sample_us=writer_us,
         total_per_sample_us=(logging_cpu_s - baseline_cpu_s) * 1e6 / n_samples,
         bytes_per_sample=size / n_samples,
-        mb_per_hour_10hz=size / n_samples * rate_hz * 3600 / 1e6,
+        # One hour-long file: its growing part scaled to 36000 samples, the fixed part once.
+        mb_per_hour_10hz=(growing / n_samples * rate_hz * 3600 + once) / 1e6,
         json_backend=JSON_BACKEND,
     )
 

@@ -9,7 +9,8 @@ the busy process (SCHED_OTHER) share the other CPU.
 Prints, per scenario: wake-up lateness median / p99 / max, SYNC->command p99, missed and
 skipped cycles, the logger's cost per sample (the loop's enqueue, measured here in a separate
 micro-benchmark on the same record, and the writer thread's CPU per sample from the run) and
-the log size per hour extrapolated from the run.
+the log size per hour extrapolated from the run (chunks scaled to an hour, the file's fixed
+header/schemas/metadata/summary counted once, as in an hour-long rotated file).
 
 Targets (issue 5): 10 Hz p99 lateness <= 100 us, max <= 2 ms; 1 kHz <= 0.1 % missed cycles;
 SYNC->command p99 <= 1 ms; logging <= 50 us per sample and <= 10 MB per hour.
@@ -29,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from log_cost import file_bytes_split  # bench/ is on sys.path when run as a script
 
 from hydrod.config import HydrodConfig, parse_config
 from hydrod.daemon import build_control, run_daemon
@@ -105,7 +107,7 @@ def run_scenario(rate_hz: int, seconds: float, busy: bool) -> dict[str, float]:
             cfg = scenario_config(rate_hz, seconds, Path(tmp), daemon_cpu)
             outcome = run_daemon(cfg, source="bench")
             run = read_run(outcome.log_paths)
-            size = sum(p.stat().st_size for p in outcome.log_paths)
+            growing, once = file_bytes_split(outcome.log_paths)
     finally:
         if spinner is not None:
             spinner.kill()
@@ -131,7 +133,8 @@ def run_scenario(rate_hz: int, seconds: float, busy: bool) -> dict[str, float]:
         "missed": float(res.missed), "skipped": float(res.skipped),
         "missed_pct": 100.0 * missed / planned if planned else math.nan,
         "writer_us": (outcome.log_writer_cpu_s or math.nan) / max(run.n_samples, 1) * 1e6,
-        "mb_per_h": size / seconds * 3600 / 1e6,
+        # An hour-long file: the growing part (chunks) scaled, the fixed part once.
+        "mb_per_h": (growing / seconds * 3600 + once) / 1e6,
     }
 
 
