@@ -46,6 +46,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from hydrod.drivers.udp_ports import private_udp_port
+
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = REPO / "configs"
 #: The base of most HIL configs: daemon `link:` and board `sim:` in one file.
@@ -120,16 +122,15 @@ def new_multicast_group() -> str:
     return f"ff11::1:{secrets.randbits(16):x}"
 
 
-def new_udp_port() -> int:
-    """A random UDP port for one udp_multicast bus.
-
-    A group alone does not isolate two buses: python-can binds its socket to ("", port) and
-    Linux delivers a datagram to every socket bound to that port that any socket of the host
-    joined the group for (IPV6_MULTICAST_ALL is on by default). Two tests on different groups
-    but python-can's default port 43113 hear each other's boards, so each bus gets its own port,
-    below the ephemeral range (32768-) where no OS-picked port sits.
-    """
-    return 20000 + secrets.randbelow(32768 - 20000)
+#: A random UDP port for one udp_multicast bus.
+#:
+#: A group alone does not isolate two buses: python-can binds its socket to ("", port) and
+#: Linux delivers a datagram to every socket bound to that port that any socket of the host
+#: joined the group for (IPV6_MULTICAST_ALL is on by default). Two tests on different groups
+#: but python-can's default port 43113 hear each other's boards, so each bus gets its own port,
+#: below the kernel's ephemeral range where no OS-picked port sits: the same helper that
+#: `hydrod run` uses for a `link.kind: sim` CAN link (hydrod.drivers.udp_ports).
+new_udp_port = private_udp_port
 
 
 def can_link(interface: str, channel: str, node_id: int = 1,

@@ -8,7 +8,9 @@ can) and the HIL harness draw from the same function.
 
 from __future__ import annotations
 
+import importlib.util
 import random
+import sys
 from pathlib import Path
 
 from hydrod.drivers import udp_ports
@@ -51,3 +53,17 @@ def test_sim_driver_draws_from_this_helper() -> None:
     names = vars(sim_driver)
     assert names["private_udp_port"] is private_udp_port
     assert names["private_multicast_group"] is private_multicast_group
+
+
+def test_the_hil_harness_draws_from_this_helper() -> None:
+    """tests/hil/harness.py gives each udp_multicast test bus a port from the same function."""
+    hil = Path(__file__).resolve().parents[2] / "hil"
+    spec = importlib.util.spec_from_file_location("hil_harness", hil / "harness.py")
+    assert spec is not None and spec.loader is not None
+    harness = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = harness  # its dataclasses look their module up there
+    try:
+        spec.loader.exec_module(harness)
+    finally:
+        del sys.modules[spec.name]
+    assert harness.new_udp_port is private_udp_port
