@@ -173,9 +173,18 @@ def _sanitize(obj: Any) -> Any:
     return obj
 
 
+def _encode_object_stdlib(obj: Mapping[str, Any]) -> bytes:
+    return json.dumps(_sanitize(obj), separators=(",", ":"), allow_nan=False, default=str).encode()
+
+
 def encode_object(obj: Mapping[str, Any]) -> bytes:
     """Compact JSON of an event or timing record (non-finite -> null, unknown types -> str)."""
-    return json.dumps(_sanitize(obj), separators=(",", ":"), allow_nan=False, default=str).encode()
+    if JSON_BACKEND == "orjson" and type(obj) is dict:
+        # orjson already writes NaN/inf as null and numpy scalars as numbers; anything it does
+        # not know (a set, a Mapping that is not a dict, a huge int) takes the stdlib path.
+        with contextlib.suppress(TypeError):
+            return bytes(orjson.dumps(obj, option=_ORJSON_OPTIONS))
+    return _encode_object_stdlib(obj)
 
 
 _SAMPLE, _EVENT, _TIMING = 0, 1, 2
