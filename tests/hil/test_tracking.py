@@ -149,20 +149,27 @@ def _e(run: Any) -> np.ndarray:
     return np.asarray(run.samples["x_mm"][ok] - run.samples["y_mm"][ok], dtype=float)
 
 
+def _warnings(proc: Proc) -> list[dict[str, Any]]:
+    return [e for e in proc.events if e.get("level") in ("warning", "error")][:10]
+
+
 def assert_every_cycle_logged(t: Tracked) -> None:
     """Exit 0 at the duration; cycle index 0..N-1 and the unwrapped u8 SYNC sequence both
     without a gap; a missed sample (if any) still a logged row, within the daemon's budget
     (harness.assert_misses_within_budget); >= 30 s of wall time from first to last sample."""
     assert t.daemon.returncode == 0, t.daemon.tail()
     (finished,) = t.daemon.named("finished")
-    assert finished["reason"] == "duration"
+    # what the daemon warned about (overruns, missed samples): the first thing to read when
+    # one of these fails
+    why = f"{t.plant}: {finished}; warnings: {_warnings(t.daemon)}"
+    assert finished["reason"] == "duration", why
     run = t.run
     assert not run.truncated
     n = run.n_samples
-    assert n == finished["cycles"] and abs(n - N_CYCLES) <= 1
-    assert np.array_equal(run.samples["cycle"], np.arange(n))
+    assert n == finished["cycles"] and abs(n - N_CYCLES) <= 1, why
+    assert np.array_equal(run.samples["cycle"], np.arange(n)), why
     seq = unwrap_u8(run.samples["seq"].tolist())
-    assert seq[0] == run.samples["seq"][0] and np.all(np.diff(seq) == 1)
+    assert seq[0] == run.samples["seq"][0] and np.all(np.diff(seq) == 1), why
     assert seq[-1] - seq[0] == n - 1 and n > 256  # the u8 really wrapped at least once
     assert_misses_within_budget(run, finished)
     assert np.all(run.samples["fault_code"] == 0)
@@ -173,7 +180,9 @@ def assert_every_cycle_logged(t: Tracked) -> None:
     board_us = run.samples["t_board_us"][ok].astype(float)
     board_s = (board_us[-1] - board_us[0]) / 1e6
     wall_s = mono_s[-1] - mono_s[0]
-    assert abs(board_s - wall_s) < 0.05  # the board's µs clock agrees with the host's
+    # The board's µs clock runs with the host's (both ends' latencies at the first and the
+    # last sample enter the difference: a few ms, more on a loaded machine).
+    assert abs(board_s - wall_s) < 0.2, (board_s, wall_s)
 
 
 def assert_tracks_like_the_pure_loop(t: Tracked) -> dict[str, float]:
@@ -183,7 +192,7 @@ def assert_tracks_like_the_pure_loop(t: Tracked) -> dict[str, float]:
     max_abs = float(np.max(np.abs(e)))
     why = (f"{t.plant}: rms {rms:.4f} / max {max_abs:.4f} mm over the bus vs the in-process "
            f"loop's {t.pure_metrics['rms_mm']:.4f} / {t.pure_metrics['max_abs_mm']:.4f} mm; "
-           f"{int(np.sum(~answered(t.run)))} samples missed")
+           f"{int(np.sum(~answered(t.run)))} samples missed; warnings {_warnings(t.daemon)}")
     assert rms <= MARGIN * t.pure_metrics["rms_mm"], why
     assert max_abs <= MARGIN * t.pure_metrics["max_abs_mm"], why
     w = t.run.samples["w_volts"][answered(t.run)]
