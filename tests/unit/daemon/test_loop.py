@@ -350,11 +350,13 @@ def test_board_killed_on_can_the_loop_does_not_wait_out_disarm_acks(tmp_path: Pa
         result = _run_with_hang_guard(s, 10.0, guard_s=30.0)
         timer.join()
         assert result.exit_code == 1, result
-        assert result.fault is not None and result.fault.reason == FaultReason.MISSED_SAMPLES
+        assert result.fault is not None, result
+        assert result.fault.reason == FaultReason.MISSED_SAMPLES, result.fault
         assert s.driver.sent_commands[-1].dac_counts == 0
         s.logger.close()
         run = read_run(s.logger.paths)
     fault = next(e for e in run.events if e["kind"] == "fault")
     safe = next(e for e in run.events if e["kind"] == "safe_stop")
-    assert fault["disarmed"] is False and safe["disarmed"] is False  # sent, never acknowledged
+    # DISARM sent, never acknowledged
+    assert fault["disarmed"] is False and safe["disarmed"] is False, run.events
     assert safe["valve_null_sent"] is True
