@@ -49,6 +49,7 @@ from firmware_protocol import (
     encode_serial,
 )
 from firmware_protocol.layout import MessageLayout
+from hydrod.drivers.udp_ports import private_multicast_group, private_udp_port
 
 TARGET_US = 20.0
 HOT_PATH = (Sync, Sample, ValveCmd)
@@ -151,7 +152,7 @@ def serial_links() -> Iterator[tuple[Link, Link]]:
 @contextmanager
 def can_links() -> Iterator[tuple[Link, Link]]:
     rng = random.Random()
-    group, port = f"ff11::1:{rng.randrange(0x1000, 0xFFFF):x}", rng.randrange(20000, 60000)
+    group, port = private_multicast_group(rng), private_udp_port(rng)
 
     def bus() -> can.BusABC:
         return can.Bus(interface="udp_multicast", channel=group, port=port, fd=False)

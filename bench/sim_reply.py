@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import signal
 import statistics
 import subprocess
@@ -46,6 +45,7 @@ from firmware_protocol import (
     Sync,
     ValveCmd,
 )
+from hydrod.drivers.udp_ports import private_multicast_group, private_udp_port
 from sim_target.control import query_status
 from sim_target.ptyport import PtyMasterPort
 
@@ -74,8 +74,7 @@ def run_one(transport: str, plant: str, cycles: int, period_s: float) -> dict[st
     if transport == "udp_multicast":
         # A distinct port, not only a group: python-can binds the wildcard address, so on
         # Linux every socket on a port hears every joined group's traffic.
-        group = f"ff11::1:{random.randint(0x1000, 0xFFFE):x}"
-        port = random.randint(20000, 60000)
+        group, port = private_multicast_group(), private_udp_port()
         tcfg: dict[str, Any] = {"kind": "can", "interface": "udp_multicast", "channel": group,
                                 "bus_kwargs": {"port": port}}
     else:

@@ -29,6 +29,7 @@ from firmware_protocol import (
     ValveCmd,
     encode_serial,
 )
+from hydrod.drivers.udp_ports import private_multicast_group, private_udp_port
 
 
 def sample(seq: int) -> Sample:
@@ -51,7 +52,7 @@ def udp_bus(group: str, port: int) -> can.BusABC:
 def can_pair() -> Iterator[tuple[CanLink, CanLink, can.BusABC]]:
     """Host and board links on their own interface-local group and port, plus a raw bus."""
     rng = random.Random()  # a fresh group and port per test: concurrent runs must not meet
-    group, port = f"ff11::1:{rng.randrange(0x1000, 0xFFFF):x}", rng.randrange(20000, 60000)
+    group, port = private_multicast_group(rng), private_udp_port(rng)
     host = CanLink(udp_bus(group, port), node_id=3, role="host")
     board = CanLink(udp_bus(group, port), node_id=3, role="board")
     raw = udp_bus(group, port)

@@ -12,6 +12,7 @@ from firmware_protocol.messages import (
     Hello,
     Sample,
 )
+from hydrod.drivers.udp_ports import private_multicast_group, private_udp_port
 from sim_target.board import VirtualBoard
 from sim_target.config import SimConfig, parse_sim_config
 from sim_target.process import build_plant
@@ -68,7 +69,7 @@ def udp_endpoint() -> tuple[str, int]:
     import random
 
     rnd = random.SystemRandom()
-    return f"ff11::1:{rnd.randint(0x1000, 0xFFFE):x}", rnd.randint(20000, 60000)
+    return private_multicast_group(rnd), private_udp_port(rnd)
 
 
 def udp_transport(group: str, port: int, node_id: int = 1) -> dict[str, Any]:
