@@ -21,7 +21,6 @@ import math
 from collections.abc import Callable
 from typing import cast
 
-import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -266,8 +265,26 @@ def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F6
     return out
 
 
-#: the compiled kernel; cache=True keeps the machine code in __pycache__ across processes
-advance = cast(
-    Callable[[F64Array, float, int, float, F64Array], F64Array],
-    numba.njit(cache=True, nogil=True)(_advance_py),
-)
+_Kernel = Callable[[F64Array, float, int, float, F64Array], F64Array]
+
+
+class _LazyKernel:
+    """Compiles `_advance_py` with numba on first use, not at import: importing numba costs
+    ~0.15 s, which every `hydrod` command paid through the plant registry, used or not.
+    cache=True keeps the machine code in __pycache__ across processes."""
+
+    def __init__(self) -> None:
+        self._fn: _Kernel | None = None
+
+    def __call__(self, state: F64Array, w_volts: float, n: int, h_s: float,
+                 prm: F64Array) -> F64Array:
+        fn = self._fn
+        if fn is None:
+            import numba
+
+            fn = self._fn = cast(_Kernel, numba.njit(cache=True, nogil=True)(_advance_py))
+        return fn(state, w_volts, n, h_s, prm)
+
+
+#: the compiled kernel (compiled on first call)
+advance = _LazyKernel()
