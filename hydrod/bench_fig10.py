@@ -11,6 +11,9 @@ like the MRAC. Tuning happens once per invocation (deterministic) unless `--pid-
 
 `param_drift` is max_i |θ̂_i(end) - θ̂_i(end - 20 s)| / max(|θ̂_i(end)|, 0.1).
 
+`rest_sigma_sign_changes` / `rest_w_jumps`: valve chatter at rest, counted over the settled
+second half of every half-period (sign changes of σ; steps of w larger than 0.5 V).
+
 `step_us` is measured by replaying the recorded (r, y) samples through a fresh controller (the
 controller is deterministic, so the replay reproduces the run exactly; this is checked) and
 timing only `step()`; it is the median of several repeats.
@@ -140,11 +143,27 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
+def rest_chatter(trace: Trace, half_period_samples: int) -> tuple[int, int]:
+    """(sign changes of σ, steps of w > 0.5 V) over the second half of every half-period."""
+    sigma = trace.column("sigma_volts") if "sigma_volts" in trace.telemetry_fields else None
+    w = trace.w_volts
+    sign_changes = jumps = 0
+    for k in range(1, len(w)):
+        if k % half_period_samples <= half_period_samples // 2:
+            continue
+        if sigma is not None and sigma[k] * sigma[k - 1] < 0.0:
+            sign_changes += 1
+        if abs(w[k] - w[k - 1]) > 0.5:
+            jumps += 1
+    return sign_changes, jumps
+
+
 def evaluate(mass: str, mode: str, n: int, long_n: int | None, pid: PidGains | None
              ) -> tuple[dict[str, Any], Trace]:
     trace, params, controller = run_mode(mass, mode, n, pid)
     half = reference_for(mass).half_period_samples
     out: dict[str, Any] = dict(square_wave_metrics(trace, half))
+    out["rest_sigma_sign_changes"], out["rest_w_jumps"] = rest_chatter(trace, half)
     true = plant_for(mass).params
     out["friction_true_volts"] = dict(zip(FRICTION_KEYS, (
         true.f_s_pos_volts, true.f_s_neg_volts, true.f_c_pos_volts, true.f_c_neg_volts),
@@ -250,7 +269,9 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
             vals = " ".join(f"{'-':>18}" if m[c] is None else f"{m[c]:>18.4f}" for c in cols)
             fr = m["friction_estimates_volts"]
             fr_s = "/".join("-" if fr[k] is None else f"{fr[k]:.3f}" for k in FRICTION_KEYS)
-            lines.append(f"{mass:6} {mode:8} {vals}  {fr_s}")
+            lines.append(f"{mass:6} {mode:8} {vals}  {fr_s}  chatter at rest: "
+                         f"{m['rest_sigma_sign_changes']} σ sign changes, "
+                         f"{m['rest_w_jumps']} w steps > 0.5 V")
             if "long_run" in m:
                 lr = m["long_run"]
                 fl = "/".join("-" if v is None else f"{v:.3f}"

@@ -41,7 +41,41 @@ Deviations from the derivation, and why:
 * The first two samples after a reset do not adapt: φ̄(k-1) needs y(k-2) and w(k-2) from a real
   past, not from the at-rest initial fill.
 * The "velocity zero" threshold is |Δy_m| <= v_zero·T (from the config in mm/s), compared on the
-  measured position, as the derivation's n_q·q with n_q·q = v_zero·T.
+  measured position, as the derivation's n_q·q with n_q·q = v_zero·T (with the rest guard half
+  a quantum lower, see below).
+* Hunting at rest: the rest guard (`rest_guard`, on by default; off is the paper's scheme,
+  bit for bit). Derivation §8 names the mechanism: with σ switching on sign(u), w sits at a
+  break-away edge whenever u ≈ 0. Measured on the table1 plant (15 kg, 40 % off, 120 s) the
+  paper's scheme flips σ's sign on 98 of the 588 settled plateau samples (w jumps between about
+  +f̂_s+ and -f̂_s- at 5 Hz: spool chatter on a real rig), 180-250 with 1 µm of noise. Two causes:
+  (a) on target u is quantisation noise around 0; (b) off target by a count or two, u's
+  carry-over terms θ̂2·w(k-1) + θ̂_del·χ(k-1) (a model of b1·m(k-1); truly 0 while the mass is
+  held in the band, but the model says w(k-1) - f̂(k-1)) depend on p(k-1), and while θ̂ is still
+  off they swing u by tens of mV: p(k) = not p(k-1), a period-2 limit cycle. The guard:
+  1. Rest hold, "nothing to break away for": at rest (s(k) = 1) with x(k+1) and r(k) both within
+     `rest_hold_counts[0]` quanta of y(k) (default 1) no static compensation is applied
+     (σ = 0, w = u, which the band holds). It ends at once when r moves, or when |x(k+1) - y(k)|
+     exceeds `rest_hold_counts[1]` quanta (default 2) on two samples in a row (one noisy
+     reading does not kick the valve). Entering needs r as well as x: otherwise the tail of the
+     reference model would carry x on after the hold began and leave a steady error.
+  2. The break-away direction at rest follows the position demand α̂0·(x(k+1) - y(k)), not u
+     (cause b), with a hysteresis: it changes only when |α̂0·(x(k+1) - y(k))| exceeds
+     `break_away_hysteresis_volts` (default ε0, the adaptation dead zone: a demand smaller than
+     quantisation's worst-case effect on ε carries no direction). Starting from rest on a
+     real demand the direction is sign(u)'s, as in the derivation (same sign); only the
+     near-zero cases differ, where u's extra terms are the model error of (b).
+  3. "At rest" is |Δy_m| <= v_zero·T - q/2: an increment of exactly the threshold may be a mass
+     moving just above the plant's static band; calling it at rest puts w at a break-away edge
+     while the mass moves (a 0.1-0.2 mm kick with θ̂ = θ*). Calling it moving only
+     under-compensates by f_s - f_c for one sample.
+  The estimator's regressor uses the indicators actually applied (χ(k) with the static columns
+  0 while holding; telemetry ind_s / ind_p_star stay the measured s, p·s, and `rest_hold` says
+  which samples held), so the input error stays exactly ε(k) = α̂0(k-1)·e(k) (a spec checks it
+  on every sample). A held sample that stayed at rest is not adapted on: w was in the band and
+  (F) says nothing there (its ε is within the dead zone anyway, as the hold window is about
+  ε0/α̂0). Cost, measured with bench/fig10.py: 15 kg MRAC-both rms_second_half 0.0166 ->
+  0.0209 mm (0.086x the PID's, 0.10x none's; targets 0.1x, 0.15x), steady state 0.75 -> 0.83
+  counts: the paper's hunting happened to excite the friction adaptation a little more.
 """
 
 from __future__ import annotations
@@ -97,6 +131,11 @@ def friction_theta(cur: tuple[str, ...], dl: tuple[str, ...], beta: float, f_s_p
 
 class MracController(Controller):
     """The MRAC of the module docstring for mode "none" | "static" | "coulomb" | "both"."""
+
+    # rest-guard state (set in reset, updated by _rest_hold and step)
+    _hold: bool
+    _hold_r: float
+    _hold_out: int
 
     def __init__(self, params: ControllerParams) -> None:
         if params.mode == "pid":
@@ -154,6 +193,23 @@ class MracController(Controller):
         self._a = params.gain_a
         self._adapt = params.adapt
         self._dy_zero = params.v_zero_mm_s * params.sample_period_s
+        # Rest guard (docstring, "Hunting at rest"); only modes with static compensation.
+        q_mm = params.encoder_quantum_mm
+        self._guard = params.rest_guard and "s" in cur
+        if self._guard:
+            # An increment of exactly the threshold can come from a mass moving just above it;
+            # calling that "at rest" puts the valve at a break-away edge while the mass moves
+            # (a kick of f_s; the safe side is "moving"). Half a quantum below the threshold.
+            self._dy_zero -= 0.5 * q_mm
+        self._hold_on = self._guard and params.rest_hold_counts is not None
+        enter, leave = params.rest_hold_counts or (0.0, 0.0)
+        # Half a quantum of slack: the windows are compared with whole quanta of y.
+        self._hold_enter_mm = (enter + 0.5) * q_mm
+        self._hold_leave_mm = (leave + 0.5) * q_mm
+        self._q_half = 0.5 * q_mm
+        self.break_away_hysteresis_volts = (self.epsilon0_volts
+                                            if params.break_away_hysteresis_volts is None
+                                            else params.break_away_hysteresis_volts)
         self._wmax = params.w_max_volts
         self._ref = ReferenceModelState(params.reference, 0.0)
 
@@ -161,10 +217,11 @@ class MracController(Controller):
                  "epsilon_volts"]
         names += [f"theta_{i}" for i in range(self.n_params)]
         names += ["f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts",
-                  "ind_s", "ind_s1", "ind_p", "ind_q", "ind_p_star", "ind_q_star", "adapted"]
+                  "ind_s", "ind_s1", "ind_p", "ind_q", "ind_p_star", "ind_q_star", "adapted",
+                  "rest_hold"]
         self.telemetry_fields = tuple(names)
         self._initialised = False
-        self._last: tuple[float, ...] = (NAN,) * 8 + (NAN,) * 7
+        self._last: tuple[float, ...] = (NAN,) * 8 + (NAN,) * 8
         self.reset(0.0)
         self._initialised = False
 
@@ -187,6 +244,34 @@ class MracController(Controller):
     def _stored_command(self, w_applied: float, w_unsaturated: float) -> float:
         """What is fed back as w(k-1): the applied, saturated command."""
         return w_applied
+
+    def _rest_hold(self, r_mm: float, y_mm: float, x_next_mm: float) -> bool:
+        """Whether this at-rest sample is on target (no static compensation; docstring).
+
+        Entered when both the reference model's next value x(k+1) and the target r(k) are
+        within `enter` quanta of y(k); kept while r(k) stays put and |x(k+1) - y(k)| is within
+        `leave` quanta, or beyond it for a single sample only (one noisy reading does not kick
+        the valve to break-away).
+        """
+        if not self._hold_on:
+            return False
+        demand = x_next_mm - y_mm
+        if self._hold:
+            if not -self._q_half <= r_mm - self._hold_r <= self._q_half:
+                return False  # a new target: leave at once
+            limit = self._hold_leave_mm
+            if -limit <= demand <= limit:
+                self._hold_out = 0
+                return True
+            self._hold_out += 1
+            return self._hold_out < 2
+        limit = self._hold_enter_mm
+        off = r_mm - y_mm
+        if -limit <= demand <= limit and -limit <= off <= limit:
+            self._hold_r = r_mm
+            self._hold_out = 0
+            return True
+        return False
 
     def _clip_alpha0(self, alpha0: float) -> float:
         if alpha0 < self._alpha0_lo:
@@ -238,6 +323,11 @@ class MracController(Controller):
         self._w2 = 0.0  # w(k-2)
         self._ind1: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # χ(k-1): at rest
         self._ind2: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # χ(k-2)
+        self._rest1 = 1.0  # s(k-1) as measured (χ(k-1) holds the applied s, 0 while holding)
+        self._p1 = 0.0  # p(k-1), the break-away direction kept by the hysteresis
+        self._hold = False  # whether sample k-1 was in the rest hold
+        self._hold_r = y_mm  # the target r the hold was entered on
+        self._hold_out = 0  # consecutive held samples with the demand beyond `leave`
         self._since_reset = 0
         self._initialised = True
 
@@ -266,8 +356,9 @@ class MracController(Controller):
             phi += [ind2[i] for i in self._del_idx]
             eps = self._w1 - sum(t * p for t, p in zip(th, phi, strict=True))
             eps0 = self.epsilon0_volts
-            if eps > eps0 or eps < -eps0:
-                if s == 1.0 and ind1[0] == 1.0:  # standstill: adapt friction terms only
+            if (eps > eps0 or eps < -eps0) and not (self._hold and s == 1.0):
+                # (a held sample that stayed at rest had w in the band: (F) says nothing)
+                if s == 1.0 and self._rest1 == 1.0:  # standstill: adapt friction terms only
                     phi[0] = phi[1] = phi[2] = 0.0
                 gamma = self._gamma
                 gphi = [g * p for g, p in zip(gamma, phi, strict=True)]
@@ -285,8 +376,25 @@ class MracController(Controller):
         d0 = self._del0
         for j, i in enumerate(self._del_idx):
             u += th[d0 + j] * ind1[i]
-        p = self._break_away_sign(u, dy)
-        ind = (s, p * s, s1, q_star)
+        hold = False
+        if s == 1.0 and self._guard:
+            hold = self._rest_hold(r_mm, y_mm, x_next)
+            demand = x_next - y_mm
+            # The break-away direction at rest follows the position demand α̂0·(x(k+1) - y(k))
+            # alone: u's carry-over terms (θ̂2·w(k-1) + θ̂_del·χ(k-1), a model of b1·m(k-1),
+            # which is 0 while the mass is held in the band) depend on p(k-1) and can flip p
+            # every sample (docstring).
+            u_dir = th[0] * demand
+            h = self.break_away_hysteresis_volts
+            # no clear demand (or holding): keep the break-away direction
+            keep = hold or -h <= u_dir <= h
+            p = self._p1 if keep else self._break_away_sign(u_dir, dy)
+        else:
+            p = self._break_away_sign(u, dy)
+        # The indicators actually applied: they are the regressor's χ(k) as well, so the
+        # estimator's input error stays ε = α̂0·e exactly (no static column while holding).
+        s_applied = 0.0 if hold else s
+        ind = (s_applied, p * s_applied, s1, q_star)
         sigma = 0.0
         c0 = self._cur0
         for j, i in enumerate(self._cur_idx):
@@ -302,9 +410,12 @@ class MracController(Controller):
         self._w1 = self._stored_command(w, w_unsat)
         self._ind2 = self._ind1
         self._ind1 = ind
+        self._rest1 = s
+        self._p1 = p
+        self._hold = hold
         self._since_reset += 1
         self._last = (r_mm, x_k, y_mm, x_k - y_mm, u, sigma, w, eps,
-                      s, s1, p, q, p * s, q_star, adapted)
+                      s, s1, p, q, p * s, q_star, adapted, 1.0 if hold else 0.0)
         return w
 
     def friction_estimates(self) -> tuple[float, float, float, float]:

@@ -238,7 +238,14 @@ class ControllerParams:
     friction_max_volts: F_max of the friction projections (derivation §8).
     beta_max: |β̂| = |b1/b0| is kept <= beta_max < 1 (minimum phase estimate).
     adapt: False freezes θ̂ (the θ̂ = θ* tests; a commissioning "hold parameters" switch).
-    initial_theta: overrides the initial θ̂ (warm start from a previous run); length must match.
+    rest_guard: True (default) stops hunting at rest (the mrac docstring, "Hunting at rest"):
+        the rest hold, the break-away direction from the demand, and its hysteresis. False is
+        the paper's scheme (p(k) = [u(k) < 0] every sample, static compensation always at rest).
+    rest_hold_counts: (enter, leave) in encoder quanta: at rest with x(k+1) and r within
+        `enter` quanta of y no static compensation is applied, until r moves or |x(k+1) - y|
+        exceeds `leave` quanta on two samples in a row. None: no hold.
+    break_away_hysteresis_volts: at rest the break-away direction changes only when the demand
+        exceeds this; None -> the adaptation dead zone ε0.
     """
 
     mode: Mode = "both"
@@ -259,6 +266,9 @@ class ControllerParams:
     gamma_scaling: bool = True
     adapt: bool = True
     initial_theta: tuple[float, ...] | None = None
+    rest_guard: bool = True
+    rest_hold_counts: tuple[float, float] | None = (1.0, 2.0)
+    break_away_hysteresis_volts: float | None = None
     pid: PidGains = field(default_factory=PidGains)
 
     def __post_init__(self) -> None:
@@ -305,6 +315,20 @@ class ControllerParams:
             raise ControlConfigError(
                 "alpha0_bounds", self.alpha0_bounds,
                 "need 0 < lo <= 1 <= hi (relative to α̂0(0); lo > 0 keeps α̂0 away from zero)")
+        if self.rest_hold_counts is not None:
+            enter, leave = self.rest_hold_counts
+            _finite("rest_hold_counts[0]", enter)
+            _finite("rest_hold_counts[1]", leave)
+            if not 0.0 <= enter <= leave:
+                raise ControlConfigError(
+                    "rest_hold_counts", self.rest_hold_counts,
+                    "need 0 <= enter <= leave (encoder quanta; the hold must not be left "
+                    "before it is entered)")
+        if self.break_away_hysteresis_volts is not None:
+            _finite("break_away_hysteresis_volts", self.break_away_hysteresis_volts)
+            if self.break_away_hysteresis_volts < 0.0:
+                raise ControlConfigError("break_away_hysteresis_volts",
+                                         self.break_away_hysteresis_volts, "must be >= 0")
         if self.initial_theta is not None:
             for i, value in enumerate(self.initial_theta):
                 _finite(f"initial_theta[{i}]", value)

@@ -12,7 +12,7 @@ from hydrod.cli import main
 
 KEYS = {"rms_mm", "rms_second_half_mm", "max_abs_mm", "steady_state_mm", "rms_motion_mm",
         "rms_rest_mm", "friction_estimates_volts", "friction_true_volts", "param_drift",
-        "step_us"}
+        "step_us", "rest_sigma_sign_changes", "rest_w_jumps"}
 
 
 def test_json_is_keyed_by_mass_and_mode_with_all_figures(

@@ -68,7 +68,8 @@ def test_telemetry_names_are_the_agreed_flat_names_and_values_match_them() -> No
         "r_mm", "x_mm", "y_mm", "e_mm", "u_volts", "sigma_volts", "w_volts", "epsilon_volts",
         *(f"theta_{i}" for i in range(10)),
         "f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts",
-        "ind_s", "ind_s1", "ind_p", "ind_q", "ind_p_star", "ind_q_star", "adapted")
+        "ind_s", "ind_s1", "ind_p", "ind_q", "ind_p_star", "ind_q_star", "adapted",
+        "rest_hold")
     trace = run(c, n=300)
     for row in trace.telemetry:
         assert len(row) == len(c.telemetry_fields)

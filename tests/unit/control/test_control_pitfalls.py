@@ -193,12 +193,14 @@ def test_no_redundant_friction_column() -> None:
     """§5: s + s1 = 1 makes s(k), s1(k), s(k-1), s1(k-1) dependent. With the redundant column
     one direction is unidentifiable: the Gram matrix is singular, θ̂ never moves along the null
     direction (its component stays at the 40 %-off initial value) and the friction read-off
-    stays biased."""
+    stays biased. (The exact null direction is shown in the paper's scheme, rest_guard=False,
+    where every applied row has s + s1 = 1; the rest hold's all-zero rows make it only weakly
+    visible, and those rows are not adapted on.)"""
     check_parameters_identifiable(MracController)
     with pytest.raises(AssertionError):
         check_parameters_identifiable(RedundantColumn)
 
-    wrong = RedundantColumn(params("both"))
+    wrong = RedundantColumn(params("both", rest_guard=False))
     trace = run(wrong, n=1200)
     null = [row_s + row_s1 - row_ds - row_ds1 for row_s, row_s1, row_ds, row_ds1 in zip(
         trace.column("theta_3"), trace.column("theta_5"), trace.column("theta_7"),
