@@ -20,7 +20,7 @@ import can
 
 from .can_codec import CanDecoder, encode_can
 from .errors import DecodeError, EncodeError, LinkError, ProtocolError
-from .messages import BOARD_MESSAGES, HOST_MESSAGES, Message, Sync
+from .messages import BOARD_MESSAGES, HOST_MESSAGES, Message
 from .serial_codec import MAX_KEPT_ERRORS, StreamDecoder, encode_serial
 
 Role = Literal["host", "board"]
@@ -179,17 +179,9 @@ class SerialLink(Link):
         self._ready: deque[Message] = deque()
         self._seen_errors = 0
         self._use_fd = True  # until the port turns out to have no fileno()
-        self._sync_frames: dict[int, bytes] = {}
 
     def _send(self, msg: Message) -> None:
-        if type(msg) is Sync:
-            # 256 possible frames, one per cycle: encoded once. The encoder is pure Python and,
-            # run once per 100 ms with cold caches, costs ~100 µs of the SYNC's departure.
-            frame = self._sync_frames.get(msg.seq)
-            if frame is None:
-                frame = self._sync_frames[msg.seq] = encode_serial(msg)
-        else:
-            frame = encode_serial(msg)
+        frame = encode_serial(msg)
         try:
             fd = self._fileno()
             if fd is None:
