@@ -72,11 +72,13 @@ def test_a_board_reset_with_auto_rearm_is_replayed(tmp_path: Path) -> None:
 
 
 def test_a_fault_from_the_command_check_is_replayed(tmp_path: Path) -> None:
-    """At rest against static friction the compensation (0.6 V) cannot move the rod: the
-    encoder stays put with |w| >= 0.3 V, and the 5th such cycle is SENSOR_STUCK (exit 1).
-    The replay re-runs the stuck check and reproduces the fault code and the null."""
+    """A 5 µm demand (5 counts: outside the controller's rest hold, which nulls the
+    compensation only within a count of target) against static friction: the compensation
+    cannot move the rod at once, the encoder stays put with |w| >= 0.3 V, and the 5th such
+    cycle is SENSOR_STUCK (exit 1). The replay re-runs the stuck check and reproduces the
+    fault code and the null."""
     cfg = fast_sim_config(tmp_path, duration_s=3.0,
-                          reference={"kind": "square", "amplitude_mm": 0.0, "period_s": 20.0},
+                          reference={"kind": "square", "amplitude_mm": 0.005, "period_s": 20.0},
                           safety={"sensor_stuck_cycles": 5, "sensor_stuck_volts": 0.3})
     code, paths = daemon_run(cfg)
     assert code == 1
