@@ -19,6 +19,10 @@ controller:
   friction: {f_s_pos_volts: 1.002, f_s_neg_volts: 0.8018, f_c_pos_volts: 0.99701,
              f_c_neg_volts: 0.79694}
   initial_relative_error: 0.4   # the paper's 40 % initial error
+  # The rod of this plant breaks away in 40-200 um steps, so it can rarely settle within one
+  # count of target and the default hold (1, 2 counts) seldom engages: it hunts at ~2 Hz.
+  # A 30/60 um window stops that (measured in-process: RMS at rest 0.061 -> 0.020 mm).
+  rest_guard: {hold_counts: [30, 60]}
 # 20 mm as for 15 kg (Table 1 configs use 2 mm for their 10x smaller 1.5 kg gain; this one is equal)
 reference: {kind: square, amplitude_mm: 20.0, period_s: 20.0}
 safety: {position_min_mm: 5.0, position_max_mm: 195.0}

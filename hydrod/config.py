@@ -230,6 +230,30 @@ class AdaptationConfig(_Model):
         return v
 
 
+class RestGuardConfig(_Model):
+    """Stops valve chatter at rest (hydrod/control/mrac.py, "Hunting at rest"): no static
+    compensation while the rod sits on target, and a hysteresis on the break-away direction."""
+
+    enabled: bool = Field(
+        default=True, description="false: the paper's scheme (static compensation every sample)"
+    )
+    hold_counts: tuple[PositiveFloat, PositiveFloat] | None = Field(
+        default=(1.0, 2.0),
+        description="(enter, leave) in encoder counts: at rest within `enter` counts of target "
+        "no static compensation, until r moves or the error exceeds `leave` twice; null: no hold",
+    )
+    break_away_hysteresis_volts: NonNegFloat | None = Field(
+        default=None, description="break-away direction hysteresis; null: the adaptation dead zone"
+    )
+
+    @field_validator("hold_counts")
+    @classmethod
+    def _enter_below_leave(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and not v[0] <= v[1]:
+            raise ValueError("must be [enter, leave] with enter <= leave")
+        return v
+
+
 class PidConfig(_Model):
     """Parallel PID on e = x - y (the baseline): filtered D, conditional integration."""
 
@@ -260,6 +284,7 @@ class ControllerConfig(_Model):
         description="start the estimates this far off (paper: 0.4): b's ×(1+e), friction ×(1-e)",
     )
     adaptation: AdaptationConfig = AdaptationConfig()
+    rest_guard: RestGuardConfig = RestGuardConfig()
     pid: PidConfig = PidConfig()
     reference_model: ReferenceModelConfig = ReferenceModelConfig()
     w_max_volts: PositiveFloat = Field(default=10.0, description="controller output saturation")

@@ -78,6 +78,9 @@ def controller_params(cfg: HydrodConfig) -> ControllerParams:
         beta_max=a.beta_max,
         gamma_scaling=a.gamma_scaling,
         adapt=a.adapt,
+        rest_guard=c.rest_guard.enabled,
+        rest_hold_counts=c.rest_guard.hold_counts,
+        break_away_hysteresis_volts=c.rest_guard.break_away_hysteresis_volts,
         pid=PidGains(c.pid.kp_v_per_mm, c.pid.ki_v_per_mm_s, c.pid.kd_v_s_per_mm, c.pid.tf_s),
     )
 

@@ -12,7 +12,7 @@ import pytest
 
 from hydrod.cli import main as cli_main
 from hydrod.config import ConfigError, HydrodConfig, SimLinkConfig, load_config, parse_config
-from hydrod.daemon import build_control
+from hydrod.daemon import build_control, controller_params
 
 CONFIGS = Path(__file__).resolve().parents[3] / "configs"
 SIM = {"kind": "sim"}
@@ -36,6 +36,9 @@ BAD_CONFIGS: list[tuple[str, dict[str, Any], str]] = [
      "link.port: (absent) — required field is missing"),
     ("no link at all", {}, "link: (absent) — required field is missing"),
     ("negative period", {"link": SIM, "period_s": -1}, "period_s: -1 — must be > 0"),
+    ("rest hold leaves before it enters",
+     {"link": SIM, "controller": {"rest_guard": {"hold_counts": [60, 30]}}},
+     "controller.rest_guard.hold_counts: [60, 30] — must be [enter, leave] with enter <= leave"),
     ("period not a number", {"link": SIM, "period_s": "fast"}, "period_s: 'fast' —"),
     ("non-finite limit", {"link": SIM, "safety": {"max_pressure_bar": float("inf")}},
      "safety.max_pressure_bar: inf — must be a finite number"),
@@ -229,3 +232,14 @@ def test_hydraulic_configs_give_the_controller_the_plants_own_linearisation(path
     assert nom.b1 == pytest.approx(lm.b1, rel=1e-5)
     for name in ("f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts"):
         assert getattr(fr, name) == pytest.approx(getattr(fv, name), rel=1e-4), name
+
+
+def test_the_rest_guard_reaches_the_controller() -> None:
+    """controller.rest_guard maps onto the MRAC's rest hold (hydrod/control/mrac.py)."""
+    on = controller_params(parse_config({"link": SIM, "controller": {
+        "rest_guard": {"hold_counts": [30, 60], "break_away_hysteresis_volts": 0.02}}}))
+    assert (on.rest_guard, on.rest_hold_counts, on.break_away_hysteresis_volts) == (
+        True, (30.0, 60.0), 0.02)
+    off = controller_params(parse_config({"link": SIM, "controller": {
+        "rest_guard": {"enabled": False, "hold_counts": None}}}))
+    assert (off.rest_guard, off.rest_hold_counts) == (False, None)
