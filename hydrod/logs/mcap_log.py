@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import queue
 import re
 import sys
@@ -310,6 +311,25 @@ class _File:
             self.stream.close()
 
 
+def _below_the_loop() -> None:
+    """Run the writer thread one SCHED_FIFO/RR priority below the thread that created it.
+
+    The thread inherits the control loop's real-time priority and CPU; at equal SCHED_FIFO
+    priority the loop, woken by its deadline or its SAMPLE, would wait until the writer blocks
+    (its chunk: ~0.4 ms at 10 Hz, ~10 ms at 1 kHz). One below, it still runs before every
+    ordinary process, so the flush interval holds. Lowering needs no privilege; any refusal
+    leaves the priority as it was.
+    """
+    with contextlib.suppress(OSError, AttributeError):
+        policy = os.sched_getscheduler(0)  # 0: the calling thread
+        if policy in (os.SCHED_FIFO, os.SCHED_RR):
+            prio = os.sched_getparam(0).sched_priority
+            if prio > 1:
+                os.sched_setscheduler(0, policy, os.sched_param(prio - 1))
+            else:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 class RunLogger:
     """Log a run to MCAP without ever blocking the caller.
 
@@ -517,6 +537,7 @@ class RunLogger:
     def _run(self) -> None:
         # Wake once per flush interval (or on close) and write everything queued as one chunk:
         # one wake-up per interval instead of one per sample keeps the writer's CPU low.
+        _below_the_loop()
         interval = self._flush_interval_s
         next_flush = time.monotonic() + interval
         q = self._queue
@@ -527,8 +548,12 @@ class RunLogger:
                 # when the code runs once a second with cold caches. Items put meanwhile are
                 # taken at the next wake-up (or by the loop below on close).
                 while n := q.qsize():
-                    for _ in range(n):
+                    for i in range(n):
                         self._write(q.get_nowait())
+                        if i & 15 == 15:
+                            # Hand the GIL to the control loop if it is waiting: otherwise it
+                            # waits out the 5 ms switch interval (a 1 kHz loop: 5 missed cycles).
+                            time.sleep(0)
                 if stopping:
                     break
                 self._file.flush()  # ends the chunk, writes it, flushes the stream
