@@ -32,6 +32,15 @@ def _finite(name: str, value: float) -> None:
         raise ControlConfigError(name, value, "must be finite")
 
 
+def _finite_non_negative(obj: object, section: str, names: tuple[str, ...], reason: str) -> None:
+    """Each `obj.<name>` must be a finite number >= 0; errors name `section.<name>`."""
+    for name in names:
+        value = getattr(obj, name)
+        _finite(f"{section}.{name}", value)
+        if value < 0.0:
+            raise ControlConfigError(f"{section}.{name}", value, reason)
+
+
 @dataclass(frozen=True, slots=True)
 class ReferenceModel:
     """x(k+1) = a1·x(k) + a2·x(k-1) + b0·r(k) + b1·r(k-1).
@@ -192,11 +201,8 @@ class FrictionVolts:
     f_c_neg: float = 0.3
 
     def __post_init__(self) -> None:
-        for name in ("f_s_pos", "f_s_neg", "f_c_pos", "f_c_neg"):
-            value = getattr(self, name)
-            _finite(f"friction.{name}", value)
-            if value < 0.0:
-                raise ControlConfigError(f"friction.{name}", value, "friction must be >= 0 V")
+        _finite_non_negative(self, "friction", ("f_s_pos", "f_s_neg", "f_c_pos", "f_c_neg"),
+                             "friction must be >= 0 V")
 
     def scaled(self, factor: float) -> FrictionVolts:
         return FrictionVolts(self.f_s_pos * factor, self.f_s_neg * factor,
@@ -213,11 +219,8 @@ class PidGains:
     tf_s: float = 0.2
 
     def __post_init__(self) -> None:
-        for name in ("kp_v_per_mm", "ki_v_per_mm_s", "kd_v_s_per_mm", "tf_s"):
-            value = getattr(self, name)
-            _finite(f"pid.{name}", value)
-            if value < 0.0:
-                raise ControlConfigError(f"pid.{name}", value, "must be >= 0")
+        _finite_non_negative(self, "pid", ("kp_v_per_mm", "ki_v_per_mm_s", "kd_v_s_per_mm",
+                                           "tf_s"), "must be >= 0")
 
 
 def _default_reference() -> ReferenceModel:
