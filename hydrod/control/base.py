@@ -62,6 +62,14 @@ class ReferenceModelState:
         return x, x_next
 
 
+def require_finite(r_mm: float, y_mm: float) -> None:
+    """A step's inputs must be finite: one NaN would poison the controller's state for good
+    (the MRAC's adapted parameters, the PID's integrator)."""
+    if not (math.isfinite(y_mm) and math.isfinite(r_mm)):
+        raise ValueError(f"r_mm={r_mm!r}, y_mm={y_mm!r}: reference and measurement must be "
+                         "finite (a NaN would poison the controller's state)")
+
+
 def saturate(value: float, limit: float) -> float:
     if value > limit:
         return limit

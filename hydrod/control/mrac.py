@@ -82,7 +82,7 @@ from __future__ import annotations
 
 import math
 
-from hydrod.control.base import NAN, Controller, ReferenceModelState
+from hydrod.control.base import NAN, Controller, ReferenceModelState, require_finite
 from hydrod.control.params import ControlConfigError, ControllerParams
 
 _CUR_COLUMNS: dict[str, tuple[str, ...]] = {
@@ -332,9 +332,7 @@ class MracController(Controller):
         self._initialised = True
 
     def step(self, r_mm: float, y_mm: float) -> float:
-        if not (math.isfinite(y_mm) and math.isfinite(r_mm)):
-            raise ValueError(f"r_mm={r_mm!r}, y_mm={y_mm!r}: reference and measurement must be "
-                             "finite (a NaN would poison the adapted parameters)")
+        require_finite(r_mm, y_mm)
         if not self._initialised:
             self.reset(y_mm)
         th = self.theta

@@ -11,9 +11,7 @@ both are judged against the same x):
 
 from __future__ import annotations
 
-import math
-
-from hydrod.control.base import NAN, Controller, ReferenceModelState
+from hydrod.control.base import NAN, Controller, ReferenceModelState, require_finite
 from hydrod.control.params import ControlConfigError, ControllerParams
 
 
@@ -49,9 +47,7 @@ class PidController(Controller):
         self._initialised = True
 
     def step(self, r_mm: float, y_mm: float) -> float:
-        if not (math.isfinite(y_mm) and math.isfinite(r_mm)):
-            raise ValueError(f"r_mm={r_mm!r}, y_mm={y_mm!r}: reference and measurement must be "
-                             "finite (a NaN would poison the adapted parameters)")
+        require_finite(r_mm, y_mm)
         if not self._initialised:
             self.reset(y_mm)
         x_k, _ = self._ref.advance(r_mm)
