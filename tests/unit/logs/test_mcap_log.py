@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -110,7 +111,8 @@ def test_nan_and_inf_are_written_as_null_and_read_back_as_nan(tmp_path: Path) ->
     """JSON has no NaN: the file holds null (valid JSON), readers give NaN."""
     logger = RunLogger(tmp_path, sample_fields=["a", "b", "c"], metadata={})
     logger.log_sample(T0_NS, [math.nan, math.inf, 1.5])
-    logger.log_sample(T0_NS + 1, [np.float64(-math.inf), 2, np.float32(0.5)])
+    numpy_values: list[Any] = [np.float64(-math.inf), 2, np.float32(0.5)]  # numpy scalars too
+    logger.log_sample(T0_NS + 1, numpy_values)
     logger.log_event(T0_NS, {"kind": "fault", "value": math.nan, "nested": [math.inf, 1.0]})
     logger.log_timing(T0_NS, {"p99_us": math.nan})
     logger.close()
