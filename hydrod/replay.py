@@ -31,7 +31,7 @@ import json
 import math
 import re
 import struct
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,15 +44,16 @@ from hydrod.control import MODES, ControlConfigError, Controller, make_controlle
 from hydrod.control.reference import Reference
 from hydrod.daemon import controller_params, make_reference
 from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC
-from hydrod.logs.read import MCAP_MAGIC, FileInfo, iter_records
+from hydrod.logs.read import (
+    FileInfo,
+    LogReadError,
+    check_mcap,
+    decode_json_object,
+    expand_paths,
+    iter_records,
+)
 from hydrod.loop import HEAD_FIELDS, TAIL_FIELDS, Estimator, sample_fields
 from hydrod.safety import SafetyMonitor
-
-_loads: Callable[[bytes], Any]
-try:
-    from orjson import loads as _loads
-except ImportError:  # pragma: no cover - orjson is a dependency
-    _loads = json.loads
 
 #: The estimate stage's fields, compared in this order before the reference and controller.
 ESTIMATE_FIELDS: tuple[str, ...] = ("y_mm", "v_mm_s", "p_a_bar", "p_b_bar")
@@ -184,18 +185,6 @@ class _Record:
     payload: Any
 
 
-def _check_files(paths: Sequence[Path]) -> None:
-    for path in paths:
-        if not path.exists():
-            raise ReplayInputError(f"{path}: no such file")
-        if path.is_dir():
-            raise ReplayInputError(f"{path}: is a directory, expected an .mcap file")
-        with open(path, "rb") as f:
-            head = f.read(len(MCAP_MAGIC))
-        if head != MCAP_MAGIC:
-            raise ReplayInputError(f"{path}: not an MCAP file (bad magic {head!r})")
-
-
 #: RunLogger's file names: <prefix>-<UTC start stamp>-<part index>.mcap
 _PART_NAME = re.compile(r"^(?P<run>.+)-(?P<part>\d{3,})\.mcap$")
 
@@ -216,24 +205,6 @@ def _check_parts(paths: Sequence[Path]) -> None:
                 "of the run's files, first to last")
 
 
-def expand_paths(paths: str | Path | Iterable[str | Path]) -> list[Path]:
-    """Files in the order given; a directory stands for its ``*.mcap`` files, sorted."""
-    items = [paths] if isinstance(paths, str | Path) else list(paths)
-    out: list[Path] = []
-    for item in items:
-        p = Path(item)
-        if p.is_dir():
-            found = sorted(p.glob("*.mcap"))
-            if not found:
-                raise ReplayInputError(f"{p}: directory holds no .mcap files")
-            out.extend(found)
-        else:
-            out.append(p)
-    if not out:
-        raise ReplayInputError("no log files given")
-    return out
-
-
 def _records(paths: Sequence[Path], infos: list[FileInfo]) -> Iterator[_Record]:
     """Metadata, samples and events of every file, in file order (the loop's logging order)."""
     for path in paths:
@@ -250,14 +221,10 @@ def _records(paths: Sequence[Path], infos: list[FileInfo]) -> Iterator[_Record]:
                 if topic not in (SAMPLE_TOPIC, EVENT_TOPIC):
                     continue
                 try:
-                    obj = _loads(record.data)
+                    obj = decode_json_object(record.data)
                 except ValueError as exc:
                     info.truncated = True
                     info.stop_reason = f"undecodable message on {topic}: {exc}"
-                    break
-                if not isinstance(obj, dict):
-                    info.truncated = True
-                    info.stop_reason = f"message on {topic} is not a JSON object"
                     break
                 info.messages += 1
                 yield _Record("sample" if topic == SAMPLE_TOPIC else "event", path, obj)
@@ -512,8 +479,12 @@ class _Replayer:
 
 def replay(paths: str | Path | Iterable[str | Path]) -> ReplayResult:
     """Replay one log or a rotated set (in order); raises ReplayInputError for bad input."""
-    files = expand_paths(paths)
-    _check_files(files)
+    try:
+        files = expand_paths(paths)
+        for path in files:  # every file before any is read: no partial replay of a bad set
+            check_mcap(path)
+    except LogReadError as exc:
+        raise ReplayInputError(str(exc)) from None
     _check_parts(files)
     infos: list[FileInfo] = []
     rp: _Replayer | None = None

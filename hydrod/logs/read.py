@@ -94,7 +94,8 @@ class RunData:
         return dict(record)
 
 
-def _is_mcap(path: Path) -> None:
+def check_mcap(path: Path) -> None:
+    """Raise LogReadError unless `path` is a file that starts with the MCAP magic."""
     if not path.exists():
         raise LogReadError(f"{path}: no such file")
     if path.is_dir():
@@ -107,7 +108,7 @@ def _is_mcap(path: Path) -> None:
 
 def iter_records(path: Path, info: FileInfo) -> Iterator[McapRecord]:
     """Records of one file in file order; stops quietly at truncation (noted in ``info``)."""
-    _is_mcap(path)
+    check_mcap(path)
     info.size = path.stat().st_size
     with open(path, "rb") as f:
         reader = StreamReader(f, validate_crcs=True)
@@ -143,14 +144,15 @@ except ImportError:  # pragma: no cover - orjson is a dependency
     _loads = json.loads
 
 
-def _decode_json(data: bytes) -> dict[str, Any]:
+def decode_json_object(data: bytes) -> dict[str, Any]:
+    """A logged message's JSON object; ValueError for bad JSON or another JSON value."""
     value = _loads(data)
     if not isinstance(value, dict):
         raise ValueError("message is not a JSON object")
     return value
 
 
-def _expand(paths: str | Path | Iterable[str | Path]) -> list[Path]:
+def expand_paths(paths: str | Path | Iterable[str | Path]) -> list[Path]:
     """Files in order; a directory stands for its ``*.mcap`` files, sorted by name."""
     given = [Path(paths)] if isinstance(paths, str | Path) else [Path(p) for p in paths]
     if not given:
@@ -172,7 +174,7 @@ def read_run(path_or_paths: str | Path | Iterable[str | Path]) -> RunData:
 
     Raises :class:`LogReadError` for a missing file or one that is not MCAP.
     """
-    paths = _expand(path_or_paths)
+    paths = expand_paths(path_or_paths)
     fields: list[str] = []
     columns: dict[str, list[Any]] = {}
     sample_times: list[int] = []
@@ -202,7 +204,7 @@ def read_run(path_or_paths: str | Path | Iterable[str | Path]) -> RunData:
             elif isinstance(record, Message):
                 topic = topics.get(record.channel_id)
                 try:
-                    obj = _decode_json(record.data)
+                    obj = decode_json_object(record.data)
                 except ValueError as exc:
                     info.truncated = True
                     info.stop_reason = f"undecodable message on {topic}: {exc}"
