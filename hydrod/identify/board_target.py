@@ -16,6 +16,7 @@ import math
 import time
 from collections.abc import Callable
 
+from firmware_protocol.errors import VersionMismatchError
 from firmware_protocol.messages import HostState, Sample, Status
 from firmware_protocol.scaling import Calibration
 from hydrod.config import HydrodConfig, SimLinkConfig
@@ -77,8 +78,15 @@ class BoardTarget:
             self.driver.reset_fault()
             self.driver.arm()
         except DriverError as exc:
+            where = self.driver.describe()  # before close(): it names the board process
             self.close()
-            raise TargetError(f"board unreachable ({self.driver.describe()}): {exc}") from exc
+            raise TargetError(f"board unreachable ({where}): {exc}") from exc
+        except VersionMismatchError as exc:
+            # Not a DriverError: without this the board process start() began would be left
+            # running and `hydrod identify` would end in a traceback.
+            where = self.driver.describe()
+            self.close()
+            raise TargetError(f"board refused ({where}): {exc}") from exc
         self._open = True
 
     def __enter__(self) -> BoardTarget:

@@ -17,6 +17,7 @@ from hydrod.commands.identify import limits_from_config, plant_target
 from hydrod.config import load_config
 from hydrod.identify import IdentOptions, identify
 from hydrod.identify.board_target import BoardFaultError, BoardTarget
+from hydrod.identify.target import TargetError
 from sim_target.plants.table1 import TABLE1_COEFFICIENTS
 
 pytestmark = pytest.mark.slow
@@ -87,3 +88,19 @@ def test_cli_board_path_exit_status_on_a_fault(tmp_path: Path,
     ])
     assert main(["identify", "--config", str(path)]) == 1
     assert "failed" in capsys.readouterr().err
+
+
+def test_a_board_of_another_protocol_version_is_refused_and_its_process_stopped(
+        tmp_path: Path) -> None:
+    """A virtual board speaking protocol v2: open() raises TargetError naming the mismatch
+    (which `hydrod identify` reports with exit 3, not a traceback), and the board process that
+    open() started is stopped again."""
+    cfg = load_config(board_config(tmp_path, protocol_version=2))
+    target = BoardTarget(cfg)
+    try:
+        with pytest.raises(TargetError, match="protocol version mismatch"):
+            target.open()
+        assert not target.driver.connected
+        assert target.driver.pid is None  # type: ignore[attr-defined]
+    finally:
+        target.close()
