@@ -386,6 +386,15 @@ def excite(
     bits = prbs(legs * max_leg_samples, seed)
     i_bit = 0
     direction = 1 if session.last.y_mm < center_mm else -1
+
+    def record_step(w_volts: float, leg: bool) -> float:
+        """One sample, recorded; returns the new position."""
+        y_mm = session.step(w_volts).y_mm
+        ws.append(session.w_last_volts)
+        in_leg.append(leg)
+        ys.append(y_mm)
+        return y_mm
+
     for _leg in range(legs):
         y_leg0 = session.last.y_mm
         n = 0
@@ -394,21 +403,14 @@ def excite(
             dither = 0.15 * fs[direction] + 0.5 * e
             w = direction * min(1.15 * fs[direction] + e + dither * bits[i_bit], w_cap)
             i_bit += 1
-            m = session.step(w)
-            ws.append(session.w_last_volts)
-            in_leg.append(True)
-            ys.append(m.y_mm)
-            if direction * (m.y_mm - center_mm) > span_mm:
+            if direction * (record_step(w, True) - center_mm) > span_mm:
                 break
         speed = abs(session.last.y_mm - y_leg0) / (n * T)
         # Brake: oppose until the motion has stopped or reversed.
         for _ in range(50):
             if direction * session.d_mm <= 0.5 * session.q_mm:
                 break
-            m = session.step(-direction * brake_v)
-            ws.append(session.w_last_volts)
-            in_leg.append(False)
-            ys.append(m.y_mm)
+            record_step(-direction * brake_v, False)
         if speed > 0:
             factor = min(max(target_speed_mm_s / speed, 0.5), 3.0)
             excess[direction] = min(max(excess[direction] * factor, 0.02),
