@@ -187,15 +187,23 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
         rt = apply_scheduling(cfg.scheduling)
         for warning in rt.warnings:
             log.warning("realtime_degraded", detail=warning)
-        logger = RunLogger(
-            cfg.logging.directory,
-            sample_fields=sample_fields(built.controller),
-            metadata=_metadata(cfg, source, driver, rt.as_metadata()),
-            flush_interval_s=cfg.logging.flush_interval_s,
-            rotate_bytes=cfg.logging.rotate_bytes,
-            rotate_s=cfg.logging.rotate_s,
-            prefix=cfg.logging.prefix,
-        )
+        try:
+            logger = RunLogger(
+                cfg.logging.directory,
+                sample_fields=sample_fields(built.controller),
+                metadata=_metadata(cfg, source, driver, rt.as_metadata()),
+                flush_interval_s=cfg.logging.flush_interval_s,
+                rotate_bytes=cfg.logging.rotate_bytes,
+                rotate_s=cfg.logging.rotate_s,
+                prefix=cfg.logging.prefix,
+            )
+        except OSError as exc:
+            # Before ARM: nothing was commanded, and a run that cannot be logged must not start.
+            why = exc.strerror or str(exc)
+            log.error("log_unwritable", directory=str(cfg.logging.directory), error=why)
+            print(f"hydrod: {source}: logging.directory {cfg.logging.directory}: cannot create "
+                  f"the run log: {why}", file=sys.stderr)
+            return RunOutcome(EXIT_CONFIG, None, [])
         notifier.ready(f"board {ident.board_id} identified on {driver.describe()}")
         loop = ControlLoop(cfg, driver, built.controller, built.reference, logger, log,
                            notifier=notifier,

@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from hydrod.config import parse_config
-from hydrod.daemon import EXIT_BOARD, run_daemon
+from hydrod.daemon import EXIT_BOARD, EXIT_CONFIG, run_daemon, with_overrides
 from hydrod.logs.read import read_run
 from hydrod.safety import FaultReason
 
@@ -85,6 +85,21 @@ def test_protocol_version_mismatch_is_refused_before_any_command(tmp_path: Path)
     assert outcome.exit_code == EXIT_BOARD
     assert outcome.log_paths == []
     assert not (tmp_path / "runs").exists() or not list((tmp_path / "runs").iterdir())
+
+
+def test_a_log_directory_that_cannot_be_created_exits_2_naming_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """logging.directory below a regular file: exit 2 (a config problem) with a message that
+    names logging.directory, the path and the OS's reason, not a traceback; nothing armed."""
+    blocker = tmp_path / "not_a_dir"
+    blocker.write_text("")
+    cfg = parse_config(yaml.safe_load(write_config(tmp_path).read_text()))
+    cfg = with_overrides(cfg, log_dir=blocker / "runs")
+    outcome = run_daemon(cfg, configure_logs=False)
+    assert outcome.exit_code == EXIT_CONFIG
+    assert outcome.log_paths == []
+    err = capsys.readouterr().err
+    assert "logging.directory" in err and str(blocker / "runs") in err, err
 
 
 def test_unreachable_can_bus_exits_3_naming_the_bus(tmp_path: Path) -> None:
