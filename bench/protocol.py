@@ -20,14 +20,11 @@ from __future__ import annotations
 import argparse
 import os
 import random
-import select
 import statistics
 import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from enum import IntFlag
-from typing import Any
 
 import can
 import serial
@@ -48,26 +45,16 @@ from firmware_protocol import (
     encode_can,
     encode_serial,
 )
-from firmware_protocol.layout import MessageLayout
+from firmware_protocol.layout import MessageLayout, random_message
 from hydrod.drivers.udp_ports import private_multicast_group, private_udp_port
+from sim_target.ptyport import PtyMasterPort
 
 TARGET_US = 20.0
 HOT_PATH = (Sync, Sample, ValveCmd)
 
 
 def random_messages(lay: MessageLayout, n: int, rng: random.Random) -> list[Message]:
-    out = []
-    for _ in range(n):
-        kwargs: dict[str, Any] = {}
-        for f in lay.serial_fields:
-            if f.kind is None:
-                kwargs[f.name] = rng.randint(f.lo, f.hi)
-            elif issubclass(f.kind, IntFlag):
-                kwargs[f.name] = f.kind(rng.choice(sorted(f.allowed())))
-            else:
-                kwargs[f.name] = rng.choice(list(f.kind))
-        out.append(lay.message_type(**kwargs))
-    return out
+    return [random_message(rng, lay) for _ in range(n)]
 
 
 def best_us(run: Callable[[], int], repeat: int) -> float:
@@ -118,30 +105,12 @@ def encode_only(msgs: list[Message], encode: Callable[[Message], object]) -> Cal
     return run
 
 
-class _PtyMaster:
-    """The pty master fd as a SerialPort (the board end of the serial benchmark)."""
-
-    def __init__(self, fd: int) -> None:
-        self.fd = fd
-        self.timeout: float | None = None
-
-    def read(self, size: int = 1) -> bytes:
-        ready, _, _ = select.select([self.fd], [], [], self.timeout)
-        return os.read(self.fd, size) if ready else b""
-
-    def write(self, data: bytes, /) -> int:
-        return os.write(self.fd, data)
-
-    def close(self) -> None:
-        os.close(self.fd)
-
-
 @contextmanager
 def serial_links() -> Iterator[tuple[Link, Link]]:
     master_fd, slave_fd = os.openpty()
     port = serial.Serial(os.ttyname(slave_fd), baudrate=115200)
     os.close(slave_fd)
-    host, board = SerialLink(port, role="host"), SerialLink(_PtyMaster(master_fd), role="board")
+    host, board = SerialLink(port, role="host"), SerialLink(PtyMasterPort(master_fd), role="board")
     try:
         yield host, board
     finally:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
-from typing import Final, Literal
+from typing import TYPE_CHECKING, Any, Final, Literal
 
 from .messages import (
     BoardHeartbeat,
@@ -33,6 +33,9 @@ from .messages import (
     Sync,
     ValveCmd,
 )
+
+if TYPE_CHECKING:
+    import random
 
 Direction = Literal["host", "board"]
 
@@ -130,6 +133,20 @@ class MessageLayout:
     @property
     def name(self) -> str:
         return self.message_type.__name__
+
+
+def random_message(rng: random.Random, lay: MessageLayout) -> Message:
+    """A message of `lay` with every field drawn from its whole valid range: seeded and fast,
+    for fuzzing and benchmarks where hypothesis does not drive."""
+    kwargs: dict[str, Any] = {}
+    for f in lay.serial_fields:
+        if f.kind is None:
+            kwargs[f.name] = rng.randint(f.lo, f.hi)
+        elif issubclass(f.kind, IntFlag):
+            kwargs[f.name] = f.kind(rng.choice(sorted(f.allowed())))
+        else:
+            kwargs[f.name] = rng.choice(list(f.kind))
+    return lay.message_type(**kwargs)
 
 
 def _one(

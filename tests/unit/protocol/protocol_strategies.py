@@ -5,7 +5,6 @@ Built from firmware_protocol.layout so a new field is covered without editing th
 
 from __future__ import annotations
 
-import random
 from enum import IntFlag
 from typing import Any
 
@@ -50,17 +49,3 @@ LAYOUT_IDS = [lay.name for lay in LAYOUTS]
 
 def sender_of(msg: Message) -> str:
     return "board" if isinstance(msg, BOARD_MESSAGES) else "host"
-
-
-def random_message(rng: random.Random, lay: MessageLayout | None = None) -> Message:
-    """A seeded random message (for fuzzing and benchmarks, where hypothesis does not drive)."""
-    lay = lay or rng.choice(LAYOUTS)
-    kwargs: dict[str, Any] = {}
-    for f in lay.serial_fields:
-        if f.kind is None:
-            kwargs[f.name] = rng.randint(f.lo, f.hi)
-        elif issubclass(f.kind, IntFlag):
-            kwargs[f.name] = f.kind(rng.choice(sorted(f.allowed())))
-        else:
-            kwargs[f.name] = rng.choice(list(f.kind))
-    return lay.message_type(**kwargs)

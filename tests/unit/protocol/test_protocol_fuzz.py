@@ -10,7 +10,7 @@ import random
 import can
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from protocol_strategies import random_message, sender_of
+from protocol_strategies import sender_of
 
 from firmware_protocol import (
     LAYOUTS,
@@ -30,6 +30,7 @@ from firmware_protocol import (
     encode_can,
     encode_serial,
 )
+from firmware_protocol.layout import random_message
 
 CHECK_SAMPLE = Sample(
     seq=77,
