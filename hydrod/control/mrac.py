@@ -82,7 +82,13 @@ from __future__ import annotations
 
 import math
 
-from hydrod.control.base import NAN, Controller, ReferenceModelState, require_finite
+from hydrod.control.base import (
+    NAN,
+    Controller,
+    ReferenceModelState,
+    require_finite,
+    saturate,
+)
 from hydrod.control.params import ControlConfigError, ControllerParams
 
 _CUR_COLUMNS: dict[str, tuple[str, ...]] = {
@@ -398,8 +404,7 @@ class MracController(Controller):
         for j, i in enumerate(self._cur_idx):
             sigma += th[c0 + j] * ind[i]
         w_unsat = u + sigma
-        wmax = self._wmax
-        w = wmax if w_unsat > wmax else (-wmax if w_unsat < -wmax else w_unsat)
+        w = saturate(w_unsat, self._wmax)
 
         # 5. store the applied command and the history
         self._y2 = self._y1

@@ -11,7 +11,13 @@ both are judged against the same x):
 
 from __future__ import annotations
 
-from hydrod.control.base import NAN, Controller, ReferenceModelState, require_finite
+from hydrod.control.base import (
+    NAN,
+    Controller,
+    ReferenceModelState,
+    require_finite,
+    saturate,
+)
 from hydrod.control.params import ControlConfigError, ControllerParams
 
 
@@ -56,7 +62,7 @@ class PidController(Controller):
         p_term = self._kp * e
         u = p_term + self._integral + self._d
         wmax = self._wmax
-        w = wmax if u > wmax else (-wmax if u < -wmax else u)
+        w = saturate(u, wmax)
         i_used = self._integral
         # Conditional integration: integrate unless saturated and the error pushes further out.
         integrating = not ((u > wmax and e > 0.0) or (u < -wmax and e < 0.0))
