@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Any
 
@@ -26,8 +27,10 @@ def register(subparsers: Any) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.duration is not None and not args.duration > 0:
-        print(f"hydrod run: --duration {args.duration}: must be > 0", file=sys.stderr)
+    # with_overrides does not re-validate: inf would reach the loop after ARM.
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        print(f"hydrod run: --duration {args.duration}: must be a finite number > 0",
+              file=sys.stderr)
         return EXIT_CONFIG
     try:
         cfg = load_config(args.config)

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from hydrod.cli import main as cli_main
 from hydrod.config import parse_config
 from hydrod.daemon import EXIT_BOARD, EXIT_CONFIG, run_daemon, with_overrides
 from hydrod.logs.read import read_run
@@ -100,6 +101,17 @@ def test_a_log_directory_that_cannot_be_created_exits_2_naming_it(
     assert outcome.log_paths == []
     err = capsys.readouterr().err
     assert "logging.directory" in err and str(blocker / "runs") in err, err
+
+
+@pytest.mark.parametrize("duration", ["inf", "nan", "0", "-1"])
+def test_run_refuses_a_duration_that_is_not_a_finite_positive_number(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], duration: str) -> None:
+    """`hydrod run --duration inf`: exit 2 naming --duration and the value, before any board is
+    started (inf got past the check, reached the loop after ARM and ended in a traceback)."""
+    args = ["run", "--config", str(write_config(tmp_path)), "--duration", duration]
+    assert cli_main(args) == EXIT_CONFIG
+    err = capsys.readouterr().err
+    assert "--duration" in err and duration in err, err
 
 
 def test_unreachable_can_bus_exits_3_naming_the_bus(tmp_path: Path) -> None:
