@@ -7,8 +7,12 @@ link:
   channel: "ff11::1:3"        # interface-local: never leaves this host
   bitrate: null
   node_id: 1
+  # python-can binds ("", port): every bus on one UDP port hears every group joined on the
+  # host, so a private bus needs its own port as well (below the ephemeral range, 32768).
+  bus_kwargs: {port: 23113}
 sim:
-  transport: {kind: can, interface: udp_multicast, channel: "ff11::1:3", node_id: 1}
+  transport: {kind: can, interface: udp_multicast, channel: "ff11::1:3", node_id: 1,
+              bus_kwargs: {port: 23113}}
   timing: realtime
   sample_period_s: 0.1
   plant: {name: table1, mass: "15kg"}
