@@ -218,8 +218,11 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
             try:
                 driver.arm()
             except DriverError as exc:
-                log.error("arm_refused", error=str(exc))
-                loop.event("arm_refused", reason=str(exc))
+                # What was lost may be the ack, not the ARM: the board could be armed. Disarm
+                # (best effort) rather than leave it to the board's command watchdog.
+                disarmed = driver.disarm()
+                log.error("arm_refused", error=str(exc), disarmed=disarmed)
+                loop.event("arm_refused", reason=str(exc), disarmed=disarmed)
                 print(f"hydrod: the board refused to arm: {exc}", file=sys.stderr)
                 return RunOutcome(EXIT_BOARD, None, logger.paths)
             loop.event("armed", board_id=ident.board_id)

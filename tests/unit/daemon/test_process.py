@@ -10,13 +10,17 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
 
+from firmware_protocol.messages import Command, CommandMsg
+from hydrod import daemon
 from hydrod.cli import main as cli_main
 from hydrod.config import parse_config
 from hydrod.daemon import EXIT_BOARD, EXIT_CONFIG, run_daemon, with_overrides
+from hydrod.drivers import BoardDriver, HandshakeError, make_driver
 from hydrod.logs.read import read_run
 from hydrod.safety import FaultReason
 
@@ -112,6 +116,36 @@ def test_run_refuses_a_duration_that_is_not_a_finite_positive_number(
     assert cli_main(args) == EXIT_CONFIG
     err = capsys.readouterr().err
     assert "--duration" in err and duration in err, err
+
+
+def test_an_arm_whose_ack_never_came_is_followed_by_a_disarm(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """ARM sent but its ack lost (HandshakeError): the board may be armed, so hydrod sends
+    DISARM before it exits 3 instead of leaving the board to its command watchdog."""
+    calls: list[str] = []
+
+    def driver_with_a_lost_arm_ack(link: Any) -> BoardDriver:
+        driver = make_driver(link)
+        real_disarm = driver.disarm
+
+        def arm() -> None:
+            driver._send(CommandMsg(command=Command.ARM))
+            calls.append("arm")
+            raise HandshakeError("no CommandAck from the board within 2 s (ack of ARM)")
+
+        def disarm(ack_timeout_s: float | None = None) -> bool:
+            calls.append("disarm")
+            return real_disarm(ack_timeout_s)
+
+        driver.arm = arm  # type: ignore[method-assign]
+        driver.disarm = disarm  # type: ignore[method-assign]
+        return driver
+
+    monkeypatch.setattr(daemon, "make_driver", driver_with_a_lost_arm_ack)
+    cfg = parse_config(yaml.safe_load(write_config(tmp_path).read_text()))
+    outcome = run_daemon(cfg, configure_logs=False)
+    assert outcome.exit_code == EXIT_BOARD
+    assert calls == ["arm", "disarm"]
 
 
 def test_unreachable_can_bus_exits_3_naming_the_bus(tmp_path: Path) -> None:
