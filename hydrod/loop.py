@@ -273,15 +273,15 @@ class ControlLoop:
 
     def run(self, duration_s: float | None = None) -> LoopResult:
         period = self.period_ns
-        start = self.clock()
-        end = None if duration_s is None else start + round(duration_s * 1e9)
-        self._end_ns = end
-        deadline = start + period
-        self._window_start_ns = start
-        self._last_wd_ns = start
-        self.event("started", period_s=self.cfg.period_s, driver=self.driver.describe())
         result: LoopResult | None = None
-        try:
+        try:  # from the first statement on: whatever raises, the finally nulls the valve
+            start = self.clock()
+            end = None if duration_s is None else start + round(duration_s * 1e9)
+            self._end_ns = end
+            deadline = start + period
+            self._window_start_ns = start
+            self._last_wd_ns = start
+            self.event("started", period_s=self.cfg.period_s, driver=self.driver.describe())
             while self._stop_reason is None:
                 if end is not None and deadline > end:
                     self._stop_reason = "duration"

@@ -7,6 +7,7 @@ and checks the last VALVE_CMD hydrod sent, the latched reason, and the MCAP log.
 
 from __future__ import annotations
 
+import math
 import threading
 from pathlib import Path
 
@@ -360,3 +361,16 @@ def test_board_killed_on_can_the_loop_does_not_wait_out_disarm_acks(tmp_path: Pa
     # DISARM sent, never acknowledged
     assert fault["disarmed"] is False and safe["disarmed"] is False, run.events
     assert safe["valve_null_sent"] is True
+
+
+def test_an_error_before_the_first_cycle_still_ends_with_the_board_disarmed(
+        tmp_path: Path) -> None:
+    """Whatever raises inside run() — here a duration too large for a nanosecond deadline —
+    the loop's safe stop has already nulled the valve and disarmed the armed board."""
+    cfg = sim_config(tmp_path)
+    with session(cfg) as s:
+        assert s.board_status()["state"] == "ARMED"
+        with pytest.raises(OverflowError):
+            s.loop.run(math.inf)
+        status = s.board_status()
+        assert status["state"] in ("IDLE", "FAULT") and status["valve_volts"] == 0.0, status
