@@ -63,10 +63,6 @@ def wire_value(msg: Message, lay: MessageLayout, f: Field) -> int:
     return v
 
 
-def wire_values(msg: Message, lay: MessageLayout, fields: tuple[Field, ...]) -> list[int]:
-    return [wire_value(msg, lay, f) for f in fields]
-
-
 def encode_error(msg: Message, lay: MessageLayout) -> EncodeError:
     """The precise EncodeError for a message whose fast-path pack failed."""
     for f in lay.serial_fields:

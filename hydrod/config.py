@@ -390,8 +390,9 @@ class SafetyConfig(_Model):
 class LoggingConfig(_Model):
     directory: Path = Path("runs")
     prefix: str = Field(default="hydrod", pattern=r"^[A-Za-z0-9_.-]+$")
-    # 0.9 s: 9 samples per zstd chunk at 10 Hz meets <= 10 MB/h and <= 50 µs per sample
-    # (bench/log_cost.py), and a kill -9 still loses at most 0.9 s + one chunk write (< 1 ms).
+    # 0.9 s: 9 samples per zstd chunk at 10 Hz (fewer, larger chunks: smaller and cheaper to
+    # write than 0.5 s, measured by bench/log_cost.py), and a kill -9 still loses at most
+    # 0.9 s + one chunk write (< 1 ms).
     flush_interval_s: float = Field(
         default=0.9, gt=0, le=1.0,
         description="<= 1 s: a kill -9 loses at most this much plus one chunk write",

@@ -40,15 +40,6 @@ class Fault:
     detail: str
     board_code: FaultCode = FaultCode.NONE
 
-    def as_event(self) -> dict[str, str]:
-        return {
-            "event": "fault",
-            "reason": self.reason.name,
-            "reason_code": str(int(self.reason)),
-            "board_code": self.board_code.name,
-            "detail": self.detail,
-        }
-
 
 class SafetyMonitor:
     """Checks each cycle against SafetyConfig; remembers the latched fault."""
