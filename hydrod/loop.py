@@ -42,6 +42,15 @@ HEAD_FIELDS: tuple[str, ...] = (
     "cycle", "seq", "t_mono_ns", "t_board_us", "encoder_count", "p_a_raw", "p_b_raw", "status",
     "y_mm", "v_mm_s", "p_a_bar", "p_b_bar",
 )
+#: Decimals kept in the log for the display-only estimates (v_mm_s: 1e-4 mm/s, p_a_bar and p_b_bar:
+#: 1e-4 bar, finer than one encoder count per period or one ADC count): neither the controller
+#: nor the safety checks read the logged values, the raw counts are logged beside them, and their
+#: 16-17 digit tails cost ~11 B per sample compressed. y_mm and the controller's values are never
+#: rounded. hydrod replay applies the same rounding and compares the rounded value bit for bit.
+LOGGED_DECIMALS: dict[str, int] = {"v_mm_s": 4, "p_a_bar": 4, "p_b_bar": 4}
+_V_DECIMALS = LOGGED_DECIMALS["v_mm_s"]
+_P_DECIMALS = LOGGED_DECIMALS["p_a_bar"]
+
 #: Fields after the controller's telemetry.
 TAIL_FIELDS: tuple[str, ...] = (
     "dac_counts", "lateness_us", "sync_to_sample_us", "compute_us", "sync_to_cmd_us",
@@ -421,7 +430,8 @@ class ControlLoop:
         if sample is not None:
             head: tuple[float, ...] = (
                 cycle, seq, t_sync, sample.board_time_us, sample.encoder_count, sample.p_a_raw,
-                sample.p_b_raw, int(sample.status), y, v, p_a, p_b)
+                sample.p_b_raw, int(sample.status), y, round(v, _V_DECIMALS),
+                round(p_a, _P_DECIMALS), round(p_b, _P_DECIMALS))
         else:
             head = (cycle, seq, t_sync, NAN, NAN, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
         tel_sel = [tel[i] for i in self._tel_index] if tel is not self._nan_tel else tel

@@ -4,7 +4,9 @@ it the logged measurements, check every logged command and telemetry value bit f
 What is replayed, per logged cycle, following hydrod.loop.ControlLoop._cycle:
 
 - estimate: y_mm, v_mm_s, p_a_bar, p_b_bar from the logged raw counts (the loop's Estimator,
-  reset at every re-arm), for every cycle with a SAMPLE;
+  reset at every re-arm), for every cycle with a SAMPLE; v_mm_s, p_a_bar and p_b_bar are logged
+  rounded to hydrod.loop.LOGGED_DECIMALS, so the replayed ones are rounded the same way and the
+  rounded values compared bit for bit (the Estimator itself keeps the unrounded state);
 - reference: r(k) = r0 + reference(k - k0), r0 = y at the (re)start when relative_to_start;
 - controller: reset(y) at the first step and at the first step after every re-arm, then
   step(r_mm, y_mm) with the *logged* r_mm and y_mm; every telemetry field is compared;
@@ -52,7 +54,7 @@ from hydrod.logs.read import (
     expand_paths,
     iter_records,
 )
-from hydrod.loop import HEAD_FIELDS, TAIL_FIELDS, Estimator, sample_fields
+from hydrod.loop import HEAD_FIELDS, LOGGED_DECIMALS, TAIL_FIELDS, Estimator, sample_fields
 from hydrod.safety import SafetyMonitor
 
 #: The estimate stage's fields, compared in this order before the reference and controller.
@@ -455,6 +457,9 @@ class _Replayer:
                         fault=FaultCode.NONE)
         values = self.estimator.update(sample)
         for name, value in zip(ESTIMATE_FIELDS, values, strict=True):
+            decimals = LOGGED_DECIMALS.get(name)
+            if decimals is not None:
+                value = round(value, decimals)
             bad = self._check_float(cycle, name, "estimate", s[name], value)
             if bad is not None:
                 return bad

@@ -130,3 +130,28 @@ def test_a_lost_rearm_event_is_a_loop_state_mismatch(held_run: list[Path],
     res = replay(bad)
     assert res.mismatch is not None and res.mismatch.quantity == "stepped"
     assert "holding" in res.mismatch.detail
+
+
+def test_display_estimates_are_logged_rounded_and_y_mm_is_not(run: list[Path]) -> None:
+    """v_mm_s, p_a_bar, p_b_bar are logged rounded to LOGGED_DECIMALS (1e-4); y_mm is exact."""
+    from replay_logs import samples_of
+
+    from hydrod.loop import LOGGED_DECIMALS
+
+    samples = [s for s in samples_of(run) if s["y_mm"] is not None]
+    assert samples
+    for s in samples:
+        for name, decimals in LOGGED_DECIMALS.items():
+            assert s[name] == round(s[name], decimals), (name, s[name])
+    # The counts-to-mm calibration gives long tails that must survive unrounded.
+    assert any(s["y_mm"] != round(s["y_mm"], 4) for s in samples)
+
+
+def test_an_unrounded_display_estimate_is_an_estimate_mismatch(
+        run: list[Path], tmp_path: Path) -> None:
+    """Replay compares the rounded value bit for bit: one ulp off the rounded p_a_bar fails."""
+    k = stepped_cycle(run, 9)
+    res = replay(rewrite(run, tmp_path / "p.mcap", sample=at_cycle(k, ulp_up("p_a_bar"))))
+    assert res.mismatch is not None
+    assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
+        k, "p_a_bar", "estimate")
