@@ -60,3 +60,6 @@ scheduling:                   # needs CAP_SYS_NICE / LimitRTPRIO and LimitMEMLOC
   cpu_affinity: [1]
   mlockall: true
   busy_wait_s: 0.0002         # sleep to 200 us before the deadline, then spin
+  cpu_dma_latency_us: 0       # PM QoS: keep idle CPUs out of deep C-states while running (the
+                              # wake-up from them costs 100 us and more); needs write access to
+                              # /dev/cpu_dma_latency (see hydrod.service), else a warning

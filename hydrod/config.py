@@ -390,11 +390,12 @@ class SafetyConfig(_Model):
 class LoggingConfig(_Model):
     directory: Path = Path("runs")
     prefix: str = Field(default="hydrod", pattern=r"^[A-Za-z0-9_.-]+$")
-    # 0.9 s: 9 samples per zstd chunk at 10 Hz (fewer, larger chunks: smaller and cheaper to
-    # write than 0.5 s, measured by bench/log_cost.py), and a kill -9 still loses at most
-    # 0.9 s + one chunk write (< 1 ms).
+    # 0.95 s: no record waits longer than this to be on disk; at 10 Hz the writer then ends a
+    # chunk every 10th sample (fewer, larger chunks: smaller and cheaper to write, measured by
+    # bench/log_cost.py), with 50 ms of margin either side of the 10th, and a kill -9 loses at
+    # most 0.95 s + one chunk write (< 1 ms).
     flush_interval_s: float = Field(
-        default=0.9, gt=0, le=1.0,
+        default=0.95, gt=0, le=1.0,
         description="<= 1 s: a kill -9 loses at most this much plus one chunk write",
     )
     rotate_bytes: int | None = Field(default=256 * 1024 * 1024, gt=0)
@@ -416,6 +417,13 @@ class SchedulingConfig(_Model):
         default=0.0, description="sleep until this long before the deadline, then spin"
     )
     gc_freeze: bool = True
+    cpu_dma_latency_us: int | None = Field(
+        default=None,
+        ge=0,
+        le=1_000_000,
+        description="hold this PM QoS CPU wake-up latency bound (/dev/cpu_dma_latency) while "
+        "running; 0 keeps idle CPUs out of deep idle states, as cyclictest does",
+    )
 
 
 # ---- top level ----------------------------------------------------------------------

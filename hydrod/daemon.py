@@ -43,8 +43,14 @@ from hydrod.control.reference import FromSamples, Ramp, Reference, Sine, Square,
 from hydrod.drivers import BoardDriver, DriverError, make_driver
 from hydrod.logs.mcap_log import RunLogger
 from hydrod.logs.setup import configure_logging
-from hydrod.loop import ControlLoop, LoopResult, sample_fields, status_stream_for
-from hydrod.runtime import Notifier, apply_scheduling, freeze_gc
+from hydrod.loop import (
+    ControlLoop,
+    LoopResult,
+    logged_decimals,
+    sample_fields,
+    status_stream_for,
+)
+from hydrod.runtime import Notifier, RuntimeReport, apply_scheduling, freeze_gc
 
 EXIT_OK = 0
 EXIT_FAULT = 1
@@ -166,6 +172,7 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
     notifier = Notifier()
     driver = make_driver(cfg.link)
     logger: RunLogger | None = None
+    rt: RuntimeReport | None = None
     try:
         try:
             driver.start()
@@ -187,10 +194,12 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
         rt = apply_scheduling(cfg.scheduling)
         for warning in rt.warnings:
             log.warning("realtime_degraded", detail=warning)
+        fields = sample_fields(built.controller)
         try:
             logger = RunLogger(
                 cfg.logging.directory,
-                sample_fields=sample_fields(built.controller),
+                sample_fields=fields,
+                decimals=logged_decimals(fields),
                 metadata=_metadata(cfg, source, driver, rt.as_metadata()),
                 flush_interval_s=cfg.logging.flush_interval_s,
                 rotate_bytes=cfg.logging.rotate_bytes,
@@ -250,6 +259,8 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
         if logger is not None:
             logger.close()
         driver.shutdown()
+        if rt is not None:
+            rt.release()
         notifier.close()
 
 

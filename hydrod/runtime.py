@@ -11,6 +11,7 @@ from __future__ import annotations
 import gc
 import os
 import socket
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,15 +29,41 @@ class RuntimeReport:
     fifo_priority: int | None = None
     cpu_affinity: list[int] | None = None
     mlockall: bool = False
+    cpu_dma_latency_us: int | None = None
     warnings: list[str] = field(default_factory=list)
+    # The PM QoS request lasts exactly as long as this file stays open.
+    _qos_fd: int | None = field(default=None, repr=False)
 
     def as_metadata(self) -> dict[str, str]:
         return {
             "fifo_priority": str(self.fifo_priority),
             "cpu_affinity": ",".join(map(str, self.cpu_affinity)) if self.cpu_affinity else "",
             "mlockall": str(self.mlockall),
+            "cpu_dma_latency_us": str(self.cpu_dma_latency_us),
             "warnings": "; ".join(self.warnings),
         }
+
+    def release(self) -> None:
+        """Drop what outlives the call (the PM QoS request); idempotent."""
+        if self._qos_fd is not None:
+            os.close(self._qos_fd)
+            self._qos_fd = None
+
+
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
+
+
+def hold_cpu_dma_latency(latency_us: int, path: str | None = None) -> int:
+    """Open the PM QoS device and request `latency_us`; the request holds until the returned
+    descriptor is closed. On a VM or a laptop, waking a CPU from deep idle costs 100 us and
+    more, which is the whole of the 10 Hz loop's wake-up budget."""
+    fd = os.open(path or CPU_DMA_LATENCY, os.O_WRONLY | os.O_CLOEXEC)
+    try:
+        os.write(fd, struct.pack("=i", latency_us))
+    except OSError:
+        os.close(fd)
+        raise
+    return fd
 
 
 def _mlockall() -> None:
@@ -50,7 +77,8 @@ def _mlockall() -> None:
 
 
 def apply_scheduling(cfg: SchedulingConfig) -> RuntimeReport:
-    """Apply affinity, mlockall and SCHED_FIFO (in that order) to the calling process."""
+    """Apply affinity, mlockall, SCHED_FIFO and the PM QoS latency (in that order) to the calling
+    process. Call `release()` on the report when the run ends."""
     report = RuntimeReport()
     if cfg.cpu_affinity is not None:
         try:
@@ -78,6 +106,17 @@ def apply_scheduling(cfg: SchedulingConfig) -> RuntimeReport:
             report.warnings.append(
                 f"SCHED_FIFO priority {cfg.fifo_priority} not applied: {exc.strerror} "
                 "(needs CAP_SYS_NICE or LimitRTPRIO); running SCHED_OTHER"
+            )
+    if cfg.cpu_dma_latency_us is not None:
+        try:
+            report._qos_fd = hold_cpu_dma_latency(cfg.cpu_dma_latency_us)
+            report.cpu_dma_latency_us = cfg.cpu_dma_latency_us
+        except OSError as exc:
+            report.warnings.append(
+                f"cpu_dma_latency_us {cfg.cpu_dma_latency_us} not applied: "
+                f"{CPU_DMA_LATENCY}: {exc.strerror} (needs write access to it, e.g. root or a "
+                "udev rule; under systemd DeviceAllow= and no PrivateDevices=); idle CPUs may "
+                "wake late"
             )
     return report
 

@@ -5,14 +5,16 @@ from __future__ import annotations
 import math
 import os
 import socket
+import sys
 from pathlib import Path
 
 import pytest
 
 from firmware_protocol.messages import FaultCode, Sample, Status
 from firmware_protocol.scaling import Calibration
+from hydrod import runtime
 from hydrod.config import SafetyConfig, SchedulingConfig
-from hydrod.runtime import Notifier, apply_scheduling
+from hydrod.runtime import Notifier, apply_scheduling, hold_cpu_dma_latency
 from hydrod.safety import FaultReason, SafetyMonitor
 
 CAL = Calibration()
@@ -150,3 +152,36 @@ def test_scheduling_applies_what_is_permitted_and_warns_about_the_rest() -> None
     finally:
         os.sched_setscheduler(0, before[0], os.sched_param(0))
         os.sched_setaffinity(0, before[1])
+
+
+def test_cpu_dma_latency_request_is_written_and_held_until_release(tmp_path: Path) -> None:
+    """The PM QoS request is the 32-bit latency written to the device; it lasts while the
+    descriptor is open, and release() closes it (twice is harmless)."""
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(b"")
+    fd = hold_cpu_dma_latency(0, str(dev))
+    try:
+        assert dev.read_bytes() == (0).to_bytes(4, sys.byteorder)
+        os.fstat(fd)  # still open: the request holds
+    finally:
+        os.close(fd)
+    report = apply_scheduling(SchedulingConfig(cpu_dma_latency_us=0))
+    try:
+        if os.access(runtime.CPU_DMA_LATENCY, os.W_OK):
+            assert report.cpu_dma_latency_us == 0 and not report.warnings
+        else:
+            assert any("cpu_dma_latency_us 0 not applied" in w for w in report.warnings)
+    finally:
+        report.release()
+        report.release()
+    assert report.as_metadata()["cpu_dma_latency_us"] in ("0", "None")
+
+
+def test_an_unusable_cpu_dma_latency_device_is_a_warning_not_a_failure(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """A rig without the device (or under PrivateDevices=) keeps running, and says why."""
+    monkeypatch.setattr(runtime, "CPU_DMA_LATENCY", str(tmp_path / "absent"))
+    report = apply_scheduling(SchedulingConfig(cpu_dma_latency_us=10))
+    assert report.cpu_dma_latency_us is None
+    assert any("cpu_dma_latency_us 10 not applied" in w and "absent" in w
+               for w in report.warnings)
