@@ -42,14 +42,34 @@ HEAD_FIELDS: tuple[str, ...] = (
     "cycle", "seq", "t_mono_ns", "t_board_us", "encoder_count", "p_a_raw", "p_b_raw", "status",
     "y_mm", "v_mm_s", "p_a_bar", "p_b_bar",
 )
-#: Decimals kept in the log for the display-only estimates (v_mm_s: 1e-4 mm/s, p_a_bar and p_b_bar:
-#: 1e-4 bar, finer than one encoder count per period or one ADC count): neither the controller
-#: nor the safety checks read the logged values, the raw counts are logged beside them, and their
-#: 16-17 digit tails cost ~11 B per sample compressed. y_mm and the controller's values are never
-#: rounded. hydrod replay applies the same rounding and compares the rounded value bit for bit.
-LOGGED_DECIMALS: dict[str, int] = {"v_mm_s": 4, "p_a_bar": 4, "p_b_bar": 4}
-_V_DECIMALS = LOGGED_DECIMALS["v_mm_s"]
-_P_DECIMALS = LOGGED_DECIMALS["p_a_bar"]
+#: Decimals kept in the log (the logger rounds, hydrod replay rounds its recomputed values the
+#: same way and compares bit for bit; the precision is recorded in the log's sample schema).
+#: Full float64 digits of state nobody reads to 1e-9 cost most of a sample's compressed size:
+#: - v_mm_s, p_a_bar, p_b_bar: display estimates, 1e-4 (finer than one encoder count per
+#:   period or one ADC count; the raw counts are logged beside them);
+#: - the controller's diagnostic state (reference model x, errors, theta-hat, friction
+#:   estimates): 1e-9, some six orders below the encoder's 1 um;
+#: - timing figures: 0.1 us.
+#: Never rounded: y_mm, r_mm, the command and its parts (u, sigma, w, PID terms, DAC count).
+LOGGED_DECIMALS: dict[str, int] = {
+    "v_mm_s": 4, "p_a_bar": 4, "p_b_bar": 4,
+    "x_mm": 9, "e_mm": 9, "epsilon_volts": 9,
+    "f_s_pos_volts": 9, "f_s_neg_volts": 9, "f_c_pos_volts": 9, "f_c_neg_volts": 9,
+    "lateness_us": 1, "sync_to_sample_us": 1, "compute_us": 1, "sync_to_cmd_us": 1,
+}
+#: theta_0, theta_1, ... (as many as the controller has): diagnostic state, like x_mm.
+THETA_DECIMALS = 9
+
+
+def logged_decimals(fields: Sequence[str]) -> dict[str, int]:
+    """The logged precision of those of `fields` that the log rounds (see LOGGED_DECIMALS)."""
+    out: dict[str, int] = {}
+    for name in fields:
+        if name in LOGGED_DECIMALS:
+            out[name] = LOGGED_DECIMALS[name]
+        elif name.startswith("theta_") and name[6:].isdigit():
+            out[name] = THETA_DECIMALS
+    return out
 
 #: Fields after the controller's telemetry.
 TAIL_FIELDS: tuple[str, ...] = (
@@ -157,6 +177,9 @@ class TimingStats:
     sync_to_sample_us: list[float] = field(default_factory=list)
     compute_us: list[float] = field(default_factory=list)
     sync_to_cmd_us: list[float] = field(default_factory=list)
+    #: the loop's own logging cost: its log_sample call (round, encode, enqueue), after the
+    #: command went out (so not in any sample's record)
+    log_call_us: list[float] = field(default_factory=list)
 
     def add(self, lateness: float, s2s: float, comp: float, s2c: float) -> None:
         self.lateness_us.append(lateness)
@@ -167,19 +190,22 @@ class TimingStats:
 
     def summary(self) -> dict[str, float]:
         out: dict[str, float] = {}
-        for name in ("lateness_us", "sync_to_sample_us", "compute_us", "sync_to_cmd_us"):
+        for name in ("lateness_us", "sync_to_sample_us", "compute_us", "sync_to_cmd_us",
+                     "log_call_us"):
             values = sorted(getattr(self, name))
             base = name.removesuffix("_us")
             if values:
                 out[f"{base}_median_us"] = values[len(values) // 2]
                 out[f"{base}_p99_us"] = values[min(len(values) - 1, int(len(values) * 0.99))]
                 out[f"{base}_max_us"] = values[-1]
+        if self.log_call_us:  # a cost per sample: its mean is the figure
+            out["log_call_mean_us"] = math.fsum(self.log_call_us) / len(self.log_call_us)
         out["cycles"] = float(len(self.lateness_us))
         return out
 
     def clear(self) -> None:
         for values in (self.lateness_us, self.sync_to_sample_us, self.compute_us,
-                       self.sync_to_cmd_us):
+                       self.sync_to_cmd_us, self.log_call_us):
             values.clear()
 
 
@@ -430,16 +456,19 @@ class ControlLoop:
         if sample is not None:
             head: tuple[float, ...] = (
                 cycle, seq, t_sync, sample.board_time_us, sample.encoder_count, sample.p_a_raw,
-                sample.p_b_raw, int(sample.status), y, round(v, _V_DECIMALS),
-                round(p_a, _P_DECIMALS), round(p_b, _P_DECIMALS))
+                sample.p_b_raw, int(sample.status), y, v, p_a, p_b)
         else:
             head = (cycle, seq, t_sync, NAN, NAN, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
         tel_sel = [tel[i] for i in self._tel_index] if tel is not self._nan_tel else tel
+        t_log = clock()
         self.sink.log_sample(self.wall(), (
             *head, *tel_sel, dac, lateness_us, s2s, comp, s2c, fault_code,
             0 if sample is not None else 1))
+        log_us = (clock() - t_log) / 1e3
         self._window.add(lateness_us, s2s, comp, s2c)
         self._run_stats.add(lateness_us, s2s, comp, s2c)
+        self._window.log_call_us.append(log_us)
+        self._run_stats.log_call_us.append(log_us)
         if late_ns >= self.period_ns // 2:
             self._deadlines_met = False
         self._y_mm = y

@@ -4,12 +4,15 @@ it the logged measurements, check every logged command and telemetry value bit f
 What is replayed, per logged cycle, following hydrod.loop.ControlLoop._cycle:
 
 - estimate: y_mm, v_mm_s, p_a_bar, p_b_bar from the logged raw counts (the loop's Estimator,
-  reset at every re-arm), for every cycle with a SAMPLE; v_mm_s, p_a_bar and p_b_bar are logged
-  rounded to hydrod.loop.LOGGED_DECIMALS, so the replayed ones are rounded the same way and the
-  rounded values compared bit for bit (the Estimator itself keeps the unrounded state);
+  reset at every re-arm), for every cycle with a SAMPLE;
 - reference: r(k) = r0 + reference(k - k0), r0 = y at the (re)start when relative_to_start;
 - controller: reset(y) at the first step and at the first step after every re-arm, then
   step(r_mm, y_mm) with the *logged* r_mm and y_mm; every telemetry field is compared;
+- precision: a field the log rounded (its schema says so, ``x-hydrod-decimals``: the display
+  estimates v_mm_s, p_a_bar, p_b_bar and the controller's diagnostic state, see
+  hydrod.loop.LOGGED_DECIMALS) is compared after the same rounding of the replayed value, bit
+  for bit; the replay itself runs on unrounded state. The command (u, sigma, w, the DAC count)
+  and y_mm are never rounded;
 - command: the safety clamp and stuck-encoder check (SafetyMonitor.check_command), the DAC
   count, the fault code; on a missed SAMPLE the loop holds the previous DAC count (or nulls it
   on a fault), and the controller is not called at all.
@@ -38,14 +41,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.records import Channel, Message, Metadata
+from mcap.records import Channel, Message, Metadata, Schema
 
 from firmware_protocol.messages import FaultCode, Sample, Status
 from hydrod.config import ConfigError, HydrodConfig, parse_config
 from hydrod.control import MODES, ControlConfigError, Controller, make_controller
 from hydrod.control.reference import Reference
 from hydrod.daemon import controller_params, make_reference
-from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC
+from hydrod.logs.mcap_log import (
+    EVENT_TOPIC,
+    SAMPLE_SCHEMA_NAME,
+    SAMPLE_TOPIC,
+    round_to_decimals,
+    schema_decimals,
+)
 from hydrod.logs.read import (
     FileInfo,
     LogReadError,
@@ -54,7 +63,7 @@ from hydrod.logs.read import (
     expand_paths,
     iter_records,
 )
-from hydrod.loop import HEAD_FIELDS, LOGGED_DECIMALS, TAIL_FIELDS, Estimator, sample_fields
+from hydrod.loop import HEAD_FIELDS, TAIL_FIELDS, Estimator, sample_fields
 from hydrod.safety import SafetyMonitor
 
 #: The estimate stage's fields, compared in this order before the reference and controller.
@@ -182,7 +191,7 @@ def same_float(logged: Any, replayed: float) -> bool:
 
 @dataclass
 class _Record:
-    kind: str  # "meta" | "sample" | "event"
+    kind: str  # "schema" | "meta" | "sample" | "event" | "end"
     path: Path
     payload: Any
 
@@ -216,6 +225,13 @@ def _records(paths: Sequence[Path], infos: list[FileInfo]) -> Iterator[_Record]:
         for record in iter_records(path, info):
             if isinstance(record, Channel):
                 topics[record.id] = record.topic
+            elif isinstance(record, Schema) and record.name == SAMPLE_SCHEMA_NAME:
+                try:
+                    schema = json.loads(record.data)
+                except ValueError:
+                    schema = {}
+                yield _Record("schema", path, schema_decimals(schema) if isinstance(schema, dict)
+                              else {})
             elif isinstance(record, Metadata):
                 yield _Record("meta", path, (record.name, dict(record.metadata)))
             elif isinstance(record, Message):
@@ -269,9 +285,13 @@ def config_from_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) 
 class _Replayer:
     """The loop's per-cycle rules on logged data; `sample()` returns the first mismatch."""
 
-    def __init__(self, cfg: HydrodConfig, result: ReplayResult) -> None:
+    def __init__(self, cfg: HydrodConfig, result: ReplayResult,
+                 decimals: Mapping[str, int] | None = None) -> None:
         self.cfg = cfg
         self.res = result
+        #: the logged precision of rounded fields (from the sample schema): replayed values
+        #: are rounded the same way before the bit-for-bit comparison
+        self.decimals = dict(decimals or {})
         self.cal = cfg.calibration.to_calibration()
         try:
             self.controller: Controller = make_controller(controller_params(cfg))
@@ -432,7 +452,11 @@ class _Replayer:
         res.steps += 1
         tel = self.controller.telemetry()
         for name in self.tel_fields:
-            bad = self._check_float(cycle, name, "controller", s[name], tel[self._tel_pos[name]])
+            value = tel[self._tel_pos[name]]
+            decimals = self.decimals.get(name)
+            if decimals is not None:
+                value = round_to_decimals(value, decimals)
+            bad = self._check_float(cycle, name, "controller", s[name], value)
             if bad is not None:
                 return bad
         w_volts, fault = self.safety.check_command(w_raw, count_changed)
@@ -457,9 +481,9 @@ class _Replayer:
                         fault=FaultCode.NONE)
         values = self.estimator.update(sample)
         for name, value in zip(ESTIMATE_FIELDS, values, strict=True):
-            decimals = LOGGED_DECIMALS.get(name)
+            decimals = self.decimals.get(name)
             if decimals is not None:
-                value = round(value, decimals)
+                value = round_to_decimals(value, decimals)
             bad = self._check_float(cycle, name, "estimate", s[name], value)
             if bad is not None:
                 return bad
@@ -496,7 +520,12 @@ def replay(paths: str | Path | Iterable[str | Path]) -> ReplayResult:
     first_meta: dict[str, dict[str, str]] | None = None
     file_meta: dict[str, dict[str, str]] = {}
     meta_done = False
+    decimals: dict[str, int] = {}
     for rec in _records(files, infos):
+        if rec.kind == "schema":
+            if rp is None:  # the first file's: every file of a run is logged the same way
+                decimals = rec.payload
+            continue
         if rec.kind == "meta":
             name, values = rec.payload
             file_meta.setdefault(name, values)
@@ -506,7 +535,7 @@ def replay(paths: str | Path | Iterable[str | Path]) -> ReplayResult:
             meta_done = True
             if first_meta is None:
                 first_meta = file_meta
-                rp = _start(rec.path, first_meta, infos)
+                rp = _start(rec.path, first_meta, infos, decimals)
             else:
                 _check_same_run(rec.path, file_meta, first_meta)
         if rec.kind == "end":
@@ -541,11 +570,12 @@ def replay(paths: str | Path | Iterable[str | Path]) -> ReplayResult:
     return result
 
 
-def _start(path: Path, meta: dict[str, dict[str, str]], infos: list[FileInfo]) -> _Replayer:
+def _start(path: Path, meta: dict[str, dict[str, str]], infos: list[FileInfo],
+           decimals: Mapping[str, int]) -> _Replayer:
     cfg = config_from_metadata(path, meta)
     result = ReplayResult(files=infos, mode=cfg.controller.mode,
                           logged_version=meta.get("run", {}).get("hydrod_version"))
-    return _Replayer(cfg, result)
+    return _Replayer(cfg, result, decimals)
 
 
 def _check_same_run(path: Path, meta: Mapping[str, Mapping[str, str]],

@@ -1,4 +1,4 @@
-"""Crash-safe MCAP run logger: the control loop enqueues, a writer thread encodes and writes.
+"""Crash-safe MCAP run logger: the control loop encodes and enqueues, a writer thread writes.
 
 File layout (documented in the README, "MCAP log schema"):
 
@@ -14,10 +14,11 @@ File layout (documented in the README, "MCAP log schema"):
 
 Message log and publish times are the caller's UTC wall-clock nanoseconds.
 
-Crash safety: the writer thread ends the open chunk and flushes the file every
-``flush_interval_s`` (default 0.9 s), so a ``kill -9`` loses at most that much plus the time
-to write one chunk (< 1 ms); the readers in :mod:`hydrod.logs.read` recover everything up to
-the last complete chunk.
+Crash safety: no record waits longer than ``flush_interval_s`` (default 0.95 s) before the
+writer thread ends the open chunk and flushes the file, so a ``kill -9`` loses at most that
+much plus the time to write one chunk (< 1 ms); the readers in :mod:`hydrod.logs.read` recover
+everything up to the last complete chunk. The writer is woken by ``log_sample`` when the next
+sample would be too late (right after a cycle, while the CPU is warm), else by its own timer.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import IO, Any, Final
 
+import numpy as np
 from mcap.writer import CompressionType
 
 from hydrod.logs.mcap_writer import ChunkWriter
@@ -83,16 +85,54 @@ class RunLoggerError(RuntimeError):
     """The writer thread failed (e.g. disk full); the message names the file and the cause."""
 
 
-def sample_schema(sample_fields: Sequence[str]) -> dict[str, Any]:
-    """The JSON schema of the sample channel: every field a number (null = NaN/inf)."""
+#: Schema annotation (JSON Schema ignores unknown keywords): the value was rounded to this many
+#: decimals when logged. Readers such as hydrod replay take the logged precision from here.
+DECIMALS_KEYWORD: Final = "x-hydrod-decimals"
+
+
+def sample_schema(sample_fields: Sequence[str],
+                  decimals: Mapping[str, int] | None = None) -> dict[str, Any]:
+    """The JSON schema of the sample channel: every field a number (null = NaN/inf); a field
+    logged rounded says so in its description and in ``x-hydrod-decimals``."""
+    props: dict[str, Any] = {}
+    for name in sample_fields:
+        prop = dict(_NULLABLE_NUMBER)
+        d = (decimals or {}).get(name)
+        if d is not None:
+            prop["description"] = f"logged rounded to {d} decimals"
+            prop[DECIMALS_KEYWORD] = d
+        props[name] = prop
     return {
         "title": SAMPLE_SCHEMA_NAME,
         "description": "One control cycle. All fields are numbers; null stands for NaN/inf.",
         "type": "object",
-        "properties": {name: dict(_NULLABLE_NUMBER) for name in sample_fields},
+        "properties": props,
         "required": list(sample_fields),
         "additionalProperties": False,
     }
+
+
+def round_to_decimals(x: float, decimals: int) -> float:
+    """`x` as the log stores a field given `decimals`: round(x * 10**decimals) / 10**decimals,
+    the double nearest a multiple of 10**-decimals (so its JSON repr is short), at a third of
+    the cost of round(x, decimals). NaN, ±inf and |x| >= 1e15 are returned unchanged. hydrod
+    replay rounds its recomputed values with this same function."""
+    if x == x and -1e15 < x < 1e15:
+        scale = 10.0 ** decimals
+        return round(x * scale) / scale
+    return x
+
+
+def schema_decimals(schema: Mapping[str, Any]) -> dict[str, int]:
+    """The logged precision of each rounded field of a sample schema (others: exact)."""
+    out: dict[str, int] = {}
+    props = schema.get("properties")
+    if isinstance(props, Mapping):
+        for name, prop in props.items():
+            d = prop.get(DECIMALS_KEYWORD) if isinstance(prop, Mapping) else None
+            if isinstance(d, int) and not isinstance(d, bool):
+                out[name] = d
+    return out
 
 
 def collect_versions() -> dict[str, str]:
@@ -152,12 +192,10 @@ except ImportError:  # pragma: no cover - orjson is a dependency; keep working w
 
 def encode_sample(sample_fields: Sequence[str], values: Sequence[Any]) -> bytes:
     """Compact JSON of one sample; bools become 0/1, NaN/inf become null."""
-    data = _encode_fast(dict(zip(sample_fields, values, strict=True)))
-    # Keys are identifiers (no ':'), so ':true'/':false' can only be a boolean value; one
-    # bytes.replace is 10x cheaper than converting every value in Python.
-    if b":t" in data or b":f" in data:
-        data = data.replace(b":true", b":1").replace(b":false", b":0")
-    return data
+    kinds = set(map(type, values))  # ~1 µs; scanning the encoded bytes for ':t' took 3 µs
+    if bool in kinds or np.bool_ in kinds:
+        values = [int(v) if isinstance(v, bool | np.bool_) else v for v in values]
+    return _encode_fast(dict(zip(sample_fields, values, strict=True)))
 
 
 def _sanitize(obj: Any) -> Any:
@@ -255,6 +293,7 @@ class _File:
         metadata: Mapping[str, Mapping[str, str]],
         chunk_bytes: int,
         compression: CompressionType,
+        decimals: Mapping[str, int],
     ) -> None:
         self.path = path
         # "xb": never overwrite an existing log.
@@ -269,7 +308,7 @@ class _File:
         self.writer.start(profile=PROFILE, library=f"hydrod/{__version__}")
         ids = []
         for name, schema, topic in (
-            (SAMPLE_SCHEMA_NAME, sample_schema(sample_fields), SAMPLE_TOPIC),
+            (SAMPLE_SCHEMA_NAME, sample_schema(sample_fields, decimals), SAMPLE_TOPIC),
             (EVENT_SCHEMA_NAME, EVENT_SCHEMA, EVENT_TOPIC),
             (TIMING_SCHEMA_NAME, TIMING_SCHEMA, TIMING_TOPIC),
         ):
@@ -333,8 +372,9 @@ def _below_the_loop() -> None:
 class RunLogger:
     """Log a run to MCAP without ever blocking the caller.
 
-    ``log_sample``/``log_event``/``log_timing`` only put a tuple on an unbounded queue; the
-    writer thread encodes JSON, writes small zstd chunks and flushes every
+    ``log_sample`` encodes the sample's JSON (rounding the fields given ``decimals``) and puts
+    it on an unbounded queue; ``log_event``/``log_timing`` only put the record there. The
+    writer thread encodes events, writes small zstd chunks and flushes every
     ``flush_interval_s``. Files rotate when they exceed ``rotate_bytes`` or when a message is
     more than ``rotate_s`` (log time) after the file's first message; every file carries the
     same channels and metadata. Names: ``<prefix>-<UTC start>-<index>.mcap``.
@@ -346,12 +386,13 @@ class RunLogger:
         *,
         sample_fields: Sequence[str],
         metadata: Mapping[str, Mapping[str, str]],
-        flush_interval_s: float = 0.9,
+        flush_interval_s: float = 0.95,
         rotate_bytes: int | None = None,
         rotate_s: float | None = None,
         prefix: str = "run",
         chunk_bytes: int = DEFAULT_CHUNK_BYTES,
         compression: CompressionType = CompressionType.ZSTD,
+        decimals: Mapping[str, int] | None = None,
     ) -> None:
         fields = list(sample_fields)
         if not fields:
@@ -365,6 +406,12 @@ class RunLogger:
         dupes = sorted({n for n in fields if fields.count(n) > 1})
         if dupes:
             raise ValueError(f"sample_fields: duplicated names {dupes}")
+        rounding = dict(decimals or {})
+        for name, d in rounding.items():
+            if name not in fields:
+                raise ValueError(f"decimals: {name!r} is not one of the sample_fields")
+            if not isinstance(d, int) or isinstance(d, bool) or not 0 <= d <= 15:
+                raise ValueError(f"decimals[{name!r}]: {d!r} must be an integer in [0, 15]")
         if not (0.0 < flush_interval_s <= 1.0):
             raise ValueError(
                 f"flush_interval_s: {flush_interval_s!r} must be in (0, 1] s "
@@ -393,6 +440,8 @@ class RunLogger:
         self._dir.mkdir(parents=True, exist_ok=True)
         self._fields = fields
         self._n_fields = len(fields)
+        self._decimals = rounding
+        self._round_at = [(fields.index(n), 10.0 ** d) for n, d in rounding.items()]
         self._meta = meta
         self._flush_interval_s = flush_interval_s
         self._rotate_bytes = rotate_bytes
@@ -410,7 +459,13 @@ class RunLogger:
         self._closed = False
         self._writer_cpu_s = 0.0
         self._close_lock = threading.Lock()
-        self._stop = threading.Event()
+        self._stop = False
+        self._wake = threading.Event()  # set by close(), and by log_sample when a flush is due
+        self._flush_interval_ns = round(flush_interval_s * 1e9)
+        #: monotonic enqueue time of the oldest record the writer has not begun to drain
+        self._oldest_ns: int | None = None
+        self._last_sample_ns = time.monotonic_ns()
+        self._flushes = [0, 0]  # [woken by log_sample, by the writer's own timer]
         self._file = self._open_next()  # fail here, in the caller, if the directory is unusable
         self._thread = threading.Thread(target=self._run, name="hydrod-mcap-writer", daemon=True)
         self._thread.start()
@@ -418,12 +473,33 @@ class RunLogger:
     # -- producer side (control loop): enqueue only -------------------------------------------
 
     def log_sample(self, log_time_ns: int, values: Sequence[float | int]) -> None:
-        """Enqueue one sample; ``values`` in ``sample_fields`` order. Never blocks."""
+        """Encode one sample and enqueue it; ``values`` in ``sample_fields`` order. Never blocks.
+
+        The JSON is made here, in the caller, right after the cycle that computed the values:
+        5-8 µs with hot caches, against ~20 µs per sample in a writer thread that wakes cold
+        once per flush interval (measured at 10 Hz). Fields given ``decimals`` are rounded.
+        """
         if len(values) != self._n_fields:
             raise ValueError(
                 f"log_sample: got {len(values)} values for {self._n_fields} sample_fields"
             )
-        self._put((_SAMPLE, log_time_ns, values))
+        if self._round_at:
+            values = list(values)
+            for i, scale in self._round_at:  # round_to_decimals, inlined
+                v = values[i]
+                if isinstance(v, float) and v == v and -1e15 < v < 1e15:
+                    values[i] = round(v * scale) / scale
+        self._put((_SAMPLE, log_time_ns, encode_sample(self._fields, values)))
+        # Wake the writer now, while this CPU is awake and warm, if the next sample (one gap
+        # later) would find the oldest record older than the flush interval; its own timer
+        # is only the backstop. At 10 Hz with 0.95 s: 10 samples per chunk, written right
+        # after the cycle that completes them.
+        now = time.monotonic_ns()
+        gap = now - self._last_sample_ns
+        self._last_sample_ns = now
+        oldest = self._oldest_ns
+        if oldest is not None and now + gap - oldest > self._flush_interval_ns:
+            self._wake.set()
 
     def log_event(self, log_time_ns: int, event: Mapping[str, Any]) -> None:
         """Enqueue one event/fault record (a JSON object with at least ``kind``)."""
@@ -442,6 +518,8 @@ class RunLogger:
             self._dropped += 1  # the writer is dead; counted, and reported by close()
             return
         self._queue.put(item)
+        if self._oldest_ns is None:  # the first record since the writer's last drain began
+            self._oldest_ns = time.monotonic_ns()
 
     # -- properties ---------------------------------------------------------------------------
 
@@ -471,6 +549,11 @@ class RunLogger:
         return self._writer_cpu_s
 
     @property
+    def flushes(self) -> tuple[int, int]:
+        """Chunks flushed so far: (woken by log_sample when due, by the writer's timer)."""
+        return self._flushes[0], self._flushes[1]
+
+    @property
     def sample_fields(self) -> list[str]:
         return list(self._fields)
 
@@ -483,7 +566,8 @@ class RunLogger:
             if self._closed:
                 return
             self._closed = True
-        self._stop.set()
+        self._stop = True
+        self._wake.set()
         self._thread.join()
         if self._error is not None:
             self._count_leftovers()
@@ -511,7 +595,8 @@ class RunLogger:
     def _open_next(self) -> _File:
         path = self._dir / f"{self._prefix}-{self._stamp}-{self._index:03d}.mcap"
         self._index += 1
-        f = _File(path, self._fields, self._meta, self._chunk_bytes, self._compression)
+        f = _File(path, self._fields, self._meta, self._chunk_bytes, self._compression,
+                  self._decimals)
         self._paths.append(path)
         return f
 
@@ -530,20 +615,30 @@ class RunLogger:
         if self._needs_rotation(log_time_ns):
             self._file.finish()
             self._file = self._open_next()
-        data = encode_sample(self._fields, payload) if kind == _SAMPLE else encode_object(payload)
+        data = payload if kind == _SAMPLE else encode_object(payload)  # samples come encoded
         self._file.add(kind, log_time_ns, data)
         self._written += 1
 
     def _run(self) -> None:
-        # Wake once per flush interval (or on close) and write everything queued as one chunk:
-        # one wake-up per interval instead of one per sample keeps the writer's CPU low.
+        # One wake-up per chunk: early, from log_sample, when the next sample would be too old;
+        # or by this timer, which bounds every record's wait to the flush interval even when
+        # the loop stops logging. Everything queued is then written as one chunk.
         _below_the_loop()
-        interval = self._flush_interval_s
-        next_flush = time.monotonic() + interval
+        interval_ns = self._flush_interval_ns
         q = self._queue
         try:
             while True:
-                stopping = self._stop.wait(max(next_flush - time.monotonic(), 0.0))
+                oldest = self._oldest_ns
+                now = time.monotonic_ns()
+                # No record yet: one that comes later waits less than a full interval.
+                due = (oldest if oldest is not None else now) + interval_ns
+                woken = self._wake.wait(max(due - now, 0) / 1e9)
+                self._wake.clear()
+                stopping = self._stop
+                if not stopping:
+                    self._flushes[0 if woken else 1] += 1
+                # From here on, a record that misses this drain starts the next interval.
+                self._oldest_ns = None
                 # Drain by count, not until queue.Empty: an exception per wake-up is not free
                 # when the code runs once a second with cold caches. Items put meanwhile are
                 # taken at the next wake-up (or by the loop below on close).
@@ -554,10 +649,11 @@ class RunLogger:
                             # Hand the GIL to the control loop if it is waiting: otherwise it
                             # waits out the 5 ms switch interval (a 1 kHz loop: 5 missed cycles).
                             time.sleep(0)
+                    if not stopping:
+                        break  # a record put during the drain belongs to the next chunk
                 if stopping:
                     break
                 self._file.flush()  # ends the chunk, writes it, flushes the stream
-                next_flush = max(next_flush + interval, time.monotonic())
             self._file.finish()
             self._writer_cpu_s = time.thread_time()
         except BaseException as exc:  # surfaced by close(); the loop must not die with us

@@ -19,7 +19,7 @@ from hydrod.config import HydrodConfig, parse_config
 from hydrod.daemon import build_control
 from hydrod.drivers import BoardDriver, make_driver
 from hydrod.logs.mcap_log import RunLogger
-from hydrod.loop import ControlLoop, sample_fields
+from hydrod.loop import ControlLoop, logged_decimals, sample_fields
 from sim_target.control import query_status
 
 
@@ -75,7 +75,9 @@ def session(cfg: HydrodConfig) -> Iterator[Session]:
         driver.connect()
         driver.handshake()
         built = build_control(cfg)
-        logger = RunLogger(cfg.logging.directory, sample_fields=sample_fields(built.controller),
+        fields = sample_fields(built.controller)
+        logger = RunLogger(cfg.logging.directory, sample_fields=fields,
+                           decimals=logged_decimals(fields),
                            metadata={"config": {"source": "test"}},
                            flush_interval_s=cfg.logging.flush_interval_s)
         loop = ControlLoop(cfg, driver, built.controller, built.reference, logger,

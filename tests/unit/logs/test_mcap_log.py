@@ -292,6 +292,10 @@ def test_logger_rejects_bad_arguments_with_clear_errors(tmp_path: Path) -> None:
         RunLogger(tmp_path, sample_fields=["a"], metadata={"config": {"json": 3}})  # type: ignore[dict-item]
     with pytest.raises(ValueError, match="flush_interval_s"):
         RunLogger(tmp_path, sample_fields=["a"], metadata={}, flush_interval_s=2.0)
+    with pytest.raises(ValueError, match="decimals: 'z' is not one of the sample_fields"):
+        RunLogger(tmp_path, sample_fields=["a"], metadata={}, decimals={"z": 3})
+    with pytest.raises(ValueError, match=r"decimals\['a'\]: 3.5 must be an integer in \[0, 15\]"):
+        RunLogger(tmp_path, sample_fields=["a"], metadata={}, decimals={"a": 3.5})  # type: ignore[dict-item]
     logger = RunLogger(tmp_path, sample_fields=["a", "b"], metadata={})
     with pytest.raises(ValueError, match="got 1 values for 2 sample_fields"):
         logger.log_sample(T0_NS, [1.0])
@@ -356,3 +360,73 @@ def test_a_rotated_set_whose_last_file_was_cut_reads_back(tmp_path: Path) -> Non
     assert [f.truncated for f in run.files] == [False, False, True]
     cycles = run.samples["cycle"].tolist()
     assert cycles[:40] == list(range(40)) and cycles == list(range(len(cycles)))
+
+
+def test_fields_given_decimals_are_logged_rounded_and_the_schema_says_so(tmp_path: Path) -> None:
+    """decimals={"e_mm": 4}: e_mm is written as round(e, 4) (NaN still null), every other field
+    keeps every bit, and the sample schema records the precision for readers (hydrod replay)."""
+    from hydrod.logs.mcap_log import SAMPLE_SCHEMA_NAME, round_to_decimals, schema_decimals
+
+    logger = RunLogger(tmp_path, sample_fields=FIELDS, metadata={}, decimals={"e_mm": 4})
+    rows = [_row(k) for k in range(30)]
+    rows[7][3] = math.nan
+    for k, row in enumerate(rows):
+        logger.log_sample(T0_NS + k * PERIOD_NS, row)
+    logger.close()
+    run = read_run(logger.paths[0])
+    e = run.samples["e_mm"]
+    assert math.isnan(e[7])
+    logged = [float(v) for i, v in enumerate(e) if i != 7]
+    raw = [float(r[3]) for i, r in enumerate(rows) if i != 7]
+    assert logged == [round_to_decimals(x, 4) for x in raw]
+    assert all(abs(v - x) <= 0.5e-4 and len(repr(v).split(".")[1]) <= 4
+               for v, x in zip(logged, raw, strict=True))
+    assert run.samples["y_mm"].tolist() == [r[2] for r in rows]  # not rounded: exact
+    with open(logger.paths[0], "rb") as f:
+        schema = next(json.loads(s.data) for s in make_reader(f).get_summary().schemas.values()
+                      if s.name == SAMPLE_SCHEMA_NAME)
+    assert schema_decimals(schema) == {"e_mm": 4}
+    assert schema["properties"]["e_mm"]["description"] == "logged rounded to 4 decimals"
+
+
+def test_round_to_decimals_is_short_and_passes_non_finite_values() -> None:
+    """The logged value is a multiple of 10**-d to the double (short repr); NaN, inf and huge
+    values pass unchanged."""
+    from hydrod.logs.mcap_log import round_to_decimals
+
+    rng = random.Random(3)
+    for _ in range(2000):
+        x = rng.uniform(-1e3, 1e3)
+        for d in (1, 4, 9):
+            v = round_to_decimals(x, d)
+            assert abs(v - x) <= 0.5 * 10.0 ** -d * (1 + 1e-6)
+            assert v == round(v, d)  # already on the grid: its decimal repr has <= d places
+    assert math.isnan(round_to_decimals(math.nan, 4))
+    assert round_to_decimals(math.inf, 4) == math.inf
+    assert round_to_decimals(-1e300, 9) == -1e300
+
+
+def test_at_a_steady_rate_each_chunk_ends_with_the_sample_the_next_would_make_too_old(
+        tmp_path: Path) -> None:
+    """flush_interval_s bounds how long a record waits. With 0.33 s and a sample every 50 ms,
+    the 7th sample of a chunk is the last one before the oldest would wait longer, so
+    log_sample wakes the writer right after it (not the writer's timer, 30 ms later): chunks
+    of 7 (the median and most flushes, so that one late wake-up on a loaded machine does not
+    decide)."""
+    logger = RunLogger(tmp_path, sample_fields=["cycle"], metadata={}, flush_interval_s=0.33)
+    t0 = time.monotonic()
+    for k in range(50):
+        time.sleep(max(0.0, t0 + 0.05 * k - time.monotonic()))
+        logger.log_sample(T0_NS + k * PERIOD_NS, [k])
+    logger.close()
+    with open(logger.paths[0], "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    times = read_run(logger.paths[0]).sample_log_time_ns
+    sizes = [int(((times >= c.message_start_time) & (times <= c.message_end_time)).sum())
+             for c in summary.chunk_indexes]
+    assert sum(sizes) == 50
+    assert sorted(sizes[:-1])[len(sizes[:-1]) // 2] == 7, sizes
+    woken, timed = logger.flushes
+    assert woken + timed == len(sizes) - 1  # the last chunk is written by close()
+    assert woken > timed, logger.flushes

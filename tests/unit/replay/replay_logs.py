@@ -22,7 +22,7 @@ from hydrod.daemon import build_control, run_daemon
 from hydrod.drivers import make_driver
 from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC, RunLogger
 from hydrod.logs.read import FileInfo, iter_records
-from hydrod.loop import ControlLoop, sample_fields
+from hydrod.loop import ControlLoop, logged_decimals, sample_fields
 
 REPO = Path(__file__).resolve().parents[3]
 PAPER_CONFIG = REPO / "configs" / "sim-table1-15kg.yaml"
@@ -88,7 +88,9 @@ def held_and_reset_run(cfg: HydrodConfig) -> list[Path]:
         driver.handshake()
         built = build_control(cfg)
         # The daemon's metadata record (hydrod.daemon): the resolved config as JSON.
-        logger = RunLogger(cfg.logging.directory, sample_fields=sample_fields(built.controller),
+        fields = sample_fields(built.controller)
+        logger = RunLogger(cfg.logging.directory, sample_fields=fields,
+                           decimals=logged_decimals(fields),
                            metadata={"config": {"json": json.dumps(cfg.model_dump(mode="json")),
                                                 "source": "replay spec"}})
         sink = _ResetWhenHeld(logger, after_cycles=8)

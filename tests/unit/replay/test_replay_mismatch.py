@@ -132,19 +132,33 @@ def test_a_lost_rearm_event_is_a_loop_state_mismatch(held_run: list[Path],
     assert "holding" in res.mismatch.detail
 
 
-def test_display_estimates_are_logged_rounded_and_y_mm_is_not(run: list[Path]) -> None:
-    """v_mm_s, p_a_bar, p_b_bar are logged rounded to LOGGED_DECIMALS (1e-4); y_mm is exact."""
+def test_estimates_and_diagnostic_state_are_logged_rounded_and_the_command_is_not(
+        run: list[Path]) -> None:
+    """The log rounds what logged_decimals names (display estimates 1e-4, the controller's
+    diagnostic state 1e-9, timing 0.1 us) and says so in its schema; y_mm, r_mm and the command
+    (u, sigma, w) keep every bit."""
     from replay_logs import samples_of
 
-    from hydrod.loop import LOGGED_DECIMALS
+    from hydrod.logs.mcap_log import SAMPLE_SCHEMA_NAME, schema_decimals
+    from hydrod.logs.read import FileInfo, iter_records
+    from hydrod.loop import logged_decimals
 
-    samples = [s for s in samples_of(run) if s["y_mm"] is not None]
+    samples = [s for s in samples_of(run) if s["theta_0"] is not None]
     assert samples
+    rounded = logged_decimals(list(samples[0]))
+    assert {"v_mm_s", "x_mm", "e_mm", "theta_0", "theta_9", "f_c_neg_volts",
+            "lateness_us"} <= set(rounded)
+    assert not {"y_mm", "r_mm", "u_volts", "sigma_volts", "w_volts"} & set(rounded)
+    schema = next(json.loads(r.data) for r in iter_records(run[0], FileInfo(run[0], False, 0))
+                  if getattr(r, "name", None) == SAMPLE_SCHEMA_NAME and hasattr(r, "encoding"))
+    assert schema_decimals(schema) == rounded
     for s in samples:
-        for name, decimals in LOGGED_DECIMALS.items():
-            assert s[name] == round(s[name], decimals), (name, s[name])
-    # The counts-to-mm calibration gives long tails that must survive unrounded.
-    assert any(s["y_mm"] != round(s["y_mm"], 4) for s in samples)
+        for name, decimals in rounded.items():
+            if s[name] is not None:  # null: not finite, or not measured in that cycle
+                assert s[name] == round(s[name], decimals), (name, s[name])
+    # The calibration and the controller give long tails that must survive unrounded.
+    for name in ("y_mm", "u_volts", "w_volts"):
+        assert any(s[name] != round(s[name], 9) for s in samples), name
 
 
 def test_an_unrounded_display_estimate_is_an_estimate_mismatch(
@@ -155,3 +169,13 @@ def test_an_unrounded_display_estimate_is_an_estimate_mismatch(
     assert res.mismatch is not None
     assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
         k, "p_a_bar", "estimate")
+
+
+def test_one_ulp_off_a_rounded_theta_hat_is_a_controller_mismatch(
+        run: list[Path], tmp_path: Path) -> None:
+    """theta-hat is logged to 1e-9, and that rounded value is still checked bit for bit."""
+    k = stepped_cycle(run, 9)
+    res = replay(rewrite(run, tmp_path / "t.mcap", sample=at_cycle(k, ulp_up("theta_3"))))
+    assert res.mismatch is not None
+    assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
+        k, "theta_3", "controller")
