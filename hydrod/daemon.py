@@ -154,6 +154,8 @@ class RunOutcome:
     log_paths: list[Path]
     #: CPU time the MCAP writer thread used (encode + write), for the logging-cost figures
     log_writer_cpu_s: float | None = None
+    #: the writer's CPU per sample between its first and last flush (no set-up, no close)
+    log_writer_steady_s: float | None = None
 
 
 def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
@@ -253,7 +255,8 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
               fault_code=int(result.fault.reason) if result.fault else 0,
               fault_detail=result.fault.detail if result.fault else None)
         logger.close()
-        return RunOutcome(result.exit_code, result, logger.paths, logger.writer_cpu_s)
+        return RunOutcome(result.exit_code, result, logger.paths, logger.writer_cpu_s,
+                          logger.writer_cpu_steady_per_sample_s)
     finally:
         notifier.stopping()
         if logger is not None:

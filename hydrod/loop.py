@@ -177,7 +177,7 @@ class TimingStats:
     sync_to_sample_us: list[float] = field(default_factory=list)
     compute_us: list[float] = field(default_factory=list)
     sync_to_cmd_us: list[float] = field(default_factory=list)
-    #: the loop's own logging cost: its log_sample call (round, encode, enqueue), after the
+    #: the loop's own logging cost: its log_sample call (it enqueues), timed after the
     #: command went out (so not in any sample's record)
     log_call_us: list[float] = field(default_factory=list)
 

@@ -1,4 +1,4 @@
-"""Crash-safe MCAP run logger: the control loop encodes and enqueues, a writer thread writes.
+"""Crash-safe MCAP run logger: the control loop enqueues, a writer thread encodes and writes.
 
 File layout (documented in the README, "MCAP log schema"):
 
@@ -327,13 +327,9 @@ class _File:
     def add(self, kind: int, log_time_ns: int, data: bytes) -> None:
         if self.first_log_time_ns is None:
             self.first_log_time_ns = log_time_ns
-        self.writer.add_message(
-            channel_id=self.channel_ids[kind],
-            log_time=log_time_ns,
-            data=data,
-            publish_time=log_time_ns,
-            sequence=self.sequence[kind],
-        )
+        # Positional arguments: cheaper than keywords on this per-message path.
+        self.writer.add_message(self.channel_ids[kind], log_time_ns, data, log_time_ns,
+                                self.sequence[kind])
         self.sequence[kind] += 1
 
     def size(self) -> int:
@@ -372,9 +368,9 @@ def _below_the_loop() -> None:
 class RunLogger:
     """Log a run to MCAP without ever blocking the caller.
 
-    ``log_sample`` encodes the sample's JSON (rounding the fields given ``decimals``) and puts
-    it on an unbounded queue; ``log_event``/``log_timing`` only put the record there. The
-    writer thread encodes events, writes small zstd chunks and flushes every
+    ``log_sample``/``log_event``/``log_timing`` only put the record on an unbounded queue; the
+    writer thread rounds the sample fields given ``decimals``, encodes JSON, writes small zstd
+    chunks and flushes every
     ``flush_interval_s``. Files rotate when they exceed ``rotate_bytes`` or when a message is
     more than ``rotate_s`` (log time) after the file's first message; every file carries the
     same channels and metadata. Names: ``<prefix>-<UTC start>-<index>.mcap``.
@@ -460,12 +456,21 @@ class RunLogger:
         self._writer_cpu_s = 0.0
         self._close_lock = threading.Lock()
         self._stop = False
-        self._wake = threading.Event()  # set by close(), and by log_sample when a flush is due
+        # Released by close(), and by log_sample when a flush is due; the writer blocks on it.
+        # A bare lock, not an Event: two C calls, where Event's Python-level Condition cost
+        # tens of µs per wake-up with cold caches.
+        self._wake = threading.Lock()
+        self._wake.acquire()
+        self._wake_pending = False
         self._flush_interval_ns = round(flush_interval_s * 1e9)
         #: monotonic enqueue time of the oldest record the writer has not begun to drain
         self._oldest_ns: int | None = None
         self._last_sample_ns = time.monotonic_ns()
         self._flushes = [0, 0]  # [woken by log_sample, by the writer's own timer]
+        self._samples_written = 0
+        # (writer thread CPU s, samples written) at the first and the latest periodic flush
+        self._first_flush: tuple[float, int] | None = None
+        self._last_flush: tuple[float, int] | None = None
         self._file = self._open_next()  # fail here, in the caller, if the directory is unusable
         self._thread = threading.Thread(target=self._run, name="hydrod-mcap-writer", daemon=True)
         self._thread.start()
@@ -473,23 +478,17 @@ class RunLogger:
     # -- producer side (control loop): enqueue only -------------------------------------------
 
     def log_sample(self, log_time_ns: int, values: Sequence[float | int]) -> None:
-        """Encode one sample and enqueue it; ``values`` in ``sample_fields`` order. Never blocks.
+        """Enqueue one sample; ``values`` in ``sample_fields`` order. Never blocks.
 
-        The JSON is made here, in the caller, right after the cycle that computed the values:
-        5-8 µs with hot caches, against ~20 µs per sample in a writer thread that wakes cold
-        once per flush interval (measured at 10 Hz). Fields given ``decimals`` are rounded.
+        The writer thread rounds (the fields given ``decimals``) and encodes the JSON, a
+        chunk's samples in a row: with cold caches at 10 Hz only the first of them pays for
+        the cold code (measured: 35 µs per sample for this in the loop, every one cold).
         """
         if len(values) != self._n_fields:
             raise ValueError(
                 f"log_sample: got {len(values)} values for {self._n_fields} sample_fields"
             )
-        if self._round_at:
-            values = list(values)
-            for i, scale in self._round_at:  # round_to_decimals, inlined
-                v = values[i]
-                if isinstance(v, float) and v == v and -1e15 < v < 1e15:
-                    values[i] = round(v * scale) / scale
-        self._put((_SAMPLE, log_time_ns, encode_sample(self._fields, values)))
+        self._put((_SAMPLE, log_time_ns, values))
         # Wake the writer now, while this CPU is awake and warm, if the next sample (one gap
         # later) would find the oldest record older than the flush interval; its own timer
         # is only the backstop. At 10 Hz with 0.95 s: 10 samples per chunk, written right
@@ -499,7 +498,7 @@ class RunLogger:
         self._last_sample_ns = now
         oldest = self._oldest_ns
         if oldest is not None and now + gap - oldest > self._flush_interval_ns:
-            self._wake.set()
+            self._signal()
 
     def log_event(self, log_time_ns: int, event: Mapping[str, Any]) -> None:
         """Enqueue one event/fault record (a JSON object with at least ``kind``)."""
@@ -510,6 +509,14 @@ class RunLogger:
     def log_timing(self, log_time_ns: int, stats: Mapping[str, float]) -> None:
         """Enqueue one timing-statistics record (flat numbers)."""
         self._put((_TIMING, log_time_ns, dict(stats)))
+
+    def _signal(self) -> None:
+        """Wake the writer (once: until it has woken, further calls do nothing)."""
+        if not self._wake_pending:
+            self._wake_pending = True
+            # Unlocked already if the writer timed out just as it was released: harmless.
+            with contextlib.suppress(RuntimeError):
+                self._wake.release()
 
     def _put(self, item: tuple[int, int, Any]) -> None:
         if self._closed:
@@ -549,6 +556,15 @@ class RunLogger:
         return self._writer_cpu_s
 
     @property
+    def writer_cpu_steady_per_sample_s(self) -> float | None:
+        """The writer's CPU per sample between its first and latest periodic flush: what a
+        sample costs in a long run, without the file's set-up and close (None before two)."""
+        a, b = self._first_flush, self._last_flush
+        if a is None or b is None or b[1] <= a[1]:
+            return None
+        return (b[0] - a[0]) / (b[1] - a[1])
+
+    @property
     def flushes(self) -> tuple[int, int]:
         """Chunks flushed so far: (woken by log_sample when due, by the writer's timer)."""
         return self._flushes[0], self._flushes[1]
@@ -567,7 +583,7 @@ class RunLogger:
                 return
             self._closed = True
         self._stop = True
-        self._wake.set()
+        self._signal()
         self._thread.join()
         if self._error is not None:
             self._count_leftovers()
@@ -615,7 +631,18 @@ class RunLogger:
         if self._needs_rotation(log_time_ns):
             self._file.finish()
             self._file = self._open_next()
-        data = payload if kind == _SAMPLE else encode_object(payload)  # samples come encoded
+        if kind == _SAMPLE:
+            values = payload
+            if self._round_at:
+                values = list(values)
+                for i, scale in self._round_at:  # round_to_decimals, inlined
+                    v = values[i]
+                    if isinstance(v, float) and v == v and -1e15 < v < 1e15:
+                        values[i] = round(v * scale) / scale
+            data = encode_sample(self._fields, values)
+            self._samples_written += 1
+        else:
+            data = encode_object(payload)
         self._file.add(kind, log_time_ns, data)
         self._written += 1
 
@@ -632,8 +659,8 @@ class RunLogger:
                 now = time.monotonic_ns()
                 # No record yet: one that comes later waits less than a full interval.
                 due = (oldest if oldest is not None else now) + interval_ns
-                woken = self._wake.wait(max(due - now, 0) / 1e9)
-                self._wake.clear()
+                woken = self._wake.acquire(timeout=max(due - now, 0) / 1e9)
+                self._wake_pending = False
                 stopping = self._stop
                 if not stopping:
                     self._flushes[0 if woken else 1] += 1
@@ -654,6 +681,10 @@ class RunLogger:
                 if stopping:
                     break
                 self._file.flush()  # ends the chunk, writes it, flushes the stream
+                mark = (time.thread_time(), self._samples_written)
+                if self._first_flush is None:
+                    self._first_flush = mark
+                self._last_flush = mark
             self._file.finish()
             self._writer_cpu_s = time.thread_time()
         except BaseException as exc:  # surfaced by close(); the loop must not die with us

@@ -25,7 +25,6 @@ from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -43,6 +42,12 @@ MAGIC: Final = b"\x89MCAP0\r\n"
 _MESSAGE_HEAD: Final = struct.Struct("<BQHIQQ")
 _MESSAGE_FIXED: Final = _MESSAGE_HEAD.size - 9  # record length without the data
 _FOOTER_PREFIX: Final = struct.Struct("<BQQQ")
+# Chunk record up to its compression string: opcode, record length, message start and end
+# time, uncompressed size, uncompressed CRC (mcap's Chunk.write, packed in one call: that
+# record class cost ~50 µs per chunk with cold caches, a 10-sample chunk's worth of encoding).
+_CHUNK_HEAD: Final = struct.Struct("<BQQQQI")
+_U32: Final = struct.Struct("<I")
+_U64: Final = struct.Struct("<Q")
 
 
 class ChunkWriter:
@@ -70,7 +75,10 @@ class ChunkWriter:
         self._builder = RecordBuilder()
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
-        self._chunk_indexes: list[ChunkIndex] = []
+        self._compression_bytes = compression.encode()
+        # Per chunk: message start/end time, offset, record length, compressed and uncompressed
+        # size; the ChunkIndex records are made from these once, in finish().
+        self._chunk_indexes: list[tuple[int, int, int, int, int, int]] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._channel_counts: dict[int, int] = {}
         self._message_count = 0
@@ -150,17 +158,14 @@ class ChunkWriter:
         self._chunk.clear()
         stored = self._compress(records) if self._compress is not None else records
         start = self._offset
-        self._emit(Chunk(compression=self._compression, data=stored,
-                         message_start_time=self._chunk_start,
-                         message_end_time=self._chunk_end,
-                         uncompressed_crc=zlib.crc32(records),
-                         uncompressed_size=len(records)))
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=self._chunk_start, message_end_time=self._chunk_end,
-            chunk_start_offset=start, chunk_length=self._offset - start,
-            message_index_offsets={}, message_index_length=0,
-            compression=self._compression, compressed_size=len(stored),
-            uncompressed_size=len(records)))
+        name = self._compression_bytes
+        length = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(stored)
+        self._write(b"".join((
+            _CHUNK_HEAD.pack(Opcode.CHUNK, length, self._chunk_start, self._chunk_end,
+                             len(records), zlib.crc32(records)),
+            _U32.pack(len(name)), name, _U64.pack(len(stored)), stored)))
+        self._chunk_indexes.append((self._chunk_start, self._chunk_end, start,
+                                    self._offset - start, len(stored), len(records)))
         if len(self._chunk_indexes) == 1 or self._chunk_start < self._start_time:
             self._start_time = self._chunk_start
         self._end_time = max(self._end_time, self._chunk_end)
@@ -184,7 +189,12 @@ class ChunkWriter:
                 metadata_count=self._metadata_count, chunk_count=len(self._chunk_indexes),
                 message_start_time=self._start_time, message_end_time=self._end_time,
                 channel_message_counts=dict(self._channel_counts))]),
-            (Opcode.CHUNK_INDEX, list(self._chunk_indexes)),
+            (Opcode.CHUNK_INDEX, [ChunkIndex(
+                message_start_time=t0, message_end_time=t1, chunk_start_offset=offset,
+                chunk_length=length, message_index_offsets={}, message_index_length=0,
+                compression=self._compression, compressed_size=compressed,
+                uncompressed_size=uncompressed)
+                for t0, t1, offset, length, compressed, uncompressed in self._chunk_indexes]),
             (Opcode.METADATA_INDEX, list(self._metadata_indexes)),
         ]
         builder = RecordBuilder()
