@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from hydrod.logs import RunLogger, read_run
+from hydrod.loop import logged_decimals
 
 BASE_FIELDS = [
     "cycle", "seq", "t_mono_ns", "t_board_us", "encoder_count", "p_a_raw", "p_b_raw", "status",
@@ -186,6 +187,7 @@ def measure_log_cost(
             sample_fields=fields,
             metadata={"config": {"json": '{"bench": true}'}},
             flush_interval_s=scaled_flush,
+            decimals=logged_decimals(fields),  # the daemon's logged precision
         )
         enqueue_ns = np.empty(n_samples, dtype=np.int64)
         logging_cpu_s = feed(logger, enqueue_ns)

@@ -2,13 +2,15 @@
 
 Scenarios: 10 Hz and 1 kHz, lockstep table1 15 kg plant over a pty, each with and without a
 busy process (a spinning child) on the other core. The daemon is pinned to the last CPU with
-SCHED_FIFO 80, mlockall and a short final busy-wait (degrading with a warning where not
-permitted); the board process (SCHED_FIFO 70, standing in for a DSP with its own hardware) and
-the busy process (SCHED_OTHER) share the other CPU.
+SCHED_FIFO 80, mlockall, a short final busy-wait and, at 10 Hz, a PM QoS CPU latency of 0 us
+(each degrading with a warning where not permitted); the board process (SCHED_FIFO 70,
+standing in for a DSP with its own hardware) and the busy process (SCHED_OTHER) share the
+other CPU.
 
 Prints, per scenario: wake-up lateness median / p99 / max, SYNC->command p99, missed and
-skipped cycles, the logger's cost per sample (the loop's enqueue, measured here in a separate
-micro-benchmark on the same record, and the writer thread's CPU per sample from the run) and
+skipped cycles, the logger's cost per sample (the loop's log_sample call, which enqueues, as
+timed by the loop in the run and in a back-to-back micro-benchmark; the writer thread's CPU
+per sample from the run, with and without its file set-up and close) and
 the log size per hour extrapolated from the run (chunks scaled to an hour, the file's fixed
 header/schemas/metadata/summary counted once, as in an hour-long rotated file).
 
@@ -24,6 +26,7 @@ import argparse
 import math
 import multiprocessing as mp
 import os
+import random
 import tempfile
 import time
 from pathlib import Path
@@ -36,7 +39,7 @@ from hydrod.config import HydrodConfig, parse_config
 from hydrod.daemon import build_control, run_daemon
 from hydrod.logs.mcap_log import RunLogger
 from hydrod.logs.read import read_run
-from hydrod.loop import sample_fields
+from hydrod.loop import logged_decimals, sample_fields
 
 
 def _spin(cpu: int) -> None:
@@ -68,22 +71,32 @@ def scenario_config(rate_hz: int, seconds: float, log_dir: Path, daemon_cpu: int
                    "max_speed_mm_s": 1e6, "position_min_mm": 1.0, "position_max_mm": 199.0},
         "logging": {"directory": str(log_dir), "status_line": False, "json_logs": True,
                     "level": "error"},
+        # PM QoS 0 at 10 Hz: an idle CPU's wake-up (~100-300 us here) is the lateness p99.
+        # Not at 1 kHz: the polling idle CPUs make the VM look fully busy to its host, which
+        # then throttles it for 1-7 ms of every 100 ms (bench/platform_floor.py shows it).
         "scheduling": {"fifo_priority": 80, "cpu_affinity": [daemon_cpu], "mlockall": True,
+                       "cpu_dma_latency_us": 0 if rate_hz == 10 else None,
                        "busy_wait_s": min(0.0002, period / 10)},
     }, f"bench {rate_hz} Hz")
 
 
 def enqueue_cost_us(cfg: HydrodConfig, n: int = 20_000) -> float:
-    """The loop's share of logging: one log_sample() call on a full record, in µs."""
+    """The loop's share of logging, back to back (warm caches): the CPU time of one
+    log_sample() call (check and enqueue) on a full record, in µs."""
     ctl = build_control(cfg).controller
     fields = sample_fields(ctl)
-    values = [float(i) + 0.123456 for i in range(len(fields))]
+    rng = random.Random(1)
+    rows = [[rng.uniform(-100.0, 100.0) for _ in fields] for _ in range(64)]
     with tempfile.TemporaryDirectory() as tmp:
-        logger = RunLogger(Path(tmp), sample_fields=fields, metadata={"config": {"bench": "1"}})
-        t0 = time.perf_counter()
-        for _ in range(n):
-            logger.log_sample(time.time_ns(), values)
-        dt = time.perf_counter() - t0
+        # A 1 s flush interval: the ~0.2 s of calls end before the writer is due, so it sleeps
+        # through them, as it does between the 10 Hz loop's cycles (back to back, a busy
+        # writer would add its GIL hand-overs to the caller's time).
+        logger = RunLogger(Path(tmp), sample_fields=fields, metadata={"config": {"bench": "1"}},
+                           decimals=logged_decimals(fields), flush_interval_s=1.0)
+        t0 = time.thread_time()
+        for i in range(n):
+            logger.log_sample(time.time_ns(), rows[i & 63])
+        dt = time.thread_time() - t0
         logger.close()
     return dt / n * 1e6
 
@@ -118,7 +131,8 @@ def run_scenario(rate_hz: int, seconds: float, busy: bool) -> dict[str, float]:
     late = run.field("lateness_us")
     s2c = run.field("sync_to_cmd_us")
     s2s = run.field("sync_to_sample_us")
-    assert late is not None and s2c is not None and s2s is not None
+    comp = run.field("compute_us")
+    assert late is not None and s2c is not None and s2s is not None and comp is not None
     assert outcome.result is not None
     res = outcome.result
     planned = res.cycles  # every deadline, including skipped ones
@@ -130,9 +144,15 @@ def run_scenario(rate_hz: int, seconds: float, busy: bool) -> dict[str, float]:
         "late_max": float(np.max(late)), "s2c_p99": float(np.nanpercentile(s2c, 99)),
         "s2s_p99": float(np.nanpercentile(s2s, 99)),
         "host_p99": float(np.nanpercentile(s2c - s2s, 99)),
+        # sample -> controller output: shows how much slower than warm the cycle's code runs
+        "compute_med": float(np.nanmedian(comp)),
         "missed": float(res.missed), "skipped": float(res.skipped),
         "missed_pct": 100.0 * missed / planned if planned else math.nan,
         "writer_us": (outcome.log_writer_cpu_s or math.nan) / max(run.n_samples, 1) * 1e6,
+        # per sample in a long run: between the first and last flush (no file set-up/close)
+        "writer_steady_us": (outcome.log_writer_steady_s or math.nan) * 1e6,
+        # the loop's log_sample call, timed by the loop itself (mean over the run)
+        "log_call_us": res.timing.get("log_call_mean_us", math.nan),
         # An hour-long file: the growing part (chunks) scaled, the fixed part once.
         "mb_per_h": (growing / seconds * 3600 + once) / 1e6,
     }
@@ -152,21 +172,28 @@ def main() -> None:
             rows.append(run_scenario(rate, seconds, busy))
     enq = enqueue_cost_us(scenario_config(10, 1.0, Path(tempfile.gettempdir()), 0))
     hdr = (f"{'scenario':<14}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}"
-           f"{'S->C p99':>10}{'S->S p99':>10}{'host p99':>10}"
-           f"{'missed':>8}{'skipped':>8}{'miss %':>8}{'writer':>9}{'MB/h':>7}")
+           f"{'S->C p99':>10}{'S->S p99':>10}{'host p99':>10}{'comp med':>9}"
+           f"{'missed':>8}{'skipped':>8}{'miss %':>8}{'log call':>9}{'writer':>8}{'steady':>8}"
+           f"{'total':>7}{'MB/h':>7}")
     print()
     print(hdr)
-    print(f"{'':<14}{'':>8}{'us':>10}{'us':>9}{'us':>9}{'us':>10}{'us':>10}{'us':>10}"
-          f"{'':>8}{'':>8}{'':>8}{'us/smp':>9}{'':>7}")
+    print(f"{'':<14}{'':>8}{'us':>10}{'us':>9}{'us':>9}{'us':>10}{'us':>10}{'us':>10}{'us':>9}"
+          f"{'':>8}{'':>8}{'':>8}{'us/smp':>9}{'us/smp':>8}{'us/smp':>8}{'us/smp':>7}{'':>7}")
     for r in rows:
         name = f"{int(r['rate_hz'])} Hz{' busy' if r['busy'] else ''}"
         print(f"{name:<14}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
               f"{r['late_max']:>9.1f}{r['s2c_p99']:>10.1f}{r['s2s_p99']:>10.1f}"
-              f"{r['host_p99']:>10.1f}{r['missed']:>8.0f}"
-              f"{r['skipped']:>8.0f}{r['missed_pct']:>8.3f}{r['writer_us']:>9.1f}"
+              f"{r['host_p99']:>10.1f}{r['compute_med']:>9.1f}{r['missed']:>8.0f}"
+              f"{r['skipped']:>8.0f}{r['missed_pct']:>8.3f}{r['log_call_us']:>9.1f}"
+              f"{r['writer_us']:>8.1f}{r['writer_steady_us']:>8.1f}"
+              f"{r['log_call_us'] + r['writer_steady_us']:>7.1f}"
               f"{r['mb_per_h']:>7.2f}")
-    print(f"\nlogging cost in the loop (log_sample enqueue): {enq:.2f} us per sample")
-    print("S->C = SYNC->command, S->S = SYNC->sample (the board's reply), host = sample->command")
+    print(f"\nlog_sample back to back (check, enqueue; CPU time): {enq:.2f} us per sample")
+    print("log call = the loop's log_sample call as the loop timed it (mean); writer = the "
+          "writer thread's CPU per sample over the run, steady = between its first and last "
+          "flush (a long run: no file set-up or close); total = log call + steady")
+    print("S->C = SYNC->command, S->S = SYNC->sample (the board's reply), host = sample->command,"
+          " comp = sample->controller output (estimate, reference, MRAC step, safety)")
     print("targets: 10 Hz p99 <= 100 us, max <= 2000 us; 1 kHz missed <= 0.1 %; "
           "S->C p99 <= 1000 us; logging <= 50 us/sample, <= 10 MB/h")
 
