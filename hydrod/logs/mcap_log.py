@@ -18,7 +18,8 @@ Crash safety: no record waits longer than ``flush_interval_s`` (default 0.95 s) 
 writer thread ends the open chunk and flushes the file, so a ``kill -9`` loses at most that
 much plus the time to write one chunk (< 1 ms); the readers in :mod:`hydrod.logs.read` recover
 everything up to the last complete chunk. The writer is woken by ``log_sample`` when the next
-sample would be too late (right after a cycle, while the CPU is warm), else by its own timer.
+sample would be too late (right after a cycle, while the CPU is warm), else by its own timer,
+armed from the oldest waiting record with a margin for the drain and write.
 """
 
 from __future__ import annotations
@@ -117,7 +118,7 @@ def round_to_decimals(x: float, decimals: int) -> float:
     the double nearest a multiple of 10**-decimals (so its JSON repr is short), at a third of
     the cost of round(x, decimals). NaN, ±inf and |x| >= 1e15 are returned unchanged. hydrod
     replay rounds its recomputed values with this same function."""
-    if x == x and -1e15 < x < 1e15:
+    if isinstance(x, float) and x == x and -1e15 < x < 1e15:
         scale = 10.0 ** decimals
         return round(x * scale) / scale
     return x
@@ -652,18 +653,28 @@ class RunLogger:
         # the loop stops logging. Everything queued is then written as one chunk.
         _below_the_loop()
         interval_ns = self._flush_interval_ns
+        # The timer fires this much before a record's interval is up, so that its drain and
+        # write (the last one's time, twice, at least 2 ms) are done within the interval.
+        margin_ns = min(2_000_000, interval_ns // 4)
         q = self._queue
         try:
             while True:
+                now = time.monotonic_ns()  # before the oldest: a record put in between is early
                 oldest = self._oldest_ns
-                now = time.monotonic_ns()
                 # No record yet: one that comes later waits less than a full interval.
-                due = (oldest if oldest is not None else now) + interval_ns
+                due = (oldest if oldest is not None else now) + interval_ns - margin_ns
                 woken = self._wake.acquire(timeout=max(due - now, 0) / 1e9)
                 self._wake_pending = False
                 stopping = self._stop
+                if not (woken or stopping):
+                    # The timer was armed before the oldest record came (or there is none):
+                    # nothing is due yet, so no early chunk; wait on from that record's time.
+                    oldest = self._oldest_ns
+                    if oldest is None or time.monotonic_ns() < oldest + interval_ns - margin_ns:
+                        continue
                 if not stopping:
                     self._flushes[0 if woken else 1] += 1
+                t_drain = time.monotonic_ns()
                 # From here on, a record that misses this drain starts the next interval.
                 self._oldest_ns = None
                 # Drain by count, not until queue.Empty: an exception per wake-up is not free
@@ -685,6 +696,8 @@ class RunLogger:
                 if self._first_flush is None:
                     self._first_flush = mark
                 self._last_flush = mark
+                took = time.monotonic_ns() - t_drain
+                margin_ns = min(max(2_000_000, 2 * took), interval_ns // 4)
             self._file.finish()
             self._writer_cpu_s = time.thread_time()
         except BaseException as exc:  # surfaced by close(); the loop must not die with us

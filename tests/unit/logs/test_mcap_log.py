@@ -429,4 +429,19 @@ def test_at_a_steady_rate_each_chunk_ends_with_the_sample_the_next_would_make_to
     assert sorted(sizes[:-1])[len(sizes[:-1]) // 2] == 7, sizes
     woken, timed = logger.flushes
     assert woken + timed == len(sizes) - 1  # the last chunk is written by close()
-    assert woken > timed, logger.flushes
+    assert timed <= 1, logger.flushes
+
+
+def test_a_lone_record_is_flushed_by_the_writers_timer_within_the_interval(
+        tmp_path: Path) -> None:
+    """No sample follows to wake the writer: its own timer writes the chunk, and the file on
+    disk (still open, no footer) holds the record before the logger is closed."""
+    logger = RunLogger(tmp_path, sample_fields=["cycle"], metadata={}, flush_interval_s=0.3)
+    logger.log_sample(T0_NS, [41])
+    deadline = time.monotonic() + 10.0  # generous: only "eventually", never a speed target
+    while logger.flushes == (0, 0) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert logger.flushes == (0, 1)
+    run = read_run(logger.paths[0])
+    assert run.truncated and run.samples["cycle"].tolist() == [41]
+    logger.close()
