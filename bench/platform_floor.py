@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
-import struct
 import tempfile
 import time
 from pathlib import Path
@@ -28,7 +27,7 @@ import numpy as np
 from loop_timing import scenario_config  # bench/ is on sys.path when run as a script
 
 from hydrod.drivers import make_driver
-from hydrod.runtime import CPU_DMA_LATENCY
+from hydrod.runtime import hold_cpu_dma_latency
 
 PERIOD_NS = 1_000_000
 STALL_US = 300.0
@@ -42,9 +41,7 @@ def _spin(cpu: int) -> None:
 
 def _hold_qos() -> int | None:
     try:
-        fd = os.open(CPU_DMA_LATENCY, os.O_WRONLY)
-        os.write(fd, struct.pack("=i", 0))
-        return fd
+        return hold_cpu_dma_latency(0)
     except OSError as exc:
         print(f"  (PM QoS not available: {exc.strerror})")
         return None

@@ -259,12 +259,18 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                           logger.writer_cpu_steady_per_sample_s)
     finally:
         notifier.stopping()
-        if logger is not None:
-            logger.close()
-        driver.shutdown()
-        if rt is not None:
-            rt.release()
-        notifier.close()
+        # Each clean-up runs even if one before it raises (a failed log writer's close()
+        # raises): the board process must stop and the PM QoS request must not outlive us.
+        try:
+            if logger is not None:
+                logger.close()
+        finally:
+            try:
+                driver.shutdown()
+            finally:
+                if rt is not None:
+                    rt.release()
+                notifier.close()
 
 
 def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,

@@ -8,6 +8,7 @@ lands in the run's metadata.
 
 from __future__ import annotations
 
+import errno
 import gc
 import os
 import socket
@@ -114,9 +115,11 @@ def apply_scheduling(cfg: SchedulingConfig) -> RuntimeReport:
         except OSError as exc:
             report.warnings.append(
                 f"cpu_dma_latency_us {cfg.cpu_dma_latency_us} not applied: "
-                f"{CPU_DMA_LATENCY}: {exc.strerror} (needs write access to it, e.g. root or a "
-                "udev rule; under systemd DeviceAllow= and no PrivateDevices=); idle CPUs may "
-                "wake late"
+                f"{CPU_DMA_LATENCY}: {exc.strerror} ("
+                + ("this kernel has no PM QoS device" if exc.errno == errno.ENOENT else
+                   "needs write access to it, e.g. root or a udev rule; under systemd "
+                   "DeviceAllow= and no PrivateDevices=")
+                + "); idle CPUs may wake late"
             )
     return report
 

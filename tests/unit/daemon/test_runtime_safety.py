@@ -166,14 +166,20 @@ def test_cpu_dma_latency_request_is_written_and_held_until_release(tmp_path: Pat
     finally:
         os.close(fd)
     report = apply_scheduling(SchedulingConfig(cpu_dma_latency_us=0))
+    held = report._qos_fd
     try:
         if os.access(runtime.CPU_DMA_LATENCY, os.W_OK):
             assert report.cpu_dma_latency_us == 0 and not report.warnings
+            assert held is not None
+            os.fstat(held)  # open while the report holds it
         else:
             assert any("cpu_dma_latency_us 0 not applied" in w for w in report.warnings)
     finally:
         report.release()
         report.release()
+    if held is not None:
+        with pytest.raises(OSError):
+            os.fstat(held)  # released: the request is gone
     assert report.as_metadata()["cpu_dma_latency_us"] in ("0", "None")
 
 
