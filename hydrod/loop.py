@@ -25,6 +25,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TextIO
 
+import numpy as np
+
 from firmware_protocol.errors import ProtocolError
 from firmware_protocol.messages import FaultCode, HostState, Sample
 from firmware_protocol.scaling import Calibration
@@ -209,6 +211,76 @@ class TimingStats:
             values.clear()
 
 
+_TIMINGS: tuple[str, ...] = ("lateness_us", "sync_to_sample_us", "compute_us", "sync_to_cmd_us",
+                            "log_call_us")
+
+
+class RunTimingStats:
+    """The whole run's timing figures in bounded memory, for a daemon that runs for weeks.
+
+    Each 1 s window's exact values are folded in (once a second, vectorised) to a histogram
+    of 2 % log-spaced bins from 0.1 µs to 100 s: median and p99 are within one bin (2 %),
+    the max and the log call's mean are exact. Same keys as `TimingStats.summary`.
+    """
+
+    LOW_US = 0.1
+    RATIO = 1.02
+    BINS = 2 + math.ceil(math.log(1e9) / math.log(RATIO))  # 0.1 µs .. 100 s
+
+    def __init__(self) -> None:
+        self._counts = {name: np.zeros(self.BINS, dtype=np.int64) for name in _TIMINGS}
+        self._max = dict.fromkeys(_TIMINGS, -math.inf)
+        self._log_sum_us = 0.0
+        self._log_n = 0
+        self._cycles = 0
+
+    def fold(self, window: TimingStats) -> None:
+        """Add a window's values (the window is not changed)."""
+        for name in _TIMINGS:
+            values = getattr(window, name)
+            if not values:
+                continue
+            v = np.asarray(values, dtype=np.float64)
+            v = v[np.isfinite(v)]
+            if v.size == 0:
+                continue
+            idx = np.ones(v.size, dtype=np.int64)
+            above = v >= self.LOW_US
+            idx[~above] = 0
+            idx[above] += np.floor(np.log(v[above] / self.LOW_US) / math.log(self.RATIO)
+                                   ).astype(np.int64)
+            np.clip(idx, 0, self.BINS - 1, out=idx)
+            self._counts[name] += np.bincount(idx, minlength=self.BINS)
+            self._max[name] = max(self._max[name], float(v.max()))
+            if name == "log_call_us":
+                self._log_sum_us += float(v.sum())
+                self._log_n += int(v.size)
+        self._cycles += len(window.lateness_us)
+
+    def _quantile(self, name: str, q: float) -> float:
+        counts = self._counts[name]
+        rank = min(int(counts.sum() * q), int(counts.sum()) - 1)
+        i = int(np.searchsorted(np.cumsum(counts), rank, side="right"))
+        if i == 0:
+            return 0.0  # below 0.1 µs
+        mid = self.LOW_US * self.RATIO ** (i - 0.5)  # the bin's geometric middle
+        return float(min(mid, self._max[name]))
+
+    def summary(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for name in _TIMINGS:
+            if self._counts[name].sum() == 0:
+                continue
+            base = name.removesuffix("_us")
+            out[f"{base}_median_us"] = self._quantile(name, 0.5)
+            out[f"{base}_p99_us"] = self._quantile(name, 0.99)
+            out[f"{base}_max_us"] = self._max[name]
+        if self._log_n:
+            out["log_call_mean_us"] = self._log_sum_us / self._log_n
+        out["cycles"] = float(self._cycles)
+        return out
+
+
 @dataclass
 class LoopResult:
     """How the loop ended; `exit_code` is the process exit status."""
@@ -284,7 +356,7 @@ class ControlLoop:
         self._reset_requested = False
         self._board_silent = False  # no SAMPLE answered the last SYNC (or the link died)
         self._window = TimingStats()
-        self._run_stats = TimingStats()
+        self._run_stats = RunTimingStats()
         self._window_start_ns = 0
         self._last_hb_ns = 0
         self._last_status_ns = 0
@@ -359,6 +431,7 @@ class ControlLoop:
         result.missed = self.missed
         result.skipped = self.skipped
         result.fault = self.safety.latched
+        self._run_stats.fold(self._window)  # the last, partial window
         result.timing = self._run_stats.summary()
         self.event("finished", exit_code=result.exit_code, reason=result.reason,
                    cycles=result.cycles, samples=result.samples, missed=result.missed,
@@ -466,9 +539,7 @@ class ControlLoop:
             0 if sample is not None else 1))
         log_us = (clock() - t_log) / 1e3
         self._window.add(lateness_us, s2s, comp, s2c)
-        self._run_stats.add(lateness_us, s2s, comp, s2c)
         self._window.log_call_us.append(log_us)
-        self._run_stats.log_call_us.append(log_us)
         if late_ns >= self.period_ns // 2:
             self._deadlines_met = False
         self._y_mm = y
@@ -627,6 +698,7 @@ class ControlLoop:
                          link_errors=float(self.driver.error_count),
                          late_samples=float(self.driver.late_samples))
             self.sink.log_timing(self.wall(), stats)
+            self._run_stats.fold(self._window)
             self._window.clear()
             self._window_start_ns = now
         wd = self.notifier.watchdog_s

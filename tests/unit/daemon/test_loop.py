@@ -374,3 +374,39 @@ def test_an_error_before_the_first_cycle_still_ends_with_the_board_disarmed(
             s.loop.run(math.inf)
         status = s.board_status()
         assert status["state"] in ("IDLE", "FAULT") and status["valve_volts"] == 0.0, status
+
+
+def test_run_timing_figures_are_kept_in_bounded_memory_and_within_two_percent() -> None:
+    """A long run's timing is folded window by window into fixed-size histograms: median and
+    p99 within one 2 % bin of the exact values, max and the log call's mean exact, and the
+    memory does not grow with the number of cycles."""
+    import random
+
+    from hydrod.loop import RunTimingStats, TimingStats
+
+    rng = random.Random(7)
+    run, window = RunTimingStats(), TimingStats()
+    every: dict[str, list[float]] = {"lateness": [], "s2c": [], "log": []}
+    sizes = {name: c.size for name, c in run._counts.items()}
+    for _ in range(50):  # 50 windows of 1000 cycles
+        for _ in range(1000):
+            late, s2c = rng.expovariate(1 / 30.0), rng.lognormvariate(6.5, 0.3)
+            log_us = rng.uniform(5, 40)
+            window.add(late, math.nan if rng.random() < 0.01 else 500.0, 20.0, s2c)
+            window.log_call_us.append(log_us)
+            every["lateness"].append(late)
+            every["s2c"].append(s2c)
+            every["log"].append(log_us)
+        run.fold(window)
+        window.clear()
+    assert {name: c.size for name, c in run._counts.items()} == sizes
+    out = run.summary()
+    assert out["cycles"] == 50_000
+    for key, values in (("lateness", every["lateness"]), ("sync_to_cmd", every["s2c"]),
+                        ("log_call", every["log"])):
+        for stat, q in (("median", 50), ("p99", 99)):
+            exact = float(np.percentile(values, q))
+            assert out[f"{key}_{stat}_us"] == pytest.approx(exact, rel=0.02), (key, stat)
+        assert out[f"{key}_max_us"] == max(values)
+    assert out["log_call_mean_us"] == pytest.approx(sum(every["log"]) / 50_000, rel=1e-12)
+    assert out["sync_to_sample_median_us"] == pytest.approx(500.0, rel=0.02)  # NaN: no sample
