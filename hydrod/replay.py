@@ -66,6 +66,10 @@ from hydrod.logs.read import (
 from hydrod.loop import HEAD_FIELDS, TAIL_FIELDS, Estimator, sample_fields
 from hydrod.safety import SafetyMonitor
 
+#: The precision of a log whose sample schema records none (hydrod up to 0fb3103 rounded
+#: these three display estimates, and nothing else, without saying so in the schema).
+LEGACY_DECIMALS: dict[str, int] = {"v_mm_s": 4, "p_a_bar": 4, "p_b_bar": 4}
+
 #: The estimate stage's fields, compared in this order before the reference and controller.
 ESTIMATE_FIELDS: tuple[str, ...] = ("y_mm", "v_mm_s", "p_a_bar", "p_b_bar")
 
@@ -230,8 +234,8 @@ def _records(paths: Sequence[Path], infos: list[FileInfo]) -> Iterator[_Record]:
                     schema = json.loads(record.data)
                 except ValueError:
                     schema = {}
-                yield _Record("schema", path, schema_decimals(schema) if isinstance(schema, dict)
-                              else {})
+                decimals = schema_decimals(schema) if isinstance(schema, dict) else {}
+                yield _Record("schema", path, decimals or dict(LEGACY_DECIMALS))
             elif isinstance(record, Metadata):
                 yield _Record("meta", path, (record.name, dict(record.metadata)))
             elif isinstance(record, Message):

@@ -8,7 +8,7 @@ reset clears, a board reset with automatic re-arm.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -78,8 +78,10 @@ class _ResetWhenHeld:
         self.logger.log_timing(log_time_ns, stats)
 
 
-def held_and_reset_run(cfg: HydrodConfig) -> list[Path]:
-    """fault_policy hold: the fault is held for 8 cycles, then a reset re-arms the loop."""
+def held_and_reset_run(cfg: HydrodConfig,
+                       decimals: Mapping[str, int] | None = None) -> list[Path]:
+    """fault_policy hold: the fault is held for 8 cycles, then a reset re-arms the loop.
+    `decimals`: the logged precision (default: the daemon's, logged_decimals)."""
     driver = make_driver(cfg.link)
     driver.start()
     logger: RunLogger | None = None
@@ -90,7 +92,7 @@ def held_and_reset_run(cfg: HydrodConfig) -> list[Path]:
         # The daemon's metadata record (hydrod.daemon): the resolved config as JSON.
         fields = sample_fields(built.controller)
         logger = RunLogger(cfg.logging.directory, sample_fields=fields,
-                           decimals=logged_decimals(fields),
+                           decimals=logged_decimals(fields) if decimals is None else decimals,
                            metadata={"config": {"json": json.dumps(cfg.model_dump(mode="json")),
                                                 "source": "replay spec"}})
         sink = _ResetWhenHeld(logger, after_cycles=8)
@@ -117,10 +119,11 @@ def rewrite(src: Sequence[Path], dst: Path, *,
             sample: SampleEdit | None = None,
             event: Callable[[dict[str, Any]], dict[str, Any] | None] | None = None,
             metadata: Callable[[str, dict[str, str]], dict[str, str] | None] | None = None,
+            schema: Callable[[str, bytes], bytes] | None = None,
             chunk_size: int = 64 * 1024) -> Path:
     """Copy a log (all its files, in order) into one MCAP file, message by message, in the
     original order; the callbacks may change a sample, event or metadata record (return the
-    new one) or drop it (return None)."""
+    new one) or drop it (return None); `schema(name, data)` may change a schema's text."""
     with open(dst, "xb") as out:
         writer = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         started = False
@@ -136,7 +139,8 @@ def rewrite(src: Sequence[Path], dst: Path, *,
                     started = True
                 elif isinstance(rec, Schema) and index == 0:
                     schema_ids[rec.id] = writer.register_schema(
-                        name=rec.name, encoding=rec.encoding, data=rec.data)
+                        name=rec.name, encoding=rec.encoding,
+                        data=rec.data if schema is None else schema(rec.name, rec.data))
                 elif isinstance(rec, Channel):
                     topics[rec.id] = rec.topic
                     if (index, rec.topic) not in channel_ids and index == 0:

@@ -179,3 +179,30 @@ def test_one_ulp_off_a_rounded_theta_hat_is_a_controller_mismatch(
     assert res.mismatch is not None
     assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
         k, "theta_3", "controller")
+
+
+def test_a_log_from_before_the_schema_recorded_its_precision_still_replays(
+        tmp_path: Path) -> None:
+    """hydrod up to 0fb3103 rounded v_mm_s, p_a_bar, p_b_bar to 1e-4 and nothing else, and its
+    sample schema did not say so: such a log is replayed with that rule."""
+    from replay_logs import fast_sim_config, held_and_reset_run, rewrite
+
+    from hydrod.logs.mcap_log import DECIMALS_KEYWORD, SAMPLE_SCHEMA_NAME
+    from hydrod.replay import LEGACY_DECIMALS
+
+    cfg = fast_sim_config(tmp_path / "runs", duration_s=2.0, safety={"fault_policy": "hold"})
+    run = held_and_reset_run(cfg, decimals=LEGACY_DECIMALS)
+
+    def unannotated(name: str, data: bytes) -> bytes:
+        if name != SAMPLE_SCHEMA_NAME:
+            return data
+        schema = json.loads(data)
+        for prop in schema["properties"].values():
+            prop.pop(DECIMALS_KEYWORD, None)
+            prop.pop("description", None)
+        return json.dumps(schema).encode()
+
+    old = rewrite(run, tmp_path / "old.mcap", schema=unannotated)
+    assert DECIMALS_KEYWORD.encode() not in old.read_bytes()
+    res = replay(old)
+    assert res.match, res.mismatch
