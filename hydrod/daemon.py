@@ -19,6 +19,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -196,18 +197,9 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
         rt = apply_scheduling(cfg.scheduling)
         for warning in rt.warnings:
             log.warning("realtime_degraded", detail=warning)
-        fields = sample_fields(built.controller)
         try:
-            logger = RunLogger(
-                cfg.logging.directory,
-                sample_fields=fields,
-                decimals=logged_decimals(fields),
-                metadata=_metadata(cfg, source, driver, rt.as_metadata()),
-                flush_interval_s=cfg.logging.flush_interval_s,
-                rotate_bytes=cfg.logging.rotate_bytes,
-                rotate_s=cfg.logging.rotate_s,
-                prefix=cfg.logging.prefix,
-            )
+            logger = open_run_logger(cfg, built.controller,
+                                     _metadata(cfg, source, driver, rt.as_metadata()))
         except OSError as exc:
             # Before ARM: nothing was commanded, and a run that cannot be logged must not start.
             why = exc.strerror or str(exc)
@@ -271,6 +263,25 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                 if rt is not None:
                     rt.release()
                 notifier.close()
+
+
+def open_run_logger(cfg: HydrodConfig, controller: Controller,
+                    metadata: Mapping[str, Mapping[str, str]],
+                    decimals: Mapping[str, int] | None = None) -> RunLogger:
+    """The run's MCAP logger as the daemon opens it: the controller's sample fields, logged at
+    their precision (`logged_decimals`, unless `decimals` says otherwise), with cfg.logging's
+    directory, flush interval, rotation and prefix."""
+    fields = sample_fields(controller)
+    return RunLogger(
+        cfg.logging.directory,
+        sample_fields=fields,
+        decimals=logged_decimals(fields) if decimals is None else decimals,
+        metadata=metadata,
+        flush_interval_s=cfg.logging.flush_interval_s,
+        rotate_bytes=cfg.logging.rotate_bytes,
+        rotate_s=cfg.logging.rotate_s,
+        prefix=cfg.logging.prefix,
+    )
 
 
 def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,

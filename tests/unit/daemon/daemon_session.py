@@ -16,10 +16,10 @@ from typing import Any
 import structlog
 
 from hydrod.config import HydrodConfig, parse_config
-from hydrod.daemon import build_control
+from hydrod.daemon import build_control, open_run_logger
 from hydrod.drivers import BoardDriver, make_driver
 from hydrod.logs.mcap_log import RunLogger
-from hydrod.loop import ControlLoop, logged_decimals, sample_fields
+from hydrod.loop import ControlLoop
 from sim_target.control import query_status
 
 
@@ -75,11 +75,7 @@ def session(cfg: HydrodConfig) -> Iterator[Session]:
         driver.connect()
         driver.handshake()
         built = build_control(cfg)
-        fields = sample_fields(built.controller)
-        logger = RunLogger(cfg.logging.directory, sample_fields=fields,
-                           decimals=logged_decimals(fields),
-                           metadata={"config": {"source": "test"}},
-                           flush_interval_s=cfg.logging.flush_interval_s)
+        logger = open_run_logger(cfg, built.controller, {"config": {"source": "test"}})
         loop = ControlLoop(cfg, driver, built.controller, built.reference, logger,
                            structlog.get_logger("test"))
         driver.arm()

@@ -18,11 +18,11 @@ from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from hydrod.config import HydrodConfig, parse_config
-from hydrod.daemon import build_control, run_daemon
+from hydrod.daemon import build_control, open_run_logger, run_daemon
 from hydrod.drivers import make_driver
 from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC, RunLogger
 from hydrod.logs.read import FileInfo, iter_records
-from hydrod.loop import ControlLoop, logged_decimals, sample_fields
+from hydrod.loop import ControlLoop
 
 REPO = Path(__file__).resolve().parents[3]
 PAPER_CONFIG = REPO / "configs" / "sim-table1-15kg.yaml"
@@ -90,11 +90,11 @@ def held_and_reset_run(cfg: HydrodConfig,
         driver.handshake()
         built = build_control(cfg)
         # The daemon's metadata record (hydrod.daemon): the resolved config as JSON.
-        fields = sample_fields(built.controller)
-        logger = RunLogger(cfg.logging.directory, sample_fields=fields,
-                           decimals=logged_decimals(fields) if decimals is None else decimals,
-                           metadata={"config": {"json": json.dumps(cfg.model_dump(mode="json")),
-                                                "source": "replay spec"}})
+        logger = open_run_logger(
+            cfg, built.controller,
+            {"config": {"json": json.dumps(cfg.model_dump(mode="json")),
+                        "source": "replay spec"}},
+            decimals)
         sink = _ResetWhenHeld(logger, after_cycles=8)
         loop = ControlLoop(cfg, driver, built.controller, built.reference, sink,
                            structlog.get_logger("replay-spec"))
