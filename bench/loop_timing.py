@@ -9,8 +9,8 @@ other CPU.
 
 Prints, per scenario: wake-up lateness median / p99 / max, SYNC->command p99, missed and
 skipped cycles, the logger's cost per sample (the loop's log_sample call, which enqueues, as
-timed by the loop in the run and in a back-to-back micro-benchmark; the writer thread's CPU
-per sample from the run, with and without its file set-up and close) and
+timed by the loop in the run; the writer thread's CPU per sample from the run, with and
+without its file set-up and close) and
 the log size per hour extrapolated from the run (chunks scaled to an hour, the file's fixed
 header/schemas/metadata/summary counted once, as in an hour-long rotated file).
 
@@ -26,9 +26,7 @@ import argparse
 import math
 import multiprocessing as mp
 import os
-import random
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -36,13 +34,11 @@ import numpy as np
 from log_cost import file_bytes_split  # bench/ is on sys.path when run as a script
 
 from hydrod.config import HydrodConfig, parse_config
-from hydrod.daemon import build_control, run_daemon
-from hydrod.logs.mcap_log import RunLogger
+from hydrod.daemon import run_daemon
 from hydrod.logs.read import read_run
-from hydrod.loop import logged_decimals, sample_fields
 
 
-def _spin(cpu: int) -> None:
+def busy_spin(cpu: int) -> None:
     os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # an ordinary busy process
     os.sched_setaffinity(0, [cpu])
     while True:
@@ -80,33 +76,12 @@ def scenario_config(rate_hz: int, seconds: float, log_dir: Path, daemon_cpu: int
     }, f"bench {rate_hz} Hz")
 
 
-def enqueue_cost_us(cfg: HydrodConfig, n: int = 20_000) -> float:
-    """The loop's share of logging, back to back (warm caches): the CPU time of one
-    log_sample() call (check and enqueue) on a full record, in µs."""
-    ctl = build_control(cfg).controller
-    fields = sample_fields(ctl)
-    rng = random.Random(1)
-    rows = [[rng.uniform(-100.0, 100.0) for _ in fields] for _ in range(64)]
-    with tempfile.TemporaryDirectory() as tmp:
-        # A 1 s flush interval: the ~0.2 s of calls end before the writer is due, so it sleeps
-        # through them, as it does between the 10 Hz loop's cycles (back to back, a busy
-        # writer would add its GIL hand-overs to the caller's time).
-        logger = RunLogger(Path(tmp), sample_fields=fields, metadata={"config": {"bench": "1"}},
-                           decimals=logged_decimals(fields), flush_interval_s=1.0)
-        t0 = time.thread_time()
-        for i in range(n):
-            logger.log_sample(time.time_ns(), rows[i & 63])
-        dt = time.thread_time() - t0
-        logger.close()
-    return dt / n * 1e6
-
-
 def run_scenario(rate_hz: int, seconds: float, busy: bool) -> dict[str, float]:
     cpus = sorted(os.sched_getaffinity(0))
     daemon_cpu, other_cpu = cpus[-1], cpus[0]
     spinner = None
     if busy:
-        spinner = mp.get_context("fork").Process(target=_spin, args=(other_cpu,), daemon=True)
+        spinner = mp.get_context("fork").Process(target=busy_spin, args=(other_cpu,), daemon=True)
         spinner.start()
     try:
         # The board process inherits this process's CPU and SCHED_FIFO (it stands in for a
@@ -170,7 +145,6 @@ def main() -> None:
             print(f"running {rate} Hz{' + busy core' if busy else ''} for {seconds:g} s ...",
                   flush=True)
             rows.append(run_scenario(rate, seconds, busy))
-    enq = enqueue_cost_us(scenario_config(10, 1.0, Path(tempfile.gettempdir()), 0))
     hdr = (f"{'scenario':<14}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}"
            f"{'S->C p99':>10}{'S->S p99':>10}{'host p99':>10}{'comp med':>9}"
            f"{'missed':>8}{'skipped':>8}{'miss %':>8}{'log call':>9}{'writer':>8}{'steady':>8}"
@@ -188,8 +162,7 @@ def main() -> None:
               f"{r['writer_us']:>8.1f}{r['writer_steady_us']:>8.1f}"
               f"{r['log_call_us'] + r['writer_steady_us']:>7.1f}"
               f"{r['mb_per_h']:>7.2f}")
-    print(f"\nlog_sample back to back (check, enqueue; CPU time): {enq:.2f} us per sample")
-    print("log call = the loop's log_sample call as the loop timed it (mean); writer = the "
+    print("\nlog call = the loop's log_sample call as the loop timed it (mean); writer = the "
           "writer thread's CPU per sample over the run, steady = between its first and last "
           "flush (a long run: no file set-up or close); total = log call + steady")
     print("S->C = SYNC->command, S->S = SYNC->sample (the board's reply), host = sample->command,"

@@ -24,19 +24,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from loop_timing import scenario_config  # bench/ is on sys.path when run as a script
+from loop_timing import busy_spin, scenario_config  # bench/ is on sys.path as a script
 
 from hydrod.drivers import make_driver
 from hydrod.runtime import hold_cpu_dma_latency
 
 PERIOD_NS = 1_000_000
 STALL_US = 300.0
-
-
-def _spin(cpu: int) -> None:
-    os.sched_setaffinity(0, [cpu])
-    while True:
-        pass
 
 
 def _hold_qos() -> int | None:
@@ -59,7 +53,7 @@ def wake_probe(seconds: float, busy: bool, qos: bool) -> dict[str, float]:
     cpus = sorted(os.sched_getaffinity(0))
     spinner = None
     if busy:
-        spinner = mp.get_context("fork").Process(target=_spin, args=(cpus[0],), daemon=True)
+        spinner = mp.get_context("fork").Process(target=busy_spin, args=(cpus[0],), daemon=True)
         spinner.start()
     fd = _hold_qos() if qos else None
     try:

@@ -161,24 +161,16 @@ def test_estimates_and_diagnostic_state_are_logged_rounded_and_the_command_is_no
         assert any(s[name] != round(s[name], 9) for s in samples), name
 
 
-def test_an_unrounded_display_estimate_is_an_estimate_mismatch(
-        run: list[Path], tmp_path: Path) -> None:
-    """Replay compares the rounded value bit for bit: one ulp off the rounded p_a_bar fails."""
+@pytest.mark.parametrize(("name", "stage"), [("p_a_bar", "estimate"),
+                                           ("theta_3", "controller")])
+def test_one_ulp_off_a_rounded_value_is_a_mismatch_at_its_stage(
+        run: list[Path], tmp_path: Path, name: str, stage: str) -> None:
+    """Replay compares a rounded value (p_a_bar to 1e-4, theta-hat to 1e-9) bit for bit after
+    rounding its own the same way: one ulp off the logged one fails."""
     k = stepped_cycle(run, 9)
-    res = replay(rewrite(run, tmp_path / "p.mcap", sample=at_cycle(k, ulp_up("p_a_bar"))))
+    res = replay(rewrite(run, tmp_path / f"{name}.mcap", sample=at_cycle(k, ulp_up(name))))
     assert res.mismatch is not None
-    assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
-        k, "p_a_bar", "estimate")
-
-
-def test_one_ulp_off_a_rounded_theta_hat_is_a_controller_mismatch(
-        run: list[Path], tmp_path: Path) -> None:
-    """theta-hat is logged to 1e-9, and that rounded value is still checked bit for bit."""
-    k = stepped_cycle(run, 9)
-    res = replay(rewrite(run, tmp_path / "t.mcap", sample=at_cycle(k, ulp_up("theta_3"))))
-    assert res.mismatch is not None
-    assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
-        k, "theta_3", "controller")
+    assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (k, name, stage)
 
 
 def test_a_log_from_before_the_schema_recorded_its_precision_still_replays(
