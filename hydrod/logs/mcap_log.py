@@ -463,11 +463,17 @@ class RunLogger:
         self._wake = threading.Lock()
         self._wake.acquire()
         self._wake_pending = False
+        self._flush_requested = False  # by log_sample; a wake-up without it only re-arms
         self._flush_interval_ns = round(flush_interval_s * 1e9)
         #: monotonic enqueue time of the oldest record the writer has not begun to drain
         self._oldest_ns: int | None = None
+        #: the writer's timer, armed with no record waiting, covers a first record put at or
+        #: after this time; one put earlier wakes the writer to re-arm (see _run)
+        self._covered_from_ns = 0
         self._last_sample_ns = time.monotonic_ns()
+        self._sample_gap_ns = 0
         self._flushes = [0, 0]  # [woken by log_sample, by the writer's own timer]
+        self._wakeups = 0  # times the writer's wait returned (a flush, a re-arm or a timeout)
         self._samples_written = 0
         # (writer thread CPU s, samples written) at the first and the latest periodic flush
         self._first_flush: tuple[float, int] | None = None
@@ -495,10 +501,11 @@ class RunLogger:
         # is only the backstop. At 10 Hz with 0.95 s: 10 samples per chunk, written right
         # after the cycle that completes them.
         now = time.monotonic_ns()
-        gap = now - self._last_sample_ns
+        gap = self._sample_gap_ns = now - self._last_sample_ns
         self._last_sample_ns = now
         oldest = self._oldest_ns
         if oldest is not None and now + gap - oldest > self._flush_interval_ns:
+            self._flush_requested = True
             self._signal()
 
     def log_event(self, log_time_ns: int, event: Mapping[str, Any]) -> None:
@@ -512,7 +519,8 @@ class RunLogger:
         self._put((_TIMING, log_time_ns, dict(stats)))
 
     def _signal(self) -> None:
-        """Wake the writer (once: until it has woken, further calls do nothing)."""
+        """Wake the writer (once: until it has woken, further calls do nothing). It flushes if
+        ``_flush_requested`` or ``_stop`` is set, else it only re-arms its timer."""
         if not self._wake_pending:
             self._wake_pending = True
             # Unlocked already if the writer timed out just as it was released: harmless.
@@ -527,7 +535,9 @@ class RunLogger:
             return
         self._queue.put(item)
         if self._oldest_ns is None:  # the first record since the writer's last drain began
-            self._oldest_ns = time.monotonic_ns()
+            now = self._oldest_ns = time.monotonic_ns()
+            if now < self._covered_from_ns:  # sooner than the writer's timer assumed: re-arm
+                self._signal()
 
     # -- properties ---------------------------------------------------------------------------
 
@@ -564,6 +574,12 @@ class RunLogger:
         if a is None or b is None or b[1] <= a[1]:
             return None
         return (b[0] - a[0]) / (b[1] - a[1])
+
+    @property
+    def wakeups(self) -> int:
+        """Times the writer thread's wait returned: each flush, plus any re-arm or early
+        timer wake-up (at a steady sample rate, about one per chunk)."""
+        return self._wakeups
 
     @property
     def flushes(self) -> tuple[int, int]:
@@ -659,19 +675,26 @@ class RunLogger:
         q = self._queue
         try:
             while True:
-                now = time.monotonic_ns()  # before the oldest: a record put in between is early
-                oldest = self._oldest_ns
-                # No record yet: one that comes later waits less than a full interval.
-                due = (oldest if oldest is not None else now) + interval_ns - margin_ns
+                now = time.monotonic_ns()
+                # With no record waiting, the next one is assumed to come no sooner than 3/4 of
+                # a sample gap from now (the next sample; _put wakes us to re-arm if a record
+                # comes sooner). Armed from "now" instead, the timer fired before the chunk's
+                # last sample at every chunk, a wake-up for nothing (~60 us of CPU each here).
+                hint_ns = min(self._sample_gap_ns * 3 // 4, interval_ns // 2)
+                self._covered_from_ns = now + hint_ns
+                oldest = self._oldest_ns  # read after publishing the cover: no record slips by
+                due = (oldest if oldest is not None else now + hint_ns) + interval_ns - margin_ns
                 woken = self._wake.acquire(timeout=max(due - now, 0) / 1e9)
+                self._wakeups += 1
                 self._wake_pending = False
+                flush_requested, self._flush_requested = self._flush_requested, False
                 stopping = self._stop
-                if not (woken or stopping):
-                    # The timer was armed before the oldest record came (or there is none):
-                    # nothing is due yet, so no early chunk; wait on from that record's time.
+                if not (flush_requested or stopping):
+                    # A re-arm, or the timer: flush only if the oldest record is due now.
                     oldest = self._oldest_ns
                     if oldest is None or time.monotonic_ns() < oldest + interval_ns - margin_ns:
                         continue
+                    woken = False  # a flush by the timer
                 if not stopping:
                     self._flushes[0 if woken else 1] += 1
                 t_drain = time.monotonic_ns()

@@ -430,6 +430,10 @@ def test_at_a_steady_rate_each_chunk_ends_with_the_sample_the_next_would_make_to
     woken, timed = logger.flushes
     assert woken + timed == len(sizes) - 1  # the last chunk is written by close()
     assert timed <= 1, logger.flushes
+    # One wake-up per chunk, not two: the timer, armed after a drain, covers the next sample
+    # (the slack of 3 is for late wake-ups on a loaded machine; armed from the drain it
+    # fired before every chunk's last sample: ~14 here).
+    assert logger.wakeups <= woken + timed + 1 + 3, (logger.wakeups, logger.flushes)
 
 
 def test_a_lone_record_is_flushed_by_the_writers_timer_within_the_interval(
@@ -444,4 +448,31 @@ def test_a_lone_record_is_flushed_by_the_writers_timer_within_the_interval(
     assert logger.flushes == (0, 1)
     run = read_run(logger.paths[0])
     assert run.truncated and run.samples["cycle"].tolist() == [41]
+    logger.close()
+
+
+def test_an_event_sooner_than_the_timer_assumed_still_reaches_the_file_within_the_interval(
+        tmp_path: Path) -> None:
+    """After a drain the writer's timer assumes the next record comes no sooner than most of a
+    sample gap later. An event logged right after a chunk, with no sample following, makes
+    log_event wake the writer to re-arm its timer for the event's own interval."""
+    logger = RunLogger(tmp_path, sample_fields=["cycle"], metadata={}, flush_interval_s=0.3)
+    t0 = time.monotonic()
+    for k in range(8):  # 0.2 s apart: the 2nd sample makes the 1st too old, and so on
+        time.sleep(max(0.0, t0 + 0.2 * k - time.monotonic()))
+        logger.log_sample(T0_NS + k * PERIOD_NS, [k])
+    deadline = time.monotonic() + 10.0
+    while sum(logger.flushes) < 7 and time.monotonic() < deadline:
+        time.sleep(0.005)
+    flushed, timed, wakeups = sum(logger.flushes), logger.flushes[1], logger.wakeups
+    logger.log_event(T0_NS + 8 * PERIOD_NS, {"kind": "fault", "code": 3})
+    deadline = time.monotonic() + 10.0  # generous: only "eventually", never a speed target
+    while sum(logger.flushes) == flushed and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert sum(logger.flushes) == flushed + 1 and logger.flushes[1] == timed + 1
+    # Woken twice for it: by log_event to re-arm (the event is due before the timer as armed,
+    # 0.15 s later than the drain, would fire), then by the re-armed timer.
+    assert logger.wakeups >= wakeups + 2, (logger.wakeups, wakeups)
+    run = read_run(logger.paths[0])
+    assert run.truncated and [e["kind"] for e in run.events] == ["fault"]
     logger.close()
