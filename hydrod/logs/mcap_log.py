@@ -238,7 +238,8 @@ class _ReusedZstd:
     mcap's Writer calls ``zstandard.compress(chunk)``, which builds a new compressor per call:
     34 µs for a 5-sample chunk, against 2-13 µs with a reused context. Same zstd frames (any
     reader decodes them). Level 1: on chunks of 5-10 JSON samples it is both the fastest and
-    smaller than the default level 3 (measured: 259 vs 266 B per sample).
+    smaller than the default level 3 (measured: 259 vs 266 B per sample); with a smaller hash
+    table than level 1's own (see compress).
     """
 
     def __init__(self, module: Any, level: int) -> None:
@@ -249,7 +250,11 @@ class _ReusedZstd:
     def compress(self, data: bytes) -> bytes:
         cctx = getattr(self._local, "cctx", None)
         if cctx is None:
-            cctx = self._local.cctx = self._module.ZstdCompressor(level=self._level)
+            # A 2 KiB-entry hash table (level 1 picks 32 Ki entries for a 10 KB chunk): less
+            # memory to reset per chunk, run with cold caches, and no larger output on these
+            # chunks (measured: 0.168 vs 0.169 of the input at 10 KB, 0.140 vs 0.145 at 64 KB).
+            params = self._module.ZstdCompressionParameters.from_level(self._level, hash_log=11)
+            cctx = self._local.cctx = self._module.ZstdCompressor(compression_params=params)
         result: bytes = cctx.compress(data)
         return result
 
@@ -297,8 +302,9 @@ class _File:
         decimals: Mapping[str, int],
     ) -> None:
         self.path = path
-        # "xb": never overwrite an existing log.
-        self.stream: IO[bytes] = open(path, "xb")  # noqa: SIM115 - closed in finish()
+        # Unbuffered: a chunk is one write() syscall, with no copy into a buffer and no flush
+        # call on top (ChunkWriter finishes short writes). "xb": never overwrite a log.
+        self.stream: IO[bytes] = open(path, "xb", buffering=0)  # noqa: SIM115 - see finish()
         # No per-message index records: with chunks of a few samples they would cost ~20 B per
         # sample (6 % of the file) and buy nothing; readers seek by the chunk index.
         name, compress = _chunk_codec(compression)
@@ -495,16 +501,24 @@ class RunLogger:
             raise ValueError(
                 f"log_sample: got {len(values)} values for {self._n_fields} sample_fields"
             )
-        self._put((_SAMPLE, log_time_ns, values))
-        # Wake the writer now, while this CPU is awake and warm, if the next sample (one gap
-        # later) would find the oldest record older than the flush interval; its own timer
-        # is only the backstop. At 10 Hz with 0.95 s: 10 samples per chunk, written right
-        # after the cycle that completes them.
+        if self._closed or self._error is not None:
+            self._put((_SAMPLE, log_time_ns, values))  # raises, or counts the drop
+            return
+        # _put inlined, with one clock read: this runs in the loop, every cycle, cold.
         now = time.monotonic_ns()
+        self._queue.put((_SAMPLE, log_time_ns, values))
         gap = self._sample_gap_ns = now - self._last_sample_ns
         self._last_sample_ns = now
         oldest = self._oldest_ns
-        if oldest is not None and now + gap - oldest > self._flush_interval_ns:
+        if oldest is None:  # the first record since the writer's last drain began
+            oldest = self._oldest_ns = now
+            if now < self._covered_from_ns:  # sooner than the writer's timer assumed: re-arm
+                self._signal()
+        if now + gap - oldest > self._flush_interval_ns:
+            # Wake the writer now, while this CPU is awake and warm: the next sample (one gap
+            # later) would find the oldest record older than the flush interval. Its own timer
+            # is only the backstop. At 10 Hz with 0.95 s: 10 samples per chunk, written right
+            # after the cycle that completes them.
             self._flush_requested = True
             self._signal()
 

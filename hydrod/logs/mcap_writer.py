@@ -97,7 +97,15 @@ class ChunkWriter:
         return self._offset
 
     def _write(self, data: bytes) -> None:
-        self._stream.write(data)
+        written = self._stream.write(data)
+        if written is not None and written < len(data):
+            # An unbuffered file may take part of a write (e.g. interrupted by a signal).
+            rest = memoryview(data)[written:]
+            while rest:
+                n = self._stream.write(rest)
+                if not n:
+                    raise OSError(f"short write: {len(rest)} of {len(data)} bytes not written")
+                rest = rest[n:]
         self._offset += len(data)
 
     def _emit(self, record: McapRecord) -> int:

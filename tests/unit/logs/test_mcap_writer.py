@@ -15,9 +15,23 @@ from mcap.stream_reader import StreamReader
 from hydrod.logs.mcap_writer import ChunkWriter
 
 
-def _write(compression: str) -> tuple[bytes, list[tuple[int, int, bytes]]]:
+class _ShortWrites(io.RawIOBase):
+    """An unbuffered file that takes at most 7 bytes per write() call, as a raw file may."""
+
+    def __init__(self) -> None:
+        self.out = io.BytesIO()
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:  # type: ignore[override]
+        return self.out.write(bytes(data[:7]))
+
+
+def _write(compression: str, out: io.BytesIO | _ShortWrites | None = None,
+           ) -> tuple[bytes, list[tuple[int, int, bytes]]]:
     cctx = zstandard.ZstdCompressor(level=1)
-    out = io.BytesIO()
+    out = io.BytesIO() if out is None else out
     w = ChunkWriter(out, chunk_bytes=1 << 20, compression=compression,
                     compress=cctx.compress if compression else None)
     w.start(profile="", library="test")
@@ -29,7 +43,7 @@ def _write(compression: str) -> tuple[bytes, list[tuple[int, int, bytes]]]:
         if i % 10 == 9:
             w.flush()
     w.finish()
-    return out.getvalue(), sent
+    return (out.out if isinstance(out, _ShortWrites) else out).getvalue(), sent
 
 
 def test_chunk_records_are_byte_identical_to_mcaps_own_chunk_record() -> None:
@@ -62,3 +76,10 @@ def test_mcap_reads_back_every_message_through_the_chunk_indexes() -> None:
     assert [(c.message_start_time, c.message_end_time) for c in summary.chunk_indexes] == [
         (1_000, 1_063), (1_070, 1_133), (1_140, 1_168)]
     assert all(isinstance(m, Message) for _, _, m in reader.iter_messages())
+
+
+def test_a_stream_that_takes_part_of_each_write_still_gets_every_byte() -> None:
+    """hydrod writes its logs unbuffered: ChunkWriter finishes a short write itself."""
+    whole, _ = _write("zstd")
+    short, _ = _write("zstd", _ShortWrites())
+    assert short == whole
