@@ -19,7 +19,9 @@ writer thread ends the open chunk and flushes the file, so a ``kill -9`` loses a
 much plus the time to write one chunk (< 1 ms); the readers in :mod:`hydrod.logs.read` recover
 everything up to the last complete chunk. The writer is woken by ``log_sample`` when the next
 sample would be too late (right after a cycle, while the CPU is warm), else by its own timer,
-armed from the oldest waiting record with a margin for the drain and write.
+armed from the oldest waiting record with a margin for the drain and write (with none waiting:
+from most of a sample gap ahead, so that it does not fire before the chunk's last sample; a
+record that comes sooner wakes it to re-arm). At a steady rate: one wake-up per chunk.
 """
 
 from __future__ import annotations
