@@ -395,8 +395,9 @@ class LoggingConfig(_Model):
     # bench/log_cost.py), with 50 ms of margin either side of the 10th, and a kill -9 loses at
     # most 0.95 s + one chunk write (< 1 ms).
     flush_interval_s: float = Field(
-        default=0.95, gt=0, le=1.0,
-        description="<= 1 s: a kill -9 loses at most this much plus one chunk write",
+        default=0.95, ge=0.001, le=1.0,
+        description="<= 1 s: a kill -9 loses at most this much plus one chunk write; "
+                    ">= 1 ms: the writer thread would spin against the loop",
     )
     rotate_bytes: int | None = Field(default=256 * 1024 * 1024, gt=0)
     rotate_s: PositiveFloat | None = 3600.0

@@ -252,7 +252,7 @@ class _ReusedZstd:
     def compress(self, data: bytes) -> bytes:
         cctx = getattr(self._local, "cctx", None)
         if cctx is None:
-            # A 2 KiB-entry hash table (level 1 picks 32 Ki entries for a 10 KB chunk): less
+            # A 2 Ki-entry hash table (level 1 picks 32 Ki entries for a 10 KB chunk): less
             # memory to reset per chunk, run with cold caches, and no larger output on these
             # chunks (measured: 0.168 vs 0.169 of the input at 10 KB, 0.140 vs 0.145 at 64 KB).
             params = self._module.ZstdCompressionParameters.from_level(self._level, hash_log=11)
@@ -417,10 +417,10 @@ class RunLogger:
                 raise ValueError(f"decimals: {name!r} is not one of the sample_fields")
             if not isinstance(d, int) or isinstance(d, bool) or not 0 <= d <= 15:
                 raise ValueError(f"decimals[{name!r}]: {d!r} must be an integer in [0, 15]")
-        if not (0.0 < flush_interval_s <= 1.0):
+        if not (0.001 <= flush_interval_s <= 1.0):
             raise ValueError(
-                f"flush_interval_s: {flush_interval_s!r} must be in (0, 1] s "
-                "(a kill -9 may lose up to one interval)"
+                f"flush_interval_s: {flush_interval_s!r} must be in [0.001, 1] s (a kill -9 may "
+                "lose up to one interval; below 1 ms the writer would spin against the loop)"
             )
         if rotate_bytes is not None and rotate_bytes <= 0:
             raise ValueError(f"rotate_bytes: {rotate_bytes!r} must be positive or None")
@@ -460,6 +460,8 @@ class RunLogger:
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._dropped = 0
         self._written = 0
+        self._taken = 0  # records the writer took from the queue
+        self._on_disk_before = 0  # records in the files finished before the current one
         self._error: BaseException | None = None
         self._closed = False
         self._writer_cpu_s = 0.0
@@ -662,8 +664,11 @@ class RunLogger:
     def _write(self, item: tuple[int, int, Any]) -> None:
         kind, log_time_ns, payload = item
         if self._needs_rotation(log_time_ns):
-            self._file.finish()
-            self._file = self._open_next()
+            old = self._file
+            old.finish()
+            new = self._open_next()
+            self._on_disk_before += old.writer.messages_written  # only once the new one opened
+            self._file = new
         if kind == _SAMPLE:
             values = payload
             if self._round_at:
@@ -693,13 +698,15 @@ class RunLogger:
             while True:
                 now = time.monotonic_ns()
                 # With no record waiting, the next one is assumed to come no sooner than 3/4 of
-                # a sample gap from now (the next sample; _put wakes us to re-arm if a record
-                # comes sooner). Armed from "now" instead, the timer fired before the chunk's
-                # last sample at every chunk, a wake-up for nothing (~60 us of CPU each here).
-                hint_ns = min(self._sample_gap_ns * 3 // 4, interval_ns // 2)
-                self._covered_from_ns = now + hint_ns
+                # a sample gap after the last sample (the next sample; _put wakes us to re-arm
+                # if a record comes sooner, so any cover keeps the bound). Armed from "now"
+                # instead, the timer fired before the chunk's last sample at every chunk, a
+                # wake-up for nothing (~60 us of CPU each here).
+                cover = self._last_sample_ns + self._sample_gap_ns * 3 // 4
+                cover = min(max(cover, now), now + interval_ns // 2)
+                self._covered_from_ns = cover
                 oldest = self._oldest_ns  # read after publishing the cover: no record slips by
-                due = (oldest if oldest is not None else now + hint_ns) + interval_ns - margin_ns
+                due = (oldest if oldest is not None else cover) + interval_ns - margin_ns
                 woken = self._wake.acquire(timeout=max(due - now, 0) / 1e9)
                 self._wakeups += 1
                 self._wake_pending = False
@@ -720,6 +727,7 @@ class RunLogger:
                 # when the code runs once a second with cold caches. Items put meanwhile are
                 # taken at the next wake-up (or by the loop below on close).
                 while n := q.qsize():
+                    self._taken += n
                     for i in range(n):
                         self._write(q.get_nowait())
                         if i & 15 == 15:
@@ -743,6 +751,10 @@ class RunLogger:
             self._error = exc
             with contextlib.suppress(OSError):
                 self._file.stream.close()
+            # Lost besides what is still queued: records taken but not in a chunk that was
+            # written in full (the open chunk, the one whose write failed, the one in hand).
+            on_disk = self._on_disk_before + self._file.writer.messages_written
+            self._dropped += self._taken - on_disk
             self._count_leftovers()
 
     def _count_leftovers(self) -> None:

@@ -82,6 +82,8 @@ class ChunkWriter:
         self._metadata_indexes: list[MetadataIndex] = []
         self._channel_counts: dict[int, int] = {}
         self._message_count = 0
+        self._chunk_messages = 0  # in the open chunk (or the one being written)
+        self._messages_written = 0  # in chunks whose write() completed
         self._metadata_count = 0
         self._start_time = 0
         self._end_time = 0
@@ -92,13 +94,18 @@ class ChunkWriter:
         self._offset = 0  # bytes written to the stream so far (no tell() per record)
 
     @property
+    def messages_written(self) -> int:
+        """Messages in chunks handed to the OS in full (what survives if the next write fails)."""
+        return self._messages_written
+
+    @property
     def offset(self) -> int:
         """Bytes written so far (the open chunk not included)."""
         return self._offset
 
     def _write(self, data: bytes) -> None:
-        written = self._stream.write(data)
-        if written is not None and written < len(data):
+        written = self._stream.write(data) or 0  # None: a non-blocking stream took nothing
+        if written < len(data):
             # An unbuffered file may take part of a write (e.g. interrupted by a signal).
             rest = memoryview(data)[written:]
             while rest:
@@ -156,6 +163,7 @@ class ChunkWriter:
         chunk += data
         self._channel_counts[channel_id] += 1
         self._message_count += 1
+        self._chunk_messages += 1
         if len(chunk) > self._chunk_bytes:
             self._end_chunk()
 
@@ -172,6 +180,8 @@ class ChunkWriter:
             _CHUNK_HEAD.pack(Opcode.CHUNK, length, self._chunk_start, self._chunk_end,
                              len(records), zlib.crc32(records)),
             _U32.pack(len(name)), name, _U64.pack(len(stored)), stored)))
+        self._messages_written += self._chunk_messages
+        self._chunk_messages = 0
         self._chunk_indexes.append((self._chunk_start, self._chunk_end, start,
                                     self._offset - start, len(stored), len(records)))
         if len(self._chunk_indexes) == 1 or self._chunk_start < self._start_time:

@@ -292,6 +292,8 @@ def test_logger_rejects_bad_arguments_with_clear_errors(tmp_path: Path) -> None:
         RunLogger(tmp_path, sample_fields=["a"], metadata={"config": {"json": 3}})  # type: ignore[dict-item]
     with pytest.raises(ValueError, match="flush_interval_s"):
         RunLogger(tmp_path, sample_fields=["a"], metadata={}, flush_interval_s=2.0)
+    with pytest.raises(ValueError, match=r"flush_interval_s: 1e-10 must be in \[0.001, 1\]"):
+        RunLogger(tmp_path, sample_fields=["a"], metadata={}, flush_interval_s=1e-10)
     with pytest.raises(ValueError, match="decimals: 'z' is not one of the sample_fields"):
         RunLogger(tmp_path, sample_fields=["a"], metadata={}, decimals={"z": 3})
     with pytest.raises(ValueError, match=r"decimals\['a'\]: 3.5 must be an integer in \[0, 15\]"):
@@ -344,8 +346,53 @@ def test_a_failing_disk_is_reported_by_close_and_counts_dropped_records(
         logger.log_sample(T0_NS + k, [2.0])  # must not raise in the loop
     with pytest.raises(RunLoggerError, match="No space left on device"):
         logger.close()
-    assert logger.dropped == 3
+    assert logger.dropped == 4  # the one in hand when the writer failed, and the 3 after
     assert isinstance(logger.error, OSError)
+
+
+_DISK_FULL_CHILD = r"""
+import os, resource, sys, time
+from pathlib import Path
+from hydrod.logs import RunLogger, RunLoggerError, read_run
+logger = RunLogger(Path(sys.argv[1]), sample_fields=["cycle", "x"], metadata={},
+                   flush_interval_s=0.05)
+# A file-size limit a few chunks past the header: write(2) takes part of the chunk that
+# crosses it, then fails with EFBIG (Python ignores SIGXFSZ), as a full disk fails with ENOSPC.
+limit = os.path.getsize(logger.paths[0]) + 3000
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+sent = 0
+for k in range(2000):
+    logger.log_sample(k, [k, k * 0.123456789])  # must never raise in the loop
+    sent += 1
+    if logger.error is not None:
+        break
+    time.sleep(0.005)
+for k in range(5):
+    logger.log_sample(k, [0, 0.0])
+    sent += 1
+try:
+    logger.close()
+    print("close did not raise")
+except RunLoggerError as exc:
+    resource.setrlimit(resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY,) * 2)
+    run = read_run(logger.paths[0])
+    print(sent, run.n_samples, logger.dropped, os.path.getsize(logger.paths[0]) - limit,
+          type(exc.__cause__).__name__)
+"""
+
+
+def test_a_disk_that_fills_up_mid_chunk_loses_only_counted_records(tmp_path: Path) -> None:
+    """A real short write then a failing one (a file-size limit, in a child process): the loop
+    never sees an exception, close() reports the failure, and every record sent is either read
+    back from the file (up to its last complete chunk) or counted in ``dropped``."""
+    res = subprocess.run([sys.executable, "-c", _DISK_FULL_CHILD, str(tmp_path)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    sent, read_back, dropped, over_limit, cause = res.stdout.split()
+    assert cause == "OSError"
+    assert int(over_limit) <= 0  # the file stops at the limit: the chunk that crossed it is cut
+    assert int(read_back) > 0 and int(dropped) > 5
+    assert int(read_back) + int(dropped) == int(sent)
 
 
 def test_a_rotated_set_whose_last_file_was_cut_reads_back(tmp_path: Path) -> None:
@@ -451,28 +498,53 @@ def test_a_lone_record_is_flushed_by_the_writers_timer_within_the_interval(
     logger.close()
 
 
-def test_an_event_sooner_than_the_timer_assumed_still_reaches_the_file_within_the_interval(
+def test_an_event_right_after_a_chunk_makes_log_event_wake_the_writer_to_re_arm(
         tmp_path: Path) -> None:
-    """After a drain the writer's timer assumes the next record comes no sooner than most of a
-    sample gap later. An event logged right after a chunk, with no sample following, makes
-    log_event wake the writer to re-arm its timer for the event's own interval."""
+    """After a chunk the writer's timer assumes the next record comes no sooner than 3/4 of a
+    sample gap after the last sample. An event logged right after the chunk, with no sample
+    following, wakes the writer to re-arm its timer for the event's own interval (else the
+    event would wait up to 3/4 of a gap longer than the interval)."""
     logger = RunLogger(tmp_path, sample_fields=["cycle"], metadata={}, flush_interval_s=0.3)
     t0 = time.monotonic()
-    for k in range(8):  # 0.2 s apart: the 2nd sample makes the 1st too old, and so on
+    for k in range(8):  # 0.2 s apart: every 2nd sample makes the one before too old
         time.sleep(max(0.0, t0 + 0.2 * k - time.monotonic()))
         logger.log_sample(T0_NS + k * PERIOD_NS, [k])
-    deadline = time.monotonic() + 10.0
-    while sum(logger.flushes) < 7 and time.monotonic() < deadline:
-        time.sleep(0.005)
+    deadline = time.monotonic() + 10.0  # liveness bounds, never speed targets
+    while read_run(logger.paths[0]).n_samples < 8 and time.monotonic() < deadline:
+        time.sleep(0.002)  # until the chunk with the 8th sample is on disk
     flushed, timed, wakeups = sum(logger.flushes), logger.flushes[1], logger.wakeups
     logger.log_event(T0_NS + 8 * PERIOD_NS, {"kind": "fault", "code": 3})
-    deadline = time.monotonic() + 10.0  # generous: only "eventually", never a speed target
+    deadline = time.monotonic() + 10.0
     while sum(logger.flushes) == flushed and time.monotonic() < deadline:
         time.sleep(0.005)
     assert sum(logger.flushes) == flushed + 1 and logger.flushes[1] == timed + 1
-    # Woken twice for it: by log_event to re-arm (the event is due before the timer as armed,
-    # 0.15 s later than the drain, would fire), then by the re-armed timer.
+    # Woken twice for it: by log_event to re-arm, then by the re-armed timer (without the
+    # re-arm only the first timer, armed 0.15 s past the last sample, would wake it).
     assert logger.wakeups >= wakeups + 2, (logger.wakeups, wakeups)
     run = read_run(logger.paths[0])
     assert run.truncated and [e["kind"] for e in run.events] == ["fault"]
+    logger.close()
+
+
+def test_a_sample_sooner_than_the_timer_assumed_after_a_pause_makes_log_sample_re_arm(
+        tmp_path: Path) -> None:
+    """The loop was away (a reconnect) longer than the interval: its first sample is flushed
+    at once and the writer's next timer assumes the next record comes half an interval later
+    (the cap). A sample right after must make log_sample wake the writer to re-arm, or it
+    would wait that much too long if the loop then stopped again (a link lost again)."""
+    logger = RunLogger(tmp_path, sample_fields=["cycle"], metadata={}, flush_interval_s=0.3)
+    time.sleep(0.4)
+    logger.log_sample(T0_NS, [0])  # flushed at once: the next one would be too old
+    deadline = time.monotonic() + 10.0  # liveness bounds, never speed targets
+    while sum(logger.flushes) < 1 and time.monotonic() < deadline:
+        time.sleep(0.002)
+    assert logger.flushes == (1, 0)
+    wakeups = logger.wakeups
+    logger.log_sample(T0_NS + 1, [1])
+    deadline = time.monotonic() + 10.0
+    while sum(logger.flushes) < 2 and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert logger.flushes == (1, 1)
+    assert logger.wakeups >= wakeups + 2, (logger.wakeups, wakeups)  # re-arm, then the timer
+    assert read_run(logger.paths[0]).samples["cycle"].tolist() == [0, 1]
     logger.close()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import zlib
+from typing import IO, cast
 
 import zstandard
 from mcap.data_stream import RecordBuilder
@@ -32,7 +33,7 @@ def _write(compression: str, out: io.BytesIO | _ShortWrites | None = None,
            ) -> tuple[bytes, list[tuple[int, int, bytes]]]:
     cctx = zstandard.ZstdCompressor(level=1)
     out = io.BytesIO() if out is None else out
-    w = ChunkWriter(out, chunk_bytes=1 << 20, compression=compression,
+    w = ChunkWriter(cast(IO[bytes], out), chunk_bytes=1 << 20, compression=compression,
                     compress=cctx.compress if compression else None)
     w.start(profile="", library="test")
     sid = w.register_schema("s", "jsonschema", b"{}")
