@@ -17,7 +17,8 @@ header/schemas/metadata/summary counted once, as in an hour-long rotated file).
 Targets (issue 5): 10 Hz p99 lateness <= 100 us, max <= 2 ms; 1 kHz <= 0.1 % missed cycles;
 SYNC->command p99 <= 1 ms; logging <= 50 us per sample and <= 10 MB per hour.
 
-    python bench/loop_timing.py [--seconds-10hz 30] [--seconds-1khz 20]
+    python bench/loop_timing.py [--seconds-10hz 30] [--seconds-1khz 20] [--rates 10,1000]
+                                [--board-cpu other|daemon]
 """
 
 from __future__ import annotations
@@ -76,7 +77,8 @@ def scenario_config(rate_hz: int, seconds: float, log_dir: Path, daemon_cpu: int
     }, f"bench {rate_hz} Hz")
 
 
-def run_scenario(rate_hz: int, seconds: float, busy: bool) -> dict[str, float]:
+def run_scenario(rate_hz: int, seconds: float, busy: bool, board_cpu: str = "other"
+                 ) -> dict[str, float]:
     cpus = sorted(os.sched_getaffinity(0))
     daemon_cpu, other_cpu = cpus[-1], cpus[0]
     spinner = None
@@ -86,7 +88,9 @@ def run_scenario(rate_hz: int, seconds: float, busy: bool) -> dict[str, float]:
     try:
         # The board process inherits this process's CPU and SCHED_FIFO (it stands in for a
         # DSP with its own hardware); run_daemon then moves the daemon to its own CPU.
-        os.sched_setaffinity(0, [other_cpu])
+        # --board-cpu daemon puts the board beside the daemon instead, away from the busy
+        # process: what is left of the SYNC->command tail is then not the board's contention.
+        os.sched_setaffinity(0, [daemon_cpu if board_cpu == "daemon" else other_cpu])
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
         except PermissionError:
@@ -138,13 +142,23 @@ def main() -> None:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds-10hz", type=float, default=30.0)
     ap.add_argument("--seconds-1khz", type=float, default=20.0)
+    ap.add_argument("--rates", default="10,1000",
+                    help="comma-separated loop rates to run, of 10 and 1000 (default: both)")
+    ap.add_argument("--board-cpu", choices=("other", "daemon"), default="other",
+                    help="where the board process runs: the other CPU, with the busy process "
+                         "(default), or the daemon's (at 1 kHz it then takes ~40%% of it)")
     args = ap.parse_args()
+    rates = {int(r) for r in args.rates.split(",") if r}
+    if not rates or rates - {10, 1000}:
+        ap.error(f"--rates: {args.rates!r} must name 10 and/or 1000")
     rows = []
     for rate, seconds in ((10, args.seconds_10hz), (1000, args.seconds_1khz)):
+        if rate not in rates:
+            continue
         for busy in (False, True):
-            print(f"running {rate} Hz{' + busy core' if busy else ''} for {seconds:g} s ...",
-                  flush=True)
-            rows.append(run_scenario(rate, seconds, busy))
+            print(f"running {rate} Hz{' + busy core' if busy else ''} for {seconds:g} s "
+                  f"(board on the {args.board_cpu} CPU) ...", flush=True)
+            rows.append(run_scenario(rate, seconds, busy, args.board_cpu))
     hdr = (f"{'scenario':<14}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}"
            f"{'S->C p99':>10}{'S->S p99':>10}{'host p99':>10}{'comp med':>9}"
            f"{'missed':>8}{'skipped':>8}{'miss %':>8}{'log call':>9}{'writer':>8}{'steady':>8}"
