@@ -49,10 +49,13 @@ Timing modes:
   discrete plant (table1) advances in whole steps of its period as time passes, on a grid
   placed half a period after the first SYNC of a session (each host period then holds one
   step, driven by that period's command, whatever the phase of the host's clock).
-* lockstep: the plant advances exactly one sample period per SYNC (from the second SYNC on),
-  with the command held over the period that SYNC closes; the board clock counts plant time,
-  so identical command sequences give bit-identical samples (the noise generator is seeded
-  and is drawn only at SYNC).
+* lockstep: the plant advances one sample period per SYNC (from the second SYNC of a session
+  on), with the command held over the period that SYNC closes; the board clock counts plant
+  time, so identical command sequences give bit-identical samples (the noise generator is
+  seeded and is drawn only at SYNC). A SYNC whose seq is k > 1 ahead of the last one (mod 256:
+  the host skipped deadlines, or a SYNC was lost) advances k periods, so plant time stays in
+  step with the host's cycle count; a repeated seq counts one. HELLO starts a new session:
+  the plant waits while the host reconnects.
 """
 
 from __future__ import annotations
@@ -64,6 +67,7 @@ import numpy as np
 
 from firmware_protocol.messages import (
     HEARTBEAT_PERIOD_MS,
+    SEQ_MODULO,
     BoardHeartbeat,
     BoardMessage,
     BoardState,
@@ -171,6 +175,8 @@ class VirtualBoard:
         self._hb_counter = 0
         self._next_hb_us = now_us  # the boot-up heartbeat goes out at once (CANopen-style)
         self._last_sync_seq: int | None = None
+        #: lockstep: the seq of the last SYNC of this session (None: no SYNC since HELLO)
+        self._step_seq: int | None = None
         self._cmd_this_period = False
         self._cmd_missed = False
         self._last_valid_cmd_us = now_us
@@ -354,8 +360,14 @@ class VirtualBoard:
                 self._align_grid = False
                 self._grid_offset_us += since_step - step // 2
             self._last_sync_us = now_us
-        if self._lockstep and self._last_sync_seq is not None:
-            self._step_plant(self._period_us, now_us, out)
+        if self._lockstep:
+            if self._step_seq is not None:
+                # As many periods as the host's seq says went by: a host that skipped deadlines
+                # after an overrun (its reference moved on) or a SYNC lost on the wire leaves
+                # plant time in step with the host's cycle count. A repeated seq counts one.
+                periods = (msg.seq - self._step_seq) % SEQ_MODULO or 1
+                self._step_plant(periods * self._period_us, now_us, out)
+            self._step_seq = msg.seq
         self._cmd_missed = (
             self._armed and self._last_sync_seq is not None and not self._cmd_this_period
         )
@@ -443,6 +455,9 @@ class VirtualBoard:
         if msg.protocol_version == ours:
             self._identified = True
             self._disarm()
+            # lockstep: the plant waits for the host, also while it reconnects; the new
+            # session's seq numbers say nothing about the time in between.
+            self._step_seq = None
             self._align_grid = self._plant_step_us is not None and not self._lockstep
         timeout_ms = self.config.command_timeout_ms
         out.append(Identify(ours, self.config.board_id, major, minor, patch, timeout_ms))

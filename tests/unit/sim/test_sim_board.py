@@ -343,6 +343,28 @@ def test_lockstep_advances_one_sample_period_per_sync_and_clocks_plant_time() ->
     assert board.plant_time_us == 300 * MS
 
 
+def test_lockstep_advances_as_many_periods_as_the_sync_seq_moved_on() -> None:
+    """A host that skipped deadlines after an overrun (its seq, like its reference, moved on
+    by the periods it slept through) or a SYNC lost on the wire: plant time keeps step with
+    the host's cycle count. The seq wraps at 256; a repeated seq counts one period."""
+    board = make_board(timing="lockstep")
+    seqs = [0, 1, 4, 4, 254, 2]  # +1, +3, repeated (+1), +250, +4 across the wrap
+    times = [only_sample(board.handle(Sync(k), 0)).board_time_us for k in seqs]
+    assert times == [0, 100_000, 400_000, 500_000, 25_500_000, 25_900_000]
+
+
+def test_lockstep_plant_waits_while_the_host_reconnects() -> None:
+    """HELLO starts a new session: its first SYNC does not advance the plant, whatever its seq
+    (the seq numbers of two sessions say nothing about the time between them)."""
+    board = make_board(timing="lockstep")
+    for k in range(3):
+        board.handle(Sync(k), 0)
+    assert board.plant_time_us == 200 * MS
+    board.handle(Hello(PROTOCOL_VERSION, 1), 0)
+    assert only_sample(board.handle(Sync(77), 0)).board_time_us == 200_000
+    assert only_sample(board.handle(Sync(78), 0)).board_time_us == 300_000
+
+
 def _lockstep_run(seed: int, plant: str, wall_jitter: bool) -> list[tuple[int, ...]]:
     board = armed_board(timing="lockstep", rng_seed=seed, plant={"name": plant, "mass": "15kg"})
     rows: list[tuple[int, ...]] = []
