@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
-from firmware_protocol.messages import FaultCode, Sample, Status
+from firmware_protocol.messages import SEQ_MODULO, FaultCode, Sample, Status
 from firmware_protocol.scaling import Calibration
 from hydrod.config import SafetyConfig
 
@@ -52,6 +52,7 @@ class SafetyMonitor:
         self.missed_in_row = 0
         self.overruns_in_row = 0
         self._last_count: int | None = None
+        self._last_seq = 0  # the seq of the sample _last_count is from
         self._stuck_cycles = 0
 
     def latch(self, fault: Fault) -> Fault:
@@ -108,12 +109,15 @@ class SafetyMonitor:
                 )
         if self._last_count is not None:
             jump_mm = abs(s.encoder_count - self._last_count) * self.cal.encoder_mm_per_count
-            if jump_mm > self.cfg.max_speed_mm_s * self.period_s:
+            # Skipped deadlines (an overrun) move the seq on: the jump spans that many periods.
+            periods = (s.seq - self._last_seq) % SEQ_MODULO or 1
+            if jump_mm > self.cfg.max_speed_mm_s * self.period_s * periods:
                 return Fault(
                     FaultReason.SENSOR_RANGE,
-                    f"encoder jumped {jump_mm:.3f} mm in one period (glitch)",
+                    f"encoder jumped {jump_mm:.3f} mm in {periods} period(s) (glitch)",
                 )
         self._last_count = s.encoder_count
+        self._last_seq = s.seq
         if not self.cfg.position_min_mm <= y_mm <= self.cfg.position_max_mm:
             return Fault(
                 FaultReason.SOFT_LIMIT,

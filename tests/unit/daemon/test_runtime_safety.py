@@ -63,6 +63,18 @@ def test_encoder_jump_faster_than_max_speed_is_a_glitch() -> None:
     assert check(m, sample(count=120_000)) == FaultReason.SENSOR_RANGE
 
 
+def test_an_encoder_jump_after_skipped_deadlines_is_allowed_the_periods_it_spans() -> None:
+    """After an overrun the loop skips the deadlines it slept through and the SYNC seq moves
+    on by them: the plant moved for that many periods, so the jump is judged per period."""
+    m = monitor(max_speed_mm_s=100.0)  # 10 mm per 0.1 s period
+    assert check(m, sample(seq=5, count=100_000), expected_seq=5) is None
+    assert check(m, sample(seq=8, count=125_000), expected_seq=8) is None  # 25 mm in 3 periods
+    assert check(m, sample(seq=9, count=140_000), expected_seq=9) == FaultReason.SENSOR_RANGE
+    m = monitor(max_speed_mm_s=100.0)
+    assert check(m, sample(seq=254, count=100_000), expected_seq=254) is None
+    assert check(m, sample(seq=1, count=125_000), expected_seq=1) is None  # 3 periods, wrapped
+
+
 def test_missed_samples_fault_at_the_budget_and_reset_on_a_good_one() -> None:
     m = monitor(missed_sample_budget=3)
     assert m.on_missed() is None and m.on_missed() is None
