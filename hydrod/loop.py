@@ -487,7 +487,7 @@ class ControlLoop:
             self.samples += 1
             # estimate
             y, v, p_a, p_b = self.estimator.update(sample)
-            fault = self.safety.check_sample(seq, sample, y, p_a, p_b)
+            fault = self.safety.check_sample(cycle, sample, y, p_a, p_b)
             count_changed = self._last_count is None or sample.encoder_count != self._last_count
             self._last_count = sample.encoder_count
             # control

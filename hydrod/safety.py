@@ -52,7 +52,7 @@ class SafetyMonitor:
         self.missed_in_row = 0
         self.overruns_in_row = 0
         self._last_count: int | None = None
-        self._last_seq = 0  # the seq of the sample _last_count is from
+        self._last_cycle = 0  # the loop cycle of the sample _last_count is from
         self._stuck_cycles = 0
 
     def latch(self, fault: Fault) -> Fault:
@@ -89,10 +89,16 @@ class SafetyMonitor:
         return None
 
     def check_sample(
-        self, expected_seq: int, s: Sample, y_mm: float, p_a_bar: float, p_b_bar: float
+        self, cycle: int, s: Sample, y_mm: float, p_a_bar: float, p_b_bar: float
     ) -> Fault | None:
-        """Sequence, board status, sensor plausibility and limits of one SAMPLE."""
+        """Sequence, board status, sensor plausibility and limits of the SAMPLE of `cycle`.
+
+        `cycle` is the loop's own cycle count (the SYNC seq is it mod 256): the glitch check
+        needs the true number of periods since the last sample, which an 8-bit seq aliases
+        after 256 skipped deadlines.
+        """
         self.missed_in_row = 0
+        expected_seq = cycle % SEQ_MODULO
         if s.seq != expected_seq:
             return Fault(FaultReason.SEQUENCE, f"sample seq {s.seq}, expected {expected_seq}")
         if s.fault != FaultCode.NONE or Status.FAULT_LATCHED in s.status:
@@ -109,15 +115,15 @@ class SafetyMonitor:
                 )
         if self._last_count is not None:
             jump_mm = abs(s.encoder_count - self._last_count) * self.cal.encoder_mm_per_count
-            # Skipped deadlines (an overrun) move the seq on: the jump spans that many periods.
-            periods = (s.seq - self._last_seq) % SEQ_MODULO or 1
+            # Skipped deadlines (an overrun) move the cycle on: the jump spans that many periods.
+            periods = max(cycle - self._last_cycle, 1)
             if jump_mm > self.cfg.max_speed_mm_s * self.period_s * periods:
                 return Fault(
                     FaultReason.SENSOR_RANGE,
                     f"encoder jumped {jump_mm:.3f} mm in {periods} period(s) (glitch)",
                 )
         self._last_count = s.encoder_count
-        self._last_seq = s.seq
+        self._last_cycle = cycle
         if not self.cfg.position_min_mm <= y_mm <= self.cfg.position_max_mm:
             return Fault(
                 FaultReason.SOFT_LIMIT,

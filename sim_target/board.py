@@ -54,8 +54,8 @@ Timing modes:
   time, so identical command sequences give bit-identical samples (the noise generator is
   seeded and is drawn only at SYNC). A SYNC whose seq is k > 1 ahead of the last one (mod 256:
   the host skipped deadlines, or a SYNC was lost) advances k periods, so plant time stays in
-  step with the host's cycle count; a repeated seq counts one. HELLO starts a new session:
-  the plant waits while the host reconnects.
+  step with the host's cycle count; a repeated seq counts one (and, the seq being 8 bits, a
+  step of 256 too). HELLO starts a new session: the plant waits while the host reconnects.
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +69,40 @@ def test_clean_run_logs_every_cycle_without_gaps(tmp_path: Path) -> None:
     assert y is not None and r is not None
     assert r[0] == pytest.approx(y[0] + 20.0)  # the square wave starts relative to the rod
     assert y[-1] > y[0] + 5.0  # and the rod follows it
+
+
+def test_a_stall_skips_deadlines_and_the_lockstep_plant_keeps_step_with_the_cycle(
+        tmp_path: Path) -> None:
+    """A host stall of 17.5 periods in cycle 10 (the loop's clock jumps once, as a descheduled
+    process sees it): the loop wakes 16.5 periods late for the next deadline and skips the 16
+    it slept through; the board advances its plant by the SYNC seq step (17), so board (plant)
+    time stays cycle x period all the way."""
+    cfg = sim_config(tmp_path, link={"kind": "sim", "transport": "serial",
+                                     "sample_timeout_s": 0.018,
+                                     "board": {"timing": "lockstep", "plant": {"name": "table1"},
+                                               "y0_mm": 100.0,
+                                               "control_socket": str(tmp_path / "board.sock")}})
+    with session(cfg) as s:
+        period_ns = s.loop.period_ns
+        jump_ns = 0
+
+        def stalled_clock() -> int:
+            nonlocal jump_ns
+            if s.loop.cycle == 10 and jump_ns == 0:
+                jump_ns = 35 * period_ns // 2
+            return time.monotonic_ns() + jump_ns
+
+        s.loop.clock = stalled_clock
+        result = s.loop.run(40 * s.cfg.loop_period_s + 0.005)
+        assert result.exit_code == 0, result
+        s.logger.close()
+        run = read_run(s.logger.paths)
+    assert result.skipped >= 16
+    answered = ~np.isnan(run.samples["t_board_us"])  # a missed sample has no board time
+    cycle, t_board_us = run.samples["cycle"][answered], run.samples["t_board_us"][answered]
+    assert cycle[0] == 0 and np.any(np.diff(cycle) >= 17)  # the stall's gap in the cycle index
+    period_us = round(cfg.period_s * 1e6)  # plant time per cycle
+    assert np.array_equal(t_board_us - t_board_us[0], cycle * period_us)
 
 
 def test_dropped_replies_beyond_the_budget_fault_missed_samples(tmp_path: Path) -> None:

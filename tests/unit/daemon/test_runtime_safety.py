@@ -29,8 +29,8 @@ def monitor(**kw: object) -> SafetyMonitor:
     return SafetyMonitor(SafetyConfig(**kw), CAL, 0.1)  # type: ignore[arg-type]
 
 
-def check(m: SafetyMonitor, s: Sample, expected_seq: int = 5) -> FaultReason | None:
-    f = m.check_sample(expected_seq, s, CAL.counts_to_mm(s.encoder_count),
+def check(m: SafetyMonitor, s: Sample, cycle: int = 5) -> FaultReason | None:
+    f = m.check_sample(cycle, s, CAL.counts_to_mm(s.encoder_count),
                        CAL.adc_to_bar(s.p_a_raw), CAL.adc_to_bar(s.p_b_raw))
     return f.reason if f else None
 
@@ -64,15 +64,30 @@ def test_encoder_jump_faster_than_max_speed_is_a_glitch() -> None:
 
 
 def test_an_encoder_jump_after_skipped_deadlines_is_allowed_the_periods_it_spans() -> None:
-    """After an overrun the loop skips the deadlines it slept through and the SYNC seq moves
-    on by them: the plant moved for that many periods, so the jump is judged per period."""
+    """After an overrun the loop skips the deadlines it slept through and its cycle (the SYNC
+    seq is it mod 256) moves on by them: the plant moved for that many periods, so the jump
+    is judged per period."""
     m = monitor(max_speed_mm_s=100.0)  # 10 mm per 0.1 s period
-    assert check(m, sample(seq=5, count=100_000), expected_seq=5) is None
-    assert check(m, sample(seq=8, count=125_000), expected_seq=8) is None  # 25 mm in 3 periods
-    assert check(m, sample(seq=9, count=140_000), expected_seq=9) == FaultReason.SENSOR_RANGE
+    assert check(m, sample(seq=5, count=100_000), cycle=5) is None
+    assert check(m, sample(seq=8, count=125_000), cycle=8) is None  # 25 mm in 3 periods
+    assert check(m, sample(seq=9, count=140_000), cycle=9) == FaultReason.SENSOR_RANGE
+
+
+def test_the_periods_of_a_jump_are_counted_across_the_seq_wrap() -> None:
     m = monitor(max_speed_mm_s=100.0)
-    assert check(m, sample(seq=254, count=100_000), expected_seq=254) is None
-    assert check(m, sample(seq=1, count=125_000), expected_seq=1) is None  # 3 periods, wrapped
+    assert check(m, sample(seq=254, count=100_000), cycle=254) is None
+    assert check(m, sample(seq=1, count=125_000), cycle=257) is None  # 25 mm in 3 periods
+    m = monitor(max_speed_mm_s=100.0)
+    assert check(m, sample(seq=254, count=100_000), cycle=254) is None
+    assert check(m, sample(seq=1, count=135_000), cycle=257) == FaultReason.SENSOR_RANGE
+
+
+def test_a_skip_of_256_periods_is_not_mistaken_for_one() -> None:
+    """The seq alone would alias: 256 skipped periods bring it back to the same value."""
+    m = monitor(max_speed_mm_s=50.0)  # 5 mm per period
+    assert check(m, sample(seq=10, count=50_000), cycle=10) is None
+    assert check(m, sample(seq=10, count=150_000), cycle=266) is None  # 100 mm in 256 periods
+    assert check(m, sample(seq=11, count=156_000), cycle=267) == FaultReason.SENSOR_RANGE
 
 
 def test_missed_samples_fault_at_the_budget_and_reset_on_a_good_one() -> None:
