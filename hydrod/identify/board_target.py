@@ -162,14 +162,14 @@ class BoardTarget:
                 if fault is not None:
                     raise self._fail(fault)
                 continue  # no sample for this SYNC: try the next period
-            return self._convert(seq, s)
+            return self._convert(s)
 
-    def _convert(self, seq: int, s: Sample) -> Measurement:
+    def _convert(self, s: Sample) -> Measurement:
         cal = self._cal
         y = cal.counts_to_mm(s.encoder_count)
         p_a = cal.adc_to_bar(s.p_a_raw)
         p_b = cal.adc_to_bar(s.p_b_raw)
-        fault = self.safety.check_sample(seq, s, y, p_a, p_b)
+        fault = self.safety.check_sample(self._cycle, s, y, p_a, p_b)
         if fault is not None:
             raise self._fail(fault)
         self._count_changed = self._last_count is not None and s.encoder_count != self._last_count
