@@ -438,7 +438,7 @@ class HydrodConfig(_Model):
         ge=1.0,
         le=1000.0,
         description="run the loop this many times faster than period_s (plant time); only "
-        "with a lockstep virtual board, whose plant advances one period per SYNC seq step",
+        "with a lockstep virtual board, whose plant advances one period per SYNC",
     )
     duration_s: PositiveFloat | None = Field(
         default=None,

@@ -52,10 +52,9 @@ Timing modes:
 * lockstep: the plant advances one sample period per SYNC (from the second SYNC of a session
   on), with the command held over the period that SYNC closes; the board clock counts plant
   time, so identical command sequences give bit-identical samples (the noise generator is
-  seeded and is drawn only at SYNC). A SYNC whose seq is k > 1 ahead of the last one (mod 256:
-  the host skipped deadlines, or a SYNC was lost) advances k periods, so plant time stays in
-  step with the host's cycle count; a repeated seq counts one (and, the seq being 8 bits, a
-  step of 256 too). HELLO starts a new session: the plant waits while the host reconnects.
+  seeded and is drawn only at SYNC). A SYNC's seq does not matter: a host that skipped
+  deadlines gets one period, not the ones it slept through (its reference moved on; the
+  plant did not). HELLO starts a new session: the plant waits while the host reconnects.
 """
 
 from __future__ import annotations
@@ -67,7 +66,6 @@ import numpy as np
 
 from firmware_protocol.messages import (
     HEARTBEAT_PERIOD_MS,
-    SEQ_MODULO,
     BoardHeartbeat,
     BoardMessage,
     BoardState,
@@ -175,8 +173,8 @@ class VirtualBoard:
         self._hb_counter = 0
         self._next_hb_us = now_us  # the boot-up heartbeat goes out at once (CANopen-style)
         self._last_sync_seq: int | None = None
-        #: lockstep: the seq of the last SYNC of this session (None: no SYNC since HELLO)
-        self._step_seq: int | None = None
+        #: lockstep: whether this session (since HELLO) has had a SYNC: the next one steps
+        self._session_synced = False
         self._cmd_this_period = False
         self._cmd_missed = False
         self._last_valid_cmd_us = now_us
@@ -361,13 +359,13 @@ class VirtualBoard:
                 self._grid_offset_us += since_step - step // 2
             self._last_sync_us = now_us
         if self._lockstep:
-            if self._step_seq is not None:
-                # As many periods as the host's seq says went by: a host that skipped deadlines
-                # after an overrun (its reference moved on) or a SYNC lost on the wire leaves
-                # plant time in step with the host's cycle count. A repeated seq counts one.
-                periods = (msg.seq - self._step_seq) % SEQ_MODULO or 1
-                self._step_plant(periods * self._period_us, now_us, out)
-            self._step_seq = msg.seq
+            # One period per SYNC, whatever its seq: lockstep plant time is a function of the
+            # commands alone, not of the host's timing. A host that skipped deadlines (or a
+            # SYNC lost on the wire) does not run the plant open loop for the periods it
+            # missed; with time_scale that would multiply every host stall by the scale.
+            if self._session_synced:
+                self._step_plant(self._period_us, now_us, out)
+            self._session_synced = True
         self._cmd_missed = (
             self._armed and self._last_sync_seq is not None and not self._cmd_this_period
         )
@@ -457,7 +455,7 @@ class VirtualBoard:
             self._disarm()
             # lockstep: the plant waits for the host, also while it reconnects; the new
             # session's seq numbers say nothing about the time in between.
-            self._step_seq = None
+            self._session_synced = False
             self._align_grid = self._plant_step_us is not None and not self._lockstep
         timeout_ms = self.config.command_timeout_ms
         out.append(Identify(ours, self.config.board_id, major, minor, patch, timeout_ms))

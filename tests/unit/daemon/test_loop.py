@@ -71,12 +71,12 @@ def test_clean_run_logs_every_cycle_without_gaps(tmp_path: Path) -> None:
     assert y[-1] > y[0] + 5.0  # and the rod follows it
 
 
-def test_a_stall_skips_deadlines_and_the_lockstep_plant_keeps_step_with_the_cycle(
-        tmp_path: Path) -> None:
+def test_a_stall_skips_deadlines_and_the_lockstep_plant_waits_for_it(tmp_path: Path) -> None:
     """A host stall of 17.5 periods in cycle 10 (the loop's clock jumps once, as a descheduled
     process sees it): the loop wakes 16.5 periods late for the next deadline and skips the 16
-    it slept through; the board advances its plant by the SYNC seq step (17), so board (plant)
-    time stays cycle x period all the way."""
+    it slept through, its cycle count (and so the reference) moving on by them; the lockstep
+    board advances its plant one period per SYNC, so board (plant) time counts the SYNCs sent,
+    and the plant did not run open loop through the stall."""
     cfg = sim_config(tmp_path, link={"kind": "sim", "transport": "serial",
                                      "sample_timeout_s": 0.018,
                                      "board": {"timing": "lockstep", "plant": {"name": "table1"},
@@ -98,11 +98,12 @@ def test_a_stall_skips_deadlines_and_the_lockstep_plant_keeps_step_with_the_cycl
         s.logger.close()
         run = read_run(s.logger.paths)
     assert result.skipped >= 16
-    answered = ~np.isnan(run.samples["t_board_us"])  # a missed sample has no board time
-    cycle, t_board_us = run.samples["cycle"][answered], run.samples["t_board_us"][answered]
+    cycle, t_board_us = run.samples["cycle"], run.samples["t_board_us"]
     assert cycle[0] == 0 and np.any(np.diff(cycle) >= 17)  # the stall's gap in the cycle index
-    period_us = round(cfg.period_s * 1e6)  # plant time per cycle
-    assert np.array_equal(t_board_us - t_board_us[0], cycle * period_us)
+    syncs_before = np.arange(len(cycle))  # one SYNC per logged cycle (a missed one too)
+    answered = ~np.isnan(t_board_us)  # a missed sample has no board time
+    period_us = round(cfg.period_s * 1e6)
+    assert np.array_equal(t_board_us[answered], syncs_before[answered] * period_us)
 
 
 def test_dropped_replies_beyond_the_budget_fault_missed_samples(tmp_path: Path) -> None:

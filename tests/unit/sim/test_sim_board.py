@@ -343,14 +343,14 @@ def test_lockstep_advances_one_sample_period_per_sync_and_clocks_plant_time() ->
     assert board.plant_time_us == 300 * MS
 
 
-def test_lockstep_advances_as_many_periods_as_the_sync_seq_moved_on() -> None:
+def test_lockstep_advances_one_period_per_sync_whatever_its_seq() -> None:
     """A host that skipped deadlines after an overrun (its seq, like its reference, moved on
-    by the periods it slept through) or a SYNC lost on the wire: plant time keeps step with
-    the host's cycle count. The seq wraps at 256; a repeated seq counts one period."""
+    by the periods it slept through) or a SYNC lost on the wire: lockstep plant time counts
+    SYNCs, not the host's cycles, so a host stall never runs the plant open loop."""
     board = make_board(timing="lockstep")
-    seqs = [0, 1, 4, 4, 254, 2]  # +1, +3, repeated (+1), +250, +4 across the wrap
+    seqs = [0, 1, 4, 4, 254, 2]  # +1, +3, repeated, +250, +4 across the wrap
     times = [only_sample(board.handle(Sync(k), 0)).board_time_us for k in seqs]
-    assert times == [0, 100_000, 400_000, 500_000, 25_500_000, 25_900_000]
+    assert times == [0, 100_000, 200_000, 300_000, 400_000, 500_000]
 
 
 def test_lockstep_plant_waits_while_the_host_reconnects() -> None:
