@@ -46,6 +46,7 @@ safety:
   max_pressure_bar: 180.0     # below the board's own hard limit
   max_valve_volts: 10.0
   missed_sample_budget: 3     # 3 missed samples in a row -> fault
+  missed_sample_command: "null"  # valve null in a cycle without a SAMPLE (or hold: the last)
   overrun_budget: 5
   fault_policy: stop          # exit non-zero; systemd restarts (Restart=on-failure)
 

@@ -358,6 +358,11 @@ class SafetyConfig(_Model):
     missed_sample_budget: int = Field(
         default=3, ge=1, description="this many consecutive missed samples is a fault"
     )
+    missed_sample_command: Literal["null", "hold"] = Field(
+        default="null",
+        description="the valve command for a cycle without a SAMPLE: null (no fresh "
+        "measurement, no drive) or hold (the previous command, a ZOH)",
+    )
     overrun_budget: int = Field(
         default=10, ge=1, description="this many consecutive overrun cycles is a fault"
     )

@@ -350,6 +350,7 @@ class ControlLoop:
         self._start_cycle = 0
         self._r0_mm: float | None = None
         self._last_dac = 0
+        self._hold_on_miss = cfg.safety.missed_sample_command == "hold"
         self._last_count: int | None = None
         self._stop_reason: str | None = None
         self._end_ns: int | None = None  # monotonic end of the run's duration (None: run on)
@@ -480,8 +481,11 @@ class ControlLoop:
                 self.throttle.warn("sample_missed", t_sample, cycle=cycle, seq=seq,
                                    timeout_s=self.sample_timeout_s)
                 fault = self.safety.on_missed()
-            # Hold the previous command for an isolated miss (what a ZOH does); null on a fault.
-            dac = self._last_dac if (self.active and fault is None) else 0
+            # No measurement, no drive (safety.missed_sample_command): held blind, a valve keeps
+            # the rod moving and the controller next sees a period it did not command
+            # (README "Missed samples"). hold: the previous command, as a ZOH would.
+            hold = self._hold_on_miss and self.active and fault is None
+            dac = self._last_dac if hold else 0
             y = v = p_a = p_b = NAN
         else:
             self.samples += 1

@@ -277,6 +277,10 @@ def config_from_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) 
     if mode not in MODES:
         raise ReplayInputError(f"{path}: config controller.mode {mode!r}: unknown controller "
                                f"mode (this hydrod knows {', '.join(MODES)})")
+    safety = data.get("safety")
+    if isinstance(safety, dict) and "missed_sample_command" not in safety:
+        # Logged before the key existed: that hydrod held the previous command on a miss.
+        data["safety"] = {**safety, "missed_sample_command": "hold"}
     try:
         return parse_config(data, f"{path}: config metadata")
     except ConfigError as exc:
@@ -428,7 +432,8 @@ class _Replayer:
                                 "for this cycle, yet the controller did not run")
             if not missed:
                 res.held += 1
-            dac = self.last_dac if (missed and self.active) else 0
+            hold = missed and self.active and self.cfg.safety.missed_sample_command == "hold"
+            dac = self.last_dac if hold else 0
             bad = self._check_int(cycle, "dac_counts", "command", s["dac_counts"], dac)
             if bad is None:
                 bad = self._check_int(cycle, "fault_code", "loop", s["fault_code"],

@@ -117,7 +117,8 @@ def test_dropped_replies_beyond_the_budget_fault_missed_samples(tmp_path: Path) 
 
 
 def test_isolated_missed_sample_is_tolerated_and_logged(tmp_path: Path) -> None:
-    """One dropped reply: the cycle is logged with missed=1 and NaN measurements; no fault."""
+    """One dropped reply: the cycle is logged with missed=1, NaN measurements and the valve
+    null (no measurement, no drive: safety.missed_sample_command's default); no fault."""
     cfg = sim_config(tmp_path, faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
                                                                        "count": 1}}])
     with session(cfg) as s:
@@ -131,6 +132,8 @@ def test_isolated_missed_sample_is_tolerated_and_logged(tmp_path: Path) -> None:
     (idx,) = np.nonzero(missed)
     assert len(idx) == 1 and np.isnan(y[idx[0]])
     assert run.n_samples + result.skipped == result.cycles  # the missed cycle is logged too
+    dac = run.field("dac_counts")
+    assert dac is not None and dac[idx[0]] == 0 and dac[idx[0] - 1] != 0
 
 
 def test_late_reply_is_dropped_not_taken_for_the_next_cycle(tmp_path: Path) -> None:

@@ -198,3 +198,33 @@ def test_a_log_from_before_the_schema_recorded_its_precision_still_replays(
     assert DECIMALS_KEYWORD.encode() not in old.read_bytes()
     res = replay(old)
     assert res.match, res.mismatch
+
+
+def test_a_log_from_before_the_missed_sample_command_existed_replays_as_hold(
+        tmp_path: Path) -> None:
+    """hydrod up to f0ef1a1 held the previous command on a missed sample, and its logged
+    config has no safety.missed_sample_command: replay treats it as hold, and a log of today's
+    default (null) with the key taken out is then a command mismatch at the missed cycle."""
+    from replay_logs import daemon_run, fast_sim_config, rewrite
+
+    def without_key(name: str, values: dict[str, str]) -> dict[str, str]:
+        if name == "config":
+            data = json.loads(values["json"])
+            del data["safety"]["missed_sample_command"]
+            yaml = "\n".join(line for line in values["yaml"].splitlines()
+                              if "missed_sample_command" not in line)
+            values = {**values, "json": json.dumps(data), "yaml": yaml}
+        return values
+
+    drop = [{"after_syncs": 8, "fault": {"kind": "drop_replies", "count": 1}}]
+    for command, matches in (("hold", True), ("null", False)):
+        cfg = fast_sim_config(tmp_path / command, duration_s=2.0, faults=drop,
+                              safety={"missed_sample_command": command})
+        code, paths = daemon_run(cfg)
+        assert code == 0
+        old = rewrite(paths, tmp_path / f"{command}-old.mcap", metadata=without_key)
+        assert b"missed_sample_command" not in old.read_bytes()
+        res = replay(old)
+        assert res.match is matches, (command, res.mismatch)
+        if not matches:
+            assert res.mismatch is not None and res.mismatch.quantity == "dac_counts"

@@ -40,13 +40,32 @@ def test_json_output_is_one_object_with_the_verdict(paper_run: list[Path],
 
 
 def test_missed_samples_are_replayed_as_the_loop_treats_them(rotated_run: list[Path]) -> None:
-    """Isolated misses: the controller is not called, the previous DAC count is held; the
-    next step continues from the last real sample, and r(k) keeps counting cycles."""
+    """Isolated misses: the controller is not called and the valve is null for that cycle
+    (safety.missed_sample_command's default); the next step continues from the last real
+    sample, and r(k) keeps counting cycles."""
     res = replay(rotated_run)
     assert res.match, res.mismatch
     assert res.missed >= 3 and res.faults == 0
-    held_dac = [s for s in samples_of(rotated_run) if s["missed"] == 1 and s["dac_counts"] != 0]
-    assert held_dac, "a missed cycle holds the previous, non-zero command"
+    samples = samples_of(rotated_run)
+    assert all(s["dac_counts"] == 0 for s in samples if s["missed"] == 1)
+    assert any(s["dac_counts"] != 0 for s in samples if s["missed"] == 0)
+
+
+def test_missed_samples_holding_the_command_are_replayed(tmp_path: Path) -> None:
+    """safety.missed_sample_command: hold: a missed cycle repeats the previous DAC count."""
+    cfg = fast_sim_config(tmp_path, duration_s=3.0,
+                          safety={"missed_sample_command": "hold"},
+                          faults=[{"after_syncs": 8, "fault": {"kind": "drop_replies",
+                                                               "count": 2}}])
+    code, paths = daemon_run(cfg)
+    assert code == 0
+    res = replay(paths)
+    assert res.match, res.mismatch
+    samples = samples_of(paths)
+    held = [k for k, s in enumerate(samples) if s["missed"] == 1]
+    assert len(held) == 2
+    for k in held:
+        assert samples[k]["dac_counts"] == samples[held[0] - 1]["dac_counts"] != 0
 
 
 def test_a_held_fault_and_its_reset_are_replayed(held_run: list[Path]) -> None:
