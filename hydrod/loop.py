@@ -399,6 +399,13 @@ class ControlLoop:
                 if late >= period:
                     # Slept through whole periods: skip them, never queue them up.
                     n = late // period
+                    if end is not None and deadline + n * period > end:
+                        # ... up to the end of the run, which the stall outlasted.
+                        n = (end - deadline) // period + 1
+                        self.cycle += n
+                        self.skipped += n
+                        self._stop_reason = "duration"
+                        break
                     self.cycle += n
                     self.skipped += n
                     deadline += n * period

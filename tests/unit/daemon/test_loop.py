@@ -106,6 +106,30 @@ def test_a_stall_skips_deadlines_and_the_lockstep_plant_waits_for_it(tmp_path: P
     assert np.array_equal(t_board_us[answered], syncs_before[answered] * period_us)
 
 
+def test_a_stall_past_the_end_of_the_run_ends_it_at_its_duration(tmp_path: Path) -> None:
+    """A stall from before cycle 35's deadline of a 40-cycle run to well past its end: the
+    deadlines left (35..39) are counted as skipped, no cycle runs after the end, and the run
+    ends on its duration."""
+    cfg = sim_config(tmp_path)
+    with session(cfg) as s:
+        period_ns = s.loop.period_ns
+        jump_ns = 0
+
+        def stalled_clock() -> int:
+            nonlocal jump_ns
+            if s.loop.cycle == 35 and jump_ns == 0:
+                jump_ns = 20 * period_ns
+            return time.monotonic_ns() + jump_ns
+
+        s.loop.clock = stalled_clock
+        result = s.loop.run(40.5 * s.cfg.loop_period_s)
+        s.logger.close()
+        run = read_run(s.logger.paths)
+    assert result.exit_code == 0 and result.reason == "duration", result
+    assert result.cycles == 40  # cycles 0..39: each one run or skipped
+    assert run.samples["cycle"][-1] == 34 and result.skipped >= 5
+
+
 def test_dropped_replies_beyond_the_budget_fault_missed_samples(tmp_path: Path) -> None:
     """5 dropped SAMPLEs in a row with a budget of 3 -> MISSED_SAMPLES, valve null."""
     cfg = sim_config(tmp_path, faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
