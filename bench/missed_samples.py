@@ -5,7 +5,8 @@ plant, the loop's rules for a cycle without a SAMPLE (the controller is not call
 gets `safety.missed_sample_command`: null, or the previous command), and misses drawn at
 random: isolated ones with probability p per cycle, or bursts of n in a row. The plant runs on
 through every missed cycle, as a rig's does. Prints the RMS tracking error e = x - y over the
-second half of the run and the largest |e|, per seed, for both policies.
+second half of the run and the largest |e|, per seed, for both policies. Not modelled: the
+DAC's quantisation and the safety checks (the controller saturates at its own w_max).
 
     python bench/missed_samples.py [--config configs/sim-15kg.yaml] [--seconds 300]
 """
@@ -21,7 +22,9 @@ from typing import Any
 from hydrod.config import HydrodConfig, load_config
 from hydrod.daemon import build_control
 
-CASES = ((0.0, 1), (0.01, 1), (0.05, 1), (0.02, 3))  # (probability per cycle, burst length)
+# (probability per cycle, burst length); bursts of 2: 3 in a row is MISSED_SAMPLES at the
+# default safety.missed_sample_budget, which this in-process loop does not model.
+CASES = ((0.0, 1), (0.01, 1), (0.05, 1), (0.02, 2))
 SEEDS = (1, 2, 3)
 
 

@@ -360,7 +360,7 @@ class SafetyConfig(_Model):
     )
     missed_sample_command: Literal["null", "hold"] = Field(
         default="null",
-        description="the valve command for a cycle without a SAMPLE: null (no fresh "
+        description="hydrod run's valve command for a cycle without a SAMPLE: null (no fresh "
         "measurement, no drive) or hold (the previous command, a ZOH)",
     )
     overrun_budget: int = Field(
@@ -378,6 +378,12 @@ class SafetyConfig(_Model):
         default="stop",
         description="stop: exit non-zero; hold: keep the valve null, wait for a reset",
     )
+
+    @field_validator("missed_sample_command", mode="before")
+    @classmethod
+    def _yaml_null(cls, value: object) -> object:
+        # Unquoted, YAML reads `missed_sample_command: null` as None; that means the valve null.
+        return "null" if value is None else value
 
     @model_validator(mode="after")
     def _limits_order(self) -> SafetyConfig:

@@ -399,13 +399,10 @@ class ControlLoop:
                 if late >= period:
                     # Slept through whole periods: skip them, never queue them up.
                     n = late // period
-                    if end is not None and deadline + n * period > end:
-                        # ... up to the end of the run, which the stall outlasted.
+                    # ... but only those of the run, if the stall outlasted it.
+                    past_end = end is not None and deadline + n * period > end
+                    if end is not None and past_end:
                         n = (end - deadline) // period + 1
-                        self.cycle += n
-                        self.skipped += n
-                        self._stop_reason = "duration"
-                        break
                     self.cycle += n
                     self.skipped += n
                     deadline += n * period
@@ -414,9 +411,13 @@ class ControlLoop:
                     self.throttle.warn("overrun", wake, skipped_cycles=int(n), cycle=self.cycle)
                     fault = self.safety.on_overrun(True)
                 else:
+                    past_end = False
                     fault = self.safety.on_overrun(False)
                 if fault is not None and self.active:
                     self._enter_fault(fault)
+                if past_end:
+                    self._stop_reason = "duration"
+                    break
                 result = self._cycle(deadline, late)
                 if result is not None:
                     break

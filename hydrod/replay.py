@@ -14,8 +14,9 @@ What is replayed, per logged cycle, following hydrod.loop.ControlLoop._cycle:
   for bit; the replay itself runs on unrounded state. The command (u, sigma, w, the DAC count)
   and y_mm are never rounded;
 - command: the safety clamp and stuck-encoder check (SafetyMonitor.check_command), the DAC
-  count, the fault code; on a missed SAMPLE the loop holds the previous DAC count (or nulls it
-  on a fault), and the controller is not called at all.
+  count, the fault code; on a missed SAMPLE the controller is not called at all and the DAC
+  count is 0 (or, with safety.missed_sample_command: hold, the previous one unless a fault is
+  latched; a log from before that key held it).
 
 Whether the loop stepped the controller in a cycle is read from the log (telemetry present or
 all null) and checked for consistency with the loop's state (armed, holding after a fault),

@@ -498,15 +498,15 @@ def missed_run(run: RunData) -> tuple[np.ndarray, np.ndarray]:
 
 
 def assert_isolated_misses(run: RunData, n: int) -> None:
-    """`n` consecutive missed cycles logged as such (NaN measurements, the previous command
-    held as a ZOH), and the run went on."""
+    """`n` consecutive missed cycles logged as such (NaN measurements, the valve null:
+    safety.missed_sample_command's default), and the run went on."""
     missed, dac = missed_run(run)
     (idx,) = np.nonzero(missed)
     assert idx.size == n, idx
     assert np.array_equal(idx, np.arange(idx[0], idx[0] + n)), idx
     y = run.field("y_mm")
     assert y is not None and np.all(np.isnan(y[idx]))
-    assert np.all(dac[idx] == dac[idx[0] - 1])  # held, not nulled
+    assert np.all(dac[idx] == 0)  # no measurement, no drive
     assert idx[-1] < run.n_samples - 3  # and the loop carried on afterwards
     assert run.timing and max(t["missed_total"] for t in run.timing) == n, run.timing
 

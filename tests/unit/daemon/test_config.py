@@ -77,6 +77,8 @@ BAD_CONFIGS: list[tuple[str, dict[str, Any], str]] = [
      "exceeds the DAC full scale"),
     ("bad list element", {"link": SIM, "scheduling": {"cpu_affinity": [0, -1]}},
      "scheduling.cpu_affinity[1]: -1 — must be >= 0"),
+    ("unknown missed-sample command", {"link": SIM, "safety": {"missed_sample_command": "zero"}},
+     "safety.missed_sample_command: 'zero' —"),
 ]
 
 
@@ -112,6 +114,15 @@ def test_embedded_board_samples_at_the_daemon_period() -> None:
     """A sim board without its own sample_period_s takes period_s from the daemon."""
     cfg = parse_config({"link": SIM, "period_s": 0.05})
     assert cfg.link.board.sample_period_s == 0.05  # type: ignore[union-attr]
+
+
+def test_an_unquoted_yaml_null_missed_sample_command_means_the_valve_null(
+        tmp_path: Path) -> None:
+    """YAML reads `missed_sample_command: null` as None: that is the (default) valve null."""
+    for text, expected in (("null", "null"), ("'null'", "null"), ("hold", "hold")):
+        path = tmp_path / "c.yaml"
+        path.write_text(f"link: {{kind: sim}}\nsafety: {{missed_sample_command: {text}}}\n")
+        assert load_config(path).safety.missed_sample_command == expected, text
 
 
 def test_yaml_syntax_error_names_the_line(tmp_path: Path) -> None:

@@ -88,7 +88,7 @@ def test_a_stall_skips_deadlines_and_the_lockstep_plant_waits_for_it(tmp_path: P
 
         def stalled_clock() -> int:
             nonlocal jump_ns
-            if s.loop.cycle == 10 and jump_ns == 0:
+            if s.loop.cycle >= 10 and jump_ns == 0:  # >=: a natural skip may pass 10
                 jump_ns = 35 * period_ns // 2
             return time.monotonic_ns() + jump_ns
 
@@ -107,18 +107,17 @@ def test_a_stall_skips_deadlines_and_the_lockstep_plant_waits_for_it(tmp_path: P
 
 
 def test_a_stall_past_the_end_of_the_run_ends_it_at_its_duration(tmp_path: Path) -> None:
-    """A stall from before cycle 35's deadline of a 40-cycle run to well past its end: the
-    deadlines left (35..39) are counted as skipped, no cycle runs after the end, and the run
-    ends on its duration."""
+    """A stall from about cycle 35 of a 40-cycle run to well past its end: the deadlines left
+    are counted as skipped, no cycle runs after the end, and the run ends on its duration."""
     cfg = sim_config(tmp_path)
     with session(cfg) as s:
         period_ns = s.loop.period_ns
-        jump_ns = 0
+        jump_ns, jump_cycle = 0, -1
 
         def stalled_clock() -> int:
-            nonlocal jump_ns
-            if s.loop.cycle == 35 and jump_ns == 0:
-                jump_ns = 20 * period_ns
+            nonlocal jump_ns, jump_cycle
+            if s.loop.cycle >= 35 and jump_ns == 0:  # >=: a natural skip may pass 35
+                jump_ns, jump_cycle = 20 * period_ns, s.loop.cycle
             return time.monotonic_ns() + jump_ns
 
         s.loop.clock = stalled_clock
@@ -127,7 +126,9 @@ def test_a_stall_past_the_end_of_the_run_ends_it_at_its_duration(tmp_path: Path)
         run = read_run(s.logger.paths)
     assert result.exit_code == 0 and result.reason == "duration", result
     assert result.cycles == 40  # cycles 0..39: each one run or skipped
-    assert run.samples["cycle"][-1] == 34 and result.skipped >= 5
+    # The jump comes before the deadline of jump_cycle (or, after a natural skip, inside it).
+    assert run.samples["cycle"][-1] in (jump_cycle - 1, jump_cycle)
+    assert result.skipped >= 39 - jump_cycle
 
 
 def test_dropped_replies_beyond_the_budget_fault_missed_samples(tmp_path: Path) -> None:

@@ -202,7 +202,7 @@ def test_a_log_from_before_the_schema_recorded_its_precision_still_replays(
 
 def test_a_log_from_before_the_missed_sample_command_existed_replays_as_hold(
         tmp_path: Path) -> None:
-    """hydrod up to f0ef1a1 held the previous command on a missed sample, and its logged
+    """hydrod before 54c5e54 held the previous command on a missed sample, and its logged
     config has no safety.missed_sample_command: replay treats it as hold, and a log of today's
     default (null) with the key taken out is then a command mismatch at the missed cycle."""
     from replay_logs import daemon_run, fast_sim_config, rewrite

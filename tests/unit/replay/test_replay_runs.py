@@ -63,9 +63,11 @@ def test_missed_samples_holding_the_command_are_replayed(tmp_path: Path) -> None
     assert res.match, res.mismatch
     samples = samples_of(paths)
     held = [k for k, s in enumerate(samples) if s["missed"] == 1]
-    assert len(held) == 2
-    for k in held:
-        assert samples[k]["dac_counts"] == samples[held[0] - 1]["dac_counts"] != 0
+    assert len(held) >= 2  # the two dropped replies (and any the machine added)
+    last_answered = {k: max(j for j in range(k) if samples[j]["missed"] == 0) for k in held}
+    for k, j in last_answered.items():
+        assert samples[k]["dac_counts"] == samples[j]["dac_counts"]
+    assert any(samples[j]["dac_counts"] != 0 for j in last_answered.values())
 
 
 def test_a_held_fault_and_its_reset_are_replayed(held_run: list[Path]) -> None:
