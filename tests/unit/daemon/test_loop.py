@@ -17,8 +17,9 @@ import pytest
 from daemon_session import Session, session, sim_config
 
 from firmware_protocol.messages import FaultCode
+from hydrod.config import HydrodConfig
 from hydrod.logs.read import read_run
-from hydrod.loop import LoopResult
+from hydrod.loop import ControlLoop, LoopResult
 from hydrod.safety import FaultReason
 
 
@@ -41,17 +42,37 @@ def assert_safe(s: Session, result: LoopResult, reason: FaultReason) -> None:
     assert dac is not None and dac[-1] == 0
 
 
+def generous_config(tmp_path: Path) -> HydrodConfig:
+    """A generous reply window: a spec about bookkeeping, not the shared machine's speed."""
+    return sim_config(tmp_path, link={"kind": "sim", "transport": "serial",
+                                      "sample_timeout_s": 0.018,
+                                      "board": {"timing": "lockstep",
+                                                "plant": {"name": "table1"}, "y0_mm": 100.0,
+                                                "control_socket": str(tmp_path / "board.sock")}})
+
+
+class StallingClock:
+    """The loop's clock, jumping `periods` loop periods ahead once, at its first reading in a
+    cycle >= `at_cycle` (>=: a natural skip may pass it): what a descheduled process sees."""
+
+    def __init__(self, loop: ControlLoop, at_cycle: int, periods: float) -> None:
+        self.loop, self.at_cycle = loop, at_cycle
+        self.jump_ns = round(periods * loop.period_ns)
+        self.offset_ns = 0
+        self.jump_cycle = -1  # the cycle the jump came in
+
+    def __call__(self) -> int:
+        if self.jump_cycle < 0 and self.loop.cycle >= self.at_cycle:
+            self.jump_cycle, self.offset_ns = self.loop.cycle, self.jump_ns
+        return time.monotonic_ns() + self.offset_ns
+
+
 def test_clean_run_logs_every_cycle_without_gaps(tmp_path: Path) -> None:
     """3 s of plant time: 30 cycles, each logged with seq = cycle mod 256, nothing missed.
 
     The only gaps allowed in the cycle index are deadlines the loop reports as skipped (a
     wake-up a whole period late on this shared machine: skipped, never queued up)."""
-    # A generous reply window: this spec is about bookkeeping, not the shared machine's speed.
-    cfg = sim_config(tmp_path, link={"kind": "sim", "transport": "serial",
-                                     "sample_timeout_s": 0.018,
-                                     "board": {"timing": "lockstep", "plant": {"name": "table1"},
-                                               "y0_mm": 100.0,
-                                               "control_socket": str(tmp_path / "board.sock")}})
+    cfg = generous_config(tmp_path)
     with session(cfg) as s:
         result = s.loop.run(30 * s.cfg.loop_period_s + 0.005)
         assert result.exit_code == 0 and result.reason == "duration"
@@ -77,22 +98,9 @@ def test_a_stall_skips_deadlines_and_the_lockstep_plant_waits_for_it(tmp_path: P
     it slept through, its cycle count (and so the reference) moving on by them; the lockstep
     board advances its plant one period per SYNC, so board (plant) time counts the SYNCs sent,
     and the plant did not run open loop through the stall."""
-    cfg = sim_config(tmp_path, link={"kind": "sim", "transport": "serial",
-                                     "sample_timeout_s": 0.018,
-                                     "board": {"timing": "lockstep", "plant": {"name": "table1"},
-                                               "y0_mm": 100.0,
-                                               "control_socket": str(tmp_path / "board.sock")}})
+    cfg = generous_config(tmp_path)
     with session(cfg) as s:
-        period_ns = s.loop.period_ns
-        jump_ns = 0
-
-        def stalled_clock() -> int:
-            nonlocal jump_ns
-            if s.loop.cycle >= 10 and jump_ns == 0:  # >=: a natural skip may pass 10
-                jump_ns = 35 * period_ns // 2
-            return time.monotonic_ns() + jump_ns
-
-        s.loop.clock = stalled_clock
+        s.loop.clock = StallingClock(s.loop, at_cycle=10, periods=17.5)
         result = s.loop.run(40 * s.cfg.loop_period_s + 0.005)
         assert result.exit_code == 0, result
         s.logger.close()
@@ -111,24 +119,16 @@ def test_a_stall_past_the_end_of_the_run_ends_it_at_its_duration(tmp_path: Path)
     are counted as skipped, no cycle runs after the end, and the run ends on its duration."""
     cfg = sim_config(tmp_path)
     with session(cfg) as s:
-        period_ns = s.loop.period_ns
-        jump_ns, jump_cycle = 0, -1
-
-        def stalled_clock() -> int:
-            nonlocal jump_ns, jump_cycle
-            if s.loop.cycle >= 35 and jump_ns == 0:  # >=: a natural skip may pass 35
-                jump_ns, jump_cycle = 20 * period_ns, s.loop.cycle
-            return time.monotonic_ns() + jump_ns
-
-        s.loop.clock = stalled_clock
+        clock = StallingClock(s.loop, at_cycle=35, periods=20)
+        s.loop.clock = clock
         result = s.loop.run(40.5 * s.cfg.loop_period_s)
         s.logger.close()
         run = read_run(s.logger.paths)
     assert result.exit_code == 0 and result.reason == "duration", result
     assert result.cycles == 40  # cycles 0..39: each one run or skipped
     # The jump comes before the deadline of jump_cycle (or, after a natural skip, inside it).
-    assert run.samples["cycle"][-1] in (jump_cycle - 1, jump_cycle)
-    assert result.skipped >= 39 - jump_cycle
+    assert run.samples["cycle"][-1] in (clock.jump_cycle - 1, clock.jump_cycle)
+    assert result.skipped >= 39 - clock.jump_cycle
 
 
 def test_dropped_replies_beyond_the_budget_fault_missed_samples(tmp_path: Path) -> None:
