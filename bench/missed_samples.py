@@ -38,6 +38,7 @@ def run(cfg: HydrodConfig, plant: Any, n: int, p_miss: float, burst: int, comman
     state = plant.initial_state(board.y0_mm)
     y0 = round(plant.outputs(state).y_mm / quantum_mm) * quantum_mm
     controller.reset(y0)
+    e_index = controller.telemetry_fields.index("e_mm")
     w, left, errors = 0.0, 0, []
     for k in range(n):
         if k > 0:
@@ -51,7 +52,7 @@ def run(cfg: HydrodConfig, plant: Any, n: int, p_miss: float, burst: int, comman
             continue
         y = round(plant.outputs(state).y_mm / quantum_mm) * quantum_mm
         w = controller.step(y0 + reference(k), y)
-        errors.append(controller.telemetry()[3])  # e_mm
+        errors.append(controller.telemetry()[e_index])
     second = errors[len(errors) // 2:]
     return math.sqrt(math.fsum(e * e for e in second) / len(second)), max(map(abs, errors))
 

@@ -399,10 +399,8 @@ class ControlLoop:
                 if late >= period:
                     # Slept through whole periods: skip them, never queue them up.
                     n = late // period
-                    # ... but only those of the run, if the stall outlasted it.
-                    past_end = end is not None and deadline + n * period > end
-                    if end is not None and past_end:
-                        n = (end - deadline) // period + 1
+                    if end is not None:  # ... but only the run's, if the stall outlasted it
+                        n = min(n, (end - deadline) // period + 1)
                     self.cycle += n
                     self.skipped += n
                     deadline += n * period
@@ -411,11 +409,10 @@ class ControlLoop:
                     self.throttle.warn("overrun", wake, skipped_cycles=int(n), cycle=self.cycle)
                     fault = self.safety.on_overrun(True)
                 else:
-                    past_end = False
                     fault = self.safety.on_overrun(False)
                 if fault is not None and self.active:
                     self._enter_fault(fault)
-                if past_end:
+                if end is not None and deadline > end:  # skipped to the end of the run
                     self._stop_reason = "duration"
                     break
                 result = self._cycle(deadline, late)

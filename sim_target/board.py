@@ -359,10 +359,7 @@ class VirtualBoard:
                 self._grid_offset_us += since_step - step // 2
             self._last_sync_us = now_us
         if self._lockstep:
-            # One period per SYNC, whatever its seq: lockstep plant time is a function of the
-            # commands alone, not of the host's timing. A host that skipped deadlines (or a
-            # SYNC lost on the wire) does not run the plant open loop for the periods it
-            # missed; with time_scale that would multiply every host stall by the scale.
+            # One period per SYNC, whatever its seq (module docstring: no open loop on a stall).
             if self._session_synced:
                 self._step_plant(self._period_us, now_us, out)
             self._session_synced = True
