@@ -4,10 +4,25 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 from hydrod.control.params import ReferenceModel
+from hydrod.record import Layout, logged
 
 NAN = math.nan
+
+
+@dataclass(slots=True)
+class Telemetry:
+    """What every controller reports of its last step (a named record, hydrod.record)."""
+
+    r_mm: float = logged("number", "mm", "reference r(k)")
+    x_mm: float = logged("number", "mm", "reference-model output x(k)", decimals=9)
+    e_mm: float = logged("number", "mm", "tracking error e = x - y", decimals=9)
+    u_volts: float = logged("number", "V", "linear control part u(k)")
+    sigma_volts: float = logged("number", "V", "friction compensation sigma(k)")
+    w_volts: float = logged("number", "V", "applied (saturated) command w(k)")
 
 
 class Controller(ABC):
@@ -18,16 +33,40 @@ class Controller(ABC):
     `reset(y_mm)`; a `step` on a never-reset controller resets it at the measured y first.
     """
 
-    #: stable flat names of the internals exposed by `telemetry()` (fixed per instance)
-    telemetry_fields: tuple[str, ...]
+    #: the record class `telemetry()` returns
+    telemetry_type: ClassVar[type[Telemetry]] = Telemetry
+
+    def telemetry_sizes(self) -> dict[str, int]:
+        """Sizes of the record's per-instance tuples (e.g. the MRAC's theta)."""
+        return {}
+
+    @property
+    def telemetry_layout(self) -> Layout:
+        """The flat view of `telemetry()`: names, units, logged precision (hydrod.record)."""
+        layout: Layout | None = getattr(self, "_telemetry_layout", None)
+        if layout is None:
+            layout = Layout(self.telemetry_type, title=self.telemetry_type.__name__,
+                            description="controller telemetry",
+                            sizes=self.telemetry_sizes())
+            self._telemetry_layout = layout
+        return layout
+
+    @property
+    def telemetry_fields(self) -> tuple[str, ...]:
+        """The flat names of `telemetry()` (theta expanded to theta_0 .. theta_n)."""
+        return self.telemetry_layout.names
+
+    def telemetry_values(self) -> dict[str, Any]:
+        """The last step's telemetry as an exact flat mapping (NaN kept, nothing rounded)."""
+        return self.telemetry_layout.exact(self.telemetry())
 
     @abstractmethod
     def step(self, r_mm: float, y_mm: float) -> float:
         """Sample k: reference r(k), measurement y(k) -> applied (saturated) command w(k) in V."""
 
     @abstractmethod
-    def telemetry(self) -> tuple[float, ...]:
-        """Values of the last step in `telemetry_fields` order (bools 0/1, NaN if n/a)."""
+    def telemetry(self) -> Telemetry:
+        """The last step's record (indicators 0/1, NaN where a value does not exist)."""
 
     @abstractmethod
     def reset(self, y_mm: float) -> None:

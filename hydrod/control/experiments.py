@@ -80,7 +80,7 @@ def simulate(plant: SimPlant, controller: Controller, reference: Reference, n_sa
         y_meas = quantise(y_meas, quantum_mm)
         r = reference.value(k)
         w = controller.step(r, y_meas)
-        tel.append(controller.telemetry())
+        tel.append(tuple(controller.telemetry_values().values()))
         rs.append(r)
         ym.append(y_meas)
         yt.append(y)

@@ -81,15 +81,49 @@ Deviations from the derivation, and why:
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import ClassVar
 
 from hydrod.control.base import (
     NAN,
     Controller,
     ReferenceModelState,
+    Telemetry,
     require_finite,
     saturate,
 )
 from hydrod.control.params import ControlConfigError, ControllerParams
+from hydrod.record import logged
+
+
+def _flag(description: str) -> float:
+    return logged("integer", "", description + " (0/1)")  # type: ignore[no-any-return]
+
+
+@dataclass(slots=True)
+class MracTelemetry(Telemetry):
+    """The MRAC's last step: the estimator's input error, θ̂, the friction estimates read off
+    θ̂ and the indicators (derivation §5-§8)."""
+
+    epsilon_volts: float = logged("number", "V", "estimator input error epsilon", decimals=9)
+    theta: tuple[float, ...] = logged("number", "", "parameter estimate theta-hat",
+                                      decimals=9, expand=True)
+    f_s_pos_volts: float = logged("number", "V", "static friction estimate, extending",
+                                  decimals=9)
+    f_s_neg_volts: float = logged("number", "V", "static friction estimate, retracting",
+                                  decimals=9)
+    f_c_pos_volts: float = logged("number", "V", "Coulomb friction estimate, extending",
+                                  decimals=9)
+    f_c_neg_volts: float = logged("number", "V", "Coulomb friction estimate, retracting",
+                                  decimals=9)
+    ind_s: float = _flag("s: velocity zero")
+    ind_s1: float = _flag("s1 = 1 - s: moving")
+    ind_p: float = _flag("p: break-away direction negative")
+    ind_q: float = _flag("q: velocity negative")
+    ind_p_star: float = _flag("p* = p s")
+    ind_q_star: float = _flag("q* = q s1")
+    adapted: float = _flag("theta-hat moved this step")
+    rest_hold: float = _flag("the rest hold withheld static compensation")
 
 _CUR_COLUMNS: dict[str, tuple[str, ...]] = {
     "none": (),
@@ -137,6 +171,8 @@ def friction_theta(cur: tuple[str, ...], dl: tuple[str, ...], beta: float, f_s_p
 
 class MracController(Controller):
     """The MRAC of the module docstring for mode "none" | "static" | "coulomb" | "both"."""
+
+    telemetry_type: ClassVar[type[Telemetry]] = MracTelemetry
 
     # rest-guard state (set in reset, updated by _rest_hold and step)
     _hold: bool
@@ -219,15 +255,8 @@ class MracController(Controller):
         self._wmax = params.w_max_volts
         self._ref = ReferenceModelState(params.reference, 0.0)
 
-        names = ["r_mm", "x_mm", "y_mm", "e_mm", "u_volts", "sigma_volts", "w_volts",
-                 "epsilon_volts"]
-        names += [f"theta_{i}" for i in range(self.n_params)]
-        names += ["f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts",
-                  "ind_s", "ind_s1", "ind_p", "ind_q", "ind_p_star", "ind_q_star", "adapted",
-                  "rest_hold"]
-        self.telemetry_fields = tuple(names)
         self._initialised = False
-        self._last: tuple[float, ...] = (NAN,) * 8 + (NAN,) * 8
+        self._last: tuple[float, ...] = (NAN,) * 15
         self.reset(0.0)
         self._initialised = False
 
@@ -417,7 +446,7 @@ class MracController(Controller):
         self._p1 = p
         self._hold = hold
         self._since_reset += 1
-        self._last = (r_mm, x_k, y_mm, x_k - y_mm, u, sigma, w, eps,
+        self._last = (r_mm, x_k, x_k - y_mm, u, sigma, w, eps,
                       s, s1, p, q, p * s, q_star, adapted, 1.0 if hold else 0.0)
         return w
 
@@ -443,10 +472,14 @@ class MracController(Controller):
             f_cn = -cur["q_star"] - f_cp
         return f_sp, f_sn, f_cp, f_cn
 
-    def telemetry(self) -> tuple[float, ...]:
-        last = self._last
-        return (*last[:8], *(float(t) for t in self.theta), *self.friction_estimates(),
-                *last[8:])
+    def telemetry_sizes(self) -> dict[str, int]:
+        return {"theta": self.n_params}
+
+    def telemetry(self) -> MracTelemetry:
+        r, x, e, u, sigma, w, eps, s, s1, p, q, ps, qs, adapted, hold = self._last
+        f_sp, f_sn, f_cp, f_cn = self.friction_estimates()
+        return MracTelemetry(r, x, e, u, sigma, w, eps, tuple(self.theta), f_sp, f_sn, f_cp,
+                             f_cn, s, s1, p, q, ps, qs, adapted, hold)
 
 
 def theta_star(params: ControllerParams, a1: float, a2: float, b0: float, b1: float,

@@ -11,21 +11,35 @@ both are judged against the same x):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
+
 from hydrod.control.base import (
     NAN,
     Controller,
     ReferenceModelState,
+    Telemetry,
     require_finite,
     saturate,
 )
 from hydrod.control.params import ControlConfigError, ControllerParams
+from hydrod.record import logged
+
+
+@dataclass(slots=True)
+class PidTelemetry(Telemetry):
+    """The PID's last step: its three terms and whether it integrated (sigma is 0)."""
+
+    pid_p_volts: float = logged("number", "V", "proportional term")
+    pid_i_volts: float = logged("number", "V", "integral term used this step")
+    pid_d_volts: float = logged("number", "V", "filtered derivative term")
+    integrating: float = logged("integer", "", "the integrator moved this step (0/1)")
 
 
 class PidController(Controller):
     """Discrete PID with filtered derivative and conditional-integration anti-windup."""
 
-    telemetry_fields = ("r_mm", "x_mm", "y_mm", "e_mm", "u_volts", "sigma_volts", "w_volts",
-                        "pid_p_volts", "pid_i_volts", "pid_d_volts", "integrating")
+    telemetry_type: ClassVar[type[Telemetry]] = PidTelemetry
 
     def __init__(self, params: ControllerParams) -> None:
         if params.mode != "pid":
@@ -40,7 +54,7 @@ class PidController(Controller):
         self._ref = ReferenceModelState(params.reference, 0.0)
         self._initialised = False
         self._integral = 0.0
-        self._last: tuple[float, ...] = (NAN,) * len(self.telemetry_fields)
+        self._last = PidTelemetry(*(NAN,) * 10)
         self.reset(0.0)
         self._initialised = False
 
@@ -69,9 +83,9 @@ class PidController(Controller):
         if integrating:
             self._integral += self._ki_t * e
         self._e_prev = e
-        self._last = (r_mm, x_k, y_mm, e, u, 0.0, w, p_term, i_used, self._d,
-                      1.0 if integrating else 0.0)
+        self._last = PidTelemetry(r_mm, x_k, e, u, 0.0, w, p_term, i_used, self._d,
+                                  1.0 if integrating else 0.0)
         return w
 
-    def telemetry(self) -> tuple[float, ...]:
+    def telemetry(self) -> PidTelemetry:
         return self._last

@@ -62,10 +62,11 @@ def test_with_theta_star_frozen_the_table1_plant_tracks_the_reference_model(mass
 
 
 def test_telemetry_names_are_the_agreed_flat_names_and_values_match_them() -> None:
-    """The MCAP schema: fixed names; one float per name, bools as 0/1, NaN where n/a."""
+    """The MCAP schema: fixed names (y is the loop's measurement, not repeated); one float per
+    name, bools as 0/1, NaN where n/a."""
     c = MracController(params("both"))
     assert c.telemetry_fields == (
-        "r_mm", "x_mm", "y_mm", "e_mm", "u_volts", "sigma_volts", "w_volts", "epsilon_volts",
+        "r_mm", "x_mm", "e_mm", "u_volts", "sigma_volts", "w_volts", "epsilon_volts",
         *(f"theta_{i}" for i in range(10)),
         "f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts",
         "ind_s", "ind_s1", "ind_p", "ind_q", "ind_p_star", "ind_q_star", "adapted",
@@ -75,7 +76,7 @@ def test_telemetry_names_are_the_agreed_flat_names_and_values_match_them() -> No
         assert len(row) == len(c.telemetry_fields)
         assert all(isinstance(v, float) for v in row)
     tel = dict(zip(c.telemetry_fields, trace.telemetry[150], strict=True))
-    assert tel["e_mm"] == pytest.approx(tel["x_mm"] - tel["y_mm"])
+    assert tel["e_mm"] == pytest.approx(tel["x_mm"] - trace.y_meas_mm[150])
     assert tel["w_volts"] == pytest.approx(tel["u_volts"] + tel["sigma_volts"])
     assert tel["ind_s"] + tel["ind_s1"] == 1.0
     assert tel["ind_p_star"] == tel["ind_p"] * tel["ind_s"]
@@ -83,7 +84,7 @@ def test_telemetry_names_are_the_agreed_flat_names_and_values_match_them() -> No
     # modes without a friction kind report NaN estimates:
     none = MracController(params("none"))
     run(none, n=5)
-    tel_none = dict(zip(none.telemetry_fields, none.telemetry(), strict=True))
+    tel_none = none.telemetry_values()
     assert all(math.isnan(tel_none[f"f_{k}_volts"]) for k in ("s_pos", "s_neg", "c_pos", "c_neg"))
 
 
@@ -103,7 +104,7 @@ def test_reset_restarts_the_dynamics_but_keeps_what_was_learnt() -> None:
     c.reset(61.0)
     assert c.theta == learnt
     c.step(61.0, 61.0)
-    tel = dict(zip(c.telemetry_fields, c.telemetry(), strict=True))
+    tel = c.telemetry_values()
     assert tel["x_mm"] == 61.0 and tel["e_mm"] == 0.0 and tel["adapted"] == 0.0
     assert math.isnan(tel["epsilon_volts"])
     assert c.theta == learnt
@@ -113,7 +114,7 @@ def test_first_step_without_reset_starts_at_rest_at_the_measurement() -> None:
     """A never-reset controller takes the first measurement as its resting position."""
     c = MracController(params("both"))
     c.step(30.0, 30.0)
-    assert dict(zip(c.telemetry_fields, c.telemetry(), strict=True))["x_mm"] == 30.0
+    assert c.telemetry_values()["x_mm"] == 30.0
 
 
 def test_applied_command_never_exceeds_the_valve_range() -> None:

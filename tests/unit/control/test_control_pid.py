@@ -23,7 +23,7 @@ def test_proportional_part_acts_on_reference_model_error() -> None:
     c.reset(10.0)
     assert c.step(20.0, 10.0) == 0.0  # x(0) = 10: the model has not moved yet
     w = c.step(20.0, 10.0)
-    x1 = dict(zip(c.telemetry_fields, c.telemetry(), strict=True))["x_mm"]
+    x1 = c.telemetry_values()["x_mm"]
     assert w == pytest.approx(2.0 * (x1 - 10.0))
 
 
@@ -32,7 +32,7 @@ def test_integral_accumulates_ki_t_e() -> None:
     c.reset(0.0)
     for _ in range(30):
         c.step(1.0, 0.0)
-    tel = dict(zip(c.telemetry_fields, c.telemetry(), strict=True))
+    tel = c.telemetry_values()
     assert tel["pid_i_volts"] > 0.0
     assert tel["w_volts"] == pytest.approx(tel["pid_i_volts"])
 
@@ -55,7 +55,7 @@ def test_conditional_integration_stops_windup_while_saturated() -> None:
     values = []
     for _ in range(50):
         c.step(100.0, 0.0)
-        values.append(dict(zip(c.telemetry_fields, c.telemetry(), strict=True)))
+        values.append(c.telemetry_values())
     assert all(v["w_volts"] == 1.0 for v in values[2:])
     assert values[-1]["pid_i_volts"] == values[10]["pid_i_volts"]
     assert values[-1]["integrating"] == 0.0
