@@ -41,16 +41,11 @@ from hydrod.control import (
     make_controller,
 )
 from hydrod.control.reference import FromSamples, Ramp, Reference, Sine, Square, Step
+from hydrod.cycle import LOG_FORMAT, CycleCore, SampleRecord, sample_layout
 from hydrod.drivers import BoardDriver, DriverError, make_driver
 from hydrod.logs.mcap_log import RunLogger
 from hydrod.logs.setup import configure_logging
-from hydrod.loop import (
-    ControlLoop,
-    LoopResult,
-    logged_decimals,
-    sample_fields,
-    status_stream_for,
-)
+from hydrod.loop import ControlLoop, LoopResult, status_stream_for
 from hydrod.runtime import Notifier, RuntimeReport, apply_scheduling, freeze_gc
 
 EXIT_OK = 0
@@ -174,7 +169,7 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
 
     notifier = Notifier()
     driver = make_driver(cfg.link)
-    logger: RunLogger | None = None
+    logger: RecordLogger | None = None
     rt: RuntimeReport | None = None
     try:
         try:
@@ -208,7 +203,8 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                   f"the run log: {why}", file=sys.stderr)
             return RunOutcome(EXIT_CONFIG, None, [])
         notifier.ready(f"board {ident.board_id} identified on {driver.describe()}")
-        loop = ControlLoop(cfg, driver, built.controller, built.reference, logger, log,
+        core = CycleCore(cfg, built.controller, built.reference)
+        loop = ControlLoop(cfg, driver, core, logger, log,
                            notifier=notifier,
                            status_stream=status_stream_for(cfg.logging.status_line))
         previous = _install_signals(loop)
@@ -265,23 +261,42 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                 notifier.close()
 
 
+class RecordLogger:
+    """The run's RunLogger fed with SampleRecords (hydrod.cycle): flattened by the record's
+    layout (absent fields as NaN in the logger's positional form)."""
+
+    def __init__(self, logger: RunLogger, controller: Controller) -> None:
+        self.logger = logger
+        self._layout = sample_layout(controller)
+        self._names = self._layout.names
+
+    def log_sample(self, log_time_ns: int, record: SampleRecord) -> None:
+        flat = self._layout.flatten(record)
+        nan = float("nan")
+        self.logger.log_sample(log_time_ns, [flat.get(n, nan) for n in self._names])
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.logger, name)
+
+
 def open_run_logger(cfg: HydrodConfig, controller: Controller,
-                    metadata: Mapping[str, Mapping[str, str]],
-                    decimals: Mapping[str, int] | None = None) -> RunLogger:
-    """The run's MCAP logger as the daemon opens it: the controller's sample fields, logged at
-    their precision (`logged_decimals`, unless `decimals` says otherwise), with cfg.logging's
-    directory, flush interval, rotation and prefix."""
-    fields = sample_fields(controller)
-    return RunLogger(
+                    metadata: Mapping[str, Mapping[str, str]]) -> RecordLogger:
+    """The run's MCAP logger as the daemon opens it: the sample channel of the controller's
+    record layout (hydrod.cycle.sample_layout), with cfg.logging's directory, flush interval,
+    rotation and prefix."""
+    layout = sample_layout(controller)
+    decimals = {f.name: f.decimals for f in layout.fields if f.decimals is not None}
+    logger = RunLogger(
         cfg.logging.directory,
-        sample_fields=fields,
-        decimals=logged_decimals(fields) if decimals is None else decimals,
+        sample_fields=list(layout.names),
+        decimals=decimals,
         metadata=metadata,
         flush_interval_s=cfg.logging.flush_interval_s,
         rotate_bytes=cfg.logging.rotate_bytes,
         rotate_s=cfg.logging.rotate_s,
         prefix=cfg.logging.prefix,
     )
+    return RecordLogger(logger, controller)
 
 
 def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,
@@ -295,6 +310,7 @@ def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,
         "started_utc_ns": str(time.time_ns()),
         "period_s": repr(cfg.period_s),
         "loop_period_s": repr(cfg.loop_period_s),
+        "log_format": str(LOG_FORMAT),
     }
     if ident is not None:
         run.update(board_id=str(ident.board_id),

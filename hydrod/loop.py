@@ -1,18 +1,20 @@
-"""The fixed-rate control loop: THE one place that shows the pipeline.
+"""The fixed-rate control loop: the I/O and timing around the cycle core (hydrod/cycle.py).
 
 Every cycle, on an absolute monotonic deadline:
 
-    read      SYNC(seq), then wait (bounded) for the SAMPLE of that seq
-    estimate  check seq/status, counts -> mm/bar, velocity
-    control   r(k) -> controller -> w(k)
-    safety    limits, plausibility, clamp; any fault -> valve null
-    write     VALVE_CMD(seq, dac)
-    log       hand the flat record to the logger's queue (never blocks)
+    read      SYNC(seq), then wait (bounded) for the SAMPLE of that seq      (BoardIO)
+    decide    the cycle core: checks, estimates, reference, controller, safety  (CycleCore)
+    write     VALVE_CMD(seq, dac)                                               (BoardIO)
+    log       hand the cycle's record to the logger's queue (never blocks)
 
 then sleep to the next deadline (optionally spinning the last part). A late wake-up skips the
-deadlines it slept through (never queues cycles up); a missing SAMPLE is a missed cycle. Faults
-null the valve, disarm the board, latch a reason and are logged; the policy decides whether the
-loop stops (non-zero exit) or holds and waits for a reset.
+deadlines it slept through (never queues cycles up). Faults the core latches are reported
+here: the board is disarmed and the fault logged; what happens next (stop, hold, reconnect)
+is the core's decision (`CycleCore.next_action`), carried out here.
+
+What the core needs but cannot see (a lost link, a FAULT frame) is logged as an input event
+(`link_lost`, `board_fault_frame`) before the cycle's sample, so that hydrod replay can feed
+the same inputs to the same core.
 """
 
 from __future__ import annotations
@@ -21,66 +23,25 @@ import contextlib
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TextIO
 
 import numpy as np
 
 from firmware_protocol.errors import ProtocolError
-from firmware_protocol.messages import FaultCode, HostState, Sample
-from firmware_protocol.scaling import Calibration
+from firmware_protocol.messages import HEARTBEAT_PERIOD_MS, Sample
+from firmware_protocol.messages import Fault as FaultFrame
 from hydrod.config import HydrodConfig
-from hydrod.control import Controller
-from hydrod.control.reference import Reference
+from hydrod.cycle import CycleCore, CycleResult, Next, SampleRecord
 from hydrod.drivers.base import BoardDriver, DriverError, LinkLostError
 from hydrod.runtime import Notifier, sleep_until_ns
-from hydrod.safety import Fault, FaultReason, SafetyMonitor
+from hydrod.safety import Fault, FaultReason
 
 NAN = math.nan
 
-#: Fields before the controller's telemetry (names are a contract with the report tools).
-HEAD_FIELDS: tuple[str, ...] = (
-    "cycle", "seq", "t_mono_ns", "t_board_us", "encoder_count", "p_a_raw", "p_b_raw", "status",
-    "y_mm", "v_mm_s", "p_a_bar", "p_b_bar",
-)
-#: Decimals kept in the log (the logger rounds, hydrod replay rounds its recomputed values the
-#: same way and compares bit for bit; the precision is recorded in the log's sample schema).
-#: Full float64 digits of state nobody reads to 1e-9 cost most of a sample's compressed size:
-#: - v_mm_s, p_a_bar, p_b_bar: display estimates, 1e-4 (finer than one encoder count per
-#:   period or one ADC count; the raw counts are logged beside them);
-#: - the controller's diagnostic state (reference model x, errors, theta-hat, friction
-#:   estimates): 1e-9, some six orders below the encoder's 1 um;
-#: - timing figures: 0.1 us.
-#: Never rounded: y_mm, r_mm, the command and its parts (u, sigma, w, PID terms, DAC count).
-LOGGED_DECIMALS: dict[str, int] = {
-    "v_mm_s": 4, "p_a_bar": 4, "p_b_bar": 4,
-    "x_mm": 9, "e_mm": 9, "epsilon_volts": 9,
-    "f_s_pos_volts": 9, "f_s_neg_volts": 9, "f_c_pos_volts": 9, "f_c_neg_volts": 9,
-    "lateness_us": 1, "sync_to_sample_us": 1, "compute_us": 1, "sync_to_cmd_us": 1,
-}
-#: theta_0, theta_1, ... (as many as the controller has): diagnostic state, like x_mm.
-THETA_DECIMALS = 9
-
-
-def logged_decimals(fields: Sequence[str]) -> dict[str, int]:
-    """The logged precision of those of `fields` that the log rounds (see LOGGED_DECIMALS)."""
-    out: dict[str, int] = {}
-    for name in fields:
-        if name in LOGGED_DECIMALS:
-            out[name] = LOGGED_DECIMALS[name]
-        elif name.startswith("theta_") and name[6:].isdigit():
-            out[name] = THETA_DECIMALS
-    return out
-
-#: Fields after the controller's telemetry.
-TAIL_FIELDS: tuple[str, ...] = (
-    "dac_counts", "lateness_us", "sync_to_sample_us", "compute_us", "sync_to_cmd_us",
-    "fault_code", "missed",
-)
-
-#: How often the loop sends a host heartbeat (the board may watch for it).
-HEARTBEAT_PERIOD_NS = 500_000_000
+#: The host heartbeat period (the protocol's, PROTOCOL.md "Timing").
+HEARTBEAT_PERIOD_NS = HEARTBEAT_PERIOD_MS * 1_000_000
 #: Timing statistics window on the MCAP timing channel.
 TIMING_WINDOW_NS = 1_000_000_000
 #: At most one warning of a kind per this interval (the count of the suppressed ones follows).
@@ -91,18 +52,15 @@ STATUS_INTERVAL_NS = 500_000_000
 #: unplugged, or silent): it is still sent, but waiting the handshake timeout for an ack that
 #: will not come only delays the exit (a board that is alive acks within a few ms).
 SILENT_BOARD_ACK_S = 0.2
-
-
-def sample_fields(controller: Controller) -> list[str]:
-    """The sample channel's fields for `controller` (its y_mm is the loop's, not repeated)."""
-    telemetry = [f for f in controller.telemetry_fields if f not in HEAD_FIELDS]
-    return [*HEAD_FIELDS, *telemetry, *TAIL_FIELDS]
+#: While reconnecting, the loop wakes this often to stay responsive to a stop and to keep
+#: systemd's watchdog fed.
+RECONNECT_POLL_S = 0.05
 
 
 class SampleSink(Protocol):
     """What the loop needs of a logger (hydrod.logs.mcap_log.RunLogger). Must not block."""
 
-    def log_sample(self, log_time_ns: int, values: Sequence[float | int]) -> None: ...
+    def log_sample(self, log_time_ns: int, record: SampleRecord) -> None: ...
 
     def log_event(self, log_time_ns: int, event: Any) -> None: ...
 
@@ -119,38 +77,106 @@ class EventLog(Protocol):
     def error(self, event: str, **kw: Any) -> Any: ...
 
 
-class Estimator:
-    """Counts -> engineering units, and a backward-difference velocity (optionally filtered)."""
+class Every:
+    """A periodic action on a fixed grid: due at start + k·period, fired by the first check
+    within `slack_ns` before a grid point (a loop that checks once per cycle fires on the cycle
+    nearest it, so the average interval is exactly `period_ns`, not rounded up to a cycle)."""
 
-    def __init__(self, cal: Calibration, period_s: float, tau_s: float) -> None:
-        self.cal = cal
-        self.period_s = period_s
-        self.tau_s = tau_s
-        self._y_prev: float | None = None
-        self._t_prev_us: int | None = None
-        self.v_mm_s = 0.0
+    def __init__(self, period_ns: int, start_ns: int, slack_ns: int = 0) -> None:
+        self.period_ns = period_ns
+        self.slack_ns = slack_ns
+        self.next_ns = start_ns + period_ns
 
-    def reset(self) -> None:
-        self._y_prev = None
-        self._t_prev_us = None
-        self.v_mm_s = 0.0
+    def due(self, now_ns: int) -> bool:
+        if now_ns < self.next_ns - self.slack_ns:
+            return False
+        self.next_ns += self.period_ns
+        if self.next_ns - self.slack_ns <= now_ns:  # far behind (a stall): re-grid from now
+            self.next_ns = now_ns + self.period_ns
+        return True
 
-    def update(self, s: Sample) -> tuple[float, float, float, float]:
-        cal = self.cal
-        y = cal.counts_to_mm(s.encoder_count)
-        if self._y_prev is not None and self._t_prev_us is not None:
-            # Board time (latch instants) is the honest dt; it wraps at 2**32 us.
-            dt_us = (s.board_time_us - self._t_prev_us) & 0xFFFFFFFF
-            dt_s = dt_us / 1e6 if 0 < dt_us < 10_000_000 else self.period_s
-            v_raw = (y - self._y_prev) / dt_s
-            if self.tau_s > 0:
-                alpha = dt_s / (self.tau_s + dt_s)
-                self.v_mm_s += alpha * (v_raw - self.v_mm_s)
-            else:
-                self.v_mm_s = v_raw
-        self._y_prev = y
-        self._t_prev_us = s.board_time_us
-        return y, self.v_mm_s, cal.adc_to_bar(s.p_a_raw), cal.adc_to_bar(s.p_b_raw)
+
+class Ticker:
+    """Absolute monotonic deadlines at a fixed period; a late wake-up skips the periods it
+    slept through instead of queueing them up."""
+
+    def __init__(self, period_ns: int, busy_ns: int,
+                 clock: Callable[[], int] = time.monotonic_ns,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self.period_ns = period_ns
+        self.busy_ns = busy_ns
+        self.clock = clock
+        self.sleep = sleep
+        self.deadline_ns = 0
+
+    def start(self, now_ns: int) -> None:
+        self.deadline_ns = now_ns + self.period_ns
+
+    def wait(self) -> tuple[int, int]:
+        """Sleep to the deadline; (lateness in ns, whole periods skipped)."""
+        wake = sleep_until_ns(self.deadline_ns, self.busy_ns, self.clock, self.sleep)
+        late = wake - self.deadline_ns
+        skipped = late // self.period_ns if late >= self.period_ns else 0
+        return late, skipped
+
+    def skip(self, n: int) -> None:
+        self.deadline_ns += n * self.period_ns
+
+    def advance(self) -> None:
+        self.deadline_ns += self.period_ns
+
+
+@dataclass(slots=True)
+class Exchange:
+    """One SYNC -> SAMPLE exchange as the bus gave it."""
+
+    sample: Sample | None
+    link_lost: str | None
+    t_sync_ns: int
+    t_sample_ns: int
+    faults: list[FaultFrame]
+
+
+class BoardIO:
+    """A cycle's bus I/O on a driver: SYNC and the awaited SAMPLE, the VALVE_CMD, and the
+    host heartbeat (every HEARTBEAT_PERIOD_NS on its own grid). Transport failures come back
+    as a detail string (LinkLostError's), never raised: the cycle is still recorded."""
+
+    def __init__(self, driver: BoardDriver, sample_timeout_s: float,
+                 clock: Callable[[], int] = time.monotonic_ns) -> None:
+        self.driver = driver
+        self.sample_timeout_s = sample_timeout_s
+        self.clock = clock
+        self._heartbeat: Every | None = None
+
+    def exchange(self, seq: int) -> Exchange:
+        clock = self.clock
+        t_sync = clock()
+        lost: str | None = None
+        sample: Sample | None = None
+        try:
+            self.driver.sync(seq)
+            sample = self.driver.read(seq, self.sample_timeout_s)
+        except LinkLostError as exc:
+            lost = str(exc)
+        t_sample = clock()
+        return Exchange(sample, lost, t_sync, t_sample, self.driver.take_faults())
+
+    def write(self, seq: int, dac: int) -> str | None:
+        try:
+            self.driver.command(seq, dac)
+        except LinkLostError as exc:
+            return str(exc)
+        return None
+
+    def heartbeat(self, now_ns: int, state: Any, slack_ns: int) -> None:
+        """Send the host heartbeat when its grid point is due (`state`: HostState)."""
+        if self._heartbeat is None:
+            self._heartbeat = Every(HEARTBEAT_PERIOD_NS, now_ns - HEARTBEAT_PERIOD_NS, slack_ns)
+        if self._heartbeat.due(now_ns) and self.driver.connected:
+            # A failure here is seen by the next SYNC as a link loss.
+            with contextlib.suppress(DriverError):
+                self.driver.heartbeat(state)
 
 
 class Throttle:
@@ -296,7 +322,7 @@ class LoopResult:
 
 
 class ControlLoop:
-    """Runs `driver` + `controller` at cfg.period_s until stopped, faulted or out of time.
+    """Runs `driver` + `core` at cfg.period_s until stopped, faulted or out of time.
 
     The driver must be connected, handshaken and armed (daemon.py does that); the loop owns
     the board from then on, including the safe state on every way out.
@@ -306,8 +332,7 @@ class ControlLoop:
         self,
         cfg: HydrodConfig,
         driver: BoardDriver,
-        controller: Controller,
-        reference: Reference,
+        core: CycleCore,
         sink: SampleSink,
         log: EventLog,
         *,
@@ -318,54 +343,40 @@ class ControlLoop:
     ) -> None:
         self.cfg = cfg
         self.driver = driver
-        self.controller = controller
-        self.reference = reference
+        self.core = core
         self.sink = sink
         self.log = log
         self.notifier = notifier or Notifier("")
         self.status_stream = status_stream
-        self.clock = clock
         self.wall = wall_clock
-        self.cal = cfg.calibration.to_calibration()
         self.period_ns = round(cfg.loop_period_s * 1e9)
-        self.busy_ns = round(cfg.scheduling.busy_wait_s * 1e9)
-        self.sample_timeout_s = cfg.sample_timeout_s
-        self.safety = SafetyMonitor(cfg.safety, self.cal, cfg.period_s)  # plant time
-        self.estimator = Estimator(self.cal, cfg.period_s, cfg.velocity_filter_tau_s)
+        self.ticker = Ticker(self.period_ns, round(cfg.scheduling.busy_wait_s * 1e9), clock)
+        self.io = BoardIO(driver, cfg.sample_timeout_s, clock)
+        self.clock = clock
         self.throttle = Throttle(log)
-        self.fields = sample_fields(controller)
-        self._n_tel = len(self.fields) - len(HEAD_FIELDS) - len(TAIL_FIELDS)
-        self._tel_index = [controller.telemetry_fields.index(f)
-                           for f in self.fields[len(HEAD_FIELDS):len(HEAD_FIELDS) + self._n_tel]]
-        self._nan_tel = (NAN,) * self._n_tel
-        tf = controller.telemetry_fields
-        self._e_index = tf.index("e_mm") if "e_mm" in tf else None
-        # state
         self.cycle = 0
-        self._seq = 0
-        self.active = True  # armed and controlling (False: faulted/holding, valve null)
-        self.samples = 0
-        self.missed = 0
         self.skipped = 0
-        self._start_cycle = 0
-        self._r0_mm: float | None = None
-        self._last_dac = 0
-        self._hold_on_miss = cfg.safety.missed_sample_command == "hold"
-        self._last_count: int | None = None
+        self._seq = 0
         self._stop_reason: str | None = None
         self._end_ns: int | None = None  # monotonic end of the run's duration (None: run on)
         self._reset_requested = False
         self._board_silent = False  # no SAMPLE answered the last SYNC (or the link died)
         self._window = TimingStats()
         self._run_stats = RunTimingStats()
-        self._window_start_ns = 0
-        self._last_hb_ns = 0
-        self._last_status_ns = 0
-        self._last_wd_ns = 0
-        self._deadlines_met = True
-        self._y_mm = NAN
-        self._e_mm = NAN
-        self._w_volts = 0.0
+        self._timing_every: Every | None = None
+        self._watchdog_every: Every | None = None
+        self._status_every: Every | None = None
+        self._last: SampleRecord | None = None
+
+    @property
+    def clock(self) -> Callable[[], int]:
+        """The monotonic clock of the loop, its deadlines and its I/O timing (a test may swap
+        it, e.g. for one that jumps like a descheduled process sees time)."""
+        return self._clock
+
+    @clock.setter
+    def clock(self, clock: Callable[[], int]) -> None:
+        self._clock = self.ticker.clock = self.io.clock = clock
 
     # ---- control from outside (signal handlers) -------------------------------------------
 
@@ -386,39 +397,35 @@ class ControlLoop:
             start = self.clock()
             end = None if duration_s is None else start + round(duration_s * 1e9)
             self._end_ns = end
-            deadline = start + period
-            self._window_start_ns = start
-            self._last_wd_ns = start
+            self.ticker.start(start)
+            slack = period // 2
+            self._timing_every = Every(TIMING_WINDOW_NS, start, slack)
+            self._status_every = Every(STATUS_INTERVAL_NS, start, slack)
+            wd = self.notifier.watchdog_s
+            if wd is not None:
+                self._watchdog_every = Every(round(wd * 1e9 / 4), start, slack)
             self.event("started", period_s=self.cfg.period_s, driver=self.driver.describe())
             while self._stop_reason is None:
-                if end is not None and deadline > end:
+                if end is not None and self.ticker.deadline_ns > end:
                     self._stop_reason = "duration"
                     break
-                wake = sleep_until_ns(deadline, self.busy_ns, self.clock)
-                late = wake - deadline
-                if late >= period:
-                    # Slept through whole periods: skip them, never queue them up.
-                    n = late // period
-                    if end is not None:  # ... but only the run's, if the stall outlasted it
-                        n = min(n, (end - deadline) // period + 1)
+                late, n = self.ticker.wait()
+                if n:
+                    if end is not None:  # ... only the run's, if the stall outlasted it
+                        n = min(n, (end - self.ticker.deadline_ns) // period + 1)
                     self.cycle += n
                     self.skipped += n
-                    deadline += n * period
+                    self.ticker.skip(n)
                     late -= n * period
-                    self._deadlines_met = False
-                    self.throttle.warn("overrun", wake, skipped_cycles=int(n), cycle=self.cycle)
-                    fault = self.safety.on_overrun(True)
-                else:
-                    fault = self.safety.on_overrun(False)
-                if fault is not None and self.active:
-                    self._enter_fault(fault)
-                if end is not None and deadline > end:  # skipped to the end of the run
+                    self.throttle.warn("overrun", self.clock(), skipped_cycles=int(n),
+                                       cycle=self.cycle)
+                if end is not None and self.ticker.deadline_ns > end:  # skipped to the end
                     self._stop_reason = "duration"
                     break
-                result = self._cycle(deadline, late)
+                result = self._cycle(late, overran=n > 0)
                 if result is not None:
                     break
-                deadline += period
+                self.ticker.advance()
                 self.cycle += 1
                 self._periodic(self.clock())
         except KeyboardInterrupt:
@@ -430,13 +437,13 @@ class ControlLoop:
             reason = self._stop_reason or "stopped"
             # Reaching the duration while a fault is latched (holding, or still reconnecting)
             # is a faulted run; a stop request (SIGTERM/SIGINT) is a clean stop either way.
-            failed = reason == "duration" and self.safety.latched is not None
+            failed = reason == "duration" and self.core.latched is not None
             result = LoopResult(1 if failed else 0, reason)
         result.cycles = self.cycle
-        result.samples = self.samples
-        result.missed = self.missed
+        result.samples = self.core.samples
+        result.missed = self.core.missed
         result.skipped = self.skipped
-        result.fault = self.safety.latched
+        result.fault = self.core.latched
         self._run_stats.fold(self._window)  # the last, partial window
         result.timing = self._run_stats.summary()
         self.event("finished", exit_code=result.exit_code, reason=result.reason,
@@ -447,138 +454,74 @@ class ControlLoop:
                    fault_detail=result.fault.detail if result.fault else None)
         return result
 
-    def _cycle(self, deadline: int, late_ns: int) -> LoopResult | None:
-        """One period: read -> estimate -> control -> safety -> write -> log."""
-        cycle, seq = self.cycle, self.cycle & 0xFF
+    def _cycle(self, late_ns: int, overran: bool) -> LoopResult | None:
+        """One period: read -> decide (the core) -> write -> log."""
+        cycle = self.cycle
+        seq = cycle & 0xFF
         clock = self.clock
         if self._reset_requested:
             self._reset_requested = False
             self._try_reset()
-
-        # read
         self._seq = seq  # a null command outside the cycle must answer the last SYNC sent
-        t_sync = clock()
-        link_lost: str | None = None  # the cycle is still logged (valve null, LINK_LOST)
-        sample: Sample | None
-        try:
-            self.driver.sync(seq)
-            sample = self.driver.read(seq, self.sample_timeout_s)
-        except LinkLostError as exc:
-            link_lost, sample = str(exc), None
-            self._board_silent = True
-            self._latch_link_lost(link_lost)
-        t_sample = clock()
-        self._board_silent = sample is None
-        for f in self.driver.take_faults():
-            board_fault = Fault(FaultReason.BOARD_FAULT,
-                                f"board FAULT frame {f.code.name} (info {f.info})", f.code)
-            if self.active:
-                self._enter_fault(board_fault, send_null=False)
-            elif f.code == FaultCode.BOARD_RESET:
-                self.event("board_reset", cycle=cycle)
-
-        fault: Fault | None = None
-        w_volts = 0.0
-        tel: Sequence[float] = self._nan_tel
-        if sample is None:
-            self.missed += 1
-            if link_lost is None:
-                self.throttle.warn("sample_missed", t_sample, cycle=cycle, seq=seq,
-                                   timeout_s=self.sample_timeout_s)
-                fault = self.safety.on_missed()
-            # No measurement, no drive (safety.missed_sample_command): held blind, a valve keeps
-            # the rod moving and the controller next sees a period it did not command
-            # (README "Missed samples"). hold: the previous command, as a ZOH would.
-            hold = self._hold_on_miss and self.active and fault is None
-            dac = self._last_dac if hold else 0
-            y = v = p_a = p_b = NAN
-        else:
-            self.samples += 1
-            # estimate
-            y, v, p_a, p_b = self.estimator.update(sample)
-            fault = self.safety.check_sample(cycle, sample, y, p_a, p_b)
-            count_changed = self._last_count is None or sample.encoder_count != self._last_count
-            self._last_count = sample.encoder_count
-            # control
-            if self.active and fault is None:
-                if self._r0_mm is None:
-                    self._r0_mm = y if self._relative_reference() else 0.0
-                    self._start_cycle = cycle
-                    self.controller.reset(y)
-                r = self._r0_mm + self.reference(cycle - self._start_cycle)
-                w_raw = self.controller.step(r, y)
-                tel = self.controller.telemetry()
-                # safety on the command
-                w_volts, fault = self.safety.check_command(w_raw, count_changed)
-            dac = 0 if (fault is not None or not self.active) else self.cal.volts_to_dac(w_volts)
-        if fault is not None:
-            w_volts, dac = 0.0, 0
+        ex = self.io.exchange(seq)
+        lost = ex.link_lost
+        self._board_silent = ex.sample is None
+        # Inputs the core cannot see in the sample, logged before it (hydrod replay).
+        if lost is not None:
+            self.event("link_lost", stage="read", detail=lost)
+        for f in ex.faults:
+            self.event("board_fault_frame", board_code=f.code.name, code=int(f.code),
+                       info=f.info, board_time_us=f.board_time_us)
+        res = self.core.step(cycle, ex.t_sync_ns, ex.sample, overran=overran, link_lost=lost,
+                             board_faults=ex.faults)
         t_compute = clock()
-
-        # write
-        if link_lost is None:
-            try:
-                self.driver.command(seq, dac)
-            except LinkLostError as exc:
-                link_lost, dac = str(exc), 0
+        if lost is None:
+            lost = self.io.write(seq, res.dac)
+            if lost is not None:
                 self._board_silent = True
-                self._latch_link_lost(link_lost)
+                self.event("link_lost", stage="write", detail=lost)
+                self.core.write_failed(res, lost)
         t_cmd = clock()
-        self._last_dac = dac
-        if fault is not None and self.active:
-            self._enter_fault(fault, send_null=False)  # the null went out just above
+        self._report(res, t_compute)
+        if lost is not None:
+            self.driver.close()
 
-        # log (enqueue only)
-        lateness_us = late_ns / 1e3
-        s2s = (t_sample - t_sync) / 1e3 if sample is not None else NAN
-        comp = (t_compute - t_sample) / 1e3 if sample is not None else NAN
-        s2c = (t_cmd - t_sync) / 1e3
-        latched = self.safety.latched
-        fault_code = int(latched.reason) if latched is not None else 0
-        if sample is not None:
-            head: tuple[float, ...] = (
-                cycle, seq, t_sync, sample.board_time_us, sample.encoder_count, sample.p_a_raw,
-                sample.p_b_raw, int(sample.status), y, v, p_a, p_b)
-        else:
-            head = (cycle, seq, t_sync, NAN, NAN, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
-        tel_sel = [tel[i] for i in self._tel_index] if tel is not self._nan_tel else tel
+        rec = res.record
+        rec.lateness_us = late_ns / 1e3
+        if ex.sample is not None:
+            rec.sync_to_sample_us = (ex.t_sample_ns - ex.t_sync_ns) / 1e3
+            rec.compute_us = (t_compute - ex.t_sample_ns) / 1e3
+        rec.sync_to_cmd_us = (t_cmd - ex.t_sync_ns) / 1e3
         t_log = clock()
-        self.sink.log_sample(self.wall(), (
-            *head, *tel_sel, dac, lateness_us, s2s, comp, s2c, fault_code,
-            0 if sample is not None else 1))
-        log_us = (clock() - t_log) / 1e3
-        self._window.add(lateness_us, s2s, comp, s2c)
-        self._window.log_call_us.append(log_us)
-        if late_ns >= self.period_ns // 2:
-            self._deadlines_met = False
-        self._y_mm = y
-        if tel is not self._nan_tel and self._e_index is not None:
-            self._e_mm = tel[self._e_index]
-        self._w_volts = dac * self.cal.dac_volts_per_count
+        self.sink.log_sample(self.wall(), rec)
+        self._window.add(rec.lateness_us,
+                         NAN if rec.sync_to_sample_us is None else rec.sync_to_sample_us,
+                         NAN if rec.compute_us is None else rec.compute_us, rec.sync_to_cmd_us)
+        self._window.log_call_us.append((clock() - t_log) / 1e3)
+        self._last = rec
 
-        if link_lost is not None:
-            return self._after_link_lost()
-        if latched is not None and not self.active:
-            if self._recovering(latched):
-                # The board reset or went silent: reopen, HELLO again and re-arm (auto_rearm).
-                return self._reconnect()
-            if self.cfg.safety.fault_policy == "stop":
-                return self._fault_exit(latched)
+        nxt = self.core.next_action(lost is not None)
+        if nxt is Next.STOP:
+            fault = self.core.latched or Fault(FaultReason.LINK_LOST, "link lost")
+            self._safe_stop()
+            return LoopResult(1, f"fault {fault.reason.name}: {fault.detail}", fault=fault)
+        if nxt is Next.RECONNECT:
+            return self._reconnect()
         return None
 
     # ---- faults, link loss, reset --------------------------------------------------------------
 
-    def _relative_reference(self) -> bool:
-        return bool(getattr(self.cfg.reference, "relative_to_start", True))
-
-    def _enter_fault(self, fault: Fault, send_null: bool = True) -> None:
-        """Valve null, disarm, latch, log (MCAP event + structlog)."""
-        latched = self.safety.latch(fault)
-        self.active = False
-        if send_null:
-            with contextlib.suppress(DriverError):
-                self.driver.command(self._seq, 0)
-        self._last_dac = 0
+    def _report(self, res: CycleResult, now_ns: int) -> None:
+        """What the cycle found, out to the board (DISARM) and the logs."""
+        if res.missed_warning:
+            self.throttle.warn("sample_missed", now_ns, cycle=self.cycle, seq=self.cycle & 0xFF,
+                               timeout_s=self.io.sample_timeout_s)
+        for kind, fields in res.events:
+            self.event(kind, **fields)
+        fault = res.new_fault
+        if fault is None:
+            return
+        latched = self.core.latched or fault
         disarmed = self._disarm() if self.driver.connected else False
         self.log.error("fault", reason=latched.reason.name, code=int(latched.reason),
                        board_code=latched.board_code.name, detail=latched.detail,
@@ -586,36 +529,9 @@ class ControlLoop:
         self.event("fault", code=int(latched.reason), reason=latched.reason.name,
                    detail=latched.detail, board_code=latched.board_code.name, disarmed=disarmed)
 
-    def _recovering(self, fault: Fault) -> bool:
-        """A lost, silent or reset board with auto re-arm keeps the loop alive (to reconnect);
-        a link loss itself is handled where it is seen (_after_link_lost)."""
-        rc = self.cfg.link.reconnect
-        return (rc.enabled and rc.auto_rearm
-                and (fault.reason == FaultReason.MISSED_SAMPLES
-                     or fault.board_code == FaultCode.BOARD_RESET))
-
-    def _fault_exit(self, fault: Fault) -> LoopResult:
-        self._safe_stop()
-        return LoopResult(1, f"fault {fault.reason.name}: {fault.detail}", fault=fault)
-
-    def _latch_link_lost(self, detail: str) -> None:
-        fault = Fault(FaultReason.LINK_LOST, detail)
-        if self.active:
-            self._enter_fault(fault, send_null=False)  # the link is gone: nothing to send
-        else:
-            self.safety.latch(fault)
-        self.driver.close()
-
-    def _after_link_lost(self) -> LoopResult | None:
-        """After the cycle that lost the link was logged: stop, or reconnect per policy."""
-        rc = self.cfg.link.reconnect
-        fault = self.safety.latched or Fault(FaultReason.LINK_LOST, "link lost")
-        if not rc.enabled or (self.cfg.safety.fault_policy == "stop" and not rc.auto_rearm):
-            return self._fault_exit(fault)
-        return self._reconnect()
-
     def _reconnect(self) -> LoopResult | None:
-        """Reconnect with exponential backoff; re-arm only when configured."""
+        """Reconnect with exponential backoff; re-arm only when configured. systemd's watchdog
+        is fed throughout: it proves the process alive, the state says what it does."""
         rc = self.cfg.link.reconnect
         backoff = rc.initial_backoff_s
         attempt = 0
@@ -635,11 +551,13 @@ class ControlLoop:
                 self.throttle.warn("reconnect_failed", self.clock(), attempt=attempt,
                                    error=str(exc), retry_in_s=backoff)
             if rc.max_attempts and attempt >= rc.max_attempts:
-                return self._fault_exit(self.safety.latched
-                                        or Fault(FaultReason.LINK_LOST, "reconnect gave up"))
+                fault = self.core.latched or Fault(FaultReason.LINK_LOST, "reconnect gave up")
+                self._safe_stop()
+                return LoopResult(1, f"fault {fault.reason.name}: {fault.detail}", fault=fault)
             wake = self.clock() + round(backoff * 1e9)
             while not self._should_stop() and self.clock() < wake:
-                time.sleep(0.05)  # stay responsive to SIGTERM and the duration while backing off
+                time.sleep(RECONNECT_POLL_S)
+                self._feed_watchdog(self.clock())
             backoff = min(backoff * 2, rc.max_backoff_s)
         return None
 
@@ -657,17 +575,12 @@ class ControlLoop:
             self.driver.handshake()
         ack = self.driver.reset_fault()
         self.driver.arm()
-        self.safety.reset()
-        self.estimator.reset()
-        self._last_count = None
-        self.active = True
-        # Continue the trajectory from where the rod is now (bumpless: the model restarts).
-        self._r0_mm = None
+        self.core.rearmed()
         self.event("rearmed", board_state=ack.state.name)
         self.log.info("rearmed", cycle=self.cycle)
 
     def _try_reset(self) -> None:
-        if self.active:
+        if self.core.commanding:
             return
         try:
             self._rearm()
@@ -683,52 +596,48 @@ class ControlLoop:
         """Every way out: valve null, disarm (best effort, the link may be gone)."""
         nulled = disarmed = False
         if self.driver.connected:
-            try:
-                self.driver.command(self._seq, 0)
-                nulled = True
-            except DriverError:
-                pass
+            nulled = self.io.write(self._seq, 0) is None
             disarmed = self._disarm()
-        self.active = False
-        self._last_dac = 0
+        self.core.stopped()
         self.event("safe_stop", valve_null_sent=nulled, disarmed=disarmed)
 
     # ---- periodic housekeeping (outside the timed part of the cycle) --------------------------
 
     def _periodic(self, now: int) -> None:
-        if now - self._last_hb_ns >= HEARTBEAT_PERIOD_NS and self.driver.connected:
-            self._last_hb_ns = now
-            # A failure here is seen by the next SYNC as a link loss.
-            with contextlib.suppress(DriverError):
-                self.driver.heartbeat(HostState.RUNNING if self.active else HostState.FAULT)
-        if now - self._window_start_ns >= TIMING_WINDOW_NS:
+        self.io.heartbeat(now, self.core.state.heartbeat, self.period_ns // 2)
+        if self._timing_every is not None and self._timing_every.due(now):
             stats = self._window.summary()
-            stats.update(missed_total=float(self.missed), skipped_total=float(self.skipped),
+            stats.update(missed_total=float(self.core.missed), skipped_total=float(self.skipped),
                          link_errors=float(self.driver.error_count),
                          late_samples=float(self.driver.late_samples))
             self.sink.log_timing(self.wall(), stats)
             self._run_stats.fold(self._window)
             self._window.clear()
-            self._window_start_ns = now
-        wd = self.notifier.watchdog_s
-        if wd is not None and now - self._last_wd_ns >= wd * 1e9 / 4:
-            # Only pet the watchdog while the loop keeps its deadlines.
-            if self._deadlines_met:
-                self.notifier.watchdog()
-            self._last_wd_ns = now
-            self._deadlines_met = True
-        if self.status_stream is not None and now - self._last_status_ns >= STATUS_INTERVAL_NS:
-            self._last_status_ns = now
-            latched = self.safety.latched
-            self.status_stream.write(
-                f"\r\x1b[2Kcycle {self.cycle:7d}  y {self._y_mm:8.3f} mm  e {self._e_mm:+8.3f} mm"
-                f"  w {self._w_volts:+6.2f} V  late {self._window_last_late():6.0f} us"
-                f"  missed {self.missed}  fault {latched.reason.name if latched else '-'}")
+        self._feed_watchdog(now)
+        if (self.status_stream is not None and self._status_every is not None
+                and self._status_every.due(now)):
+            self.status_stream.write("\r\x1b[2K" + self.status_text())
             self.status_stream.flush()
 
-    def _window_last_late(self) -> float:
-        lat = self._window.lateness_us
-        return lat[-1] if lat else 0.0
+    def _feed_watchdog(self, now: int) -> None:
+        if self._watchdog_every is not None and self._watchdog_every.due(now):
+            self.notifier.watchdog()
+
+    def status_text(self) -> str:
+        """The live status line: cycle, y, e, w, lateness, missed, latched fault."""
+        rec = self._last
+        y = e = NAN
+        w = 0.0
+        late = 0.0
+        if rec is not None:
+            y = NAN if rec.y_mm is None else rec.y_mm
+            e = NAN if rec.control is None else rec.control.e_mm
+            w = rec.dac_counts * self.core.cal.dac_volts_per_count
+            late = rec.lateness_us
+        latched = self.core.latched
+        return (f"cycle {self.cycle:7d}  y {y:8.3f} mm  e {e:+8.3f} mm  w {w:+6.2f} V"
+                f"  late {late:6.0f} us  missed {self.core.missed}"
+                f"  fault {latched.reason.name if latched else '-'}")
 
     def event(self, kind: str, **fields: Any) -> None:
         self.sink.log_event(self.wall(), {"kind": kind, "cycle": self.cycle, **fields})

@@ -1,40 +1,30 @@
-"""Deterministic replay of a logged run: rebuild the controller from the run's own config, feed
-it the logged measurements, check every logged command and telemetry value bit for bit.
+"""Deterministic replay of a logged run: rebuild the run's cycle core (hydrod.cycle) from its
+own config, feed it the logged inputs, and check every logged output bit for bit.
 
-What is replayed, per logged cycle, following hydrod.loop.ControlLoop._cycle:
+The log holds everything the cycle core decides on (run metadata ``log_format`` 2):
 
-- estimate: y_mm, v_mm_s, p_a_bar, p_b_bar from the logged raw counts (the loop's Estimator,
-  reset at every re-arm), for every cycle with a SAMPLE;
-- reference: r(k) = r0 + reference(k - k0), r0 = y at the (re)start when relative_to_start;
-- controller: reset(y) at the first step and at the first step after every re-arm, then
-  step(r_mm, y_mm) with the *logged* r_mm and y_mm; every telemetry field is compared;
-- precision: a field the log rounded (its schema says so, ``x-hydrod-decimals``: the display
-  estimates v_mm_s, p_a_bar, p_b_bar and the controller's diagnostic state, see
-  hydrod.loop.LOGGED_DECIMALS) is compared after the same rounding of the replayed value, bit
-  for bit; the replay itself runs on unrounded state. The command (u, sigma, w, the DAC count)
-  and y_mm are never rounded;
-- command: the safety clamp and stuck-encoder check (SafetyMonitor.check_command), the DAC
-  count, the fault code; on a missed SAMPLE the controller is not called at all and the DAC
-  count is 0 (or, with safety.missed_sample_command: hold, the previous one unless a fault is
-  latched; a log from before that key held it).
+- per cycle, the SAMPLE as it arrived (raw counts, latch time, status, the SAMPLE's own seq
+  and fault code) or its absence (``missed``); a gap in the cycle numbers is the skipped
+  deadlines before a cycle (an overrun);
+- as events, in file order before the cycle's sample: a lost link (``link_lost``, at read or
+  at write) and the board's FAULT frames (``board_fault_frame``); and the state changes made
+  outside the cycle: ``rearmed`` (a reset or a reconnect re-armed the board), ``safe_stop``.
 
-Whether the loop stepped the controller in a cycle is read from the log (telemetry present or
-all null) and checked for consistency with the loop's state (armed, holding after a fault),
-which is rebuilt from the event channel in file order: the writer keeps the order in which the
-loop logged samples and events, so a re-arm is known to come before or after a cycle's sample.
-The sample-validity checks themselves (SEQUENCE, board fault bits) cannot be replayed: the
-SAMPLE's own seq and fault fields are not logged; their verdict is taken from the logged
-fault code and events.
+The same core is fed the same inputs and must produce the same record: estimates, the
+reference r(k), the controller's telemetry, the DAC count, the latched fault code and the
+host state. Timing fields (wake-up lateness etc.) measure the host and are not compared. A
+field the log rounded (``x-hydrod-decimals`` in its schema) is compared after the same
+rounding, by the same record layout that wrote it. A file reference that cannot be read
+where replay runs is replaced by the logged r_mm (and said so).
 
-Floats are compared as IEEE-754 bit patterns (so 0.0 != -0.0), except that NaN equals NaN.
-The logger writes NaN and ±inf as JSON null, so a logged null matches any non-finite replayed
-value; replayed infinities are counted and reported as such.
+Floats are compared as IEEE-754 bit patterns (so 0.0 != -0.0). An absent field (a value not
+available, or not finite) matches only an absent field. Logs of another format (hydrod
+before log format 2) are refused, naming their version.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import re
 import struct
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -42,20 +32,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, Message, Metadata
 
+from firmware_protocol.messages import Fault as FaultFrame
 from firmware_protocol.messages import FaultCode, Sample, Status
 from hydrod.config import ConfigError, HydrodConfig, parse_config
 from hydrod.control import MODES, ControlConfigError, Controller, make_controller
 from hydrod.control.reference import Reference
+from hydrod.cycle import LOG_FORMAT, TIMING_FIELDS, CycleCore, sample_layout
 from hydrod.daemon import controller_params, make_reference
-from hydrod.logs.mcap_log import (
-    EVENT_TOPIC,
-    SAMPLE_SCHEMA_NAME,
-    SAMPLE_TOPIC,
-    round_to_decimals,
-    schema_decimals,
-)
+from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC
 from hydrod.logs.read import (
     FileInfo,
     LogReadError,
@@ -64,15 +50,7 @@ from hydrod.logs.read import (
     expand_paths,
     iter_records,
 )
-from hydrod.loop import HEAD_FIELDS, TAIL_FIELDS, Estimator, sample_fields
-from hydrod.safety import SafetyMonitor
-
-#: The precision of a log whose sample schema records none (hydrod up to 0fb3103 rounded
-#: these three display estimates, and nothing else, without saying so in the schema).
-LEGACY_DECIMALS: dict[str, int] = {"v_mm_s": 4, "p_a_bar": 4, "p_b_bar": 4}
-
-#: The estimate stage's fields, compared in this order before the reference and controller.
-ESTIMATE_FIELDS: tuple[str, ...] = ("y_mm", "v_mm_s", "p_a_bar", "p_b_bar")
+from hydrod.record import same_value
 
 
 class ReplayInputError(ValueError):
@@ -120,7 +98,6 @@ class ReplayResult:
     faults: int = 0
     rearms: int = 0
     values_checked: int = 0
-    nonfinite_logged_as_null: int = 0  # replayed ±inf, which the logger writes as null
     reference_checked: bool = True
     mismatch: Mismatch | None = None
     notes: list[str] = field(default_factory=list)
@@ -152,7 +129,6 @@ class ReplayResult:
             "faults": self.faults,
             "rearms": self.rearms,
             "values_checked": self.values_checked,
-            "nonfinite_logged_as_null": self.nonfinite_logged_as_null,
             "reference_checked": self.reference_checked,
             "first_mismatch": None if self.mismatch is None else self.mismatch.as_dict(),
             "notes": list(self.notes),
@@ -179,24 +155,12 @@ def _show(value: Any) -> str:
     return repr(value) + (f" [{bits}]" if bits is not None and isinstance(value, float) else "")
 
 
-def same_float(logged: Any, replayed: float) -> bool:
-    """Bit-identical, NaN equal to NaN; a logged null (NaN/inf at logging) matches non-finite."""
-    if logged is None:
-        return not math.isfinite(replayed)
-    if isinstance(logged, bool) or not isinstance(logged, int | float):
-        return False
-    lv = float(logged)
-    if math.isnan(lv) and math.isnan(replayed):
-        return True
-    return _DOUBLE.pack(lv) == _DOUBLE.pack(replayed)
-
-
 # ---- reading ---------------------------------------------------------------------------------
 
 
 @dataclass
 class _Record:
-    kind: str  # "schema" | "meta" | "sample" | "event" | "end"
+    kind: str  # "meta" | "sample" | "event" | "end"
     path: Path
     payload: Any
 
@@ -230,13 +194,6 @@ def _records(paths: Sequence[Path], infos: list[FileInfo]) -> Iterator[_Record]:
         for record in iter_records(path, info):
             if isinstance(record, Channel):
                 topics[record.id] = record.topic
-            elif isinstance(record, Schema) and record.name == SAMPLE_SCHEMA_NAME:
-                try:
-                    schema = json.loads(record.data)
-                except ValueError:
-                    schema = {}
-                decimals = schema_decimals(schema) if isinstance(schema, dict) else {}
-                yield _Record("schema", path, decimals or dict(LEGACY_DECIMALS))
             elif isinstance(record, Metadata):
                 yield _Record("meta", path, (record.name, dict(record.metadata)))
             elif isinstance(record, Message):
@@ -278,10 +235,6 @@ def config_from_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) 
     if mode not in MODES:
         raise ReplayInputError(f"{path}: config controller.mode {mode!r}: unknown controller "
                                f"mode (this hydrod knows {', '.join(MODES)})")
-    safety = data.get("safety")
-    if isinstance(safety, dict) and "missed_sample_command" not in safety:
-        # Logged before the key existed: that hydrod held the previous command on a miss.
-        data["safety"] = {**safety, "missed_sample_command": "hold"}
     try:
         return parse_config(data, f"{path}: config metadata")
     except ConfigError as exc:
@@ -290,47 +243,61 @@ def config_from_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) 
 
 # ---- the replay ------------------------------------------------------------------------------
 
+#: Stages of the flat sample fields, for naming a mismatch.
+_ESTIMATES = frozenset({"y_mm", "v_mm_s", "p_a_bar", "p_b_bar"})
+_INPUTS = frozenset({"cycle", "seq", "t_board_us", "encoder_count", "p_a_raw", "p_b_raw",
+                     "status", "board_fault", "sample_seq", "missed"})
+
+
+def _stage(name: str) -> str:
+    if name in _INPUTS:
+        return "input"
+    if name in _ESTIMATES:
+        return "estimate"
+    if name == "r_mm":
+        return "reference"
+    if name == "dac_counts":
+        return "command"
+    if name in ("fault_code", "host_state"):
+        return "loop"
+    return "controller"
+
+
+def _int_field(s: Mapping[str, Any], name: str, cycle: int) -> int:
+    value = s.get(name)
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise ReplayInputError(f"cycle {cycle}: {name} = {value!r}: a cycle with a SAMPLE "
+                               "must log it as an integer")
+    return value
+
 
 class _Replayer:
-    """The loop's per-cycle rules on logged data; `sample()` returns the first mismatch."""
+    """Feeds a run's logged inputs to a fresh CycleCore; `sample()` returns the first
+    mismatch."""
 
-    def __init__(self, cfg: HydrodConfig, result: ReplayResult,
-                 decimals: Mapping[str, int] | None = None) -> None:
+    def __init__(self, cfg: HydrodConfig, result: ReplayResult) -> None:
         self.cfg = cfg
         self.res = result
-        #: the logged precision of rounded fields (from the sample schema): replayed values
-        #: are rounded the same way before the bit-for-bit comparison
-        self.decimals = dict(decimals or {})
-        self.cal = cfg.calibration.to_calibration()
         try:
-            self.controller: Controller = make_controller(controller_params(cfg))
+            controller: Controller = make_controller(controller_params(cfg))
         except ControlConfigError as exc:
             raise ReplayInputError(f"config metadata: controller: {exc}") from None
-        self.reference: Reference | None = None
+        reference: Reference | None = None
         try:
-            self.reference = make_reference(cfg)
+            reference = make_reference(cfg)
         except ControlConfigError as exc:
             # A file reference is read relative to where hydrod ran; without it the logged
             # r_mm still drives the controller, only r(k) itself is not re-derived.
             result.reference_checked = False
             result.notes.append(f"reference not rebuilt ({exc}): the logged r_mm is fed to "
                                 "the controller but not re-derived")
-        self.relative = bool(getattr(cfg.reference, "relative_to_start", True))
-        self.safety = SafetyMonitor(cfg.safety, self.cal, cfg.period_s)
-        self.estimator = Estimator(self.cal, cfg.period_s, cfg.velocity_filter_tau_s)
-        self.fields = sample_fields(self.controller)
-        self.tel_fields = self.fields[len(HEAD_FIELDS):len(self.fields) - len(TAIL_FIELDS)]
-        self._tel_pos = {name: i for i, name in enumerate(self.controller.telemetry_fields)}
-        # loop state
+        self.core = CycleCore(cfg, controller, reference)
+        self.layout = sample_layout(controller)
+        self.compared = tuple(n for n in self.layout.names if n not in TIMING_FIELDS)
         self.started = False
-        self.active = True
-        self.latched_code = 0
-        self.r0_mm: float | None = None
-        self.start_cycle = 0
-        self.last_dac = 0
-        self.last_count: int | None = None
         self.prev_cycle: int | None = None
-        self.pending_faults: list[dict[str, Any]] = []
+        self._link_lost: dict[str, str] = {}  # stage -> detail, for the next sample
+        self._frames: list[FaultFrame] = []
 
     # -- events ---------------------------------------------------------------------------
 
@@ -338,37 +305,25 @@ class _Replayer:
         kind = ev.get("kind")
         if kind == "started":
             self.started = True
+        elif kind == "link_lost":
+            self._link_lost[str(ev.get("stage"))] = str(ev.get("detail", ""))
+        elif kind == "board_fault_frame":
+            code, info, t_us = ev.get("code"), ev.get("info", 0), ev.get("board_time_us", 0)
+            try:
+                frame = FaultFrame(code=FaultCode(code), info=int(info),  # type: ignore[arg-type]
+                                   board_time_us=int(t_us))  # type: ignore[arg-type]
+            except (ValueError, TypeError):
+                raise ReplayInputError(f"event board_fault_frame at cycle {ev.get('cycle')}: "
+                                       f"code {code!r}, info {info!r} not a FAULT frame"
+                                       ) from None
+            self._frames.append(frame)
         elif kind == "fault":
-            # Applied with the next sample: a fault of the sample's own cycle may have come
-            # after the controller step (the command check), not before it.
-            self.pending_faults.append(dict(ev))
-        elif kind == "rearmed":
-            self._apply_faults()
-            self.res.rearms += 1
-            self.safety.reset()
-            self.estimator.reset()
-            self.last_count = None
-            self.active = True
-            self.latched_code = 0
-            self.r0_mm = None  # the loop restarts the trajectory where the rod is
-        elif kind == "safe_stop":
-            self._apply_faults()
-            self.active = False
-            self.last_dac = 0
-
-    def _apply_faults(self, before_cycle: int | None = None) -> None:
-        keep = []
-        for ev in self.pending_faults:
-            if before_cycle is not None and ev.get("cycle") == before_cycle:
-                keep.append(ev)
-                continue
             self.res.faults += 1
-            self.active = False
-            self.last_dac = 0
-            if self.latched_code == 0:
-                code = ev.get("code")
-                self.latched_code = code if isinstance(code, int) else -1
-        self.pending_faults = keep
+        elif kind == "rearmed":
+            self.res.rearms += 1
+            self.core.rearmed()
+        elif kind == "safe_stop":
+            self.core.stopped()
 
     # -- samples --------------------------------------------------------------------------
 
@@ -376,12 +331,7 @@ class _Replayer:
         cycle = s.get("cycle")
         if not isinstance(cycle, int) or isinstance(cycle, bool):
             raise ReplayInputError(f"a sample has cycle {cycle!r}: not an integer")
-        if list(s) != self.fields:
-            missing = [f for f in self.fields if f not in s]
-            extra = [f for f in s if f not in self.fields]
-            return Mismatch(cycle, "sample_fields", "loop", sorted(s), self.fields,
-                            f"the log's fields differ from what this hydrod logs for mode "
-                            f"{self.res.mode!r}: missing {missing}, extra {extra}")
+        overran = False
         if self.prev_cycle is None:
             if not self.started:
                 raise ReplayInputError(
@@ -393,127 +343,63 @@ class _Replayer:
             raise ReplayInputError(f"cycle {cycle} follows cycle {self.prev_cycle}: the files "
                                    "are not in order or are not one run")
         else:
-            self.res.gaps += cycle - self.prev_cycle - 1
+            gap = cycle - self.prev_cycle - 1
+            self.res.gaps += gap
+            overran = gap > 0  # the loop skipped deadlines before this cycle
         self.prev_cycle = cycle
         self.res.cycles += 1
         self.res.last_cycle = cycle
 
-        stepped = s["r_mm"] is not None if "r_mm" in s else any(
-            s[f] is not None for f in self.tel_fields)
-        self._apply_faults(before_cycle=cycle if stepped else None)
-        mismatch = self._cycle(cycle, s, stepped)
-        self._apply_faults()
-        return mismatch
-
-    def _cycle(self, cycle: int, s: Mapping[str, Any], stepped: bool) -> Mismatch | None:
-        res = self.res
-        missed = s["missed"] == 1
-        count_changed = True
+        missed = s.get("missed") == 1
+        sample: Sample | None = None
         if missed:
-            res.missed += 1
-            if stepped:
-                return Mismatch(cycle, "stepped", "loop", True, False,
-                                "the controller ran in a cycle without a SAMPLE")
+            self.res.missed += 1
         else:
-            bad = self._estimate(cycle, s)
-            if bad is not None:
-                return bad
-            # The loop remembers every SAMPLE's count, stepped or not (stuck-encoder check).
-            enc = s["encoder_count"]
-            count_changed = self.last_count is None or enc != self.last_count
-            self.last_count = enc
-        if not stepped:
-            for name in self.tel_fields:
-                if s[name] is not None:
-                    return Mismatch(cycle, name, "controller", s[name], math.nan,
-                                    "telemetry logged in a cycle the controller did not run")
-            if not missed and self.active:
-                return Mismatch(cycle, "stepped", "loop", False, True,
-                                "a SAMPLE arrived, the loop was armed and no fault is logged "
-                                "for this cycle, yet the controller did not run")
-            if not missed:
-                res.held += 1
-            hold = missed and self.active and self.cfg.safety.missed_sample_command == "hold"
-            dac = self.last_dac if hold else 0
-            bad = self._check_int(cycle, "dac_counts", "command", s["dac_counts"], dac)
-            if bad is None:
-                bad = self._check_int(cycle, "fault_code", "loop", s["fault_code"],
-                                      self.latched_code)
-            self.last_dac = dac
-            return bad
-
-        if not self.active:
-            return Mismatch(cycle, "stepped", "loop", True, False,
-                            "the controller ran while the loop was holding after a fault "
-                            "(no 'rearmed' event since)")
-        y_mm = s["y_mm"]
-        r_mm = s["r_mm"]
-        if self.r0_mm is None:
-            self.r0_mm = y_mm if self.relative else 0.0
-            self.start_cycle = cycle
-            self.controller.reset(y_mm)
-            res.resets += 1
-        if self.reference is not None:
-            r_expected = self.r0_mm + self.reference(cycle - self.start_cycle)
-            bad = self._check_float(cycle, "r_mm", "reference", r_mm, r_expected)
-            if bad is not None:
-                return bad
-        w_raw = self.controller.step(float(r_mm), float(y_mm))
-        res.steps += 1
-        tel = self.controller.telemetry()
-        for name in self.tel_fields:
-            value = tel[self._tel_pos[name]]
-            decimals = self.decimals.get(name)
-            if decimals is not None:
-                value = round_to_decimals(value, decimals)
-            bad = self._check_float(cycle, name, "controller", s[name], value)
-            if bad is not None:
-                return bad
-        w_volts, fault = self.safety.check_command(w_raw, count_changed)
-        dac = 0 if fault is not None else self.cal.volts_to_dac(w_volts)
-        bad = self._check_int(cycle, "dac_counts", "command", s["dac_counts"], dac)
-        if bad is None:
-            code = int(fault.reason) if fault is not None else 0
-            bad = self._check_int(cycle, "fault_code", "command", s["fault_code"], code)
-        self.last_dac = dac
-        return bad
-
-    def _estimate(self, cycle: int, s: Mapping[str, Any]) -> Mismatch | None:
-        raw = {name: s[name] for name in ("encoder_count", "p_a_raw", "p_b_raw", "t_board_us",
-                                          "status", "seq")}
-        for name, value in raw.items():
-            if not isinstance(value, int) or isinstance(value, bool):
-                return Mismatch(cycle, name, "estimate", value, "an integer",
-                                "a cycle with a SAMPLE must log its raw counts")
-        sample = Sample(seq=raw["seq"], encoder_count=raw["encoder_count"],
-                        p_a_raw=raw["p_a_raw"], p_b_raw=raw["p_b_raw"],
-                        board_time_us=raw["t_board_us"], status=Status(raw["status"]),
-                        fault=FaultCode.NONE)
-        values = self.estimator.update(sample)
-        for name, value in zip(ESTIMATE_FIELDS, values, strict=True):
-            decimals = self.decimals.get(name)
-            if decimals is not None:
-                value = round_to_decimals(value, decimals)
-            bad = self._check_float(cycle, name, "estimate", s[name], value)
-            if bad is not None:
-                return bad
+            sample = Sample(seq=_int_field(s, "sample_seq", cycle),
+                            encoder_count=_int_field(s, "encoder_count", cycle),
+                            p_a_raw=_int_field(s, "p_a_raw", cycle),
+                            p_b_raw=_int_field(s, "p_b_raw", cycle),
+                            board_time_us=_int_field(s, "t_board_us", cycle),
+                            status=Status(_int_field(s, "status", cycle)),
+                            fault=_board_fault(_int_field(s, "board_fault", cycle), cycle))
+        lost = self._link_lost
+        frames = self._frames
+        self._link_lost, self._frames = {}, []
+        logged_r = s.get("r_mm")
+        core = self.core
+        r_override = None
+        if core.reference is None and isinstance(logged_r, int | float):
+            r_override = float(logged_r)
+        res = core.step(cycle, 0, sample, overran=overran, link_lost=lost.get("read"),
+                        board_faults=frames, r_mm=r_override)
+        if "write" in lost:
+            core.write_failed(res, lost["write"])
+        self.res.resets = core.resets
+        if res.record.control is not None:
+            self.res.steps += 1
+        elif sample is not None:
+            self.res.held += 1
+        replayed = self.layout.flatten(res.record)
+        logged = {k: v for k, v in s.items() if v is not None}  # null: hydrod's older writer
+        for name in self.compared:
+            self.res.values_checked += 1
+            a, b = logged.get(name), replayed.get(name)
+            if not same_value(a, b):
+                return Mismatch(cycle, name, _stage(name), a, b)
+        extra = sorted(set(logged) - set(self.layout.names))
+        if extra:
+            return Mismatch(cycle, "sample_fields", "loop", extra, None,
+                            f"the log has fields this hydrod does not log for mode "
+                            f"{self.res.mode!r}: {extra}")
         return None
 
-    def _check_float(self, cycle: int, name: str, stage: str, logged: Any,
-                     replayed: float) -> Mismatch | None:
-        self.res.values_checked += 1
-        if same_float(logged, replayed):
-            if logged is None and not math.isnan(replayed):
-                self.res.nonfinite_logged_as_null += 1
-            return None
-        return Mismatch(cycle, name, stage, logged, replayed)
 
-    def _check_int(self, cycle: int, name: str, stage: str, logged: Any,
-                   replayed: int) -> Mismatch | None:
-        self.res.values_checked += 1
-        if isinstance(logged, int) and not isinstance(logged, bool) and logged == replayed:
-            return None
-        return Mismatch(cycle, name, stage, logged, replayed)
+def _board_fault(code: int, cycle: int) -> FaultCode:
+    try:
+        return FaultCode(code)
+    except ValueError:
+        raise ReplayInputError(f"cycle {cycle}: board_fault {code}: not a fault code this "
+                               "hydrod knows") from None
 
 
 def replay(paths: str | Path | Iterable[str | Path]) -> ReplayResult:
@@ -530,12 +416,7 @@ def replay(paths: str | Path | Iterable[str | Path]) -> ReplayResult:
     first_meta: dict[str, dict[str, str]] | None = None
     file_meta: dict[str, dict[str, str]] = {}
     meta_done = False
-    decimals: dict[str, int] = {}
     for rec in _records(files, infos):
-        if rec.kind == "schema":
-            if rp is None:  # the first file's: every file of a run is logged the same way
-                decimals = rec.payload
-            continue
         if rec.kind == "meta":
             name, values = rec.payload
             file_meta.setdefault(name, values)
@@ -545,7 +426,7 @@ def replay(paths: str | Path | Iterable[str | Path]) -> ReplayResult:
             meta_done = True
             if first_meta is None:
                 first_meta = file_meta
-                rp = _start(rec.path, first_meta, infos, decimals)
+                rp = _start(rec.path, first_meta, infos)
             else:
                 _check_same_run(rec.path, file_meta, first_meta)
         if rec.kind == "end":
@@ -580,12 +461,18 @@ def replay(paths: str | Path | Iterable[str | Path]) -> ReplayResult:
     return result
 
 
-def _start(path: Path, meta: dict[str, dict[str, str]], infos: list[FileInfo],
-           decimals: Mapping[str, int]) -> _Replayer:
+def _start(path: Path, meta: dict[str, dict[str, str]], infos: list[FileInfo]) -> _Replayer:
+    run = meta.get("run", {})
+    version = run.get("hydrod_version", "(unknown version)")
+    fmt = run.get("log_format", "1")
+    if fmt != str(LOG_FORMAT):
+        raise ReplayInputError(
+            f"{path}: written by hydrod {version} in log format {fmt}; this hydrod replays "
+            f"log format {LOG_FORMAT} only (its cycle records and input events differ): "
+            f"replay it with hydrod {version}. `hydrod report` still reads it.")
     cfg = config_from_metadata(path, meta)
-    result = ReplayResult(files=infos, mode=cfg.controller.mode,
-                          logged_version=meta.get("run", {}).get("hydrod_version"))
-    return _Replayer(cfg, result, decimals)
+    result = ReplayResult(files=infos, mode=cfg.controller.mode, logged_version=version)
+    return _Replayer(cfg, result)
 
 
 def _check_same_run(path: Path, meta: Mapping[str, Mapping[str, str]],

@@ -133,18 +133,23 @@ def freeze_gc() -> None:
 
 
 def sleep_until_ns(
-    deadline_ns: int, busy_wait_ns: int, clock: Callable[[], int] = time.monotonic_ns
+    deadline_ns: int, busy_wait_ns: int, clock: Callable[[], int] = time.monotonic_ns,
+    sleep: Callable[[float], None] = time.sleep,
 ) -> int:
     """Sleep until `deadline_ns - busy_wait_ns`, then spin to the deadline; returns the wake
     time. Absolute deadlines: a late wake-up never pushes later deadlines back."""
     now = clock()
     coarse = deadline_ns - busy_wait_ns
     if coarse > now:
-        time.sleep((coarse - now) / 1e9)
+        sleep((coarse - now) / 1e9)
         now = clock()
     while now < deadline_ns:
         now = clock()
     return now
+
+
+#: How long a state message (READY, STOPPING) may wait for room in systemd's queue.
+NOTIFY_TIMEOUT_S = 1.0
 
 
 class Notifier:
@@ -158,6 +163,8 @@ class Notifier:
             # '@' denotes the abstract namespace (leading NUL byte).
             self._addr = b"\0" + addr[1:].encode() if addr.startswith("@") else addr
             self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            # A state message may wait this long for room in systemd's queue; never longer.
+            self._sock.settimeout(NOTIFY_TIMEOUT_S)
         usec = os.environ.get("WATCHDOG_USEC")
         pid = os.environ.get("WATCHDOG_PID")
         self.watchdog_s: float | None = None
@@ -168,13 +175,17 @@ class Notifier:
     def enabled(self) -> bool:
         return self._sock is not None
 
-    def notify(self, state: str) -> bool:
+    def notify(self, state: str, *, wait: bool = True) -> bool:
         """Send one state string (e.g. "READY=1"); never raises: systemd being away must not
-        stop the loop."""
+        stop the loop. `wait=False` never blocks (a full queue drops the message): for the
+        periodic messages sent from the control loop."""
         if self._sock is None or self._addr is None:
             return False
         try:
-            self._sock.sendto(state.encode(), self._addr)
+            if wait:
+                self._sock.sendto(state.encode(), self._addr)
+            else:
+                self._sock.sendto(state.encode(), socket.MSG_DONTWAIT, self._addr)
             return True
         except OSError:
             return False
@@ -183,7 +194,9 @@ class Notifier:
         self.notify("READY=1" + (f"\nSTATUS={status}" if status else ""))
 
     def watchdog(self) -> None:
-        self.notify("WATCHDOG=1")
+        # From the loop, every WATCHDOG_USEC/4: a busy systemd must not stall a cycle (an
+        # AF_UNIX datagram queue holds 10 by default); a dropped ping is followed by the next.
+        self.notify("WATCHDOG=1", wait=False)
 
     def stopping(self) -> None:
         self.notify("STOPPING=1")

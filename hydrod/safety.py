@@ -30,8 +30,6 @@ class FaultReason(IntEnum):
     OVER_PRESSURE = 8  # a port pressure above max_pressure_bar
     NON_FINITE = 9  # the controller produced NaN/inf
     OVERRUN = 10  # overrun_budget consecutive cycles missed their deadline
-    VERSION_MISMATCH = 11  # the board speaks another protocol version
-    HANDSHAKE = 12  # no IDENTIFY, or ARM refused
 
 
 @dataclass(frozen=True, slots=True)

@@ -51,9 +51,6 @@ def _text(res: ReplayResult) -> str:
                  f"{res.faults} faults, {res.rearms} re-arms")
     if not res.reference_checked:
         lines.append("  reference r(k) not re-derived (see notes)")
-    if res.nonfinite_logged_as_null:
-        lines.append(f"  {res.nonfinite_logged_as_null} replayed ±inf values matched a logged "
-                     "null (the logger writes NaN and ±inf as null)")
     lines.extend(f"  note: {n}" for n in res.notes)
     if res.mismatch is None:
         lines.append(f"MATCH: {res.values_checked} values reproduced bit for bit")

@@ -1,32 +1,33 @@
 """`BoardTarget`: the identification over the daemon's board driver (real board or virtual).
 
-Each period: wait for the period's deadline (monotonic, never queued up), SYNC, read the
-SAMPLE, check it with the daemon's `SafetyMonitor` (sequence, board fault, ADC saturation,
-encoder glitch, soft limits, over-pressure, missed-sample budget), and convert it with the
-configured calibration; `command` checks the command (stuck encoder, non-finite), clamps it to
-the maximum valve command and sends VALVE_CMD for that SYNC. Any fault nulls the valve,
-disarms the board and raises `BoardFaultError`; `close` nulls, disarms and shuts the driver down
-(stopping the virtual board process for `sim` links).
+The same cycle as the daemon's loop, with the identification experiment in the controller's
+place: each period waits for its deadline (hydrod.loop.Ticker: absolute, skipped periods never
+queued up), exchanges SYNC/SAMPLE and sends the host heartbeat (hydrod.loop.BoardIO), and runs
+the daemon's cycle core (hydrod.cycle.CycleCore) on the sample: sequence, board fault bits,
+ADC saturation, encoder glitch, soft limits, over-pressure, missed-sample budget; then
+`command` passes the experiment's command through the core's command checks (stuck encoder,
+non-finite, clamp) and sends VALVE_CMD for that SYNC. A period without a SAMPLE gets the
+core's missed-sample command (`safety.missed_sample_command`) and the experiment is given the
+next period's sample. Any fault nulls the valve, disarms the board and raises
+`BoardFaultError`; `close` nulls, disarms and shuts the driver down (stopping the virtual
+board process for `sim` links).
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 from collections.abc import Callable
 
 from firmware_protocol.errors import VersionMismatchError
-from firmware_protocol.messages import HostState, Sample, Status
-from firmware_protocol.scaling import Calibration
+from firmware_protocol.messages import Status
 from hydrod.config import HydrodConfig, SimLinkConfig
+from hydrod.cycle import CycleCore
 from hydrod.drivers import BoardDriver, DriverError, make_driver
 from hydrod.identify.session import SafetyTripError
 from hydrod.identify.target import Measurement, TargetError
-from hydrod.safety import Fault, FaultReason, SafetyMonitor
-
-#: host heartbeat interval (wall clock), as the daemon sends it
-HEARTBEAT_INTERVAL_S = 0.5
+from hydrod.loop import BoardIO, Ticker
+from hydrod.safety import Fault, FaultReason
 
 
 class BoardFaultError(SafetyTripError):
@@ -44,28 +45,27 @@ class BoardTarget:
         self,
         cfg: HydrodConfig,
         driver: BoardDriver | None = None,
-        clock: Callable[[], float] = time.monotonic,
-        sleep: Callable[[float], None] = time.sleep,
+        clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.cfg = cfg
         self.driver = driver if driver is not None else make_driver(cfg.link)
-        self._cal: Calibration = cfg.calibration.to_calibration()
-        self.safety = SafetyMonitor(cfg.safety, self._cal, cfg.period_s)
+        self.core = CycleCore(cfg)
         self._clock = clock
-        self._sleep = sleep
+        period_ns = round(cfg.loop_period_s * 1e9)
+        self._ticker = Ticker(period_ns, round(cfg.scheduling.busy_wait_s * 1e9), clock)
         lockstep = isinstance(cfg.link, SimLinkConfig) and cfg.link.board.timing == "lockstep"
         # A lockstep board only advances on SYNC, so a generous reply timeout costs nothing;
         # a real-time board must answer within the cycle.
-        self._timeout_s = max(cfg.sample_timeout_s, 0.05) if lockstep else cfg.sample_timeout_s
+        timeout_s = max(cfg.sample_timeout_s, 0.05) if lockstep else cfg.sample_timeout_s
+        self._io = BoardIO(self.driver, timeout_s, clock)
         self._cycle = -1
-        self._deadline: float | None = None
-        self._last_count: int | None = None
+        self._started = False
         self._awaiting_command = False
-        self._count_changed = False
-        self._last_hb = -math.inf
         self._open = False
-        self.missed = 0
-        self.late_cycles = 0
+
+    @property
+    def missed(self) -> int:
+        return self.core.missed
 
     # ---- lifecycle --------------------------------------------------------------------
 
@@ -98,10 +98,10 @@ class BoardTarget:
 
     def close(self) -> None:
         if self.driver.connected:
-            with contextlib.suppress(DriverError):
-                self.driver.command(self._cycle & 0xFF, 0)
+            self._io.write(self._cycle & 0xFF, 0)
             self.driver.disarm()
         self._open = False
+        self.core.stopped()
         self.driver.shutdown()
 
     # ---- IdentTarget ------------------------------------------------------------------
@@ -112,77 +112,61 @@ class BoardTarget:
 
     @property
     def mm_per_count(self) -> float:
-        return self._cal.encoder_mm_per_count
+        return self.core.cal.encoder_mm_per_count
 
     def _fail(self, fault: Fault) -> BoardFaultError:
-        self.safety.latch(fault)
+        """The core latched `fault` and the valve command of this period is null: make sure
+        of it on the bus, and disarm."""
         if self.driver.connected:
-            with contextlib.suppress(DriverError):
-                self.driver.command(self._cycle & 0xFF, 0)
+            self._io.write(self._cycle & 0xFF, 0)
             self.driver.disarm()
-        return BoardFaultError(fault)
+        return BoardFaultError(self.core.latched or fault)
 
-    def _wait_deadline(self) -> None:
-        period = self.cfg.loop_period_s
-        now = self._clock()
-        if self._deadline is None:
-            self._deadline = now
-        elif now < self._deadline:
-            self._sleep(self._deadline - now)
-        elif now - self._deadline >= period:
-            # Slept through whole periods: skip them, never queue them up.
-            self.late_cycles += 1
-            self._deadline += period * math.floor((now - self._deadline) / period)
-        self._deadline += period
+    def _next_period(self) -> tuple[int, bool]:
+        """Wait for the next deadline: (the period's cycle, whether deadlines were skipped)."""
+        if not self._started:
+            self._ticker.start(self._clock() - self._ticker.period_ns)  # the first is now
+            self._started = True
+        _, skipped = self._ticker.wait()
+        self._ticker.skip(skipped)
+        self._ticker.advance()
+        self._cycle += 1 + skipped
+        return self._cycle, skipped > 0
 
     def sample(self) -> Measurement:
         if not self._open:
             raise TargetError("board target not open (call open() first)")
+        if self._awaiting_command:
+            # The experiment took no decision for the last period: nothing more is sent for
+            # it (the board holds its DAC); the core closes the cycle without a command.
+            self._awaiting_command = False
+            self.core.finish(None)
         while True:
-            self._wait_deadline()
-            self._cycle += 1
-            seq = self._cycle & 0xFF
-            now = self._clock()
-            try:
-                if now - self._last_hb >= HEARTBEAT_INTERVAL_S:
-                    self.driver.heartbeat(HostState.RUNNING)
-                    self._last_hb = now
-                self.driver.sync(seq)
-                s = self.driver.read(seq, self._timeout_s)
-                faults = self.driver.take_faults()
-            except DriverError as exc:
-                raise self._fail(Fault(FaultReason.LINK_LOST, str(exc))) from exc
-            if faults:
-                f = faults[0]
-                raise self._fail(Fault(FaultReason.BOARD_FAULT,
-                                       f"board FAULT frame {f.code.name} (info {f.info})", f.code))
-            if s is None:
-                self.missed += 1
-                fault = self.safety.on_missed()
-                if fault is not None:
-                    raise self._fail(fault)
-                continue  # no sample for this SYNC: try the next period
-            return self._convert(s)
-
-    def _convert(self, s: Sample) -> Measurement:
-        cal = self._cal
-        y = cal.counts_to_mm(s.encoder_count)
-        p_a = cal.adc_to_bar(s.p_a_raw)
-        p_b = cal.adc_to_bar(s.p_b_raw)
-        fault = self.safety.check_sample(self._cycle, s, y, p_a, p_b)
-        if fault is not None:
-            raise self._fail(fault)
-        self._count_changed = self._last_count is not None and s.encoder_count != self._last_count
-        self._last_count = s.encoder_count
-        self._awaiting_command = True
-        return Measurement(
-            t_s=self._cycle * self.cfg.period_s,
-            y_mm=y,
-            p_a_bar=p_a,
-            p_b_bar=p_b,
-            limit_retracted=Status.LIMIT_RETRACTED in s.status,
-            limit_extended=Status.LIMIT_EXTENDED in s.status,
-        )
+            cycle, overran = self._next_period()
+            self._io.heartbeat(self._clock(), self.core.state.heartbeat,
+                              self._ticker.period_ns // 2)
+            ex = self._io.exchange(cycle & 0xFF)
+            m = self.core.begin(cycle, ex.t_sync_ns, ex.sample, overran=overran,
+                                link_lost=ex.link_lost, board_faults=ex.faults)
+            if m.commanding:
+                assert ex.sample is not None
+                self._awaiting_command = True
+                return Measurement(
+                    t_s=cycle * self.cfg.period_s,
+                    y_mm=m.y_mm,
+                    p_a_bar=m.p_a_bar,
+                    p_b_bar=m.p_b_bar,
+                    limit_retracted=Status.LIMIT_RETRACTED in ex.sample.status,
+                    limit_extended=Status.LIMIT_EXTENDED in ex.sample.status,
+                )
+            res = self.core.finish(None)  # no sample, or a fault: the core's command
+            if res.new_fault is not None or ex.link_lost is not None:
+                fault = res.new_fault or Fault(FaultReason.LINK_LOST, str(ex.link_lost))
+                raise self._fail(fault)
+            lost = self._io.write(cycle & 0xFF, res.dac)  # the missed-sample command
+            if lost is not None:
+                self.core.write_failed(res, lost)
+                raise self._fail(Fault(FaultReason.LINK_LOST, lost))
 
     def command(self, w_volts: float) -> None:
         if not self._awaiting_command:
@@ -192,11 +176,11 @@ class BoardTarget:
                     self.driver.command(self._cycle & 0xFF, 0)
                 return
             raise TargetError("command() without a sample for this period")
-        w, fault = self.safety.check_command(w_volts, self._count_changed)
-        if fault is not None:
-            raise self._fail(fault)
-        try:
-            self.driver.command(self._cycle & 0xFF, self._cal.volts_to_dac(w))
-        except DriverError as exc:
-            raise self._fail(Fault(FaultReason.LINK_LOST, str(exc))) from exc
         self._awaiting_command = False
+        res = self.core.finish(w_volts)
+        if res.new_fault is not None:
+            raise self._fail(res.new_fault)
+        lost = self._io.write(self._cycle & 0xFF, res.dac)
+        if lost is not None:
+            self.core.write_failed(res, lost)
+            raise self._fail(Fault(FaultReason.LINK_LOST, lost))

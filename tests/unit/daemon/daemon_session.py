@@ -16,9 +16,9 @@ from typing import Any
 import structlog
 
 from hydrod.config import HydrodConfig, parse_config
-from hydrod.daemon import build_control, open_run_logger
+from hydrod.cycle import CycleCore
+from hydrod.daemon import RecordLogger, build_control, open_run_logger
 from hydrod.drivers import BoardDriver, make_driver
-from hydrod.logs.mcap_log import RunLogger
 from hydrod.loop import ControlLoop
 from sim_target.control import query_status
 
@@ -57,7 +57,7 @@ class Session:
     cfg: HydrodConfig
     driver: BoardDriver
     loop: ControlLoop
-    logger: RunLogger
+    logger: RecordLogger
     control_socket: str
 
     def board_status(self) -> dict[str, Any]:
@@ -70,14 +70,14 @@ def session(cfg: HydrodConfig) -> Iterator[Session]:
     until the test has looked at it."""
     driver = make_driver(cfg.link)
     driver.start()
-    logger: RunLogger | None = None
+    logger: RecordLogger | None = None
     try:
         driver.connect()
         driver.handshake()
         built = build_control(cfg)
         logger = open_run_logger(cfg, built.controller, {"config": {"source": "test"}})
-        loop = ControlLoop(cfg, driver, built.controller, built.reference, logger,
-                           structlog.get_logger("test"))
+        loop = ControlLoop(cfg, driver, CycleCore(cfg, built.controller, built.reference),
+                           logger, structlog.get_logger("test"))
         driver.arm()
         sock = cfg.link.board.control_socket  # type: ignore[union-attr]
         assert sock is not None

@@ -67,23 +67,37 @@ class StallingClock:
         return time.monotonic_ns() + self.offset_ns
 
 
-def test_clean_run_logs_every_cycle_without_gaps(tmp_path: Path) -> None:
-    """3 s of plant time: 30 cycles, each logged with seq = cycle mod 256, nothing missed.
+class VirtualTime:
+    """The loop's clock and sleep on virtual time: a sleep advances it exactly, nothing else
+    does, so every deadline is met to the nanosecond whatever the machine's load (the I/O with
+    the lockstep board still runs in real time)."""
 
-    The only gaps allowed in the cycle index are deadlines the loop reports as skipped (a
-    wake-up a whole period late on this shared machine: skipped, never queued up)."""
+    def __init__(self) -> None:
+        self.now_ns = time.monotonic_ns()
+
+    def clock(self) -> int:
+        return self.now_ns
+
+    def sleep(self, seconds: float) -> None:
+        self.now_ns += round(seconds * 1e9)
+
+
+def test_clean_run_logs_every_cycle_without_gaps(tmp_path: Path) -> None:
+    """30 periods of a run on time: 30 cycles, each logged with seq = cycle mod 256, nothing
+    missed or skipped, the square wave relative to the rod, and the valve null at the end."""
     cfg = generous_config(tmp_path)
     with session(cfg) as s:
+        vt = VirtualTime()
+        s.loop.clock = vt.clock
+        s.loop.ticker.sleep = vt.sleep
         result = s.loop.run(30 * s.cfg.loop_period_s + 0.005)
         assert result.exit_code == 0 and result.reason == "duration"
         assert s.board_status()["valve_volts"] == 0.0  # safe stop at the end, too
         s.logger.close()
         run = read_run(s.logger.paths)
+    assert (result.cycles, result.skipped, result.missed) == (30, 0, 0)
     cycle = run.samples["cycle"]
-    assert 30 <= result.cycles <= 31  # a skip at the very end may step over the last deadline
-    assert run.n_samples + result.skipped == result.cycles
-    assert cycle[0] == 0 and np.all(np.diff(cycle) >= 1)
-    assert int(np.sum(np.diff(cycle) - 1)) == result.skipped
+    assert np.array_equal(cycle, np.arange(30))
     assert np.array_equal(run.samples["seq"], cycle % 256)
     assert run.field("missed").sum() == 0  # type: ignore[union-attr]
     y, r = run.field("y_mm"), run.field("r_mm")
@@ -224,8 +238,17 @@ def test_board_reset_with_auto_rearm_handshakes_again_and_resumes(tmp_path: Path
         assert result.exit_code == 0, result
         assert s.board_status()["state"] == "IDLE"  # disarmed by the clean stop
         s.logger.close()
-        kinds = [e["kind"] for e in read_run(s.logger.paths).events]
+        run = read_run(s.logger.paths)
+    kinds = [e["kind"] for e in run.events]
     assert kinds.index("fault") < kinds.index("rearmed")
+    rearm = next(e["cycle"] for e in run.events if e["kind"] == "rearmed")
+    cycle, r, dac = run.samples["cycle"], run.field("r_mm"), run.field("dac_counts")
+    fault_code = run.field("fault_code")
+    assert r is not None and dac is not None and fault_code is not None
+    after = cycle > rearm
+    assert after.sum() >= 10  # control resumed for the rest of the run ...
+    assert not np.isnan(r[after]).any() and np.any(dac[after] != 0)  # ... and drives the valve
+    assert np.all(fault_code[after] == 0)
 
 
 def test_hold_policy_waits_for_a_reset_then_resumes(tmp_path: Path) -> None:

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -15,7 +17,7 @@ from typing import Any
 import pytest
 import yaml
 
-from firmware_protocol.messages import Command, CommandMsg
+from firmware_protocol.messages import Command, CommandMsg, Hello
 from hydrod import daemon
 from hydrod.cli import main as cli_main
 from hydrod.config import parse_config
@@ -39,38 +41,59 @@ def write_config(tmp_path: Path, **board: object) -> Path:
     return path
 
 
+class NotifyListener:
+    """A NOTIFY_SOCKET read continuously, as systemd reads it (its datagram queue holds 10)."""
+
+    def __init__(self, path: str) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(path)
+        self.sock.settimeout(0.2)
+        self.messages: list[str] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                self.messages.append(self.sock.recv(4096).decode())
+
+    def wait_for(self, predicate: Any, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not predicate(self.messages):
+            assert time.monotonic() < deadline, f"notify messages so far: {self.messages}"
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sock.close()
+
+
 def test_sigterm_stops_cleanly_with_exit_0_and_a_complete_log(tmp_path: Path) -> None:
     """SIGTERM mid-run: valve null, disarm, 'finished' logged, exit 0, log not truncated;
-    READY=1 arrives on NOTIFY_SOCKET only after the board handshake, STOPPING=1 at the end."""
-    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    READY=1 arrives on NOTIFY_SOCKET only after the board handshake, WATCHDOG=1 while it runs,
+    STOPPING=1 at the end."""
     notify_path = str(tmp_path / "notify.sock")
-    notify.bind(notify_path)
-    notify.settimeout(20)
+    notify = NotifyListener(notify_path)
     env = {**os.environ, "NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "400000"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "hydrod", "run", "--config", str(write_config(tmp_path))],
         stderr=subprocess.PIPE, text=True, env=env)
     try:
-        messages = [notify.recv(4096).decode()]
-        assert messages[0].startswith("READY=1")
-        # Watchdog pets come from the running loop (WATCHDOG_USEC/4 = 100 ms apart).
-        messages.append(notify.recv(4096).decode())
-        assert messages[1] == "WATCHDOG=1"
+        notify.wait_for(lambda m: "WATCHDOG=1" in m, 30)
+        assert notify.messages[0].startswith("READY=1")
         time.sleep(1.0)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=20)
+        notify.wait_for(lambda m: m[-1] == "STOPPING=1", 2)
     finally:
         if proc.poll() is None:
             proc.kill()
+        notify.close()
     assert proc.returncode == 0, err
-    notify.settimeout(0.5)
-    rest = []
-    try:
-        while True:
-            rest.append(notify.recv(4096).decode())
-    except TimeoutError:
-        pass
-    assert rest[-1] == "STOPPING=1"
+    # Watchdog pets come from the running loop, every WATCHDOG_USEC/4 = 100 ms.
+    assert notify.messages.count("WATCHDOG=1") >= 8
     assert '"event": "finished"' in err and '"reason": "SIGTERM"' in err
     run = read_run(sorted((tmp_path / "runs").glob("*.mcap")))
     assert not run.truncated
@@ -82,13 +105,31 @@ def test_sigterm_stops_cleanly_with_exit_0_and_a_complete_log(tmp_path: Path) ->
     assert "config" in run.metadata and "run" in run.metadata
 
 
-def test_protocol_version_mismatch_is_refused_before_any_command(tmp_path: Path) -> None:
-    """A board speaking protocol v2: exit 3 with a clear message, no log, valve never commanded
-    (nothing was armed, so there is no run log at all)."""
+def test_protocol_version_mismatch_is_refused_before_any_command(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A board speaking another protocol version: exit 3 with a clear message, no log, and
+    nothing but HELLO sent: no SYNC, no ARM, no VALVE_CMD (nothing was armed, so there is no
+    run log at all)."""
+    sent: list[type] = []
+    real_make_driver = daemon.make_driver
+
+    def recording_driver(link: Any) -> BoardDriver:
+        driver = real_make_driver(link)
+        real_send = driver._send
+
+        def send(msg: Any) -> None:
+            sent.append(type(msg))
+            real_send(msg)
+
+        driver._send = send  # type: ignore[method-assign]
+        return driver
+
+    monkeypatch.setattr(daemon, "make_driver", recording_driver)
     cfg = parse_config(yaml.safe_load(write_config(tmp_path, protocol_version=2).read_text()))
     outcome = run_daemon(cfg, configure_logs=False)
     assert outcome.exit_code == EXIT_BOARD
     assert outcome.log_paths == []
+    assert sent and set(sent) == {Hello}, sent
     assert not (tmp_path / "runs").exists() or not list((tmp_path / "runs").iterdir())
 
 

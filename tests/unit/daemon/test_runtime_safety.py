@@ -131,12 +131,15 @@ def test_encoder_stuck_while_driven_hard_is_a_fault() -> None:
 
 
 def test_first_fault_stays_latched() -> None:
-    m = monitor()
+    """A later fault of another reason does not replace the first cause."""
+    m = monitor(overrun_budget=1)
     first = m.check_command(math.nan, True)[1]
-    assert first is not None
-    m.latch(first)
     later = m.on_overrun(True)
-    assert m.latch(later or first) is first
+    assert first is not None and later is not None
+    assert (first.reason, later.reason) == (FaultReason.NON_FINITE, FaultReason.OVERRUN)
+    assert m.latch(first) is first
+    assert m.latch(later) is first
+    assert m.latched is first
 
 
 def test_notifier_speaks_the_notify_socket_datagram_protocol(tmp_path: Path) -> None:

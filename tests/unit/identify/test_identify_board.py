@@ -73,7 +73,7 @@ def test_a_board_fault_stops_the_identification_with_the_valve_null(tmp_path: Pa
     try:
         with pytest.raises(BoardFaultError):
             identify(target, limits_from_config(cfg), None, IdentOptions(velocity_repeats=1))
-        assert target.safety.latched is not None
+        assert target.core.latched is not None
         last = target.driver.sent_commands[-1]
         assert last.dac_counts == 0
     finally:

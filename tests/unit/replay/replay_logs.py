@@ -8,7 +8,7 @@ reset clears, a board reset with automatic re-arm.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +18,10 @@ from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from hydrod.config import HydrodConfig, parse_config
-from hydrod.daemon import build_control, open_run_logger, run_daemon
+from hydrod.cycle import LOG_FORMAT, CycleCore, SampleRecord
+from hydrod.daemon import RecordLogger, build_control, open_run_logger, run_daemon
 from hydrod.drivers import make_driver
-from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC, RunLogger
+from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC
 from hydrod.logs.read import FileInfo, iter_records
 from hydrod.loop import ControlLoop
 
@@ -56,14 +57,14 @@ class _ResetWhenHeld:
     """A sink that asks the loop for a reset a few cycles into a held fault (what SIGUSR1
     does in the daemon), so the hold -> reset -> re-arm path is exercised without timers."""
 
-    def __init__(self, logger: RunLogger, after_cycles: int) -> None:
+    def __init__(self, logger: RecordLogger, after_cycles: int) -> None:
         self.logger = logger
         self.after_cycles = after_cycles
         self.loop: ControlLoop | None = None
         self._held = -1
 
-    def log_sample(self, log_time_ns: int, values: Sequence[float | int]) -> None:
-        self.logger.log_sample(log_time_ns, values)
+    def log_sample(self, log_time_ns: int, record: SampleRecord) -> None:
+        self.logger.log_sample(log_time_ns, record)
         if self._held >= 0:
             self._held += 1
             if self._held == self.after_cycles and self.loop is not None:
@@ -78,13 +79,11 @@ class _ResetWhenHeld:
         self.logger.log_timing(log_time_ns, stats)
 
 
-def held_and_reset_run(cfg: HydrodConfig,
-                       decimals: Mapping[str, int] | None = None) -> list[Path]:
-    """fault_policy hold: the fault is held for 8 cycles, then a reset re-arms the loop.
-    `decimals`: the logged precision (default: the daemon's, logged_decimals)."""
+def held_and_reset_run(cfg: HydrodConfig) -> list[Path]:
+    """fault_policy hold: the fault is held for 8 cycles, then a reset re-arms the loop."""
     driver = make_driver(cfg.link)
     driver.start()
-    logger: RunLogger | None = None
+    logger: RecordLogger | None = None
     try:
         driver.connect()
         driver.handshake()
@@ -93,11 +92,11 @@ def held_and_reset_run(cfg: HydrodConfig,
         logger = open_run_logger(
             cfg, built.controller,
             {"config": {"json": json.dumps(cfg.model_dump(mode="json")),
-                        "source": "replay spec"}},
-            decimals)
+                        "source": "replay spec"},
+             "run": {"log_format": str(LOG_FORMAT)}})
         sink = _ResetWhenHeld(logger, after_cycles=8)
-        loop = ControlLoop(cfg, driver, built.controller, built.reference, sink,
-                           structlog.get_logger("replay-spec"))
+        loop = ControlLoop(cfg, driver, CycleCore(cfg, built.controller, built.reference),
+                           sink, structlog.get_logger("replay-spec"))
         sink.loop = loop
         driver.arm()
         loop.event("armed")
@@ -193,9 +192,23 @@ def samples_of(paths: Sequence[Path]) -> list[dict[str, Any]]:
     return out
 
 
+def events_of(paths: Sequence[Path]) -> list[dict[str, Any]]:
+    """The logged events as JSON objects, in order."""
+    out: list[dict[str, Any]] = []
+    for path in paths:
+        info = FileInfo(path=path, truncated=False, messages=0)
+        topics: dict[int, str] = {}
+        for rec in iter_records(path, info):
+            if isinstance(rec, Channel):
+                topics[rec.id] = rec.topic
+            elif isinstance(rec, Message) and topics[rec.channel_id] == EVENT_TOPIC:
+                out.append(json.loads(rec.data))
+    return out
+
+
 def stepped_cycle(paths: Sequence[Path], at_least: int = 0) -> int:
     """The first cycle >= at_least in which the controller ran (a sample arrived, armed)."""
     for s in samples_of(paths):
-        if s["cycle"] >= at_least and s["r_mm"] is not None:
+        if s["cycle"] >= at_least and s.get("r_mm") is not None:
             return int(s["cycle"])
     raise AssertionError(f"no controller step at or after cycle {at_least}")

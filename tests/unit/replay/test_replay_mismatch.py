@@ -9,9 +9,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from replay_logs import at_cycle, rewrite, stepped_cycle
+from replay_logs import at_cycle, events_of, rewrite, stepped_cycle
 
 from hydrod.cli import main
+from hydrod.lifecycle import State
 from hydrod.replay import replay
 
 
@@ -123,38 +124,42 @@ def test_json_output_carries_the_first_mismatch(run: list[Path], tmp_path: Path,
 
 def test_a_lost_rearm_event_is_a_loop_state_mismatch(held_run: list[Path],
                                                      tmp_path: Path) -> None:
-    """Without the 'rearmed' event the log shows the controller running in a hold."""
+    """Without the 'rearmed' event the replayed core stays in FAULT where the log shows it
+    running again: the first sample after the re-arm is a host-state mismatch."""
     assert replay(held_run).match
     bad = rewrite(held_run, tmp_path / "norearm.mcap",
                   event=lambda e: None if e["kind"] == "rearmed" else e)
     res = replay(bad)
-    assert res.mismatch is not None and res.mismatch.quantity == "stepped"
-    assert "holding" in res.mismatch.detail
+    rearm = next(e["cycle"] for e in events_of(held_run) if e["kind"] == "rearmed")
+    assert res.mismatch is not None
+    assert (res.mismatch.quantity, res.mismatch.stage) == ("host_state", "loop")
+    assert (res.mismatch.logged, res.mismatch.replayed) == (State.RUNNING, State.FAULT)
+    assert res.mismatch.cycle in (rearm, rearm + 1)  # a reset re-arms before its cycle
 
 
 def test_estimates_and_diagnostic_state_are_logged_rounded_and_the_command_is_not(
         run: list[Path]) -> None:
-    """The log rounds what logged_decimals names (display estimates 1e-4, the controller's
+    """The log rounds what the record layout says (display estimates 1e-4, the controller's
     diagnostic state 1e-9, timing 0.1 us) and says so in its schema; y_mm, r_mm and the command
     (u, sigma, w) keep every bit."""
     from replay_logs import samples_of
 
-    from hydrod.logs.mcap_log import SAMPLE_SCHEMA_NAME, schema_decimals
+    from hydrod.cycle import SAMPLE_SCHEMA_NAME
     from hydrod.logs.read import FileInfo, iter_records
-    from hydrod.loop import logged_decimals
+    from hydrod.record import DECIMALS_KEYWORD
 
-    samples = [s for s in samples_of(run) if s["theta_0"] is not None]
+    samples = [s for s in samples_of(run) if s.get("theta_0") is not None]
     assert samples
-    rounded = logged_decimals(list(samples[0]))
+    schema = next(json.loads(r.data) for r in iter_records(run[0], FileInfo(run[0], False, 0))
+                  if getattr(r, "name", None) == SAMPLE_SCHEMA_NAME and hasattr(r, "encoding"))
+    rounded = {name: prop[DECIMALS_KEYWORD] for name, prop in schema["properties"].items()
+               if DECIMALS_KEYWORD in prop}
     assert {"v_mm_s", "x_mm", "e_mm", "theta_0", "theta_9", "f_c_neg_volts",
             "lateness_us"} <= set(rounded)
     assert not {"y_mm", "r_mm", "u_volts", "sigma_volts", "w_volts"} & set(rounded)
-    schema = next(json.loads(r.data) for r in iter_records(run[0], FileInfo(run[0], False, 0))
-                  if getattr(r, "name", None) == SAMPLE_SCHEMA_NAME and hasattr(r, "encoding"))
-    assert schema_decimals(schema) == rounded
     for s in samples:
         for name, decimals in rounded.items():
-            if s[name] is not None:  # null: not finite, or not measured in that cycle
+            if s.get(name) is not None:  # absent: not finite, or not measured in that cycle
                 assert s[name] == round(s[name], decimals), (name, s[name])
     # The calibration and the controller give long tails that must survive unrounded.
     for name in ("y_mm", "u_volts", "w_volts"):
@@ -173,58 +178,23 @@ def test_one_ulp_off_a_rounded_value_is_a_mismatch_at_its_stage(
     assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (k, name, stage)
 
 
-def test_a_log_from_before_the_schema_recorded_its_precision_still_replays(
-        tmp_path: Path) -> None:
-    """hydrod up to 0fb3103 rounded v_mm_s, p_a_bar, p_b_bar to 1e-4 and nothing else, and its
-    sample schema did not say so: such a log is replayed with that rule."""
-    from replay_logs import fast_sim_config, held_and_reset_run, rewrite
+@pytest.mark.parametrize("fmt", [None, "1", "3"])
+def test_a_log_of_another_format_is_refused_naming_its_version(
+        run: list[Path], tmp_path: Path, fmt: str | None,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """A log of another log format (hydrod before the cycle core logged no `log_format`) is
+    refused with exit 2, naming the hydrod version that wrote it and the formats."""
 
-    from hydrod.logs.mcap_log import DECIMALS_KEYWORD, SAMPLE_SCHEMA_NAME
-    from hydrod.replay import LEGACY_DECIMALS
-
-    cfg = fast_sim_config(tmp_path / "runs", duration_s=2.0, safety={"fault_policy": "hold"})
-    run = held_and_reset_run(cfg, decimals=LEGACY_DECIMALS)
-
-    def unannotated(name: str, data: bytes) -> bytes:
-        if name != SAMPLE_SCHEMA_NAME:
-            return data
-        schema = json.loads(data)
-        for prop in schema["properties"].values():
-            prop.pop(DECIMALS_KEYWORD, None)
-            prop.pop("description", None)
-        return json.dumps(schema).encode()
-
-    old = rewrite(run, tmp_path / "old.mcap", schema=unannotated)
-    assert DECIMALS_KEYWORD.encode() not in old.read_bytes()
-    res = replay(old)
-    assert res.match, res.mismatch
-
-
-def test_a_log_from_before_the_missed_sample_command_existed_replays_as_hold(
-        tmp_path: Path) -> None:
-    """hydrod before 54c5e54 held the previous command on a missed sample, and its logged
-    config has no safety.missed_sample_command: replay treats it as hold, and a log of today's
-    default (null) with the key taken out is then a command mismatch at the missed cycle."""
-    from replay_logs import daemon_run, fast_sim_config, rewrite
-
-    def without_key(name: str, values: dict[str, str]) -> dict[str, str]:
-        if name == "config":
-            data = json.loads(values["json"])
-            del data["safety"]["missed_sample_command"]
-            yaml = "\n".join(line for line in values["yaml"].splitlines()
-                              if "missed_sample_command" not in line)
-            values = {**values, "json": json.dumps(data), "yaml": yaml}
+    def refmt(name: str, values: dict[str, str]) -> dict[str, str]:
+        if name == "run":
+            values = {k: v for k, v in values.items() if k != "log_format"}
+            values["hydrod_version"] = "0.1.0"
+            if fmt is not None:
+                values["log_format"] = fmt
         return values
 
-    drop = [{"after_syncs": 8, "fault": {"kind": "drop_replies", "count": 1}}]
-    for command, matches in (("hold", True), ("null", False)):
-        cfg = fast_sim_config(tmp_path / command, duration_s=2.0, faults=drop,
-                              safety={"missed_sample_command": command})
-        code, paths = daemon_run(cfg)
-        assert code == 0
-        old = rewrite(paths, tmp_path / f"{command}-old.mcap", metadata=without_key)
-        assert b"missed_sample_command" not in old.read_bytes()
-        res = replay(old)
-        assert res.match is matches, (command, res.mismatch)
-        if not matches:
-            assert res.mismatch is not None and res.mismatch.quantity == "dac_counts"
+    old = rewrite(run, tmp_path / "old.mcap", metadata=refmt)
+    assert main(["replay", str(old)]) == 2
+    err = capsys.readouterr().err
+    assert "hydrod 0.1.0" in err and f"log format {fmt or 1}" in err, err
+    assert "traceback" not in err.lower()
