@@ -33,7 +33,10 @@ from hydrod.identify import (
     identify,
 )
 from hydrod.identify.fragment import fragment_text
+from hydrod.identify.runner import planned_experiments
 from hydrod.identify.target import IdentTarget, TransducerNoise
+from hydrod.logs.setup import configure_logging
+from hydrod.progress import Progress
 from sim_target.config import SimConfig
 from sim_target.plants.base import plant_class
 
@@ -130,6 +133,8 @@ def main(args: argparse.Namespace) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"hydrod identify: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    # Progress off a tty, and the virtual board's start-up warnings, are structlog lines.
+    configure_logging(json=cfg.logging.json_logs, level=cfg.logging.level)
     limits = limits_from_config(cfg)
     target: IdentTarget
     areas: PistonAreas | None
@@ -163,13 +168,20 @@ def main(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, on_sigterm)
+    # A live line on a tty; a `progress` record every 10 s otherwise (hydrod.progress).
+    progress = Progress(planned_experiments(options), label="hydrod identify",
+                        unit="experiments")
     try:
-        result = identify(target, limits, areas, options,
-                          progress=lambda line: print(f"hydrod identify: {line}",
-                                                      file=sys.stderr, flush=True))
+        result = identify(target, limits, areas, options, progress=progress)
     except (IdentificationError, TargetError) as exc:
+        progress.finish(detail="failed")
         print(f"hydrod identify: failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except BaseException:  # SIGINT / SIGTERM: the line says where it stopped
+        progress.finish(detail="stopped")
+        raise
+    else:
+        progress.finish(detail="done")
     finally:
         target.close()
         signal.signal(signal.SIGTERM, previous)

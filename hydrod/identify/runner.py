@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from hydrod.identify.experiments import (
@@ -31,6 +30,7 @@ from hydrod.identify.experiments import (
 from hydrod.identify.fit import ArxFit, FitError, LineFit, fit_arx_friction, fit_line
 from hydrod.identify.session import IdentificationError, PistonAreas, SafetyLimits, Session
 from hydrod.identify.target import IdentTarget
+from hydrod.progress import ProgressSink
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,23 +163,39 @@ def _direction_fit(
     )
 
 
+def planned_experiments(options: IdentOptions) -> int:
+    """How many experiments `identify` runs (its progress total): two coarse break-aways, the
+    excitation, a move and two break-aways at each of three positions, the constant-velocity
+    runs, the move back to mid-stroke. A run retried at another speed is not a new one."""
+    return 2 + 1 + 3 * 3 + options.velocity_steps * options.velocity_repeats * 2 + 1
+
+
 def identify(
     target: IdentTarget,
     limits: SafetyLimits,
     areas: PistonAreas | None = None,
     options: IdentOptions | None = None,
-    progress: Callable[[str], None] | None = None,
+    progress: ProgressSink | None = None,
 ) -> IdentificationResult:
     """Run the whole identification on `target`; the valve is null when it returns or raises.
 
-    `progress`, if given, is called with a short line at the start of every phase.
+    `progress`, if given, gets the total (`planned_experiments`), the experiment running now
+    as its detail, one `advance` per finished experiment and a `tick` per sample; the caller
+    finishes it.
     """
     opt = options or IdentOptions()
     session = Session(target, limits, areas)
+    if progress is not None:
+        progress.set_total(planned_experiments(opt))
+        session.on_sample = progress.tick
 
     def phase(text: str) -> None:
         if progress is not None:
-            progress(f"[{session.samples:6d} samples] {text}")
+            progress.update(detail=text)
+
+    def done() -> None:
+        if progress is not None:
+            progress.advance()
 
     T = target.period_s
     q = target.mm_per_count
@@ -197,14 +213,18 @@ def identify(
         session.start()
         settle(session)
         # 1. Coarse break-away where the rod stands: levels for the excitation.
-        phase(f"coarse break-away at {session.last.y_mm:.1f} mm")
-        coarse = [breakaway(session, d, coarse_ramp, creep_samples=0) for d in (1, -1)]
+        coarse = []
+        for d in (1, -1):
+            phase(f"coarse break-away at {session.last.y_mm:.1f} mm, direction {d:+d}")
+            coarse.append(breakaway(session, d, coarse_ramp, creep_samples=0))
+            done()
         # 2. Relay + PRBS around mid-stroke, least squares.
         span = 0.35 * (hi - lo)
         phase(f"relay + PRBS excitation around {mid:.1f} mm")
         rec = excite(session, mid, span, coarse[0].volts, coarse[1].volts,
                      legs=opt.excitation_legs,
                      target_speed_mm_s=opt.excitation_target_speed_mm_s, seed=opt.seed)
+        done()
         threshold = opt.moving_threshold_counts * q
         try:
             arx = fit_arx_friction(rec.y_mm, rec.w_volts, threshold, rec.in_leg)
@@ -223,10 +243,13 @@ def identify(
         for pos, dirs in ((mid, (1, -1)),
                           (limits.position_min_mm + opt.end_margin_mm, (-1, 1)),
                           (limits.position_max_mm - opt.end_margin_mm, (1, -1))):
-            phase(f"break-away tests at {pos:.1f} mm")
+            phase(f"moving to {pos:.1f} mm")
             move_to(session, ctl, pos, v_pos)
+            done()
             for d in dirs:
+                phase(f"break-away test at {pos:.1f} mm, direction {d:+d}")
                 result.breakaways.append(fine_breakaway(session, d, coarse_ramp, fine_ramp))
+                done()
         # Refine the loop's static friction with the mid-stroke values.
         model = MotionModel(
             dataclasses.replace(model.pos, f_s_volts=result.f_s_pos_volts),
@@ -279,11 +302,14 @@ def identify(
                             f"window of {opt.velocity_min_window_samples} samples"
                         )
                     result.velocity_points.append(point)
+                    done()
                     if i == 0 and not point.steady(T, q):
                         low[d] = min(1.15 * low[d], 0.8 * top[d])
         for d in (1, -1):
             result.velocity_fits[d] = _direction_fit(result.velocity_points, d, T, q)
+        phase(f"moving back to {mid:.1f} mm")
         move_to(session, ctl, mid, v_pos)
+        done()
         result.samples = session.samples
         return result
     finally:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from hydrod.identify.target import IdentTarget, Measurement, TargetError
@@ -89,6 +90,8 @@ class Session:
         self._last: Measurement | None = None
         self._prev: Measurement | None = None
         self.w_last_volts = 0.0
+        #: called after every sample (progress reporting: `hydrod.progress.Progress.tick`)
+        self.on_sample: Callable[[], None] | None = None
 
     @property
     def period_s(self) -> float:
@@ -156,6 +159,8 @@ class Session:
         tr.y_mm.append(m.y_mm)
         tr.p_a_bar.append(m.p_a_bar)
         tr.p_b_bar.append(m.p_b_bar)
+        if self.on_sample is not None:
+            self.on_sample()
 
     def _null(self) -> None:
         self.w_last_volts = 0.0
