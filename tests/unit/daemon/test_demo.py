@@ -1,21 +1,31 @@
-"""`hydrod demo`'s summary says what the loop said: cycles, SAMPLEs received, missed, skipped."""
+"""`hydrod demo`: its summary says what the loop said (cycles, SAMPLEs received, missed,
+skipped) and what ran (the mode, in fitting words), it keeps its log and names the next command,
+and its PID is the tuned baseline of the Fig. 10 bench."""
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import re
+import shlex
 from pathlib import Path
 
 import pytest
 
+from hydrod.bench_fig10 import tune_pid
+from hydrod.cli import main as cli_main
 from hydrod.commands.demo import (
     DEMO_CONFIG,
+    DEMO_LOG_DIR,
+    DEMO_MASSES,
     DEMO_SAMPLE_TIMEOUT_FRACTION,
+    PID_TUNE_DURATION_S,
     demo_config,
+    demo_pid_gains,
     summarize,
 )
-from hydrod.config import SafetyConfig, parse_config
+from hydrod.config import LoggingConfig, PidConfig, SafetyConfig, parse_config
 from hydrod.daemon import run_daemon
 from hydrod.logs import RunLogger
 from hydrod.safety import FaultReason
@@ -102,3 +112,94 @@ def test_summary_of_a_run_that_faulted_before_any_controlled_cycle(tmp_path: Pat
     text = summarize(logger.paths)
     assert "no controlled cycle was logged" in text
     assert "faults: BOARD_FAULT" in text
+
+
+def _summary_rms_mm(text: str) -> float:
+    match = re.search(r"tracking error e = x - y: RMS ([0-9.]+) mm", text)
+    assert match is not None, text
+    return float(match.group(1))
+
+
+def test_demo_keeps_its_log_and_ends_with_the_command_that_reads_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """Without --log-dir the log goes to runs/ in the working directory (the daemon's
+    default `logging.directory`) and stays there; the summary's last line is `hydrod report`
+    on that very file, and that command then works."""
+    monkeypatch.chdir(tmp_path)
+    assert DEMO_LOG_DIR == LoggingConfig().directory == Path("runs")
+    assert cli_main(["demo", "--duration", "2"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    logs = sorted((tmp_path / "runs").glob("demo-*.mcap"))
+    assert len(logs) == 1
+    assert out[-1].startswith("next: hydrod report ")
+    args = shlex.split(out[-1].removeprefix("next: ").split("  (")[0])
+    assert [Path(a).resolve() for a in args[2:]] == logs
+    assert cli_main(["report", "--no-figures", *args[2:]]) == 0
+    assert "RMS error" in capsys.readouterr().out
+
+
+def test_demo_log_dir_wins_and_an_unusable_one_is_a_clear_error(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert cli_main(["demo", "--duration", "1", "--log-dir", "mine"]) == 0
+    assert len(list((tmp_path / "mine").glob("demo-*.mcap"))) == 1
+    assert not (tmp_path / "runs").exists()
+    capsys.readouterr()
+    (tmp_path / "a-file").write_text("x")
+    assert cli_main(["demo", "--log-dir", "a-file/logs"]) == 2
+    err = capsys.readouterr().err
+    assert "a-file/logs" in err and "--log-dir" in err and "Traceback" not in err
+
+
+def test_demo_pid_gains_are_what_the_fig10_bench_tunes_for_each_mass() -> None:
+    """The stored gains are the bench's Nelder–Mead result (re-tuned here: ~2 s per mass),
+    and `--mode pid` runs with them, not with the config's untuned defaults."""
+    for mass in DEMO_MASSES:
+        gains, _cost, _evaluations = tune_pid(mass, PID_TUNE_DURATION_S)
+        stored = demo_pid_gains(mass)
+        assert stored == pytest.approx(dataclasses.asdict(gains), rel=1e-9), (
+            f"{mass}: the bench tunes other gains now: run `python bench/demo_pid_gains.py "
+            "--write`")
+        cfg = demo_config(Path("unused"), "pid", mass)
+        assert cfg.controller.pid.model_dump() == stored
+        assert cfg.controller.pid != PidConfig()
+
+
+def test_demo_pid_is_a_fair_baseline_and_says_it_does_not_adapt(tmp_path: Path) -> None:
+    """20 s of `--mode pid` on the 15 kg plant: the tuned PID tracks to ~0.24 mm RMS (the
+    untuned defaults gave 2.97 mm), and the summary describes a fixed-gain PID, not adapting
+    estimates."""
+    cfg = demo_config(tmp_path, "pid", "15kg", duration_s=20.0)
+    data = cfg.model_dump(mode="json")
+    data["logging"]["status_line"] = False
+    outcome = run_daemon(parse_config(data, "test"), configure_logs=False)
+    assert outcome.exit_code == 0
+    text = summarize(outcome.log_paths)
+    assert _summary_rms_mm(text) < 0.35
+    assert "PID baseline, gains tuned for this plant" in text
+    assert "fixed gains: nothing adapts" in text
+    assert "adapt as" not in text and "as the estimates adapt" not in text
+    assert "compare: hydrod demo --mode both" in text
+
+
+def test_demo_mrac_summary_names_the_initial_error_and_the_measured_trend(
+        tmp_path: Path) -> None:
+    """The MRAC demo sets the paper's 40 % initial error itself (whatever the config default)
+    and the summary says so; the per-half-period heading states the trend it measured."""
+    assert DEMO_CONFIG["controller"]["initial_relative_error"] == 0.4
+    cfg = demo_config(tmp_path, "both", "15kg", duration_s=40.0)
+    assert cfg.controller.initial_relative_error == 0.4
+    data = cfg.model_dump(mode="json")
+    data["logging"]["status_line"] = False
+    outcome = run_daemon(parse_config(data, "test"), configure_logs=False)
+    assert outcome.exit_code == 0
+    text = summarize(outcome.log_paths)
+    assert ("controller: MRAC with static and Coulomb friction compensation, estimates "
+            "started 40 % off") in text
+    match = re.search(r"the RMS error falls from ([0-9.]+) to ([0-9.]+) mm as the estimates "
+                      r"adapt", text)
+    assert match is not None, text
+    assert float(match.group(2)) < 0.8 * float(match.group(1))
+    assert "(plant: 1.000, 0.600, 0.500, 0.300 V)" in text
