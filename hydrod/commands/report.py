@@ -10,6 +10,10 @@ from typing import Any
 
 from hydrod.logs.read import LogReadError
 
+#: matplotlib is the `report` extra (pyproject.toml)
+MATPLOTLIB_MISSING_HINT = ("figures not drawn: matplotlib is not installed (pip install "
+                           "'hydrod[report]'); the summary follows (--no-figures skips this note)")
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -74,11 +78,23 @@ def _table(summary: dict[str, Any], figures: list[Path]) -> str:
     return "\n".join(lines)
 
 
+def _have_matplotlib() -> bool:
+    try:
+        import matplotlib  # noqa: F401 - the figures import it again, from the cache
+    except ImportError:
+        return False
+    return True
+
+
 def _run(args: argparse.Namespace) -> int:
     from hydrod.report import make_report
 
     runs: list[Path] = args.runs
     out = None if args.no_figures else (args.out or _default_out(runs[0]))
+    if out is not None and not _have_matplotlib():
+        # A rig install leaves the figures' library out: the summary is still worth having.
+        print(f"hydrod report: {MATPLOTLIB_MISSING_HINT}", file=sys.stderr)
+        out = None
     try:
         report = make_report(runs if len(runs) > 1 else runs[0], out)
     except LogReadError as exc:

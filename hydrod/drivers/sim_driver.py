@@ -6,11 +6,14 @@ random UDP port below the ephemeral range (hydrod.drivers.udp_ports), so concurr
 host never hear each other (python-can binds to ("", port) and Linux delivers every group
 joined on the host to every socket on that port, so the group alone does not separate them).
 The board is ready when it logs `board_ready` on stderr; it is stopped with SIGTERM (SIGKILL
-after a grace period).
+after a grace period). The board's warnings before `board_ready` (its start-up: e.g. a plant
+running without numba) are passed on to the daemon's log as `board_warning`; later ones are
+the daemon's own to see (faults, link loss), and its stderr is otherwise kept only for errors.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -22,6 +25,7 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
+import structlog
 import yaml
 
 from firmware_protocol.link import Link
@@ -112,6 +116,8 @@ class SimDriver(BoardDriver):
             self.stderr_tail.append(line)
             if "board_ready" in line:
                 self._ready.set()
+            elif not self._ready.is_set():
+                _pass_on_startup_warning(line)
 
     def _open_link(self) -> Link:
         if self._inner is None:
@@ -146,3 +152,17 @@ class SimDriver(BoardDriver):
 
     def shutdown(self) -> None:
         self.stop()
+
+
+def _pass_on_startup_warning(line: str) -> None:
+    """A warning (or worse) the board process logged as a JSON line, re-logged here."""
+    try:
+        record = json.loads(line)
+    except ValueError:
+        return
+    if not isinstance(record, dict) or record.get("level") not in ("warning", "error",
+                                                                   "critical"):
+        return
+    fields = {k: v for k, v in record.items() if k not in ("event", "level", "timestamp")}
+    structlog.get_logger("hydrod").warning("board_warning", board_event=record.get("event"),
+                                           **fields)

@@ -39,11 +39,13 @@ def full_summary(run: RunData, cmp: FrictionComparison | None = None) -> dict[st
 
 def make_report(paths: Any, out_dir: Path | None) -> Report:
     """Read a run (truncated logs too) and write its figures into ``out_dir`` if given."""
-    from hydrod.report.figures import write_figures  # matplotlib only when drawing
-
     run = read_run(paths)
     cmp = compare_friction(run)
-    figures = write_figures(run, cmp, out_dir) if out_dir is not None else []
+    figures: list[Path] = []
+    if out_dir is not None:
+        from hydrod.report.figures import write_figures  # matplotlib only when drawing
+
+        figures = write_figures(run, cmp, out_dir)
     return Report(full_summary(run, cmp), figures)
 
 

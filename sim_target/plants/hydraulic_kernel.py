@@ -268,10 +268,23 @@ def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F6
 _Kernel = Callable[[F64Array, float, int, float, F64Array], F64Array]
 
 
+#: what an install without numba is told (numba is the `sim` extra, see pyproject.toml)
+NUMBA_MISSING_HINT = (
+    "numba is not installed: the hydraulic plant runs its kernel as plain Python, about 100x "
+    "slower (7.4 ms instead of 0.07 ms per 0.1 s sample here: enough for a 10 Hz real-time "
+    "board, not for fast lockstep runs or periods of a few ms); pip install 'hydrod[sim]'"
+)
+
+
 class _LazyKernel:
     """Compiles `_advance_py` with numba on first use, not at import: importing numba costs
     ~0.15 s, which every `hydrod` command paid through the plant registry, used or not.
-    cache=True keeps the machine code in __pycache__ across processes."""
+    cache=True keeps the machine code in __pycache__ across processes.
+
+    Without numba (a rig install leaves the `sim` extra out) the same function runs as plain
+    Python, with one `numba_missing` warning per process: same numbers (a test compares the
+    two), so the plant still works for a slow real-time board; the warning names the fix.
+    """
 
     def __init__(self) -> None:
         self._fn: _Kernel | None = None
@@ -280,10 +293,20 @@ class _LazyKernel:
                  prm: F64Array) -> F64Array:
         fn = self._fn
         if fn is None:
-            import numba
-
-            fn = self._fn = cast(_Kernel, numba.njit(cache=True, nogil=True)(_advance_py))
+            fn = self._fn = _compile()
         return fn(state, w_volts, n, h_s, prm)
+
+
+def _compile() -> _Kernel:
+    try:
+        import numba
+    except ImportError:
+        import structlog
+
+        structlog.get_logger("sim_target").warning("numba_missing", plant="hydraulic",
+                                                   detail=NUMBA_MISSING_HINT)
+        return _advance_py
+    return cast(_Kernel, numba.njit(cache=True, nogil=True)(_advance_py))
 
 
 #: the compiled kernel (compiled on first call)
