@@ -24,15 +24,20 @@ from hydrod.commands.demo import DEMO_MASSES, PID_GAINS_PATH, PID_TUNE_DURATION_
 def tuned() -> dict[str, Any]:
     out: dict[str, Any] = {
         "about": "PID gains of `hydrod demo --mode pid`: hydrod.bench_fig10.tune_pid(mass, "
-                 f"{PID_TUNE_DURATION_S:g}) (the Fig. 10 bench's Nelder-Mead tuning on the "
-                 "Table 1 plant); regenerate with `python bench/demo_pid_gains.py --write`",
+        f"{PID_TUNE_DURATION_S:g}) (the Fig. 10 bench's Nelder-Mead tuning on the "
+        "Table 1 plant); regenerate with `python bench/demo_pid_gains.py --write`",
         "tune_duration_s": PID_TUNE_DURATION_S,
     }
     for mass in DEMO_MASSES:
         gains, cost, evaluations = tune_pid(mass, PID_TUNE_DURATION_S)
-        out[mass] = {"kp_v_per_mm": gains.kp_v_per_mm, "ki_v_per_mm_s": gains.ki_v_per_mm_s,
-                     "kd_v_s_per_mm": gains.kd_v_s_per_mm, "tf_s": gains.tf_s,
-                     "tuning_rms_mm": cost, "evaluations": evaluations}
+        out[mass] = {
+            "kp_v_per_mm": gains.kp_v_per_mm,
+            "ki_v_per_mm_s": gains.ki_v_per_mm_s,
+            "kd_v_s_per_mm": gains.kd_v_s_per_mm,
+            "tf_s": gains.tf_s,
+            "tuning_rms_mm": cost,
+            "evaluations": evaluations,
+        }
     return out
 
 
@@ -44,9 +49,11 @@ def main(argv: list[str] | None = None) -> int:
     data = tuned()
     for mass in DEMO_MASSES:
         g = data[mass]
-        print(f"{mass}: kp {g['kp_v_per_mm']:.6g} V/mm, ki {g['ki_v_per_mm_s']:.6g} V/(mm s), "
-              f"kd {g['kd_v_s_per_mm']:.6g} V s/mm, tf {g['tf_s']:.6g} s; tuning-run RMS "
-              f"{g['tuning_rms_mm']:.4f} mm after {g['evaluations']} evaluations")
+        print(
+            f"{mass}: kp {g['kp_v_per_mm']:.6g} V/mm, ki {g['ki_v_per_mm_s']:.6g} V/(mm s), "
+            f"kd {g['kd_v_s_per_mm']:.6g} V s/mm, tf {g['tf_s']:.6g} s; tuning-run RMS "
+            f"{g['tuning_rms_mm']:.4f} mm after {g['evaluations']} evaluations"
+        )
     print(f"tuning took {time.perf_counter() - t0:.1f} s")
     if args.write:
         Path(PID_GAINS_PATH).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")

@@ -100,13 +100,16 @@ def format_progress(snap: ProgressSnapshot, *, final: bool = False) -> str:
     `final` reports the end instead: ``identify: 61/61 experiments (100 %) in 7 min 38 s``.
     """
     unit = f" {snap.unit}" if snap.unit else ""
-    head = (f"{snap.label}: {_count(snap.done)}/{_count(snap.total)}{unit} "
-            f"({snap.fraction * 100:.0f} %)")
+    head = (
+        f"{snap.label}: {_count(snap.done)}/{_count(snap.total)}{unit} "
+        f"({snap.fraction * 100:.0f} %)"
+    )
     if final:
         text = f"{head} in {format_duration(snap.elapsed_s)}"
     else:
-        text = (f"{head}, {format_duration(snap.elapsed_s)} elapsed, "
-                f"ETA {format_duration(snap.eta_s)}")
+        text = (
+            f"{head}, {format_duration(snap.elapsed_s)} elapsed, ETA {format_duration(snap.eta_s)}"
+        )
     return f"{text}: {snap.detail}" if snap.detail else text
 
 
@@ -219,16 +222,21 @@ class Progress:
     def __enter__(self) -> Progress:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.finish()
 
     # -- output -------------------------------------------------------------------------------
 
     def _show(self, snap: ProgressSnapshot, *, final: bool) -> None:
         if self.live:
-            self._stream.write("\r\x1b[2K" + format_progress(snap, final=final)
-                               + ("\n" if final else ""))
+            self._stream.write(
+                "\r\x1b[2K" + format_progress(snap, final=final) + ("\n" if final else "")
+            )
             self._stream.flush()
         elif self._log is not None:
             self._log.info("progress_done" if final else "progress", **progress_fields(snap))

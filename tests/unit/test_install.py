@@ -48,8 +48,10 @@ def test_the_base_install_has_no_simulator_figure_or_test_dependencies() -> None
         assert module in _requirement_names(extras[extra])
     # CI installs `.[test]`: it must pull every extra, so the tests see a complete install.
     test = extras["test"]
-    assert any(r.replace(" ", "").startswith("hydrod[") and all(
-        e in r for e in EXTRAS.values()) for r in test), test
+    assert any(
+        r.replace(" ", "").startswith("hydrod[") and all(e in r for e in EXTRAS.values())
+        for r in test
+    ), test
     assert {"cantools", "pytest", "hypothesis", "ruff", "mypy"} <= _requirement_names(test)
 
 
@@ -81,36 +83,44 @@ def _without(tmp_path: Path, *modules: str) -> dict[str, str]:
         "import sys\n"
         f"for _name in {list(modules)!r}:\n"
         "    sys.modules[_name] = None  # import raises ImportError, as if not installed\n",
-        encoding="utf-8")
+        encoding="utf-8",
+    )
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(blocker), str(ROOT), env.get("PYTHONPATH", "")])
     return env
 
 
-def _hydrod(env: dict[str, str], *args: str, cwd: Path,
-            timeout_s: float = 120.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "hydrod", *args], env=env, cwd=cwd,
-                          capture_output=True, text=True, timeout=timeout_s, check=False)
+def _hydrod(
+    env: dict[str, str], *args: str, cwd: Path, timeout_s: float = 120.0
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "hydrod", *args],
+        env=env,
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
 
 
 def test_the_blocker_really_blocks(tmp_path: Path) -> None:
     env = _without(tmp_path, "numba", "matplotlib")
-    proc = subprocess.run([sys.executable, "-c", "import numba"], env=env, capture_output=True,
-                          text=True, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-c", "import numba"], env=env, capture_output=True, text=True, check=False
+    )
     assert proc.returncode != 0 and "import of numba halted" in proc.stderr
 
 
 @pytest.mark.slow
-def test_a_rig_install_runs_the_hydraulic_plant_and_says_how_to_speed_it_up(
-        tmp_path: Path) -> None:
+def test_a_rig_install_runs_the_hydraulic_plant_and_says_how_to_speed_it_up(tmp_path: Path) -> None:
     """`hydrod run` on a hydraulic sim config without numba: the board process warns (passed
     on to the daemon's log as `board_warning`, naming `hydrod[sim]`), and the run completes."""
     cfg = yaml.safe_load((ROOT / "configs" / "sim-15kg.yaml").read_text(encoding="utf-8"))
     # Lockstep with a generous reply timeout: the check is the fallback, not this VM's speed.
     cfg["link"]["board"]["timing"] = "lockstep"
     cfg["link"]["sample_timeout_s"] = 0.09
-    cfg["logging"] = {"directory": str(tmp_path / "runs"), "json_logs": True,
-                      "status_line": False}
+    cfg["logging"] = {"directory": str(tmp_path / "runs"), "json_logs": True, "status_line": False}
     path = tmp_path / "sim-15kg-lockstep.yaml"
     path.write_text(yaml.safe_dump(cfg), encoding="utf-8")
     env = _without(tmp_path, "numba", "matplotlib")

@@ -56,32 +56,59 @@ def test_no_eta_before_anything_is_done_and_none_left_after_the_total() -> None:
     assert ProgressSnapshot("x", done=3, total=0, elapsed_s=1.0).fraction == 0.0
 
 
-@pytest.mark.parametrize(("seconds", "text"), [
-    (None, "?"), (float("nan"), "?"), (0.44, "0.4 s"), (9.96, "10 s"), (42.4, "42 s"),
-    (59.6, "1 min 00 s"), (245, "4 min 05 s"), (4020, "1 h 07 min"), (-3, "0.0 s"),
-])
+@pytest.mark.parametrize(
+    ("seconds", "text"),
+    [
+        (None, "?"),
+        (float("nan"), "?"),
+        (0.44, "0.4 s"),
+        (9.96, "10 s"),
+        (42.4, "42 s"),
+        (59.6, "1 min 00 s"),
+        (245, "4 min 05 s"),
+        (4020, "1 h 07 min"),
+        (-3, "0.0 s"),
+    ],
+)
 def test_durations_read_as_a_person_says_them(seconds: float | None, text: str) -> None:
     assert format_duration(seconds) == text
 
 
 def test_the_line_has_the_count_the_total_the_percent_the_elapsed_time_and_the_eta() -> None:
-    snap = ProgressSnapshot("hydrod identify", done=12, total=61, unit="experiments",
-                            elapsed_s=90.0, detail="constant velocity +20.0 mm/s")
+    snap = ProgressSnapshot(
+        "hydrod identify",
+        done=12,
+        total=61,
+        unit="experiments",
+        elapsed_s=90.0,
+        detail="constant velocity +20.0 mm/s",
+    )
     assert format_progress(snap) == (
         "hydrod identify: 12/61 experiments (20 %), 1 min 30 s elapsed, ETA 6 min 08 s: "
-        "constant velocity +20.0 mm/s")
+        "constant velocity +20.0 mm/s"
+    )
     assert format_progress(snap, final=True) == (
-        "hydrod identify: 12/61 experiments (20 %) in 1 min 30 s: constant velocity +20.0 mm/s")
+        "hydrod identify: 12/61 experiments (20 %) in 1 min 30 s: constant velocity +20.0 mm/s"
+    )
     assert format_progress(ProgressSnapshot("run", done=12.5, total=80.0, elapsed_s=3.0)) == (
-        "run: 12.5/80 (16 %), 3.0 s elapsed, ETA 16 s")
+        "run: 12.5/80 (16 %), 3.0 s elapsed, ETA 16 s"
+    )
 
 
 def test_the_record_has_the_same_numbers_as_fields() -> None:
-    snap = ProgressSnapshot("bench", done=1, total=4, unit="modes", elapsed_s=2.04,
-                            detail="MRAC both")
-    assert progress_fields(snap) == {"label": "bench", "done": 1, "total": 4, "unit": "modes",
-                                     "percent": 25.0, "elapsed_s": 2.0, "eta_s": 6.1,
-                                     "detail": "MRAC both"}
+    snap = ProgressSnapshot(
+        "bench", done=1, total=4, unit="modes", elapsed_s=2.04, detail="MRAC both"
+    )
+    assert progress_fields(snap) == {
+        "label": "bench",
+        "done": 1,
+        "total": 4,
+        "unit": "modes",
+        "percent": 25.0,
+        "elapsed_s": 2.0,
+        "eta_s": 6.1,
+        "detail": "MRAC both",
+    }
     assert progress_fields(ProgressSnapshot("b", 0, 4))["eta_s"] is None
 
 
@@ -98,7 +125,8 @@ def test_off_a_tty_a_record_every_log_interval_and_one_at_the_end() -> None:
         p.advance()
     assert [e for e, _ in log.records] == ["progress", "progress"]
     assert [kw["elapsed_s"] for _, kw in log.records] == pytest.approx(
-        [LOG_INTERVAL_S, 2 * LOG_INTERVAL_S], abs=0.11)
+        [LOG_INTERVAL_S, 2 * LOG_INTERVAL_S], abs=0.11
+    )
     first = log.records[0][1]
     assert first["done"] == pytest.approx(100, abs=1) and first["total"] == 250
     assert first["eta_s"] == pytest.approx(15.0, abs=0.2)
@@ -141,8 +169,10 @@ def test_on_a_tty_one_line_rewritten_in_place_at_most_twice_a_second() -> None:
 
 def test_a_context_manager_finishes_even_when_the_task_raises() -> None:
     clock, log = FakeClock(), RecordingLog()
-    with pytest.raises(RuntimeError), Progress(5, label="t", log=log,
-                                               stream=io.StringIO(), clock=clock) as p:
+    with (
+        pytest.raises(RuntimeError),
+        Progress(5, label="t", log=log, stream=io.StringIO(), clock=clock) as p,
+    ):
         p.advance()
         raise RuntimeError("boom")
     assert [e for e, _ in log.records] == ["progress_done"]

@@ -61,12 +61,23 @@ def test_every_planned_experiment_is_counted_once_and_the_count_ends_at_the_tota
 
 
 def test_the_cli_logs_progress_with_the_total_off_a_tty(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Off a tty (pytest's capture), the progress is structlog JSON on stderr, ending in a
     `progress_done` record with done = total; stdout keeps only what was asked for."""
     out = tmp_path / "fragment.yaml"
-    code = main(["identify", "--config", str(BASE), "--in-process", "--out", str(out),
-                 "--velocity-repeats", "2"])
+    code = main(
+        [
+            "identify",
+            "--config",
+            str(BASE),
+            "--in-process",
+            "--out",
+            str(out),
+            "--velocity-repeats",
+            "2",
+        ]
+    )
     assert code == 0
     captured = capsys.readouterr()
     records = [json.loads(line) for line in captured.err.splitlines() if line.startswith("{")]
