@@ -25,6 +25,13 @@ The decisions, in the order a cycle takes them:
   ADC saturation, encoder jump, soft limits, over-pressure). The first sample after a
   (re)start counts as "the encoder moved" for the stuck-encoder check (it has nothing to
   compare with).
+* Board state: while commanding, every SAMPLE must report the board ARMED (BOARD_STATE
+  otherwise: disarmed by another node or reset, so nothing the controller computes is
+  applied and it must not adapt or integrate); the board's latch clock must advance by about
+  the periods since its last sample (BOARD_RESTARTED otherwise; SafetyMonitor). A board that
+  reports itself ARMED while hydrod is not commanding (an ARM hydrod did not send, or a DISARM
+  that was lost) is disarmed again (`CycleResult.disarm`), at once and then every
+  REDISARM_CYCLES while it persists, with a `board_armed_unexpectedly` event per episode.
 * Control (`step`, or the caller's own command between `begin` and `finish`): only while
   commanding and with no fault this cycle. The reference starts at the first sample of a
   (re)start: r(k) = r0 + reference(k - k0), r0 = y there when `relative_to_start`, and the
@@ -46,7 +53,7 @@ from enum import Enum
 from typing import Any
 
 from firmware_protocol.messages import Fault as FaultFrame
-from firmware_protocol.messages import FaultCode, Sample
+from firmware_protocol.messages import FaultCode, Sample, Status
 from hydrod.config import HydrodConfig
 from hydrod.control import Controller
 from hydrod.control.base import Telemetry
@@ -60,6 +67,9 @@ from hydrod.safety import Fault, FaultReason, SafetyMonitor
 LOG_FORMAT = 2
 
 SAMPLE_SCHEMA_NAME = "hydrod.Sample"
+
+#: A board that stays ARMED while hydrod is not commanding is sent DISARM again this often.
+REDISARM_CYCLES = 10
 
 
 @dataclass(slots=True)
@@ -186,6 +196,7 @@ class CycleResult:
     record: SampleRecord
     new_fault: Fault | None = None
     missed_warning: bool = False  # a SAMPLE was missed on a live link (throttled warning)
+    disarm: bool = False  # the board must be sent DISARM (it is armed while it should not be)
     events: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
 
 
@@ -212,8 +223,9 @@ class CycleCore:
         self._start_cycle = 0
         self._last_dac = 0
         self._last_count: int | None = None
+        self._armed_unexpected = -1  # cycles the board has reported ARMED uncommanded (-1: no)
         self._pending: tuple[SampleRecord, Fault | None, bool, list[Fault],
-                             list[tuple[str, dict[str, Any]]], bool] | None = None
+                             list[tuple[str, dict[str, Any]]], bool, bool] | None = None
 
     @property
     def commanding(self) -> bool:
@@ -233,6 +245,7 @@ class CycleCore:
         if self._pending is not None:
             raise RuntimeError("begin() twice without finish()")
         nan = math.nan
+        was_commanding = self.commanding  # the board's SAMPLE was latched before this cycle
         rec = SampleRecord(cycle, cycle & 0xFF, t_mono_ns, int(self.state))
         events: list[tuple[str, dict[str, Any]]] = []
         new: list[Fault] = []
@@ -251,6 +264,7 @@ class CycleCore:
                 events.append(("board_reset", {}))
         fault: Fault | None = None
         count_changed = True
+        disarm = False
         if sample is None:
             self.missed += 1
             rec.missed = 1
@@ -268,12 +282,13 @@ class CycleCore:
             rec.sample_seq = sample.seq
             y, v, p_a, p_b = self.estimator.update(sample)
             rec.y_mm, rec.v_mm_s, rec.p_a_bar, rec.p_b_bar = y, v, p_a, p_b
-            fault = self.safety.check_sample(cycle, sample, y, p_a, p_b)
+            fault = self.safety.check_sample(cycle, sample, y, p_a, p_b, v, self.commanding)
             count_changed = self._last_count is None or sample.encoder_count != self._last_count
             self._last_count = sample.encoder_count
+            disarm = self._armed_while_not_commanding(was_commanding, sample, events)
         commanding = self.commanding and fault is None and sample is not None
         self._pending = (rec, fault, count_changed, new, events,
-                         link_lost is None and sample is None)
+                         link_lost is None and sample is None, disarm)
         return Measured(y, v, p_a, p_b, commanding)
 
     def finish(self, w_raw_volts: float | None, telemetry: Telemetry | None = None
@@ -282,7 +297,7 @@ class CycleCore:
         computed this cycle); `telemetry` the controller's record of it."""
         if self._pending is None:
             raise RuntimeError("finish() without begin()")
-        rec, fault, count_changed, new, events, missed_live = self._pending
+        rec, fault, count_changed, new, events, missed_live, disarm = self._pending
         self._pending = None
         rec.control = telemetry
         if rec.missed:
@@ -301,7 +316,7 @@ class CycleCore:
         latched = self.safety.latched
         rec.fault_code = int(latched.reason) if latched is not None else 0
         rec.host_state = int(self.state)
-        return CycleResult(dac, rec, new[0] if new else None, missed_live, events)
+        return CycleResult(dac, rec, new[0] if new else None, missed_live, disarm, events)
 
     def step(self, cycle: int, t_mono_ns: int, sample: Sample | None, *,
              overran: bool = False, link_lost: str | None = None,
@@ -376,6 +391,19 @@ class CycleCore:
         return Next.CONTINUE
 
     # ---- internals ----------------------------------------------------------------------
+
+    def _armed_while_not_commanding(self, was_commanding: bool, sample: Sample,
+                                    events: list[tuple[str, dict[str, Any]]]) -> bool:
+        """Whether to send DISARM: the board says ARMED while hydrod has not been commanding
+        it (a fault of this very cycle disarms it anyway)."""
+        if was_commanding or Status.ARMED not in sample.status:
+            self._armed_unexpected = -1
+            return False
+        self._armed_unexpected += 1
+        if self._armed_unexpected == 0:
+            events.append(("board_armed_unexpectedly",
+                           {"host_state": self.state.name, "status": int(sample.status)}))
+        return self._armed_unexpected % REDISARM_CYCLES == 0
 
     def _fault(self, fault: Fault, new: list[Fault], *, latch_idle: bool = False) -> None:
         """A fault while commanding latches (the first cause stays), stops commanding and is

@@ -30,6 +30,8 @@ class FaultReason(IntEnum):
     OVER_PRESSURE = 8  # a port pressure above max_pressure_bar
     NON_FINITE = 9  # the controller produced NaN/inf
     OVERRUN = 10  # overrun_budget consecutive cycles missed their deadline
+    BOARD_STATE = 11  # the board reports not being armed while hydrod commands it
+    BOARD_RESTARTED = 12  # the board's clock jumped: it restarted, or the SAMPLE is not its own
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,6 +39,16 @@ class Fault:
     reason: FaultReason
     detail: str
     board_code: FaultCode = FaultCode.NONE
+
+
+#: The soft limits are checked on the position predicted this many periods ahead at the
+#: measured velocity, y + v·T·k: one period until the next check, plus half a period for the
+#: spool and the load to stop after a null command (at 10 Hz a full-speed rod moves 10-15 mm
+#: per period, more than a few-mm margin).
+PREDICTION_PERIODS = 1.5
+#: How far the board's latch clock may run beyond the periods since its last sample before
+#: that is a restart (or a SAMPLE that is not this board's): scheduling jitter is far below.
+BOARD_CLOCK_SLACK_US = 1_000_000
 
 
 class SafetyMonitor:
@@ -51,6 +63,8 @@ class SafetyMonitor:
         self.overruns_in_row = 0
         self._last_count: int | None = None
         self._last_cycle = 0  # the loop cycle of the sample _last_count is from
+        self._last_board_us: int | None = None
+        self._last_board_cycle = 0
         self._stuck_cycles = 0
 
     def latch(self, fault: Fault) -> Fault:
@@ -64,6 +78,7 @@ class SafetyMonitor:
         self.missed_in_row = 0
         self.overruns_in_row = 0
         self._last_count = None
+        self._last_board_us = None
         self._stuck_cycles = 0
 
     def on_missed(self) -> Fault | None:
@@ -87,13 +102,15 @@ class SafetyMonitor:
         return None
 
     def check_sample(
-        self, cycle: int, s: Sample, y_mm: float, p_a_bar: float, p_b_bar: float
+        self, cycle: int, s: Sample, y_mm: float, p_a_bar: float, p_b_bar: float,
+        v_mm_s: float = 0.0, commanding: bool = False,
     ) -> Fault | None:
         """Sequence, board status, sensor plausibility and limits of the SAMPLE of `cycle`.
 
-        `cycle` is the loop's own cycle count (the SYNC seq is it mod 256): the glitch check
-        needs the true number of periods since the last sample, which an 8-bit seq aliases
-        after 256 skipped deadlines.
+        `cycle` is the loop's own cycle count (the SYNC seq is it mod 256): the glitch and
+        board clock checks need the true number of periods since the last sample, which an
+        8-bit seq aliases after 256 skipped deadlines. `commanding`: the host drives the valve,
+        so the board must report itself armed.
         """
         self.missed_in_row = 0
         expected_seq = cycle % SEQ_MODULO
@@ -104,6 +121,17 @@ class SafetyMonitor:
                 FaultReason.BOARD_FAULT,
                 f"board reports fault {s.fault.name} (status {int(s.status):#04x})",
                 s.fault,
+            )
+        fault = self._check_board_clock(cycle, s.board_time_us)
+        if fault is not None:
+            return fault
+        if commanding and Status.ARMED not in s.status:
+            # Disarmed by another node, or reset: whatever the host computes is not applied,
+            # and the controller must not adapt or integrate on a plant it does not drive.
+            return Fault(
+                FaultReason.BOARD_STATE,
+                f"the board reports itself not armed (status {int(s.status):#04x}) while "
+                "hydrod commands it: disarmed by another node, or reset",
             )
         for name, raw in (("p_a", s.p_a_raw), ("p_b", s.p_b_raw)):
             if raw >= self.cal.adc_max:
@@ -122,17 +150,40 @@ class SafetyMonitor:
                 )
         self._last_count = s.encoder_count
         self._last_cycle = cycle
-        if not self.cfg.position_min_mm <= y_mm <= self.cfg.position_max_mm:
-            return Fault(
-                FaultReason.SOFT_LIMIT,
-                f"y = {y_mm:.3f} mm outside the soft limits "
-                f"[{self.cfg.position_min_mm}, {self.cfg.position_max_mm}] mm",
-            )
+        lo, hi = self.cfg.position_min_mm, self.cfg.position_max_mm
+        if not lo <= y_mm <= hi:
+            return Fault(FaultReason.SOFT_LIMIT,
+                         f"y = {y_mm:.3f} mm outside the soft limits [{lo}, {hi}] mm")
+        y_next = y_mm + v_mm_s * self.period_s * PREDICTION_PERIODS
+        if not lo <= y_next <= hi:
+            return Fault(FaultReason.SOFT_LIMIT,
+                         f"y = {y_mm:.3f} mm at {v_mm_s:+.1f} mm/s reaches {y_next:.3f} mm "
+                         f"within {PREDICTION_PERIODS:g} periods: outside the soft limits "
+                         f"[{lo}, {hi}] mm")
         p_max = max(p_a_bar, p_b_bar)
         if p_max > self.cfg.max_pressure_bar:
             return Fault(
                 FaultReason.OVER_PRESSURE,
                 f"pressure {p_max:.1f} bar > max_pressure_bar {self.cfg.max_pressure_bar}",
+            )
+        return None
+
+    def _check_board_clock(self, cycle: int, board_us: int) -> Fault | None:
+        """The board's latch clock must advance, and by no more than the periods since its
+        last sample allow (it wraps at 2**32 us; a restart starts it again near zero)."""
+        last = self._last_board_us
+        periods = max(cycle - self._last_board_cycle, 1)
+        self._last_board_us, self._last_board_cycle = board_us, cycle
+        if last is None:
+            return None
+        dt_us = (board_us - last) & 0xFFFFFFFF
+        limit_us = periods * self.period_s * 1e6 + BOARD_CLOCK_SLACK_US
+        if dt_us == 0 or dt_us > limit_us:
+            self._last_board_us = None  # judged once: the next sample starts a new reference
+            return Fault(
+                FaultReason.BOARD_RESTARTED,
+                f"the board clock moved from {last} to {board_us} us in {periods} period(s): "
+                "the board restarted, or the SAMPLE is not this board's",
             )
         return None
 

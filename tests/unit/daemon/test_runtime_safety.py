@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 import os
 import socket
 import sys
@@ -29,10 +30,57 @@ def monitor(**kw: object) -> SafetyMonitor:
     return SafetyMonitor(SafetyConfig(**kw), CAL, 0.1)  # type: ignore[arg-type]
 
 
-def check(m: SafetyMonitor, s: Sample, cycle: int = 5) -> FaultReason | None:
+def check(m: SafetyMonitor, s: Sample, cycle: int = 5, *, v_mm_s: float = 0.0,
+          commanding: bool = False, board_us: int | None = None) -> FaultReason | None:
+    """The monitor's verdict on `s` as the SAMPLE of `cycle`, latched by a board whose clock
+    says cycle·T (unless `board_us` says otherwise)."""
+    s = replace(s, board_time_us=cycle * 100_000 if board_us is None else board_us)
     f = m.check_sample(cycle, s, CAL.counts_to_mm(s.encoder_count),
-                       CAL.adc_to_bar(s.p_a_raw), CAL.adc_to_bar(s.p_b_raw))
+                       CAL.adc_to_bar(s.p_a_raw), CAL.adc_to_bar(s.p_b_raw), v_mm_s,
+                       commanding)
     return f.reason if f else None
+
+
+def test_a_board_that_reports_itself_disarmed_while_commanded_is_a_board_state_fault() -> None:
+    """While hydrod commands, every SAMPLE must say ARMED: a board disarmed by another node
+    (or reset) no longer applies the command, and the controller would wind up."""
+    assert check(monitor(), sample(status=Status.NONE), commanding=True) == \
+        FaultReason.BOARD_STATE
+    assert check(monitor(), sample(status=Status.ARMED), commanding=True) is None
+    assert check(monitor(), sample(status=Status.NONE), commanding=False) is None
+
+
+def test_a_board_clock_that_jumps_is_a_restart() -> None:
+    """The latch clock must advance by about the periods since the last sample: back to near
+    zero (a restart) or not at all (a replayed SAMPLE) is BOARD_RESTARTED."""
+    m = monitor()
+    assert check(m, sample(seq=5), cycle=5) is None
+    assert check(m, sample(seq=6), cycle=6, board_us=1_234) == FaultReason.BOARD_RESTARTED
+    m = monitor()
+    assert check(m, sample(seq=5), cycle=5) is None
+    assert check(m, sample(seq=6), cycle=6, board_us=500_000) == FaultReason.BOARD_RESTARTED
+    m = monitor()
+    assert check(m, sample(seq=5), cycle=5, board_us=700_000) is None
+    assert check(m, sample(seq=6), cycle=6, board_us=700_000) == FaultReason.BOARD_RESTARTED
+
+
+def test_the_board_clock_may_wrap_and_may_span_skipped_periods() -> None:
+    m = monitor()
+    assert check(m, sample(seq=5), cycle=5, board_us=2**32 - 50_000) is None
+    assert check(m, sample(seq=6), cycle=6, board_us=50_000) is None  # wrapped, 0.1 s later
+    assert check(m, sample(seq=30), cycle=30, board_us=50_000 + 24 * 100_000) is None
+
+
+def test_the_soft_limits_act_on_the_position_predicted_at_the_measured_velocity() -> None:
+    """At 10 Hz a rod at 200 mm/s moves 20 mm per period: 12 mm inside the limit is already
+    too close (y + v·T·1.5 = 30 mm beyond it); the same position at rest is fine."""
+    m = monitor(position_max_mm=112.0)
+    assert check(m, sample(count=100_000), v_mm_s=0.0) is None
+    assert check(monitor(position_max_mm=112.0), sample(count=100_000), v_mm_s=200.0) == \
+        FaultReason.SOFT_LIMIT
+    assert check(monitor(position_min_mm=88.0), sample(count=100_000), v_mm_s=-200.0) == \
+        FaultReason.SOFT_LIMIT
+    assert check(monitor(position_max_mm=112.0), sample(count=100_000), v_mm_s=-200.0) is None
 
 
 def test_a_sample_for_another_sync_is_a_sequence_fault() -> None:
@@ -58,9 +106,9 @@ def test_over_pressure_and_soft_limits() -> None:
 
 def test_encoder_jump_faster_than_max_speed_is_a_glitch() -> None:
     m = monitor(max_speed_mm_s=100.0)  # 10 mm per 0.1 s period
-    assert check(m, sample(count=100_000)) is None
-    assert check(m, sample(count=109_000)) is None
-    assert check(m, sample(count=120_000)) == FaultReason.SENSOR_RANGE
+    assert check(m, sample(seq=5, count=100_000), cycle=5) is None
+    assert check(m, sample(seq=6, count=109_000), cycle=6) is None
+    assert check(m, sample(seq=7, count=120_000), cycle=7) == FaultReason.SENSOR_RANGE
 
 
 def test_an_encoder_jump_after_skipped_deadlines_is_allowed_the_periods_it_spans() -> None:
