@@ -17,7 +17,6 @@ import contextlib
 import json
 import os
 import signal
-import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -44,9 +43,11 @@ from hydrod.control.reference import FromSamples, Ramp, Reference, Sine, Square,
 from hydrod.cycle import LOG_FORMAT, CycleCore, SampleRecord, sample_layout
 from hydrod.drivers import BoardDriver, DriverError, make_driver
 from hydrod.logs.mcap_log import RunLogger
-from hydrod.logs.setup import configure_logging
+from hydrod.logs.setup import configure_logging, say_error
 from hydrod.loop import ControlLoop, LoopResult, status_stream_for
 from hydrod.runtime import Notifier, RuntimeReport, apply_scheduling, freeze_gc
+
+_Handler = Any
 
 EXIT_OK = 0
 EXIT_FAULT = 1
@@ -163,10 +164,11 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
     try:
         built = build_control(cfg)
     except ControlConfigError as exc:
-        log.error("config_invalid", source=source, error=str(exc))
-        print(f"hydrod: {source}: controller: {exc}", file=sys.stderr)
+        say_error(log, "config_invalid", f"hydrod: {source}: controller: {exc}",
+                  source=source, error=str(exc))
         return RunOutcome(EXIT_CONFIG, None, [])
 
+    original = _install_signals(_interrupt)  # until the loop owns the stop: see _StartupInterrupted
     notifier = Notifier()
     driver = make_driver(cfg.link)
     logger: RecordLogger | None = None
@@ -177,13 +179,13 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
             driver.connect()
             ident = driver.handshake()
         except VersionMismatchError as exc:
-            log.error("board_refused", reason="protocol_version", error=str(exc),
-                      local=exc.local, remote=exc.remote)
-            print(f"hydrod: {exc}", file=sys.stderr)
+            say_error(log, "board_refused", f"hydrod: {exc}", reason="protocol_version",
+                      error=str(exc), local=exc.local, remote=exc.remote)
             return RunOutcome(EXIT_BOARD, None, [])
         except DriverError as exc:
-            log.error("board_unreachable", driver=driver.describe(), error=str(exc))
-            print(f"hydrod: board unreachable ({driver.describe()}): {exc}", file=sys.stderr)
+            say_error(log, "board_unreachable",
+                      f"hydrod: board unreachable ({driver.describe()}): {exc}",
+                      driver=driver.describe(), error=str(exc))
             return RunOutcome(EXIT_BOARD, None, [])
         log.info("board_identified", driver=driver.describe(), board_id=ident.board_id,
                  firmware=f"{ident.fw_major}.{ident.fw_minor}.{ident.fw_patch}",
@@ -198,16 +200,17 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
         except OSError as exc:
             # Before ARM: nothing was commanded, and a run that cannot be logged must not start.
             why = exc.strerror or str(exc)
-            log.error("log_unwritable", directory=str(cfg.logging.directory), error=why)
-            print(f"hydrod: {source}: logging.directory {cfg.logging.directory}: cannot create "
-                  f"the run log: {why}", file=sys.stderr)
+            say_error(log, "log_unwritable",
+                      f"hydrod: {source}: logging.directory {cfg.logging.directory}: cannot "
+                      f"create the run log: {why}",
+                      directory=str(cfg.logging.directory), error=why)
             return RunOutcome(EXIT_CONFIG, None, [])
         notifier.ready(f"board {ident.board_id} identified on {driver.describe()}")
         core = CycleCore(cfg, built.controller, built.reference)
         loop = ControlLoop(cfg, driver, core, logger, log,
                            notifier=notifier,
                            status_stream=status_stream_for(cfg.logging.status_line))
-        previous = _install_signals(loop)
+        _install_signals(_stopper(loop))
         try:
             # Collect before arming, not after: between ARM and the first VALVE_CMD the board's
             # command watchdog is running, and on a loaded 2-core PC this first full collection
@@ -220,9 +223,9 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                 # What was lost may be the ack, not the ARM: the board could be armed. Disarm
                 # (best effort) rather than leave it to the board's command watchdog.
                 disarmed = driver.disarm()
-                log.error("arm_refused", error=str(exc), disarmed=disarmed)
+                say_error(log, "arm_refused", f"hydrod: the board refused to arm: {exc}",
+                          error=str(exc), disarmed=disarmed)
                 loop.event("arm_refused", reason=str(exc), disarmed=disarmed)
-                print(f"hydrod: the board refused to arm: {exc}", file=sys.stderr)
                 return RunOutcome(EXIT_BOARD, None, logger.paths)
             loop.event("armed", board_id=ident.board_id)
             log.info("armed", period_s=cfg.period_s, loop_period_s=cfg.loop_period_s,
@@ -230,7 +233,7 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
             wall_s = None if cfg.duration_s is None else cfg.duration_s / cfg.time_scale
             result = loop.run(wall_s)
         finally:
-            _restore_signals(previous)
+            _install_signals(_ignore)  # stopping anyway: a second SIGTERM must not cut clean-up
         if loop.status_stream is not None:
             loop.status_stream.write("\n")
         # A clean stop while a fault is held is not an error, but must not look like no fault.
@@ -245,7 +248,15 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
         logger.close()
         return RunOutcome(result.exit_code, result, logger.paths, logger.writer_cpu_s,
                           logger.writer_cpu_steady_per_sample_s)
+    except _StartupInterrupted as stop:
+        # SIGTERM/SIGINT before the loop ran: nothing was armed by this run (ARM comes last,
+        # after the loop owns the stop); a stop is a clean stop.
+        _install_signals(_ignore)
+        log.info("finished", exit_code=EXIT_OK, reason=stop.signame, cycles=0, samples=0,
+                 missed=0, skipped=0, fault=None, fault_code=0, fault_detail=None)
+        return RunOutcome(EXIT_OK, None, logger.paths if logger is not None else [])
     finally:
+        _install_signals(_ignore)
         notifier.stopping()
         # Each clean-up runs even if one before it raises (a failed log writer's close()
         # raises): the board process must stop and the PM QoS request must not outlive us.
@@ -259,6 +270,7 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                 if rt is not None:
                     rt.release()
                 notifier.close()
+                _restore_signals(original)
 
 
 class RecordLogger:
@@ -325,19 +337,42 @@ def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,
     }
 
 
-_Handler = Any
+_STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 
-def _install_signals(loop: ControlLoop) -> dict[int, _Handler]:
+class _StartupInterrupted(Exception):  # noqa: N818 - a stop request, not an error
+    """SIGTERM/SIGINT during start-up (raised from the handler, out of whatever blocking call
+    was waiting: a board process start, a handshake): the clean-up runs and exit is 0."""
+
+    def __init__(self, signame: str) -> None:
+        super().__init__(signame)
+        self.signame = signame
+
+
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    raise _StartupInterrupted(signal.Signals(signum).name)
+
+
+def _ignore(signum: int, frame: FrameType | None) -> None:
+    """During clean-up: the process is stopping already."""
+
+
+def _stopper(loop: ControlLoop) -> dict[int, _Handler]:
     def stop(signum: int, frame: FrameType | None) -> None:
         loop.request_stop(signal.Signals(signum).name)
 
     def reset(signum: int, frame: FrameType | None) -> None:
         loop.request_reset()
 
+    return {signal.SIGTERM: stop, signal.SIGINT: stop, signal.SIGUSR1: reset}
+
+
+def _install_signals(handlers: dict[int, _Handler] | _Handler) -> dict[int, _Handler]:
+    """Install `handlers` (one per signal, or one handler for SIGTERM and SIGINT); returns the
+    ones they replace. Outside the main thread (tests) signals cannot be handled: a no-op."""
+    table = handlers if isinstance(handlers, dict) else dict.fromkeys(_STOP_SIGNALS, handlers)
     previous: dict[int, _Handler] = {}
-    for sig, handler in ((signal.SIGTERM, stop), (signal.SIGINT, stop), (signal.SIGUSR1, reset)):
-        # Outside the main thread (tests) signals cannot be handled: run without.
+    for sig, handler in table.items():
         with contextlib.suppress(ValueError):
             previous[sig] = signal.signal(sig, handler)
     return previous
@@ -345,4 +380,5 @@ def _install_signals(loop: ControlLoop) -> dict[int, _Handler]:
 
 def _restore_signals(previous: dict[int, _Handler]) -> None:
     for sig, handler in previous.items():
-        signal.signal(sig, handler)
+        with contextlib.suppress(ValueError):
+            signal.signal(sig, handler)

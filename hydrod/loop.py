@@ -33,8 +33,10 @@ from firmware_protocol.errors import ProtocolError
 from firmware_protocol.messages import HEARTBEAT_PERIOD_MS, Sample
 from firmware_protocol.messages import Fault as FaultFrame
 from hydrod.config import HydrodConfig
+from hydrod.control.base import Telemetry
 from hydrod.cycle import CycleCore, CycleResult, Next, SampleRecord
 from hydrod.drivers.base import BoardDriver, DriverError, LinkLostError
+from hydrod.progress import ProgressSnapshot, format_duration
 from hydrod.runtime import Notifier, sleep_until_ns
 from hydrod.safety import Fault, FaultReason
 
@@ -52,6 +54,8 @@ STATUS_INTERVAL_NS = 500_000_000
 #: unplugged, or silent): it is still sent, but waiting the handshake timeout for an ack that
 #: will not come only delays the exit (a board that is alive acks within a few ms).
 SILENT_BOARD_ACK_S = 0.2
+#: Off a terminal, a `progress` line goes to the log this often (on a tty: the status line).
+PROGRESS_INTERVAL_NS = 10_000_000_000
 #: While reconnecting, the loop wakes this often to stay responsive to a stop and to keep
 #: systemd's watchdog fed.
 RECONNECT_POLL_S = 0.05
@@ -319,6 +323,29 @@ class LoopResult:
     skipped: int = 0
     fault: Fault | None = None
     timing: dict[str, float] = field(default_factory=dict)
+    #: tracking error e = x - y over the cycles the controller ran
+    error: ErrorStats = field(default_factory=lambda: ErrorStats())
+    #: the controller's record of its last step (None if it never ran)
+    telemetry: Telemetry | None = None
+
+
+@dataclass
+class ErrorStats:
+    """RMS and largest |e| over the cycles the controller ran (constant memory)."""
+
+    n: int = 0
+    sum_sq_mm2: float = 0.0
+    max_abs_mm: float = 0.0
+
+    def add(self, e_mm: float) -> None:
+        if e_mm == e_mm:  # not NaN
+            self.n += 1
+            self.sum_sq_mm2 += e_mm * e_mm
+            self.max_abs_mm = max(self.max_abs_mm, abs(e_mm))
+
+    @property
+    def rms_mm(self) -> float | None:
+        return math.sqrt(self.sum_sq_mm2 / self.n) if self.n else None
 
 
 class ControlLoop:
@@ -366,7 +393,13 @@ class ControlLoop:
         self._timing_every: Every | None = None
         self._watchdog_every: Every | None = None
         self._status_every: Every | None = None
+        self._progress_every: Every | None = None
         self._last: SampleRecord | None = None
+        self._start_ns = 0
+        self._duration_s: float | None = None
+        self._errors = ErrorStats()
+        self._last_control: Telemetry | None = None
+        self._link_errors_seen = 0
 
     @property
     def clock(self) -> Callable[[], int]:
@@ -401,6 +434,9 @@ class ControlLoop:
             slack = period // 2
             self._timing_every = Every(TIMING_WINDOW_NS, start, slack)
             self._status_every = Every(STATUS_INTERVAL_NS, start, slack)
+            self._progress_every = Every(PROGRESS_INTERVAL_NS, start, slack)
+            self._start_ns = start
+            self._duration_s = duration_s
             wd = self.notifier.watchdog_s
             if wd is not None:
                 self._watchdog_every = Every(round(wd * 1e9 / 4), start, slack)
@@ -446,6 +482,8 @@ class ControlLoop:
         result.fault = self.core.latched
         self._run_stats.fold(self._window)  # the last, partial window
         result.timing = self._run_stats.summary()
+        result.error = self._errors
+        result.telemetry = self._last_control
         self.event("finished", exit_code=result.exit_code, reason=result.reason,
                    cycles=result.cycles, samples=result.samples, missed=result.missed,
                    skipped=result.skipped,
@@ -499,6 +537,9 @@ class ControlLoop:
                          NAN if rec.compute_us is None else rec.compute_us, rec.sync_to_cmd_us)
         self._window.log_call_us.append((clock() - t_log) / 1e3)
         self._last = rec
+        if rec.control is not None:
+            self._errors.add(rec.control.e_mm)
+            self._last_control = rec.control
 
         nxt = self.core.next_action(lost is not None)
         if nxt is Next.STOP:
@@ -519,6 +560,9 @@ class ControlLoop:
         for kind, fields in res.events:
             self.event(kind, **fields)
         fault = res.new_fault
+        if res.disarm and fault is None and self.driver.connected:
+            self.log.warning("board_armed_unexpectedly", cycle=self.cycle,
+                             disarmed=self._disarm())
         if fault is None:
             return
         latched = self.core.latched or fault
@@ -613,11 +657,44 @@ class ControlLoop:
             self.sink.log_timing(self.wall(), stats)
             self._run_stats.fold(self._window)
             self._window.clear()
+            self._warn_link_errors(now)
         self._feed_watchdog(now)
-        if (self.status_stream is not None and self._status_every is not None
-                and self._status_every.due(now)):
-            self.status_stream.write("\r\x1b[2K" + self.status_text())
-            self.status_stream.flush()
+        if self.status_stream is not None:
+            if self._status_every is not None and self._status_every.due(now):
+                self.status_stream.write("\r\x1b[2K" + self.status_text())
+                self.status_stream.flush()
+        elif self._progress_every is not None and self._progress_every.due(now):
+            self.log.info("progress", **self.progress_fields(now))
+
+    def _warn_link_errors(self, now: int) -> None:
+        """Decode and CRC errors on the link reach the journal (throttled), not only the
+        timing channel."""
+        total = self.driver.error_count
+        if total <= self._link_errors_seen or not self.driver.connected:
+            return
+        errors = self.driver.link.take_errors()
+        self.throttle.warn("link_errors", now, new=total - self._link_errors_seen, total=total,
+                           last=str(errors[-1]) if errors else None)
+        self._link_errors_seen = total
+
+    def progress_fields(self, now: int) -> dict[str, Any]:
+        """Where the run stands: time elapsed (wall, and plant time), the share of the duration
+        done with an ETA (wall), cycles, missed, the tracking error so far, the latched fault."""
+        wall_s = (now - self._start_ns) / 1e9
+        fields: dict[str, Any] = {"cycle": self.cycle, "elapsed_s": round(wall_s, 1),
+                                  "plant_time_s": round(wall_s * self.cfg.time_scale, 1),
+                                  "missed": self.core.missed}
+        if self._duration_s:
+            snap = ProgressSnapshot("run", min(wall_s, self._duration_s), self._duration_s,
+                                    "s", wall_s)
+            fields.update(percent=round(100 * snap.fraction, 1),
+                          eta_s=None if snap.eta_s is None else round(snap.eta_s, 1))
+        rms = self._errors.rms_mm
+        fields.update(rms_e_mm=None if rms is None else round(rms, 6),
+                      max_abs_e_mm=round(self._errors.max_abs_mm, 6))
+        latched = self.core.latched
+        fields["fault"] = latched.reason.name if latched else None
+        return fields
 
     def _feed_watchdog(self, now: int) -> None:
         if self._watchdog_every is not None and self._watchdog_every.due(now):
@@ -635,9 +712,13 @@ class ControlLoop:
             w = rec.dac_counts * self.core.cal.dac_volts_per_count
             late = rec.lateness_us
         latched = self.core.latched
-        return (f"cycle {self.cycle:7d}  y {y:8.3f} mm  e {e:+8.3f} mm  w {w:+6.2f} V"
+        text = (f"cycle {self.cycle:7d}  y {y:8.3f} mm  e {e:+8.3f} mm  w {w:+6.2f} V"
                 f"  late {late:6.0f} us  missed {self.core.missed}"
                 f"  fault {latched.reason.name if latched else '-'}")
+        if self._duration_s:
+            p = self.progress_fields(self.clock())
+            text += f"  {p['percent']:5.1f} % ETA {format_duration(p['eta_s'])}"
+        return text
 
     def event(self, kind: str, **fields: Any) -> None:
         self.sink.log_event(self.wall(), {"kind": kind, "cycle": self.cycle, **fields})

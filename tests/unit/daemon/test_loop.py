@@ -497,3 +497,23 @@ def test_run_timing_figures_are_kept_in_bounded_memory_and_within_two_percent() 
         assert out[f"{key}_max_us"] == max(values)
     assert out["log_call_mean_us"] == pytest.approx(sum(every["log"]) / 50_000, rel=1e-12)
     assert out["sync_to_sample_median_us"] == pytest.approx(500.0, rel=0.02)  # NaN: no sample
+
+
+def test_off_a_terminal_the_run_logs_its_progress_every_10_s(tmp_path: Path) -> None:
+    """A 25 s run (virtual time; 5x faster than plant time): `progress` lines at 10 s and 20 s
+    with the share done, an ETA, plant time, cycles, missed samples and the error so far."""
+    import structlog
+
+    cfg = generous_config(tmp_path)
+    with session(cfg) as s, structlog.testing.capture_logs() as logs:
+        vt = VirtualTime()
+        s.loop.clock = vt.clock
+        s.loop.ticker.sleep = vt.sleep
+        s.loop.run(25.0)
+    progress = [e for e in logs if e["event"] == "progress"]
+    assert [p["elapsed_s"] for p in progress] == pytest.approx([10.0, 20.0], abs=0.11)
+    assert [p["plant_time_s"] for p in progress] == pytest.approx([50.0, 100.0], abs=0.6)
+    assert [p["percent"] for p in progress] == pytest.approx([40.0, 80.0], abs=0.5)
+    assert progress[0]["eta_s"] == pytest.approx(15.0, abs=0.2)
+    assert all(p["missed"] == 0 and p["fault"] is None and p["rms_e_mm"] > 0
+               for p in progress)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import signal
@@ -284,3 +285,87 @@ def test_sigterm_while_holding_a_fault_exits_0_and_names_the_fault(tmp_path: Pat
     finished = _finished_line(err)
     assert finished["reason"] == "SIGTERM" and finished["fault"] == "MISSED_SAMPLES"
     assert finished["fault_code"] == int(FaultReason.MISSED_SAMPLES)
+
+
+def _json_lines(err: str) -> list[dict[str, Any]]:
+    """Every stderr line as a JSON object (a line that is not one fails the spec)."""
+    out = []
+    for line in err.splitlines():
+        if line.strip():
+            obj = json.loads(line)
+            assert isinstance(obj, dict), line
+            out.append(obj)
+    return out
+
+
+def test_sigterm_during_start_up_is_a_clean_stop_that_leaves_nothing_behind(
+        tmp_path: Path) -> None:
+    """SIGTERM while the virtual board is still starting: a `finished` line, exit 0, the board
+    process stopped and its temporary directory gone (TMPDIR is this test's)."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hydrod", "run", "--config", str(write_config(tmp_path))],
+        stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 30
+        while not list(tmp.glob("hydrod-sim-*")):  # the board's start has begun
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.005)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    lines = _json_lines(err)
+    finished = [x for x in lines if x["event"] == "finished"]
+    assert finished and finished[-1]["reason"] == "SIGTERM" and finished[-1]["exit_code"] == 0
+    assert not any(x["event"] == "armed" for x in lines)
+    assert list(tmp.iterdir()) == [], "the virtual board's files were left behind"
+
+
+def test_with_json_logs_every_stderr_line_is_json_and_the_error_comes_once(
+        tmp_path: Path) -> None:
+    """A board that cannot be reached (a CAN interface this machine does not have): exit 3,
+    stderr is JSON lines only (jq can read it) and the error is one line with its message."""
+    path = tmp_path / "can.yaml"
+    path.write_text(yaml.safe_dump({"link": {"kind": "can", "interface": "socketcan",
+                                             "channel": "hydrod-no-such-can"},
+                                    "logging": {"directory": str(tmp_path / "runs")}}))
+    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config", str(path)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == EXIT_BOARD, proc.stderr
+    lines = _json_lines(proc.stderr)
+    errors = [x for x in lines if x["level"] == "error"]
+    assert len(errors) == 1 and errors[0]["event"] == "board_unreachable", lines
+    assert "hydrod-no-such-can" in errors[0]["message"]
+
+
+def test_a_config_error_off_a_terminal_is_one_json_line(tmp_path: Path) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text("link: {kind: can, node_id: 300}\n")
+    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config", str(path)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == EXIT_CONFIG
+    (line,) = _json_lines(proc.stderr)
+    assert line["event"] == "config_invalid" and line["level"] == "error"
+    assert any("link.node_id" in e for e in line["errors"]), line
+
+
+def test_run_ends_with_a_summary_and_the_command_to_look_closer(tmp_path: Path) -> None:
+    """The last line of a run: cycles, missed, the tracking error, the friction estimates, the
+    fault, and `hydrod report <log>` (JSON off a terminal)."""
+    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config",
+                           str(write_config(tmp_path, timing="lockstep")), "--duration", "2"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    summary = _json_lines(proc.stderr)[-1]
+    assert summary["event"] == "summary" and summary["cycles"] == 20 and summary["missed"] == 0
+    assert 0 < summary["rms_e_mm"] <= summary["max_abs_e_mm"] < 25
+    assert set(summary["friction_volts"]) == {"f_s_pos_volts", "f_s_neg_volts",
+                                              "f_c_pos_volts", "f_c_neg_volts"}
+    assert summary["fault"] is None
+    log = summary["next"].removeprefix("hydrod report ")
+    assert summary["next"].startswith("hydrod report ") and Path(log).is_file()
