@@ -67,6 +67,16 @@ class StallingClock:
         return time.monotonic_ns() + self.offset_ns
 
 
+def virtual_time_config(tmp_path: Path) -> HydrodConfig:
+    """For runs on VirtualTime: the loop's deadlines cost no real time, so the plant period
+    itself (time_scale 1) and a 90 ms reply window: only a board that really hangs misses."""
+    return sim_config(tmp_path, time_scale=1.0,
+                      link={"kind": "sim", "transport": "serial", "sample_timeout_s": 0.09,
+                            "board": {"timing": "lockstep", "plant": {"name": "table1"},
+                                      "y0_mm": 100.0,
+                                      "control_socket": str(tmp_path / "board.sock")}})
+
+
 class VirtualTime:
     """The loop's clock and sleep on virtual time: a sleep advances it exactly, nothing else
     does, so every deadline is met to the nanosecond whatever the machine's load (the I/O with
@@ -85,7 +95,7 @@ class VirtualTime:
 def test_clean_run_logs_every_cycle_without_gaps(tmp_path: Path) -> None:
     """30 periods of a run on time: 30 cycles, each logged with seq = cycle mod 256, nothing
     missed or skipped, the square wave relative to the rod, and the valve null at the end."""
-    cfg = generous_config(tmp_path)
+    cfg = virtual_time_config(tmp_path)
     with session(cfg) as s:
         vt = VirtualTime()
         s.loop.clock = vt.clock
@@ -500,11 +510,11 @@ def test_run_timing_figures_are_kept_in_bounded_memory_and_within_two_percent() 
 
 
 def test_off_a_terminal_the_run_logs_its_progress_every_10_s(tmp_path: Path) -> None:
-    """A 25 s run (virtual time; 5x faster than plant time): `progress` lines at 10 s and 20 s
-    with the share done, an ETA, plant time, cycles, missed samples and the error so far."""
+    """A 25 s run (virtual time): `progress` lines at 10 s and 20 s with the share done, an
+    ETA, plant time, cycles, missed samples and the error so far."""
     import structlog
 
-    cfg = generous_config(tmp_path)
+    cfg = virtual_time_config(tmp_path)
     with session(cfg) as s, structlog.testing.capture_logs() as logs:
         vt = VirtualTime()
         s.loop.clock = vt.clock
@@ -512,7 +522,7 @@ def test_off_a_terminal_the_run_logs_its_progress_every_10_s(tmp_path: Path) -> 
         s.loop.run(25.0)
     progress = [e for e in logs if e["event"] == "progress"]
     assert [p["elapsed_s"] for p in progress] == pytest.approx([10.0, 20.0], abs=0.11)
-    assert [p["plant_time_s"] for p in progress] == pytest.approx([50.0, 100.0], abs=0.6)
+    assert [p["plant_time_s"] for p in progress] == pytest.approx([10.0, 20.0], abs=0.11)
     assert [p["percent"] for p in progress] == pytest.approx([40.0, 80.0], abs=0.5)
     assert progress[0]["eta_s"] == pytest.approx(15.0, abs=0.2)
     assert all(p["missed"] == 0 and p["fault"] is None and p["rms_e_mm"] > 0
