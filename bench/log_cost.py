@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from hydrod.logs import RunLogger, read_run
+from hydrod.logs.schemas import tuple_logger
 from hydrod.loop import logged_decimals
 
 BASE_FIELDS = [
@@ -102,7 +103,8 @@ class LogCost:
 def file_bytes_split(paths: list[Path]) -> tuple[int, int]:
     """(bytes that grow with the samples, bytes a file has once) of finished MCAP files.
 
-    The growing part is the chunk records and their chunk index records; the rest (magic,
+    The growing part is the chunk records, their message indexes and their chunk index
+    records; the rest (magic,
     header, schemas, channels, metadata, statistics, summary, footer) is paid once per file,
     i.e. once per hour with the daemon's rotate_s. A short run extrapolated to an hour must
     not count that part once per run.
@@ -119,7 +121,8 @@ def file_bytes_split(paths: list[Path]) -> tuple[int, int]:
         for ci in summary.chunk_indexes:
             builder = RecordBuilder()
             ci.write(builder)
-            growing += ci.chunk_length + len(builder.end())  # type: ignore[no-untyped-call]
+            growing += (ci.chunk_length + ci.message_index_length
+                        + len(builder.end()))  # type: ignore[no-untyped-call]
     return growing, total - growing
 
 
@@ -146,8 +149,6 @@ def measure_log_cost(
     ``recorded``: replay the samples of this run log (cycled to ``n_samples``) instead of the
     synthetic source.
     """
-    from hydrod.logs.mcap_log import JSON_BACKEND
-
     if recorded is not None:
         fields, recorded_rows = rows_from_run(recorded)
         rows = [recorded_rows[k % len(recorded_rows)] for k in range(n_samples)]
@@ -184,10 +185,10 @@ def measure_log_cost(
         out_dir = directory or Path(tmp)
         logger = RunLogger(
             out_dir,
-            sample_fields=fields,
+            # the daemon's sample channel and logged precision (hydrod.daemon.open_run_logger)
+            **tuple_logger(fields, logged_decimals(fields)),
             metadata={"config": {"json": '{"bench": true}'}},
             flush_interval_s=scaled_flush,
-            decimals=logged_decimals(fields),  # the daemon's logged precision
         )
         enqueue_ns = np.empty(n_samples, dtype=np.int64)
         logging_cpu_s = feed(logger, enqueue_ns)
@@ -195,7 +196,7 @@ def measure_log_cost(
         growing, once = file_bytes_split(logger.paths)
         run = read_run(logger.paths)
         assert run.n_samples == n_samples, (run.n_samples, n_samples)
-        assert logger.dropped == 0
+        assert logger.lost == 0 and logger.failure is None
         writer_us = logger.writer_cpu_s * 1e6 / n_samples
         enq = enqueue_ns / 1e3
     return LogCost(
@@ -211,7 +212,7 @@ def measure_log_cost(
         bytes_per_sample=size / n_samples,
         # One hour-long file: its growing part scaled to 36000 samples, the fixed part once.
         mb_per_hour_10hz=(growing / n_samples * rate_hz * 3600 + once) / 1e6,
-        json_backend=JSON_BACKEND,
+        json_backend="orjson",
     )
 
 

@@ -42,7 +42,9 @@ from hydrod.control import (
 )
 from hydrod.control.reference import FromSamples, Ramp, Reference, Sine, Square, Step
 from hydrod.drivers import BoardDriver, DriverError, make_driver
-from hydrod.logs.mcap_log import RunLogger
+from hydrod.live import LiveConfig, LiveTap
+from hydrod.logs.mcap_log import DEFAULT_LIVE_PERIOD_S, RunLogger
+from hydrod.logs.schemas import tuple_sample
 from hydrod.logs.setup import configure_logging
 from hydrod.loop import (
     ControlLoop,
@@ -246,13 +248,20 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
               fault=result.fault.reason.name if result.fault else None,
               fault_code=int(result.fault.reason) if result.fault else 0,
               fault_detail=result.fault.detail if result.fault else None)
-        logger.close()
-        return RunOutcome(result.exit_code, result, logger.paths, logger.writer_cpu_s,
+        exit_code = result.exit_code
+        failure = logger.close()
+        if failure is not None:
+            # The logger never raises into the loop: a run whose log failed is not clean.
+            log.error("log_failure", error=failure.describe(), lost=logger.lost)
+            print(f"hydrod: {failure.describe()}; {logger.lost} log records lost",
+                  file=sys.stderr)
+            exit_code = exit_code or EXIT_FAULT
+        return RunOutcome(exit_code, result, logger.paths, logger.writer_cpu_s,
                           logger.writer_cpu_steady_per_sample_s)
     finally:
         notifier.stopping()
-        # Each clean-up runs even if one before it raises (a failed log writer's close()
-        # raises): the board process must stop and the PM QoS request must not outlive us.
+        # Each clean-up runs even if one before it raises: the board process must stop and
+        # the PM QoS request must not outlive us.
         try:
             if logger is not None:
                 logger.close()
@@ -267,20 +276,27 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
 
 def open_run_logger(cfg: HydrodConfig, controller: Controller,
                     metadata: Mapping[str, Mapping[str, str]],
-                    decimals: Mapping[str, int] | None = None) -> RunLogger:
+                    decimals: Mapping[str, int] | None = None,
+                    live: LiveConfig | None = None) -> RunLogger:
     """The run's MCAP logger as the daemon opens it: the controller's sample fields, logged at
     their precision (`logged_decimals`, unless `decimals` says otherwise), with cfg.logging's
-    directory, flush interval, rotation and prefix."""
+    directory, flush interval, rotation and prefix; feeding `hydrod live` if `live.enabled`."""
     fields = sample_fields(controller)
+    # Until the loop logs typed records: the schema and encoder of its value tuples.
+    schema, encoder = tuple_sample(
+        fields, logged_decimals(fields) if decimals is None else decimals)
+    tap = LiveTap(live.socket) if live is not None and live.enabled else None
     return RunLogger(
         cfg.logging.directory,
-        sample_fields=fields,
-        decimals=logged_decimals(fields) if decimals is None else decimals,
+        sample_schema=schema,
+        sample_encoder=encoder,
         metadata=metadata,
         flush_interval_s=cfg.logging.flush_interval_s,
         rotate_bytes=cfg.logging.rotate_bytes,
         rotate_s=cfg.logging.rotate_s,
         prefix=cfg.logging.prefix,
+        live=tap,
+        live_period_s=live.period_s if live is not None else DEFAULT_LIVE_PERIOD_S,
     )
 
 

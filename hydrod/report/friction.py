@@ -172,7 +172,8 @@ class FrictionComparison:
     def estimated_n(self) -> np.ndarray | None:
         if self.estimated_volts is None or self.facts.n_per_volt is None:
             return None
-        return self.estimated_volts * self.facts.n_per_volt
+        out: np.ndarray = self.estimated_volts * self.facts.n_per_volt
+        return out
 
     def _moving(self) -> np.ndarray | None:
         if self.measured_n is None or self.estimated_volts is None:

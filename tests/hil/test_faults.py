@@ -452,7 +452,7 @@ def test_daemon_killed_mid_run_the_board_watchdog_nulls_and_the_log_recovers(
     assert not fixed.truncated
     assert fixed.n_samples == run.n_samples
     assert summary.statistics.message_count == (
-        run.n_samples + len(run.events) + len(run.timing))
+        run.n_samples + len(run.events) + len(run.logs) + len(run.timing))
     assert np.array_equal(fixed.samples["cycle"], run.samples["cycle"])
 
 
@@ -485,7 +485,7 @@ def test_sigterm_stops_cleanly_with_exit_0_and_a_finished_complete_log(rig: Rig)
         assert summary is not None and summary.statistics is not None
         n = sum(1 for _ in reader.iter_messages())
     assert summary.statistics.message_count == n == (
-        run.n_samples + len(run.events) + len(run.timing))
+        run.n_samples + len(run.events) + len(run.logs) + len(run.timing))
 
 
 # ---- link faults: dropped, delayed, corrupted replies ---------------------------------------

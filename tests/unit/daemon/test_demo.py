@@ -18,6 +18,7 @@ from hydrod.commands.demo import (
 from hydrod.config import SafetyConfig, parse_config
 from hydrod.daemon import run_daemon
 from hydrod.logs import RunLogger
+from hydrod.logs.schemas import tuple_logger
 from hydrod.safety import FaultReason
 
 
@@ -91,7 +92,7 @@ def test_summary_of_a_run_that_faulted_before_any_controlled_cycle(tmp_path: Pat
     controlled cycle was logged and names the fault."""
     fields = ["cycle", "y_mm", "r_mm", "e_mm", "f_s_pos_volts", "f_s_neg_volts",
               "f_c_pos_volts", "f_c_neg_volts", "lateness_us", "sync_to_cmd_us", "missed"]
-    logger = RunLogger(tmp_path, sample_fields=fields,
+    logger = RunLogger(tmp_path, **tuple_logger(fields),
                        metadata={"config": {"json": json.dumps({"period_s": 0.1})}})
     nan = float("nan")
     logger.log_sample(1_765_000_000_000_000_000, [0, 100.0, nan, nan, nan, nan, nan, nan,

@@ -12,12 +12,13 @@ from mcap.reader import make_reader
 
 from hydrod.cli import main
 from hydrod.logs import RunLogger, configure_logging
+from hydrod.logs.schemas import tuple_logger
 
 T0_NS = 1_765_000_000_000_000_000
 
 
 def _truncated_log(tmp_path: Path, n: int = 120) -> Path:
-    logger = RunLogger(tmp_path / "logs", sample_fields=["cycle", "y_mm"], metadata={},
+    logger = RunLogger(tmp_path / "logs", **tuple_logger(["cycle", "y_mm"]), metadata={},
                        chunk_bytes=512)
     for k in range(n):
         logger.log_sample(T0_NS + k * 100_000_000, [k, 0.01 * k])

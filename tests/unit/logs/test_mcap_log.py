@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import io
 import json
 import math
 import os
@@ -11,7 +13,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, cast
 
 import numpy as np
 import pytest
@@ -20,13 +22,16 @@ from mcap.reader import make_reader
 from hydrod.config import LoggingConfig
 from hydrod.logs import (
     EVENT_TOPIC,
+    LOG_TOPIC,
     SAMPLE_TOPIC,
     TIMING_TOPIC,
     LogReadError,
     RunLogger,
+    foxglove_schema_problems,
     read_run,
     recover,
 )
+from hydrod.logs.schemas import tuple_logger
 
 FIELDS = ["cycle", "t_mono_ns", "y_mm", "e_mm", "w_volts", "adapted"]
 T0_NS = 1_765_000_000_000_000_000  # a UTC wall-clock time in ns
@@ -41,7 +46,7 @@ def _row(k: int) -> list[float | int]:
 def _write_run(directory: Path, n: int, **kwargs: object) -> RunLogger:
     logger = RunLogger(
         directory,
-        sample_fields=FIELDS,
+        **tuple_logger(FIELDS),
         metadata={"config": {"json": json.dumps({"plant": {"mass_kg": 15.0}})}},
         **kwargs,  # type: ignore[arg-type]
     )
@@ -58,7 +63,7 @@ def _write_run(directory: Path, n: int, **kwargs: object) -> RunLogger:
 def test_round_trip_keeps_every_sample_exactly_with_ints_as_int64(tmp_path: Path) -> None:
     """What goes in comes out: values bit-exact, integer fields int64, bools as 0/1."""
     logger = _write_run(tmp_path, 250)
-    assert logger.dropped == 0
+    assert logger.lost == 0 and logger.failure is None
     run = read_run(logger.paths[0])
     assert not run.truncated
     assert run.sample_fields == FIELDS
@@ -93,13 +98,18 @@ def test_complete_file_is_standard_mcap_with_json_schemas(tmp_path: Path) -> Non
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == {SAMPLE_TOPIC, EVENT_TOPIC, TIMING_TOPIC}
+        assert set(topics) == {SAMPLE_TOPIC, EVENT_TOPIC, LOG_TOPIC, TIMING_TOPIC}
         for ch in topics.values():
             assert ch.message_encoding == "json"
             assert summary.schemas[ch.schema_id].encoding == "jsonschema"
+            assert foxglove_schema_problems(json.loads(summary.schemas[ch.schema_id].data)) == []
+        assert summary.schemas[topics[LOG_TOPIC].schema_id].name == "foxglove.Log"
         schema = json.loads(summary.schemas[topics[SAMPLE_TOPIC].schema_id].data)
         assert list(schema["properties"]) == FIELDS
-        assert all(p["type"] == ["number", "null"] for p in schema["properties"].values())
+        assert all(p["type"] == "number" for p in schema["properties"].values())
+        # message indexes after every chunk: what Foxglove's indexed reader needs
+        assert summary.chunk_indexes
+        assert all(ci.message_index_offsets for ci in summary.chunk_indexes)
         counts = summary.statistics.channel_message_counts
         assert counts[topics[SAMPLE_TOPIC].id] == 40
         msgs = list(reader.iter_messages(topics=[SAMPLE_TOPIC]))
@@ -107,9 +117,10 @@ def test_complete_file_is_standard_mcap_with_json_schemas(tmp_path: Path) -> Non
         assert msgs[3][2].log_time == msgs[3][2].publish_time == T0_NS + 3 * PERIOD_NS
 
 
-def test_nan_and_inf_are_written_as_null_and_read_back_as_nan(tmp_path: Path) -> None:
-    """JSON has no NaN: the file holds null (valid JSON), readers give NaN."""
-    logger = RunLogger(tmp_path, sample_fields=["a", "b", "c"], metadata={})
+def test_nan_and_inf_are_absent_fields_and_read_back_as_nan(tmp_path: Path) -> None:
+    """JSON has no NaN: a missing value is an absent field (not null: the apps' schemas allow
+    one type per field), events and timing too; readers give NaN (None for an event field)."""
+    logger = RunLogger(tmp_path, **tuple_logger(["a", "b", "c"]), metadata={})
     logger.log_sample(T0_NS, [math.nan, math.inf, 1.5])
     numpy_values: list[Any] = [np.float64(-math.inf), 2, np.float32(0.5)]  # numpy scalars too
     logger.log_sample(T0_NS + 1, numpy_values)
@@ -119,13 +130,16 @@ def test_nan_and_inf_are_written_as_null_and_read_back_as_nan(tmp_path: Path) ->
     with open(logger.paths[0], "rb") as f:
         raw = [m.data for _, _, m in make_reader(f).iter_messages()]
     for data in raw:
-        json.loads(data, parse_constant=lambda c: pytest.fail(f"invalid JSON constant {c}"))
+        obj = json.loads(data, parse_constant=lambda c: pytest.fail(f"invalid constant {c}"))
+        assert None not in obj.values(), obj
+    assert json.loads(raw[0]) == {"c": 1.5}
     run = read_run(logger.paths)
     assert np.isnan(run.samples["a"]).all()
     assert math.isnan(run.samples["b"][0]) and run.samples["b"][1] == 2.0
     assert run.samples["c"].tolist() == [1.5, 0.5]
-    assert run.events[0]["value"] is None and run.events[0]["nested"] == [None, 1.0]
-    assert run.timing[0]["p99_us"] is None
+    assert "value" not in run.events[0] and run.events[0]["nested"] == [None, 1.0]
+    assert run.events[0]["code"] is None  # a known event field that is absent reads as None
+    assert "p99_us" not in run.timing[0]
 
 
 def test_rotation_by_duration_gives_files_with_same_channels_and_metadata(tmp_path: Path) -> None:
@@ -147,9 +161,19 @@ def test_rotation_by_size_keeps_files_near_the_limit(tmp_path: Path) -> None:
     """rotate_bytes starts a new file once the current one has reached the limit."""
     logger = _write_run(tmp_path, 400, rotate_bytes=4000, chunk_bytes=1024)
     assert len(logger.paths) >= 3
-    sizes = [p.stat().st_size for p in logger.paths]
-    assert all(s < 4000 + 4096 for s in sizes), sizes
+    # The data section of every file but the last ends within two chunks past the limit
+    # (the summary after it repeats the schemas, a fixed ~5 kB).
+    data_ends = [_summary_start(p) for p in logger.paths]
+    assert all(s < 4000 + 2 * 1024 + 512 for s in data_ends[:-1]), data_ends
     assert read_run(logger.paths).samples["cycle"].tolist() == list(range(400))
+
+
+def _summary_start(path: Path) -> int:
+    """Where a complete file's summary section starts (its footer says)."""
+    data = path.read_bytes()
+    footer = data[-8 - 29:-8]  # opcode, length, summary start, summary offset start, crc
+    assert footer[0] == 0x02
+    return int.from_bytes(footer[9:17], "little")
 
 
 def _chunk_ends(path: Path) -> list[tuple[int, int]]:
@@ -193,7 +217,8 @@ _CHILD = r"""
 import sys, time
 from pathlib import Path
 from hydrod.logs import RunLogger
-logger = RunLogger(Path(sys.argv[1]), sample_fields=["cycle", "y_mm"], metadata={},
+from hydrod.logs.schemas import tuple_logger
+logger = RunLogger(Path(sys.argv[1]), **tuple_logger(["cycle", "y_mm"]), metadata={},
                    flush_interval_s=float(sys.argv[2]))
 next_t = time.monotonic()
 k = 0
@@ -254,13 +279,14 @@ def test_recover_writes_a_complete_file_that_make_reader_reads(tmp_path: Path) -
     res = recover(cut, out)
     assert res.truncated and res.bytes_read < res.src_size
     assert res.messages == res.per_topic[SAMPLE_TOPIC] + res.per_topic.get(TIMING_TOPIC, 0)
-    assert res.metadata_records == 2
+    assert res.metadata_records == 2 and not res.upgraded
     with open(out, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         assert summary.statistics.message_count == res.messages
-        assert {m.name for m in reader.iter_metadata()} == {"config", "versions"}
+        assert {m.name for m in reader.iter_metadata()} == {"config", "versions",
+                                                             "recovered_from"}
     again = read_run(out)
     assert not again.truncated
     assert again.samples["e_mm"].tolist() == truncated.samples["e_mm"].tolist()
@@ -283,24 +309,28 @@ def test_readers_reject_missing_and_non_mcap_files_by_name(tmp_path: Path) -> No
 
 
 def test_logger_rejects_bad_arguments_with_clear_errors(tmp_path: Path) -> None:
-    """Field names, value counts, metadata types, event kinds and intervals are checked."""
+    """Field names, schemas the apps would refuse, metadata types, event kinds and intervals
+    are checked at construction, naming the argument."""
     with pytest.raises(ValueError, match="not a valid field name"):
-        RunLogger(tmp_path, sample_fields=["ok", "bad name"], metadata={})
+        tuple_logger(["ok", "bad name"])
     with pytest.raises(ValueError, match="duplicated"):
-        RunLogger(tmp_path, sample_fields=["a", "a"], metadata={})
-    with pytest.raises(TypeError, match=r"metadata\['config'\]\['json'\]"):
-        RunLogger(tmp_path, sample_fields=["a"], metadata={"config": {"json": 3}})  # type: ignore[dict-item]
-    with pytest.raises(ValueError, match="flush_interval_s"):
-        RunLogger(tmp_path, sample_fields=["a"], metadata={}, flush_interval_s=2.0)
-    with pytest.raises(ValueError, match=r"flush_interval_s: 1e-10 must be in \[0.001, 1\]"):
-        RunLogger(tmp_path, sample_fields=["a"], metadata={}, flush_interval_s=1e-10)
-    with pytest.raises(ValueError, match="decimals: 'z' is not one of the sample_fields"):
-        RunLogger(tmp_path, sample_fields=["a"], metadata={}, decimals={"z": 3})
+        tuple_logger(["a", "a"])
+    with pytest.raises(ValueError, match="decimals: 'z' is not one of the sample fields"):
+        tuple_logger(["a"], {"z": 3})
     with pytest.raises(ValueError, match=r"decimals\['a'\]: 3.5 must be an integer in \[0, 15\]"):
-        RunLogger(tmp_path, sample_fields=["a"], metadata={}, decimals={"a": 3.5})  # type: ignore[dict-item]
-    logger = RunLogger(tmp_path, sample_fields=["a", "b"], metadata={})
-    with pytest.raises(ValueError, match="got 1 values for 2 sample_fields"):
-        logger.log_sample(T0_NS, [1.0])
+        tuple_logger(["a"], {"a": 3.5})  # type: ignore[dict-item]
+    nullable = {"type": "object", "properties": {"a": {"type": ["number", "null"]}}}
+    with pytest.raises(ValueError, match=r"sample_schema: .*a: unsupported type \['number'"):
+        RunLogger(tmp_path, sample_schema=nullable, sample_encoder=dict, metadata={})
+    ok = tuple_logger(["a"])
+    with pytest.raises(TypeError, match=r"metadata\['config'\]\['json'\]"):
+        RunLogger(tmp_path, **ok, metadata={"config": {"json": 3}})  # type: ignore[dict-item]
+    with pytest.raises(ValueError, match="flush_interval_s"):
+        RunLogger(tmp_path, **ok, metadata={}, flush_interval_s=2.0)
+    with pytest.raises(ValueError, match=r"flush_interval_s: 1e-10 must be in \[0.001, 1\]"):
+        RunLogger(tmp_path, **ok, metadata={}, flush_interval_s=1e-10)
+    assert not list(tmp_path.iterdir())  # a refused logger creates no file
+    logger = RunLogger(tmp_path, **tuple_logger(["a", "b"]), metadata={})
     with pytest.raises(ValueError, match="kind"):
         logger.log_event(T0_NS, {"code": 3})
     logger.close()
@@ -309,9 +339,24 @@ def test_logger_rejects_bad_arguments_with_clear_errors(tmp_path: Path) -> None:
         logger.log_sample(T0_NS, [1.0, 2.0])
 
 
+def test_a_record_the_encoder_refuses_is_lost_counted_and_the_rest_is_written(
+        tmp_path: Path) -> None:
+    """log_sample never encodes (the loop only enqueues): a bad record (here a value tuple of
+    the wrong length) fails in the writer, is counted as lost and named in ``failure``; the
+    records after it are still written."""
+    logger = RunLogger(tmp_path, **tuple_logger(["a", "b"]), metadata={})
+    logger.log_sample(T0_NS, [1.0, 2.0])
+    logger.log_sample(T0_NS + 1, [1.0])  # must not raise here
+    logger.log_sample(T0_NS + 2, [3.0, 4.0])
+    failure = logger.close()
+    assert failure is not None and failure.op == "encode" and "got 1 values" in failure.error
+    assert logger.lost == 1
+    assert read_run(logger.paths).samples["a"].tolist() == [1.0, 3.0]
+
+
 def test_writer_flushes_on_its_own_without_close(tmp_path: Path) -> None:
     """Samples reach the file within the flush interval while the logger stays open."""
-    logger = RunLogger(tmp_path, sample_fields=["a"], metadata={}, flush_interval_s=0.05)
+    logger = RunLogger(tmp_path, **tuple_logger(["a"]), metadata={}, flush_interval_s=0.05)
     for k in range(5):
         logger.log_sample(T0_NS + k, [k])
     deadline = time.monotonic() + 10.0  # generous: this is a liveness check, not a timing one
@@ -323,76 +368,69 @@ def test_writer_flushes_on_its_own_without_close(tmp_path: Path) -> None:
     assert seen == 5
 
 
-def test_a_failing_disk_is_reported_by_close_and_counts_dropped_records(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """If writing fails (e.g. ENOSPC) the loop is not killed: records are counted as dropped
-    and close() raises RunLoggerError naming the file and the cause."""
-    import errno
+class FillingFile(io.RawIOBase):
+    """A log file on a disk that fills up: writes succeed until ``room`` bytes were written,
+    then one short write, then ENOSPC (what a full disk gives; EFBIG and EIO behave alike)."""
 
-    from hydrod.logs import RunLoggerError
-    from hydrod.logs.mcap_log import _File
+    def __init__(self, path: Path, room: int, errno_code: int = errno.ENOSPC) -> None:
+        self._f = open(path, "xb", buffering=0)  # noqa: SIM115 - closed by close()
+        self.room = room
+        self.errno_code = errno_code
+        self.full = False
 
-    def full(self: _File, kind: int, log_time_ns: int, data: bytes) -> None:
-        raise OSError(errno.ENOSPC, "No space left on device")
+    def writable(self) -> bool:
+        return True
 
-    logger = RunLogger(tmp_path, sample_fields=["a"], metadata={}, flush_interval_s=0.05)
-    monkeypatch.setattr(_File, "add", full)
-    logger.log_sample(T0_NS, [1.0])
-    deadline = time.monotonic() + 10.0  # liveness bound, not a timing assertion
-    while logger.error is None and time.monotonic() < deadline:
-        time.sleep(0.02)
-    for k in range(3):
-        logger.log_sample(T0_NS + k, [2.0])  # must not raise in the loop
-    with pytest.raises(RunLoggerError, match="No space left on device"):
-        logger.close()
-    assert logger.dropped == 4  # the one in hand when the writer failed, and the 3 after
-    assert isinstance(logger.error, OSError)
+    def write(self, b: Any) -> int:
+        data = bytes(b)
+        if self.room <= 0:
+            self.full = True
+            raise OSError(self.errno_code, os.strerror(self.errno_code))
+        n = self._f.write(data[: self.room]) or 0
+        self.room -= n
+        return n
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def close(self) -> None:
+        self._f.close()
+        super().close()
 
 
-_DISK_FULL_CHILD = r"""
-import os, resource, sys, time
-from pathlib import Path
-from hydrod.logs import RunLogger, RunLoggerError, read_run
-logger = RunLogger(Path(sys.argv[1]), sample_fields=["cycle", "x"], metadata={},
-                   flush_interval_s=0.05)
-# A file-size limit a few chunks past the header: write(2) takes part of the chunk that
-# crosses it, then fails with EFBIG (Python ignores SIGXFSZ), as a full disk fails with ENOSPC.
-limit = os.path.getsize(logger.paths[0]) + 3000
-resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
-sent = 0
-for k in range(2000):
-    logger.log_sample(k, [k, k * 0.123456789])  # must never raise in the loop
-    sent += 1
-    if logger.error is not None:
-        break
-    time.sleep(0.005)
-for k in range(5):
-    logger.log_sample(k, [0, 0.0])
-    sent += 1
-try:
-    logger.close()
-    print("close did not raise")
-except RunLoggerError as exc:
-    resource.setrlimit(resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY,) * 2)
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EFBIG, errno.EIO],
+                         ids=["ENOSPC", "EFBIG", "EIO"])
+def test_a_disk_that_fills_up_is_seen_at_once_and_every_lost_record_is_counted(
+        tmp_path: Path, code: int) -> None:
+    """A writer failure never reaches the loop: log calls go on returning, ``failure`` names
+    the file and the error as soon as the writer saw it (the loop polls it), ``lost`` counts
+    every record that is not in the file, and close() does not raise."""
+    opened: list[FillingFile] = []
+
+    def opener(path: Path) -> IO[bytes]:
+        f = FillingFile(path, room=6000, errno_code=code)
+        opened.append(f)
+        return cast(IO[bytes], f)
+
+    logger = RunLogger(tmp_path, **tuple_logger(["cycle", "x"]), metadata={},
+                       flush_interval_s=0.01, opener=opener)
+    sent = 0
+    deadline = time.monotonic() + 30.0  # liveness bound, not a timing assertion
+    while logger.failure is None and time.monotonic() < deadline:
+        logger.log_sample(T0_NS + sent, [sent, sent * 0.123456789])
+        sent += 1
+        time.sleep(0.002)
+    failure = logger.failure
+    assert failure is not None and failure.op == "write" and failure.errno == code
+    assert failure.path == logger.paths[0] and os.strerror(code) in failure.describe()
+    for _k in range(5):  # after the failure: refused and counted, never raised
+        logger.log_sample(T0_NS + sent, [sent, 0.0])
+        sent += 1
+    assert logger.close() is failure
     run = read_run(logger.paths[0])
-    print(sent, run.n_samples, logger.dropped, os.path.getsize(logger.paths[0]) - limit,
-          type(exc.__cause__).__name__)
-"""
-
-
-def test_a_disk_that_fills_up_mid_chunk_loses_only_counted_records(tmp_path: Path) -> None:
-    """A real short write then a failing one (a file-size limit, in a child process): the loop
-    never sees an exception, close() reports the failure, and every record sent is either read
-    back from the file (up to its last complete chunk) or counted in ``dropped``."""
-    res = subprocess.run([sys.executable, "-c", _DISK_FULL_CHILD, str(tmp_path)],
-                         capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0, res.stderr
-    sent, read_back, dropped, over_limit, cause = res.stdout.split()
-    assert cause == "OSError"
-    assert int(over_limit) <= 0  # the file stops at the limit: the chunk that crossed it is cut
-    assert int(read_back) > 0 and int(dropped) > 5
-    assert int(read_back) + int(dropped) == int(sent)
+    assert run.truncated and run.n_samples > 0
+    assert run.n_samples + logger.lost == sent, (run.n_samples, logger.lost, sent)
+    assert opened[0].full
 
 
 def test_a_rotated_set_whose_last_file_was_cut_reads_back(tmp_path: Path) -> None:
@@ -410,11 +448,11 @@ def test_a_rotated_set_whose_last_file_was_cut_reads_back(tmp_path: Path) -> Non
 
 
 def test_fields_given_decimals_are_logged_rounded_and_the_schema_says_so(tmp_path: Path) -> None:
-    """decimals={"e_mm": 4}: e_mm is written as round(e, 4) (NaN still null), every other field
+    """decimals={"e_mm": 4}: e_mm is written as round(e, 4) (NaN absent), every other field
     keeps every bit, and the sample schema records the precision for readers (hydrod replay)."""
-    from hydrod.logs.mcap_log import SAMPLE_SCHEMA_NAME, round_to_decimals, schema_decimals
+    from hydrod.logs.schemas import SAMPLE_SCHEMA_NAME, round_to_decimals, schema_decimals
 
-    logger = RunLogger(tmp_path, sample_fields=FIELDS, metadata={}, decimals={"e_mm": 4})
+    logger = RunLogger(tmp_path, **tuple_logger(FIELDS, {"e_mm": 4}), metadata={})
     rows = [_row(k) for k in range(30)]
     rows[7][3] = math.nan
     for k, row in enumerate(rows):
@@ -439,7 +477,7 @@ def test_fields_given_decimals_are_logged_rounded_and_the_schema_says_so(tmp_pat
 def test_round_to_decimals_is_short_and_passes_non_finite_values() -> None:
     """The logged value is a multiple of 10**-d to the double (short repr); NaN, inf and huge
     values pass unchanged."""
-    from hydrod.logs.mcap_log import round_to_decimals
+    from hydrod.logs.schemas import round_to_decimals
 
     rng = random.Random(3)
     for _ in range(2000):
@@ -451,100 +489,3 @@ def test_round_to_decimals_is_short_and_passes_non_finite_values() -> None:
     assert math.isnan(round_to_decimals(math.nan, 4))
     assert round_to_decimals(math.inf, 4) == math.inf
     assert round_to_decimals(-1e300, 9) == -1e300
-
-
-def test_at_a_steady_rate_each_chunk_ends_with_the_sample_the_next_would_make_too_old(
-        tmp_path: Path) -> None:
-    """flush_interval_s bounds how long a record waits. With 0.33 s and a sample every 50 ms,
-    the 7th sample of a chunk is the last one before the oldest would wait longer, so
-    log_sample wakes the writer right after it (not the writer's timer, 30 ms later): chunks
-    of 7 (the median and most flushes, so that one late wake-up on a loaded machine does not
-    decide)."""
-    logger = RunLogger(tmp_path, sample_fields=["cycle"], metadata={}, flush_interval_s=0.33)
-    t0 = time.monotonic()
-    for k in range(50):
-        time.sleep(max(0.0, t0 + 0.05 * k - time.monotonic()))
-        logger.log_sample(T0_NS + k * PERIOD_NS, [k])
-    logger.close()
-    with open(logger.paths[0], "rb") as f:
-        summary = make_reader(f).get_summary()
-    assert summary is not None
-    times = read_run(logger.paths[0]).sample_log_time_ns
-    sizes = [int(((times >= c.message_start_time) & (times <= c.message_end_time)).sum())
-             for c in summary.chunk_indexes]
-    assert sum(sizes) == 50
-    assert sorted(sizes[:-1])[len(sizes[:-1]) // 2] == 7, sizes
-    woken, timed = logger.flushes
-    assert woken + timed == len(sizes) - 1  # the last chunk is written by close()
-    assert timed <= 1, logger.flushes
-    # One wake-up per chunk, not two: the timer, armed after a drain, covers the next sample
-    # (the slack of 3 is for late wake-ups on a loaded machine; armed from the drain it
-    # fired before every chunk's last sample: ~14 here).
-    assert logger.wakeups <= woken + timed + 1 + 3, (logger.wakeups, logger.flushes)
-
-
-def test_a_lone_record_is_flushed_by_the_writers_timer_within_the_interval(
-        tmp_path: Path) -> None:
-    """No sample follows to wake the writer: its own timer writes the chunk, and the file on
-    disk (still open, no footer) holds the record before the logger is closed."""
-    logger = RunLogger(tmp_path, sample_fields=["cycle"], metadata={}, flush_interval_s=0.3)
-    logger.log_sample(T0_NS, [41])
-    deadline = time.monotonic() + 10.0  # generous: only "eventually", never a speed target
-    while logger.flushes == (0, 0) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert logger.flushes == (0, 1)
-    run = read_run(logger.paths[0])
-    assert run.truncated and run.samples["cycle"].tolist() == [41]
-    logger.close()
-
-
-def test_an_event_right_after_a_chunk_makes_log_event_wake_the_writer_to_re_arm(
-        tmp_path: Path) -> None:
-    """After a chunk the writer's timer assumes the next record comes no sooner than 3/4 of a
-    sample gap after the last sample. An event logged right after the chunk, with no sample
-    following, wakes the writer to re-arm its timer for the event's own interval (else the
-    event would wait up to 3/4 of a gap longer than the interval)."""
-    logger = RunLogger(tmp_path, sample_fields=["cycle"], metadata={}, flush_interval_s=0.3)
-    t0 = time.monotonic()
-    for k in range(8):  # 0.2 s apart: every 2nd sample makes the one before too old
-        time.sleep(max(0.0, t0 + 0.2 * k - time.monotonic()))
-        logger.log_sample(T0_NS + k * PERIOD_NS, [k])
-    deadline = time.monotonic() + 10.0  # liveness bounds, never speed targets
-    while read_run(logger.paths[0]).n_samples < 8 and time.monotonic() < deadline:
-        time.sleep(0.002)  # until the chunk with the 8th sample is on disk
-    flushed, timed, wakeups = sum(logger.flushes), logger.flushes[1], logger.wakeups
-    logger.log_event(T0_NS + 8 * PERIOD_NS, {"kind": "fault", "code": 3})
-    deadline = time.monotonic() + 10.0
-    while sum(logger.flushes) == flushed and time.monotonic() < deadline:
-        time.sleep(0.005)
-    assert sum(logger.flushes) == flushed + 1 and logger.flushes[1] == timed + 1
-    # Woken twice for it: by log_event to re-arm, then by the re-armed timer (without the
-    # re-arm only the first timer, armed 0.15 s past the last sample, would wake it).
-    assert logger.wakeups >= wakeups + 2, (logger.wakeups, wakeups)
-    run = read_run(logger.paths[0])
-    assert run.truncated and [e["kind"] for e in run.events] == ["fault"]
-    logger.close()
-
-
-def test_a_sample_sooner_than_the_timer_assumed_after_a_pause_makes_log_sample_re_arm(
-        tmp_path: Path) -> None:
-    """The loop was away (a reconnect) longer than the interval: its first sample is flushed
-    at once and the writer's next timer assumes the next record comes half an interval later
-    (the cap). A sample right after must make log_sample wake the writer to re-arm, or it
-    would wait that much too long if the loop then stopped again (a link lost again)."""
-    logger = RunLogger(tmp_path, sample_fields=["cycle"], metadata={}, flush_interval_s=0.3)
-    time.sleep(0.4)
-    logger.log_sample(T0_NS, [0])  # flushed at once: the next one would be too old
-    deadline = time.monotonic() + 10.0  # liveness bounds, never speed targets
-    while sum(logger.flushes) < 1 and time.monotonic() < deadline:
-        time.sleep(0.002)
-    assert logger.flushes == (1, 0)
-    wakeups = logger.wakeups
-    logger.log_sample(T0_NS + 1, [1])
-    deadline = time.monotonic() + 10.0
-    while sum(logger.flushes) < 2 and time.monotonic() < deadline:
-        time.sleep(0.005)
-    assert logger.flushes == (1, 1)
-    assert logger.wakeups >= wakeups + 2, (logger.wakeups, wakeups)  # re-arm, then the timer
-    assert read_run(logger.paths[0]).samples["cycle"].tolist() == [0, 1]
-    logger.close()

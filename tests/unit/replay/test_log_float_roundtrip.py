@@ -9,7 +9,12 @@ import struct
 
 import orjson
 
-from hydrod.logs.mcap_log import encode_sample
+from hydrod.logs.schemas import encode_sample_object, tuple_sample
+
+
+def encode_sample(names: list[str], values: list[float | int]) -> bytes:
+    """What the logger writes for a sample of today's value tuples (hydrod.daemon)."""
+    return encode_sample_object(tuple_sample(names)[1](values))
 
 
 def bits(x: float) -> int:
@@ -32,10 +37,12 @@ def test_every_finite_float_round_trips_bit_for_bit() -> None:
     assert not bad, bad[:5]
 
 
-def test_non_finite_values_are_written_as_null() -> None:
-    """What the replay has to allow for: NaN and ±inf all become null (indistinguishable)."""
-    out = orjson.loads(encode_sample(["a", "b", "c"], [math.nan, math.inf, -math.inf]))
-    assert out == {"a": None, "b": None, "c": None}
+def test_non_finite_values_are_left_out() -> None:
+    """What the replay has to allow for: NaN and ±inf are all absent (indistinguishable; the
+    readers give null/NaN back, as for an older log's null)."""
+    out = orjson.loads(encode_sample(["a", "b", "c", "d"],
+                                     [math.nan, math.inf, -math.inf, 1.0]))
+    assert out == {"d": 1.0}
 
 
 def test_integers_stay_exact() -> None:

@@ -17,6 +17,7 @@ import pytest
 
 from hydrod.logs import RunLogger, read_run
 from hydrod.logs.read import RunData
+from hydrod.logs.schemas import tuple_logger
 from hydrod.report import summarize
 from hydrod.report.figures import fig_displacement, fig_error, fig_friction
 from hydrod.report.friction import compare_friction
@@ -72,7 +73,7 @@ def log_run(tmp: Path, time_scale: float, config_has_period: bool = True) -> Run
     if config_has_period:
         config["period_s"] = PERIOD_S
     wall_period_ns = round(PERIOD_S / time_scale * 1e9)
-    logger = RunLogger(tmp, sample_fields=FIELDS,
+    logger = RunLogger(tmp, **tuple_logger(FIELDS),
                        metadata={"config": {"json": json.dumps(config)}})
     for row in plant_rows():
         k = int(row["cycle"])

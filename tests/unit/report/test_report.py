@@ -11,6 +11,7 @@ import pytest
 
 from hydrod.cli import main
 from hydrod.logs import RunLogger, read_run
+from hydrod.logs.schemas import tuple_logger
 from hydrod.report import full_summary, make_report, plant_facts
 from hydrod.report.friction import compare_friction
 from hydrod.report.summary import find_steps, summarize
@@ -74,7 +75,7 @@ def write(tmp: Path, rows: list[dict[str, float]], fields: list[str],
           config: dict[str, object] | None = CONFIG, skip: set[int] | None = None,
           events: list[dict[str, object]] | None = None) -> Path:
     meta = {"config": {"json": json.dumps(config)}} if config is not None else {}
-    logger = RunLogger(tmp, sample_fields=fields, metadata=meta)
+    logger = RunLogger(tmp, **tuple_logger(fields), metadata=meta)
     for k, row in enumerate(rows):
         if skip and k in skip:
             continue
