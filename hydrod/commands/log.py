@@ -49,7 +49,9 @@ def _recover(args: argparse.Namespace) -> int:
         return _err(f"{exc.filename or dst}: {exc.strerror or exc}")
     state = "truncated" if res.truncated else "complete"
     print(f"{src}: {state}, read {res.bytes_read} of {res.src_size} bytes"
-          + (f" (stopped at: {res.stop_reason})" if res.stop_reason else ""))
+          + (f" (stopped at: {res.stop_reason})" if res.stop_reason else "")
+          + ("; written by an older hydrod: rewritten in the current form" if res.upgraded
+             else ""))
     topics = ", ".join(f"{t} {n}" for t, n in sorted(res.per_topic.items())) or "none"
     print(f"{dst}: {res.messages} messages recovered ({topics}), "
           f"{res.metadata_records} metadata records")
@@ -57,7 +59,10 @@ def _recover(args: argparse.Namespace) -> int:
 
 
 def _iso(ns: int) -> str:
-    return datetime.fromtimestamp(ns / 1e9, tz=UTC).isoformat(timespec="milliseconds")
+    try:
+        return datetime.fromtimestamp(ns / 1e9, tz=UTC).isoformat(timespec="milliseconds")
+    except (OverflowError, OSError, ValueError):  # a log time no clock gives
+        return f"{ns} ns"
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -83,6 +88,7 @@ def _info(args: argparse.Namespace) -> int:
         "duration_s": float((t[-1] - t[0]) / 1e9) if t.size else 0.0,
         "sample_fields": run.sample_fields,
         "metadata": sorted(run.metadata),
+        "replaced": [str(p) for p in run.replaced],
     }
     if args.json:
         print(json.dumps(out, indent=2))
@@ -95,4 +101,6 @@ def _info(args: argparse.Namespace) -> int:
           f"({out['start_utc']} .. {out['end_utc']})")
     print(f"fields ({len(run.sample_fields)}): {' '.join(run.sample_fields)}")
     print(f"metadata: {', '.join(out['metadata']) or 'none'}")
+    for path in out["replaced"]:
+        print(f"{path}: left out, its recovered copy was read instead")
     return 0

@@ -55,12 +55,23 @@ def _table(summary: dict[str, Any], figures: list[Path]) -> str:
         ("rms_error_rest_mm", "RMS error at rest", "mm"),
         ("lateness_p99_us", "wake-up lateness p99", "µs"),
     ]
-    lines = [f"{label:40s} {_fmt(summary.get(key)):>12s} {unit}".rstrip()
-             for key, label, unit in rows]
+    why = summary.get("why_missing", {})
+    lines = []
+    for key, label, unit in rows:
+        value = summary.get(key)
+        if value is None:  # never a bare "n/a mm": say why
+            lines.append(f"{label:40s} {'n/a':>12s} ({why.get(key, 'not computable')})")
+        else:
+            lines.append(f"{label:40s} {_fmt(value):>12s} {unit}".rstrip())
     fr = summary.get("friction", {})
-    lines.append(f"{'friction RMS (measured - est., moving)':40s} "
-                 f"{_fmt(fr.get('rms_difference_n')):>12s} N")
-    lines.append(f"{'friction correlation':40s} {_fmt(fr.get('correlation')):>12s}")
+    for key, label, unit in (("rms_difference_n", "friction RMS (measured - est., moving)", "N"),
+                             ("correlation", "friction correlation", "")):
+        value = fr.get(key)
+        if value is None:
+            reason = "see the notes below" if fr.get("problems") else "not computable"
+            lines.append(f"{label:40s} {'n/a':>12s} ({reason})")
+        else:
+            lines.append(f"{label:40s} {_fmt(value):>12s} {unit}".rstrip())
     for problem in fr.get("problems", []):
         lines.append(f"  note: {problem}")
     faults = summary.get("faults", [])
@@ -69,6 +80,8 @@ def _table(summary: dict[str, Any], figures: list[Path]) -> str:
         lines.append(f"  cycle {f.get('cycle')}: {f.get('code')} {f.get('reason', '')}".rstrip())
     if summary.get("truncated"):
         lines.append("log: TRUNCATED (read up to the last complete chunk)")
+    for path in summary.get("replaced", []):
+        lines.append(f"log: {path} left out: its recovered copy was read instead")
     for path in figures:
         lines.append(f"figure: {path}")
     return "\n".join(lines)
@@ -86,6 +99,13 @@ def _run(args: argparse.Namespace) -> int:
         return 1
     except OSError as exc:
         print(f"hydrod report: error: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    except (ValueError, ArithmeticError, MemoryError) as exc:
+        # What the readers let through but the figures cannot take (values no hydrod logs):
+        # bad input, named, never a traceback.
+        names = " ".join(str(p) for p in runs)
+        print(f"hydrod report: error: {names}: cannot make a report of this log: "
+              f"{type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
     if args.json:
         print(json.dumps({**report.summary, "figures": [str(p) for p in report.figures]},

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hydrod.logs.read import RunData, read_run
+from hydrod.logs.read import LogReadError, RunData, read_run
 from hydrod.report.friction import FrictionComparison, compare_friction, plant_facts
 from hydrod.report.summary import summarize
 
@@ -34,6 +34,7 @@ def full_summary(run: RunData, cmp: FrictionComparison | None = None) -> dict[st
         {"path": str(f.path), "truncated": f.truncated, "stop_reason": f.stop_reason}
         for f in run.files
     ]
+    out["replaced"] = [str(p) for p in run.replaced]
     return out
 
 
@@ -42,6 +43,12 @@ def make_report(paths: Any, out_dir: Path | None) -> Report:
     from hydrod.report.figures import write_figures  # matplotlib only when drawing
 
     run = read_run(paths)
+    if run.n_samples == 0:
+        names = ", ".join(str(f.path) for f in run.files)
+        kinds = ", ".join(str(e.get("kind")) for e in run.events[:5]) or "none"
+        why = "; ".join(f"{f.path}: {f.stop_reason}" for f in run.files if f.stop_reason)
+        raise LogReadError(f"{names}: no samples to report on (events: {kinds})"
+                           + (f"; reading stopped: {why}" if why else ""))
     cmp = compare_friction(run)
     figures = write_figures(run, cmp, out_dir) if out_dir is not None else []
     return Report(full_summary(run, cmp), figures)

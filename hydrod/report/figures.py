@@ -89,14 +89,15 @@ def fig_displacement(run: RunData) -> Figure:
 
 
 def fig_error(run: RunData) -> Figure:
-    """Fig. 10: the tracking error e = y − x, with the valve command below for context."""
+    """Fig. 10: the tracking error e = x − y (model output minus measured position, as the
+    controller logs e_mm), with the valve command below for context."""
     axis = time_axis(run)
     t = axis.t_s
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(11, 7), sharex=True,
                                    gridspec_kw={"height_ratios": [1.4, 1]})
     e = run.field("e_mm")
     if e is not None:
-        ax1.plot(t, e, color="tab:red", label="e = y − x")
+        ax1.plot(t, e, color="tab:red", label="e = x − y")
         ax1.axhline(0.0, color="0.3", lw=0.8)
         ax1.set_ylabel("error e [mm]")
         fin = e[np.isfinite(e)]

@@ -184,7 +184,8 @@ def summarize(run: RunData) -> dict[str, Any]:
       same on the wall clock; ``time_basis``: how the plant time was got (``cycle``: from
       cycle × period_s), ``time_scale``: the config's.
     - ``cycles``: samples logged; ``missing_cycles``: see :func:`missing_cycles`.
-    - ``rms_error_mm``, ``max_abs_error_mm``: over the whole run, of ``e_mm`` (y − x);
+    - ``rms_error_mm``, ``max_abs_error_mm``: over the whole run, of ``e_mm`` (e = x − y:
+      model output minus measured position);
       ``rms_error_second_half_mm``: over the second half of the run (by plant time).
     - ``steady_state_error_mm``: mean |e| at the last sample of each reference plateau.
     - ``rms_error_motion_mm``: RMS of e in the first 3 s after each reference step (and after
@@ -192,6 +193,7 @@ def summarize(run: RunData) -> dict[str, Any]:
       ``rms_error_rest_mm``: RMS of e at all other samples.
     - ``lateness_p99_us``: 99th percentile of the loop's wake-up lateness (wall clock).
     - ``faults``: fault events (cycle, code, reason, log time).
+    - ``why_missing``: for each figure that is None, why (:func:`why_missing`).
     """
     axis = time_axis(run)
     t = axis.t_s
@@ -236,4 +238,48 @@ def summarize(run: RunData) -> dict[str, Any]:
         lat = lat[np.isfinite(lat)]
         if lat.size:
             out["lateness_p99_us"] = _round(float(np.percentile(lat, 99)), 3)
+    out["why_missing"] = why_missing(run, out, t)
     return out
+
+
+def why_missing(run: RunData, out: dict[str, Any], t: np.ndarray) -> dict[str, str]:
+    """For each figure of merit that is None: why it could not be computed from this log."""
+    why: dict[str, str] = {}
+    e = run.field("e_mm")
+    r = run.field("r_mm")
+    if e is None:
+        no_e = "the log has no e_mm field"
+    elif not np.isfinite(e).any():
+        no_e = "no controlled cycle was logged (e_mm has no value)"
+    else:
+        no_e = "no e_mm value in that window"
+    for key in ("rms_error_mm", "max_abs_error_mm", "rms_error_second_half_mm"):
+        if out.get(key) is None:
+            why[key] = no_e
+    steps = find_steps(r, t) if r is not None else None
+    if out.get("steady_state_error_mm") is None:
+        if e is None or not np.isfinite(e).any():
+            why["steady_state_error_mm"] = no_e
+        elif steps is None:
+            why["steady_state_error_mm"] = "the log has no r_mm field"
+        elif steps.continuous:
+            why["steady_state_error_mm"] = "the reference changes every cycle (no plateaus)"
+        else:
+            why["steady_state_error_mm"] = "no complete reference plateau was logged"
+    for key in ("rms_error_motion_mm", "rms_error_rest_mm"):
+        if out.get(key) is None:
+            if e is None or not np.isfinite(e).any():
+                why[key] = no_e
+            elif steps is None:
+                why[key] = "the log has no r_mm field"
+            elif steps.continuous:
+                why[key] = "the reference changes every cycle (no steps to time from)"
+            elif not steps.step_idx.size:
+                why[key] = "the reference has no step"
+            else:
+                why[key] = "no e_mm value in that part of the run"
+    if out.get("lateness_p99_us") is None:
+        why["lateness_p99_us"] = ("the log has no lateness_us field"
+                                  if run.field("lateness_us") is None
+                                  else "no lateness_us value was logged")
+    return why
