@@ -32,7 +32,10 @@ def test_a_truncated_log_replays_what_is_there_and_says_so(
     whole = rewrite(rotated, tmp_path / "whole.mcap", chunk_size=2048)
     data = whole.read_bytes()
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: int(len(data) * 0.6)])
+    # 60 % into the data section (the summary after it repeats the schemas: its size is not
+    # the samples')
+    summary_start = int.from_bytes(data[-8 - 29 + 9:-8 - 29 + 17], "little")
+    cut.write_bytes(data[: int(summary_start * 0.6)])
     code, out, _ = run_cli([str(cut)], capsys)
     assert code == 0
     assert "TRUNCATED" in out and "MATCH" in out
