@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import stat
 from pathlib import Path
 
 import pytest
@@ -11,7 +13,7 @@ import structlog
 from mcap.reader import make_reader
 
 from hydrod.cli import main
-from hydrod.logs import RunLogger, configure_logging
+from hydrod.logs import RunLogger, configure_logging, recover
 from hydrod.logs.schemas import tuple_logger
 
 T0_NS = 1_765_000_000_000_000_000
@@ -95,3 +97,18 @@ def test_console_logging_is_readable_and_level_is_checked(
     with pytest.raises(ValueError, match="'verbose' is not one of"):
         configure_logging(level="verbose")
     configure_logging(json=True, level="warning")
+
+
+def test_log_files_are_0640_and_new_directories_0750_whatever_the_umask(tmp_path: Path) -> None:
+    old = os.umask(0)
+    try:
+        logger = RunLogger(tmp_path / "a" / "b", **tuple_logger(["cycle"]), metadata={})
+        logger.log_sample(T0_NS, [1])
+        logger.close()
+        out = recover(logger.paths[0], tmp_path / "a" / "copy.mcap")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(logger.paths[0].stat().st_mode) == 0o640
+    assert stat.S_IMODE(out.dst.stat().st_mode) == 0o640
+    for d in (tmp_path / "a", tmp_path / "a" / "b"):
+        assert stat.S_IMODE(d.stat().st_mode) == 0o750, d
