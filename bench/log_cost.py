@@ -11,7 +11,8 @@ per sample (process CPU time of the paced loop with logging minus the same loop 
 bytes per sample and MB per hour at 10 Hz. Targets (issue 5): <= 50 µs per sample
 in total and <= 10 MB per hour.
 
-    /tmp/venv/bin/python bench/log_cost.py [--samples N] [--flush-interval S] [--fields N]
+    .venv/bin/python bench/log_cost.py [--samples N] [--flush-interval S] [--fields N]
+        [--feed-hz HZ] [--from RUN.mcap] [--live]
 """
 
 from __future__ import annotations
@@ -19,10 +20,13 @@ from __future__ import annotations
 import argparse
 import math
 import random
+import socket
 import tempfile
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -143,11 +147,13 @@ def measure_log_cost(
     feed_hz: float = 400.0,
     directory: Path | None = None,
     recorded: Path | None = None,
+    live: bool = False,
 ) -> LogCost:
     """Measure logging cost and size; ``feed_hz`` compresses time, chunking stays as at 10 Hz.
 
     ``recorded``: replay the samples of this run log (cycled to ``n_samples``) instead of the
-    synthetic source.
+    synthetic source. ``live``: the logger also feeds a LiveTap, drained by a reader thread
+    standing in for `hydrod live` (what the live view costs the writer thread).
     """
     if recorded is not None:
         fields, recorded_rows = rows_from_run(recorded)
@@ -183,12 +189,16 @@ def measure_log_cost(
     baseline_cpu_s = feed(None, scratch)  # same loop, same sleeps, no logging
     with tempfile.TemporaryDirectory() as tmp:
         out_dir = directory or Path(tmp)
+        tap, reader = (_live_pair(Path(tmp) / "live.sock") if live else (None, None))
         logger = RunLogger(
             out_dir,
             # the daemon's sample channel and logged precision (hydrod.daemon.open_run_logger)
             **tuple_logger(fields, logged_decimals(fields)),
             metadata={"config": {"json": '{"bench": true}'}},
             flush_interval_s=scaled_flush,
+            live=tap,
+            # forwarded as often, relative to the samples, as the daemon's 0.05 s at 10 Hz
+            live_period_s=min(0.05 * rate_hz / feed_hz, scaled_flush) if live else 0.05,
         )
         enqueue_ns = np.empty(n_samples, dtype=np.int64)
         logging_cpu_s = feed(logger, enqueue_ns)
@@ -199,6 +209,8 @@ def measure_log_cost(
         assert logger.lost == 0 and logger.failure is None
         writer_us = logger.writer_cpu_s * 1e6 / n_samples
         enq = enqueue_ns / 1e3
+        if reader is not None:
+            reader.join(timeout=10)
     return LogCost(
         samples=n_samples,
         fields=len(fields),
@@ -216,6 +228,26 @@ def measure_log_cost(
     )
 
 
+def _live_pair(path: Path) -> tuple[Any, threading.Thread]:
+    """A LiveTap and a thread that drains its socket as `hydrod live` would."""
+    from hydrod.live import LiveTap
+
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    srv.bind(str(path))
+    srv.listen(1)
+
+    def drain() -> None:
+        conn, _ = srv.accept()
+        while conn.recv(1 << 18):
+            pass
+        conn.close()
+        srv.close()
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    return LiveTap(path), reader
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--samples", type=int, default=3000)
@@ -225,13 +257,16 @@ def main() -> None:
                     help="real feed rate (10 = true real time: caches cold, as on the rig)")
     ap.add_argument("--from", dest="recorded", type=Path, metavar="RUN.mcap",
                     help="replay the samples of a recorded run instead of synthetic ones")
+    ap.add_argument("--live", action="store_true",
+                    help="also feed a live tap (drained by a thread, as hydrod live would)")
     args = ap.parse_args()
     for fi in args.flush_interval:
         cost = measure_log_cost(args.samples, n_fields=args.fields, flush_interval_s=fi,
-                                recorded=args.recorded, feed_hz=args.feed_hz)
+                                recorded=args.recorded, feed_hz=args.feed_hz, live=args.live)
         what = f"samples of {args.recorded}" if args.recorded else "synthetic samples"
         print(f"--- flush every {fi} s at 10 Hz ({cost.samples_per_chunk:.0f} samples/chunk), "
-              f"{cost.fields} fields, {cost.samples} {what} fed at {args.feed_hz:g} Hz, "
+              + ("live tap fed, " if args.live else "")
+              + f"{cost.fields} fields, {cost.samples} {what} fed at {args.feed_hz:g} Hz, "
               f"JSON via {cost.json_backend}")
         for key, value in asdict(cost).items():
             if isinstance(value, float):

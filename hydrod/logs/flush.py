@@ -22,10 +22,12 @@ Decisions (each is made here and nowhere else):
    does not fire before the chunk's last sample: one wake-up per chunk. A record that comes
    sooner than that is :data:`REARM`: the producer wakes the writer only to re-arm.
 5. A wake-up that was not a write request writes only if the oldest record is due.
-6. With a live tap (``live_ns``), the writer also wakes every ``live_ns`` and, when records
-   wait, forwards them (:data:`FORWARD`: encoded, sent to the tap, added to the open chunk)
-   without ending the chunk; the chunk is still written by rules 1-5, its age counted from
-   its oldest record.
+6. With a live tap (``live_ns``), the writer also wakes ``live_ns`` after the oldest record
+   it has not forwarded yet (with none waiting: ``live_ns`` after the cover of rule 4, so
+   that at a steady rate it wakes once per sample or batch, never for nothing) and forwards
+   what waits (:data:`FORWARD`: encoded, sent to the tap, added to the open chunk) without
+   ending the chunk; the chunk is still written by rules 1-5, its age counted from its
+   oldest record.
 """
 
 from __future__ import annotations
@@ -116,8 +118,12 @@ class FlushPolicy:
         first = self._first_waiting()  # read after publishing the cover: no record slips by
         due = (first if first is not None else cover) + self.interval_ns - self.margin_ns
         wait = max(due - now, 0)
-        if self.live_ns is not None and wait > self.live_ns:
-            wait = self.live_ns
+        if self.live_ns is not None:
+            # Forward the oldest waiting record live_ns after it came; with none waiting,
+            # live_ns after the cover (a record sooner than that re-arms, as above).
+            waiting = self.oldest_ns
+            forward = (waiting if waiting is not None else cover) + self.live_ns - now
+            wait = min(wait, max(forward, 0))
         return wait
 
     def on_wake(self, write_requested: bool) -> int:

@@ -61,6 +61,7 @@ from hydrod.logs.schemas import (
     log_message,
     sample_property,
     sample_schema,
+    schema_decimals,
 )
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -443,7 +444,7 @@ def read_run(path_or_paths: str | Path | Iterable[str | Path]) -> RunData:
             if isinstance(record, Schema) and record.name == SAMPLE_SCHEMA_NAME and not fields:
                 schema = _schema_json(record)
                 fields = _sample_fields_of(schema)
-                decimals = _decimals(schema)
+                decimals = schema_decimals(schema)
                 for name in fields:
                     columns.setdefault(name, [None] * len(sample_times))
             elif isinstance(record, Channel):
@@ -495,17 +496,6 @@ def read_run(path_or_paths: str | Path | Iterable[str | Path]) -> RunData:
         decimals=decimals,
         replaced=replaced,
     )
-
-
-def _decimals(schema: Mapping[str, Any]) -> dict[str, int]:
-    out: dict[str, int] = {}
-    props = schema.get("properties")
-    if isinstance(props, Mapping):
-        for name, prop in props.items():
-            d = prop.get(DECIMALS_KEYWORD) if isinstance(prop, Mapping) else None
-            if isinstance(d, int) and not isinstance(d, bool):
-                out[str(name)] = d
-    return out
 
 
 def _column(values: Sequence[Any]) -> np.ndarray:

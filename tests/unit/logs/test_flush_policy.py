@@ -193,6 +193,10 @@ def test_with_a_live_tap_records_are_forwarded_within_the_live_period(period_ms:
     if period_ms == 100:  # forwarding does not change when chunks are written
         assert [len(c) for c in w.chunks] == [10, 10, 10]
         assert w.flushes == ["requested"] * 3
+        # one wake-up per sample (its forward), none for nothing (+1 at the start)
+        assert w.wakeups <= n + 1, w.wakeups
+    else:  # 1 kHz: one wake-up per 50 ms batch (and per chunk write)
+        assert w.wakeups <= 3000 // 50 + 2 * len(w.chunks) + 2, w.wakeups
     assert w.policy.on_wake(False) in (WAIT, FORWARD, WRITE)
 
 
