@@ -40,9 +40,10 @@ from hydrod.control import (
     make_controller,
 )
 from hydrod.control.reference import FromSamples, Ramp, Reference, Sine, Square, Step
-from hydrod.cycle import LOG_FORMAT, CycleCore, SampleRecord, sample_layout
+from hydrod.cycle import LOG_FORMAT, CycleCore, sample_layout
 from hydrod.drivers import BoardDriver, DriverError, make_driver
-from hydrod.logs.mcap_log import RunLogger
+from hydrod.live import LiveConfig, LiveTap
+from hydrod.logs.mcap_log import DEFAULT_LIVE_PERIOD_S, RunLogger
 from hydrod.logs.setup import configure_logging, say_error
 from hydrod.loop import ControlLoop, LoopResult, status_stream_for
 from hydrod.runtime import Notifier, RuntimeReport, apply_scheduling, freeze_gc
@@ -171,7 +172,7 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
     original = _install_signals(_interrupt)  # until the loop owns the stop: see _StartupInterrupted
     notifier = Notifier()
     driver = make_driver(cfg.link)
-    logger: RecordLogger | None = None
+    logger: RunLogger | None = None
     rt: RuntimeReport | None = None
     try:
         try:
@@ -196,7 +197,8 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
             log.warning("realtime_degraded", detail=warning)
         try:
             logger = open_run_logger(cfg, built.controller,
-                                     _metadata(cfg, source, driver, rt.as_metadata()))
+                                     _metadata(cfg, source, driver, rt.as_metadata()),
+                                     live=cfg.live)
         except OSError as exc:
             # Before ARM: nothing was commanded, and a run that cannot be logged must not start.
             why = exc.strerror or str(exc)
@@ -245,8 +247,15 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
               fault=result.fault.reason.name if result.fault else None,
               fault_code=int(result.fault.reason) if result.fault else 0,
               fault_detail=result.fault.detail if result.fault else None)
-        logger.close()
-        return RunOutcome(result.exit_code, result, logger.paths, logger.writer_cpu_s,
+        exit_code = result.exit_code
+        failure = logger.close()
+        if failure is not None:
+            # The logger never raises into the loop: a run whose log failed is not clean.
+            say_error(log, "log_failure",
+                      f"hydrod: {failure.describe()}; {logger.lost} log records lost",
+                      error=failure.describe(), lost=logger.lost)
+            exit_code = exit_code or EXIT_FAULT
+        return RunOutcome(exit_code, result, logger.paths, logger.writer_cpu_s,
                           logger.writer_cpu_steady_per_sample_s)
     except _StartupInterrupted as stop:
         # SIGTERM/SIGINT before the loop ran: nothing was armed by this run (ARM comes last,
@@ -258,8 +267,8 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
     finally:
         _install_signals(_ignore)
         notifier.stopping()
-        # Each clean-up runs even if one before it raises (a failed log writer's close()
-        # raises): the board process must stop and the PM QoS request must not outlive us.
+        # Each clean-up runs even if one before it raises: the board process must stop and
+        # the PM QoS request must not outlive us.
         try:
             if logger is not None:
                 logger.close()
@@ -273,42 +282,27 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                 _restore_signals(original)
 
 
-class RecordLogger:
-    """The run's RunLogger fed with SampleRecords (hydrod.cycle): flattened by the record's
-    layout (absent fields as NaN in the logger's positional form)."""
-
-    def __init__(self, logger: RunLogger, controller: Controller) -> None:
-        self.logger = logger
-        self._layout = sample_layout(controller)
-        self._names = self._layout.names
-
-    def log_sample(self, log_time_ns: int, record: SampleRecord) -> None:
-        flat = self._layout.flatten(record)
-        nan = float("nan")
-        self.logger.log_sample(log_time_ns, [flat.get(n, nan) for n in self._names])
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.logger, name)
-
-
 def open_run_logger(cfg: HydrodConfig, controller: Controller,
-                    metadata: Mapping[str, Mapping[str, str]]) -> RecordLogger:
+                    metadata: Mapping[str, Mapping[str, str]],
+                    live: LiveConfig | None = None) -> RunLogger:
     """The run's MCAP logger as the daemon opens it: the sample channel of the controller's
-    record layout (hydrod.cycle.sample_layout), with cfg.logging's directory, flush interval,
-    rotation and prefix."""
+    record layout (hydrod.cycle.sample_layout: its schema, and its flattening as the encoder,
+    run in the writer thread), with cfg.logging's directory, flush interval, rotation and
+    prefix; feeding `hydrod live` if `live.enabled`."""
     layout = sample_layout(controller)
-    decimals = {f.name: f.decimals for f in layout.fields if f.decimals is not None}
-    logger = RunLogger(
+    tap = LiveTap(live.socket) if live is not None and live.enabled else None
+    return RunLogger(
         cfg.logging.directory,
-        sample_fields=list(layout.names),
-        decimals=decimals,
+        sample_schema=layout.json_schema(),
+        sample_encoder=layout.flatten,
         metadata=metadata,
         flush_interval_s=cfg.logging.flush_interval_s,
         rotate_bytes=cfg.logging.rotate_bytes,
         rotate_s=cfg.logging.rotate_s,
         prefix=cfg.logging.prefix,
+        live=tap,
+        live_period_s=live.period_s if live is not None else DEFAULT_LIVE_PERIOD_S,
     )
-    return RecordLogger(logger, controller)
 
 
 def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,

@@ -17,8 +17,9 @@ import structlog
 
 from hydrod.config import HydrodConfig, parse_config
 from hydrod.cycle import CycleCore
-from hydrod.daemon import RecordLogger, build_control, open_run_logger
+from hydrod.daemon import build_control, open_run_logger
 from hydrod.drivers import BoardDriver, make_driver
+from hydrod.logs.mcap_log import RunLogger
 from hydrod.loop import ControlLoop
 from sim_target.control import query_status
 
@@ -57,7 +58,7 @@ class Session:
     cfg: HydrodConfig
     driver: BoardDriver
     loop: ControlLoop
-    logger: RecordLogger
+    logger: RunLogger
     control_socket: str
 
     def board_status(self) -> dict[str, Any]:
@@ -70,7 +71,7 @@ def session(cfg: HydrodConfig) -> Iterator[Session]:
     until the test has looked at it."""
     driver = make_driver(cfg.link)
     driver.start()
-    logger: RecordLogger | None = None
+    logger: RunLogger | None = None
     try:
         driver.connect()
         driver.handshake()

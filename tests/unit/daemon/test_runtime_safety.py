@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 import os
 import socket
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
