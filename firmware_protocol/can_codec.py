@@ -11,7 +11,7 @@ from typing import Any, Final, Literal
 
 import can
 
-from ._fields import LOOKUPS, make_packer, py_value
+from ._fields import LOOKUPS, make_packer, make_unpacker
 from .errors import DecodeError, EncodeError, SequenceError, UnknownMessageError
 from .layout import (
     LAYOUT_BY_TYPE,
@@ -110,16 +110,7 @@ assert _STATUS_LOOKUP is not None and _FAULT_LOOKUP is not None
 
 def _generic_handler(lay: MessageLayout) -> _FrameHandler:
     (fr,) = lay.can_frames
-    unpack = fr.struct.unpack
-    fields = fr.fields
-    cls: Any = lay.message_type
-    name = lay.name
-
-    def handle(data: bytes) -> Message:
-        values = unpack(data)
-        return cls(**{f.name: py_value(name, f, v) for f, v in zip(fields, values, strict=True)})  # type: ignore[no-any-return]
-
-    return handle
+    return make_unpacker(lay, fr.fields, fr.struct)
 
 
 class CanDecoder:
@@ -222,7 +213,8 @@ class CanDecoder:
             )
         stale = self._pending_a
         self._pending_a = (seq, status, encoder, p_a)
-        self._drop_stale("A", seq, b, stale)
+        differs = stale is not None and stale[1:] != (status, encoder, p_a)
+        self._drop_stale("A", seq, b, stale, differs)
         return None
 
     def _sample_b(self, data: bytes) -> Message | None:
@@ -244,7 +236,8 @@ class CanDecoder:
             )
         stale = self._pending_b
         self._pending_b = (seq, p_b, time_us, fault)
-        self._drop_stale("B", seq, a, stale)
+        differs = stale is not None and stale[1:] != (p_b, time_us, fault)
+        self._drop_stale("B", seq, a, stale, differs)
         return None
 
     def _drop_stale(
@@ -253,6 +246,7 @@ class CanDecoder:
         seq: int,
         partner: tuple[int, int, int, int] | None,
         stale: tuple[int, int, int, int] | None,
+        differs: bool,
     ) -> None:
         other = "B" if half == "A" else "A"
         if partner is not None:  # the partner slot holds another seq: it can never complete now
@@ -268,4 +262,10 @@ class CanDecoder:
             raise SequenceError(
                 f"SAMPLE seq {stale[0]} incomplete: SAMPLE_{half} seq {seq} arrived before "
                 f"SAMPLE_{other} seq {stale[0]}; dropped the seq {stale[0]} half"
+            )
+        if differs:
+            # Two different halves of one kind for one seq: two boards answered the SYNC.
+            raise SequenceError(
+                f"two different SAMPLE_{half} halves for seq {seq} (a second responder on the "
+                "bus?): kept the later one"
             )

@@ -14,18 +14,19 @@ from enum import IntFlag
 from importlib import resources
 from pathlib import Path
 
-from .layout import LAYOUTS, NODE_ID_MAX, NODE_ID_MIN, STATUS_MASK, Field
+from .layout import LAYOUTS, NODE_ID_MAX, NODE_ID_MIN, STATUS_MASK, Bits, Field
 from .messages import PROTOCOL_VERSION, Status
 
 DBC_FILENAME = "hydrod_board.dbc"
 _NODE_NAME = {"host": "HOST", "board": "BOARD"}
 
 
-def _signal(f: Field, start_bit: int, receiver: str) -> str:
-    sign = "-" if f.signed else "+"
+def _signal(f: Field | Bits, start_bit: int, length: int, signed: bool, receiver: str) -> str:
+    sign = "-" if signed else "+"
+    unit = getattr(f, "unit", "")
     return (
-        f" SG_ {f.name} : {start_bit}|{8 * f.size}@1{sign} (1,0) [{f.lo}|{f.hi}] "
-        f'"{f.unit}" {receiver}'
+        f" SG_ {f.name} : {start_bit}|{length}@1{sign} (1,0) [{f.lo}|{f.hi}] "
+        f'"{unit}" {receiver}'
     )
 
 
@@ -66,13 +67,22 @@ def generate_dbc(node_id: int = 1) -> str:
         lines.append(f"BO_ {ident} {fr.name}: {fr.dlc} {sender}")
         offset = 0
         for f in fr.fields:
-            lines.append(_signal(f, offset, receiver))
+            if f.parts:
+                # Bit fields sharing one wire integer (little endian: bit n of the integer is
+                # DBC bit offset + n).
+                for bits in f.parts:
+                    lines.append(_signal(bits, offset + bits.shift, bits.width, False, receiver))
+            else:
+                lines.append(_signal(f, offset, 8 * f.size, f.signed, receiver))
             offset += 8 * f.size
-            if f.kind is not None and issubclass(f.kind, IntFlag):
-                comments.append(f'CM_ SG_ {ident} {f.name} "{_status_comment()}";')
-            elif f.kind is not None:
-                choices = " ".join(f'{int(m)} "{m.name}"' for m in f.kind)
-                values.append(f"VAL_ {ident} {f.name} {choices} ;")
+            for a in f.attributes():
+                if a.kind is None or a.kind is bool:
+                    continue
+                if issubclass(a.kind, IntFlag):
+                    comments.append(f'CM_ SG_ {ident} {a.name} "{_status_comment()}";')
+                else:
+                    choices = " ".join(f'{int(m)} "{m.name}"' for m in a.kind)  # type: ignore[attr-defined]
+                    values.append(f"VAL_ {ident} {a.name} {choices} ;")
         lines.append("")
         doc = (lay.message_type.__doc__ or lay.name).strip().splitlines()[0].replace('"', "'")
         part = f" (part {lay.can_frames.index(fr) + 1} of 2)" if len(lay.can_frames) > 1 else ""

@@ -45,3 +45,7 @@ class VersionMismatchError(ProtocolError):
 
 class LinkError(ProtocolError):
     """The transport under a Link failed (CAN bus error, serial port gone, OS error)."""
+
+
+class DatagramError(DecodeError):
+    """A udp_multicast datagram that is not a python-can frame (dropped, counted)."""

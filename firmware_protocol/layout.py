@@ -15,6 +15,8 @@ from enum import IntEnum, IntFlag
 from typing import TYPE_CHECKING, Any, Final, Literal
 
 from .messages import (
+    SESSION_MAX,
+    SESSION_MIN,
     BoardHeartbeat,
     BoardState,
     Command,
@@ -29,6 +31,8 @@ from .messages import (
     Identify,
     Message,
     Sample,
+    Session,
+    SessionResult,
     Status,
     Sync,
     ValveCmd,
@@ -60,15 +64,75 @@ STATUS_MASK: Final = int(
 )
 
 
+#: What a field's value may be: an IntEnum (a member), an IntFlag (only defined bits), bool
+#: (0 or 1 on the wire), or None (a plain integer in lo..hi).
+Kind = type[IntEnum] | type[IntFlag] | type[bool] | None
+
+
+def _kind_range(kind: Kind, lo: int, hi: int) -> tuple[int, int]:
+    if kind is bool:
+        return 0, 1
+    if kind is not None and issubclass(kind, IntFlag):
+        return 0, STATUS_MASK
+    if kind is not None:
+        return int(min(kind)), int(max(kind))  # type: ignore[type-var]
+    return lo, hi
+
+
+def _allowed(kind: Kind, lo: int, hi: int) -> frozenset[int]:
+    if kind is None:
+        raise TypeError("a plain integer field has a range, not a value set")
+    if kind is bool:
+        return frozenset((0, 1))
+    if issubclass(kind, IntFlag):
+        return frozenset(v for v in range(STATUS_MASK + 1) if v & ~STATUS_MASK == 0)
+    return frozenset(int(m) for m in kind)  # type: ignore[union-attr]
+
+
+@dataclass(frozen=True, slots=True)
+class Bits:
+    """A message attribute packed into some bits of a wire integer (see Field.parts)."""
+
+    name: str
+    shift: int
+    width: int
+    kind: Kind = None
+    min_value: int | None = None
+    lo: int = field(init=False)
+    hi: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        lo = 0 if self.min_value is None else self.min_value
+        lo, hi = _kind_range(self.kind, lo, (1 << self.width) - 1)
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.width) - 1
+
+    def allowed(self) -> frozenset[int]:
+        """Every legal value (enum/flag/bool attributes; plain ones use lo..hi)."""
+        return _allowed(self.kind, self.lo, self.hi)
+
+
 @dataclass(frozen=True, slots=True)
 class Field:
-    """One field on the wire: its message attribute name, struct code and value set."""
+    """One integer on the wire: its message attribute name, struct code and value set.
+
+    A field with `parts` is one wire integer that carries several message attributes in its
+    bits (HELLO's session and FORCE flag, which must share the two bytes HELLO has had since
+    version 1); its own `name` then names the wire integer only.
+    """
 
     name: str
     code: str
-    #: IntEnum: the value must be a member; IntFlag: only defined bits may be set.
-    kind: type[IntEnum] | type[IntFlag] | None = None
+    kind: Kind = None
     unit: str = ""
+    #: a narrower range than the wire type's (e.g. session ids 1..SESSION_MAX)
+    min_value: int | None = None
+    max_value: int | None = None
+    parts: tuple[Bits, ...] = ()
     lo: int = field(init=False)
     hi: int = field(init=False)
     size: int = field(init=False)
@@ -76,10 +140,11 @@ class Field:
 
     def __post_init__(self) -> None:
         lo, hi, size, signed = _INT_CODES[self.code]
-        if self.kind is not None and issubclass(self.kind, IntFlag):
-            hi = STATUS_MASK
-        elif self.kind is not None:
-            lo, hi = min(self.kind), max(self.kind)
+        lo, hi = _kind_range(self.kind, lo, hi)
+        if self.min_value is not None:
+            lo = max(lo, self.min_value)
+        if self.max_value is not None:
+            hi = min(hi, self.max_value)
         object.__setattr__(self, "lo", int(lo))
         object.__setattr__(self, "hi", int(hi))
         object.__setattr__(self, "size", size)
@@ -90,13 +155,23 @@ class Field:
         """u8, i16, u32 ... as PROTOCOL.md names them."""
         return f"{'i' if self.signed else 'u'}{8 * self.size}"
 
+    @property
+    def narrowed(self) -> bool:
+        """A plain integer whose range is narrower than its wire type's (checked both ways)."""
+        if self.kind is not None or self.parts:
+            return False
+        lo, hi, _, _ = _INT_CODES[self.code]
+        return (self.lo, self.hi) != (lo, hi)
+
     def allowed(self) -> frozenset[int]:
-        """Every legal wire value for an enum/flag field (use lo..hi for plain integers)."""
+        """Every legal wire value for an enum/flag/bool field (use lo..hi for plain integers)."""
         if self.kind is None:
             raise TypeError(f"field {self.name} is a plain integer")
-        if issubclass(self.kind, IntFlag):
-            return frozenset(v for v in range(STATUS_MASK + 1) if v & ~STATUS_MASK == 0)
-        return frozenset(int(m) for m in self.kind)
+        return _allowed(self.kind, self.lo, self.hi)
+
+    def attributes(self) -> tuple[Field | Bits, ...]:
+        """The message attributes this wire integer carries (itself, or its parts)."""
+        return self.parts if self.parts else (self,)
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,18 +209,25 @@ class MessageLayout:
     def name(self) -> str:
         return self.message_type.__name__
 
+    @property
+    def attributes(self) -> tuple[Field | Bits, ...]:
+        """One entry per message attribute, in wire order (bit-field parts expanded)."""
+        return tuple(a for f in self.serial_fields for a in f.attributes())
+
 
 def random_message(rng: random.Random, lay: MessageLayout) -> Message:
     """A message of `lay` with every field drawn from its whole valid range: seeded and fast,
     for fuzzing and benchmarks where hypothesis does not drive."""
     kwargs: dict[str, Any] = {}
-    for f in lay.serial_fields:
+    for f in lay.attributes:
         if f.kind is None:
             kwargs[f.name] = rng.randint(f.lo, f.hi)
+        elif f.kind is bool:
+            kwargs[f.name] = rng.random() < 0.5
         elif issubclass(f.kind, IntFlag):
             kwargs[f.name] = f.kind(rng.choice(sorted(f.allowed())))
         else:
-            kwargs[f.name] = rng.choice(list(f.kind))
+            kwargs[f.name] = rng.choice(list(f.kind))  # type: ignore[call-overload]
     return lay.message_type(**kwargs)
 
 
@@ -168,6 +250,15 @@ def _one(
 _SEQ = Field("seq", "B")
 _STATUS = Field("status", "B", Status)
 _TIME = Field("board_time_us", "I", unit="us")
+#: The sending host's session in every host frame (and echoed in the board's answers).
+_SESSION = Field("session", "H", min_value=SESSION_MIN, max_value=SESSION_MAX)
+_STATE = Field("state", "B", BoardState)
+
+
+def _owner(name: str) -> Field:
+    """A session id where 0 means none (who owns the board, who owned it before)."""
+    return Field(name, "H", max_value=SESSION_MAX)
+
 
 #: Node ids a board may use; the identifier's low 7 bits are the node id (CANopen-style).
 NODE_ID_MIN: Final = 1
@@ -183,7 +274,7 @@ LAYOUTS: Final[tuple[MessageLayout, ...]] = (
         Field("info", "H"),
         _TIME,
     ),
-    _one(Sync, "host", "SYNC", 0x100, _SEQ),
+    _one(Sync, "host", "SYNC", 0x100, _SEQ, _SESSION),
     MessageLayout(
         message_type=Sample,
         sender="board",
@@ -210,8 +301,16 @@ LAYOUTS: Final[tuple[MessageLayout, ...]] = (
             Field("fault", "B", FaultCode),
         ),
     ),
-    _one(ValveCmd, "host", "VALVE_CMD", 0x200, _SEQ, Field("dac_counts", "h", unit="count")),
-    _one(CommandMsg, "host", "COMMAND", 0x300, Field("command", "B", Command)),
+    _one(
+        ValveCmd,
+        "host",
+        "VALVE_CMD",
+        0x200,
+        _SEQ,
+        Field("dac_counts", "h", unit="count"),
+        _SESSION,
+    ),
+    _one(CommandMsg, "host", "COMMAND", 0x300, Field("command", "B", Command), _SESSION),
     _one(
         CommandAck,
         "board",
@@ -219,7 +318,8 @@ LAYOUTS: Final[tuple[MessageLayout, ...]] = (
         0x380,
         Field("command", "B", Command),
         Field("result", "B", CommandResult),
-        Field("state", "B", BoardState),
+        _STATE,
+        _SESSION,
     ),
     _one(
         Identify,
@@ -233,15 +333,40 @@ LAYOUTS: Final[tuple[MessageLayout, ...]] = (
         Field("fw_patch", "B"),
         Field("command_timeout_ms", "H", unit="ms"),
     ),
-    _one(Hello, "host", "HELLO", 0x600, Field("protocol_version", "B"), Field("host_id", "H")),
+    # HELLO keeps version 1's three bytes (PROTOCOL.md §12: frozen), so the session and the
+    # FORCE flag share the u16 that version 1 called host_id.
+    _one(
+        Hello,
+        "host",
+        "HELLO",
+        0x600,
+        Field("protocol_version", "B"),
+        Field(
+            "session_force",
+            "H",
+            parts=(Bits("session", 0, 15), Bits("force", 15, 1, kind=bool)),
+        ),
+    ),
+    _one(
+        Session,
+        "board",
+        "SESSION",
+        0x680,
+        Field("result", "B", SessionResult),
+        _STATE,
+        _SESSION,
+        _owner("owner"),
+        _owner("previous"),
+    ),
     _one(
         BoardHeartbeat,
         "board",
         "BOARD_HEARTBEAT",
         0x700,
-        Field("state", "B", BoardState),
+        _STATE,
         _STATUS,
         Field("counter", "B"),
+        _owner("owner"),
     ),
     _one(
         HostHeartbeat,
@@ -250,6 +375,7 @@ LAYOUTS: Final[tuple[MessageLayout, ...]] = (
         0x780,
         Field("state", "B", HostState),
         Field("counter", "B"),
+        _SESSION,
     ),
 )
 
@@ -267,10 +393,17 @@ def _check_table() -> None:
     if len(set(codes)) != len(codes):
         raise AssertionError("duplicate CAN function code in LAYOUTS")
     for lay in LAYOUTS:
-        names = {f.name for fr in lay.can_frames for f in fr.fields}
+        names = {a.name for fr in lay.can_frames for f in fr.fields for a in f.attributes()}
         expected = set(lay.message_type.__dataclass_fields__)
-        if names != expected or {f.name for f in lay.serial_fields} != expected:
+        if names != expected or {a.name for a in lay.attributes} != expected:
             raise AssertionError(f"{lay.name}: layout fields {names} != message fields")
+        for f in lay.serial_fields:
+            used = 0
+            for part in f.parts:
+                bits = part.mask << part.shift
+                if used & bits or bits >> (8 * f.size):
+                    raise AssertionError(f"{lay.name}.{part.name}: bits overlap or overflow")
+                used |= bits
         for fr in lay.can_frames:
             if fr.function_code & 0x7F or not 0x080 <= fr.function_code <= 0x780:
                 raise AssertionError(f"{fr.name}: bad function code {fr.function_code:#x}")
@@ -279,22 +412,3 @@ def _check_table() -> None:
 
 
 _check_table()
-
-
-def _values_text(f: Field) -> str:
-    if f.kind is None:
-        return f"{f.lo}..{f.hi}" + (f" {f.unit}" if f.unit and f.unit != "count" else "")
-    if issubclass(f.kind, IntFlag):
-        return f"{f.kind.__name__} bits, mask 0x{f.hi:02X}"
-    return f"{f.kind.__name__} ({f.lo}..{f.hi})"
-
-
-def markdown_table(fields: tuple[Field, ...]) -> str:
-    """The byte-layout table PROTOCOL.md shows for `fields` (a test keeps the two equal)."""
-    rows = ["| Byte | Field | Type | Values |", "|---|---|---|---|"]
-    offset = 0
-    for f in fields:
-        span = str(offset) if f.size == 1 else f"{offset}..{offset + f.size - 1}"
-        rows.append(f"| {span} | {f.name} | {f.wire_type} | {_values_text(f)} |")
-        offset += f.size
-    return "\n".join(rows)

@@ -3,6 +3,10 @@
 A Link with role="host" sends host messages and decodes board messages (hydrod's driver); with
 role="board" it is the mirror (sim_target's virtual board). Bad frames from the peer are
 counted and skipped, never raised; transport failures raise LinkError.
+
+Like python-can's `BusABC.recv`, `Link.recv` is a template: the deadline loop is written once
+here, and a transport only provides `_recv_internal` (wait at most so long, return the first
+message completed, or None).
 """
 
 from __future__ import annotations
@@ -12,14 +16,14 @@ import os
 import select
 import time
 from abc import ABC, abstractmethod
-from collections import deque
+from collections import Counter, deque
 from types import TracebackType
 from typing import Final, Literal, Protocol
 
 import can
 
 from .can_codec import CanDecoder, encode_can
-from .errors import DecodeError, EncodeError, LinkError, ProtocolError
+from .errors import DatagramError, DecodeError, EncodeError, LinkError, ProtocolError
 from .messages import BOARD_MESSAGES, HOST_MESSAGES, Message
 from .serial_codec import MAX_KEPT_ERRORS, StreamDecoder, encode_serial
 
@@ -42,6 +46,9 @@ class Link(ABC):
         self._sendable: tuple[type, ...] = HOST_MESSAGES if role == "host" else BOARD_MESSAGES
         #: Bad frames from the peer since the link was opened (the kept ones: take_errors()).
         self.error_count = 0
+        #: the same, by kind (the exception's class name: CrcError, FramingError, DecodeError,
+        #: SequenceError, DatagramError, ...), for a caller that warns per kind
+        self.error_counts: Counter[str] = Counter()
         self._errors: deque[ProtocolError] = deque(maxlen=MAX_KEPT_ERRORS)
         self._closed = False
 
@@ -60,9 +67,32 @@ class Link(ABC):
     def _send(self, msg: Message) -> None:
         """Encode and transmit an already direction-checked message."""
 
-    @abstractmethod
     def recv(self, timeout_s: float | None) -> Message | None:
-        """The next message from the peer; None once `timeout_s` has passed (None: wait forever)."""
+        """The next message from the peer; None once `timeout_s` has passed (None: wait forever).
+
+        With `timeout_s` 0 (or a deadline already past) the transport is still polled once.
+        """
+        self._check_open()
+        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        while True:
+            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            msg = self._recv_internal(wait)
+            if msg is not None:
+                return msg
+            # wait == 0 means the deadline had passed before this (non-blocking) poll.
+            if wait == 0.0 or (deadline is not None and time.monotonic() >= deadline):
+                return None
+
+    @abstractmethod
+    def _recv_internal(self, timeout_s: float | None) -> Message | None:
+        """Wait at most `timeout_s` (None: forever) for the transport; the first peer message
+        that what arrived completes, or None (nothing arrived, or nothing complete yet).
+        Transport failures raise LinkError; bad frames are `_record`ed."""
+
+    def take_overheard(self) -> list[Message | DecodeError]:
+        """Frames of this end's own direction sent by another node since the last call (only a
+        monitoring CanLink hears any: see CanLink), decoded or, if malformed, the error."""
+        return []
 
     @abstractmethod
     def close(self) -> None:
@@ -76,6 +106,7 @@ class Link(ABC):
 
     def _record(self, error: ProtocolError) -> None:
         self.error_count += 1
+        self.error_counts[type(error).__name__] += 1
         self._errors.append(error)
 
     def _check_open(self) -> None:
@@ -94,29 +125,35 @@ class Link(ABC):
         self.close()
 
 
-def _deadline(timeout_s: float | None) -> float | None:
-    return None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
-
-
-def _remaining(deadline: float | None) -> float | None:
-    return None if deadline is None else max(0.0, deadline - time.monotonic())
-
-
 class CanLink(Link):
     """A Link over a python-can bus. The caller creates the bus; close() shuts it down.
 
-    Pass `CanDecoder(node_id, accept).can_filters()` as the bus's can_filters to keep other
-    nodes' traffic out of the process; the link ignores it anyway.
+    Pass `link.can_filters()` as the bus's filters to keep other nodes' traffic out of the
+    process; the link ignores it anyway. With `monitor=True` the link also decodes the frames
+    of its own direction for its node that other nodes send (a second host commanding the same
+    board): `take_overheard()`. Frames the interface echoes back (python-can `is_rx` False)
+    are this end's own and never overheard. On a `GroupBoundBus` (udp_multicast) the bus's
+    dropped datagrams are counted among the link's errors as DatagramError.
     """
 
-    def __init__(self, bus: can.BusABC, node_id: int, role: Role) -> None:
+    def __init__(self, bus: can.BusABC, node_id: int, role: Role, monitor: bool = False) -> None:
         super().__init__(role)
         self._decoder = CanDecoder(node_id, accept=self.peer)
+        self._monitor = CanDecoder(node_id, accept=self.role) if monitor else None
+        self._overheard: deque[Message | DecodeError] = deque(maxlen=MAX_KEPT_ERRORS)
         self.node_id = node_id
         self._bus = bus
+        if hasattr(bus, "on_bad_datagram"):
+            bus.on_bad_datagram = self._bad_datagram
+
+    def _bad_datagram(self, text: str) -> None:
+        self._record(DatagramError(text))
 
     def can_filters(self) -> list[dict[str, int | bool]]:
-        return self._decoder.can_filters()
+        filters = self._decoder.can_filters()
+        if self._monitor is not None:
+            filters += self._monitor.can_filters()
+        return filters
 
     def _send(self, msg: Message) -> None:
         frames = encode_can(msg, self.node_id)
@@ -126,26 +163,33 @@ class CanLink(Link):
         except _TRANSPORT_ERRORS as exc:
             raise LinkError(f"CAN send of {type(msg).__name__} failed: {exc}") from exc
 
-    def recv(self, timeout_s: float | None) -> Message | None:
-        self._check_open()
-        deadline = _deadline(timeout_s)
-        while True:
-            wait = _remaining(deadline)
+    def _recv_internal(self, timeout_s: float | None) -> Message | None:
+        try:
+            frame = self._bus.recv(timeout_s)
+        except _TRANSPORT_ERRORS as exc:
+            raise LinkError(f"CAN receive failed: {exc}") from exc
+        if frame is None:
+            return None
+        try:
+            msg = self._decoder.feed(frame)
+        except DecodeError as exc:
+            self._record(exc)
+            return None
+        if msg is None and self._monitor is not None and frame.is_rx:
             try:
-                frame = self._bus.recv(wait)
-            except _TRANSPORT_ERRORS as exc:
-                raise LinkError(f"CAN receive failed: {exc}") from exc
-            if frame is not None:
-                try:
-                    msg = self._decoder.feed(frame)
-                except DecodeError as exc:
-                    self._record(exc)
-                    msg = None
-                if msg is not None:
-                    return msg
-            # wait == 0 means the deadline had passed before this (non-blocking) poll.
-            if wait == 0.0 or (deadline is not None and time.monotonic() >= deadline):
-                return None
+                heard = self._monitor.feed(frame)
+            except DecodeError as exc:
+                self._record(exc)
+                self._overheard.append(exc)
+            else:
+                if heard is not None:
+                    self._overheard.append(heard)
+        return msg
+
+    def take_overheard(self) -> list[Message | DecodeError]:
+        out = list(self._overheard)
+        self._overheard.clear()
+        return out
 
     def close(self) -> None:
         if not self._closed:
@@ -244,28 +288,27 @@ class SerialLink(Link):
         except _TRANSPORT_ERRORS as exc:
             raise LinkError(f"serial receive failed: {exc}") from exc
 
-    def recv(self, timeout_s: float | None) -> Message | None:
-        self._check_open()
+    def _recv_internal(self, timeout_s: float | None) -> Message | None:
         if self._ready:
             return self._ready.popleft()
-        deadline = _deadline(timeout_s)
-        while True:
-            wait = _remaining(deadline)
-            data = self._read(wait)
-            if data:
-                self._ready.extend(self._decoder.feed(data))
-                self._collect_errors()
-                if self._ready:
-                    return self._ready.popleft()
-            if wait == 0.0 or (deadline is not None and time.monotonic() >= deadline):
-                return None
+        data = self._read(timeout_s)
+        if data:
+            self._ready.extend(self._decoder.feed(data))
+            self._collect_errors()
+            if self._ready:
+                return self._ready.popleft()
+        return None
 
     def _collect_errors(self) -> None:
         new = self._decoder.error_count - self._seen_errors
         if new:
             self._seen_errors = self._decoder.error_count
+            kept = self._decoder.take_errors()
             self.error_count += new
-            self._errors.extend(self._decoder.take_errors())
+            self.error_counts.update(type(e).__name__ for e in kept)
+            if new > len(kept):  # more than the decoder kept: their kind is unknown
+                self.error_counts["DecodeError"] += new - len(kept)
+            self._errors.extend(kept)
 
     def close(self) -> None:
         if not self._closed:

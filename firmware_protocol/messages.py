@@ -12,8 +12,8 @@ from enum import IntEnum, IntFlag
 from typing import Final
 
 #: Bumped on any incompatible change of a layout, an id or a semantic. Both ends refuse a
-#: peer with another version at HELLO.
-PROTOCOL_VERSION: Final = 1
+#: peer with another version at HELLO. Version 2 added the host session (PROTOCOL.md §9).
+PROTOCOL_VERSION: Final = 2
 
 #: Sequence numbers are 8 bit on the wire (like CANopen's SYNC counter) and wrap 255 -> 0;
 #: the host unwraps them into its cycle count.
@@ -24,7 +24,19 @@ SEQ_MODULO: Final = 256
 #: FaultCode.WATCHDOG latched until RESET_FAULT.
 SYNC_REPLY_MAX_US: Final = 2_000
 DEFAULT_COMMAND_TIMEOUT_MS: Final = 300
+#: Both ends send their heartbeat this often (the host: HOST_HEARTBEAT, the board:
+#: BOARD_HEARTBEAT); the one definition of the period for hydrod and the virtual board.
 HEARTBEAT_PERIOD_MS: Final = 500
+#: A host session is alive while the board has had a frame of it within this time (three
+#: heartbeat periods, as a host judges a board lost); only then can another host take over.
+SESSION_TIMEOUT_MS: Final = 3 * HEARTBEAT_PERIOD_MS
+#: While waiting for IDENTIFY and SESSION, the host repeats HELLO this often (PROTOCOL.md §9).
+HELLO_RETRY_MS: Final = 500
+#: Session ids are 15 bit (HELLO packs the FORCE flag into bit 15 of the same u16); 0 is "no
+#: session" (BOARD_HEARTBEAT.owner of a board nobody owns; a HELLO with session 0 only asks
+#: for IDENTIFY).
+SESSION_MIN: Final = 1
+SESSION_MAX: Final = 0x7FFF
 
 
 class BoardState(IntEnum):
@@ -57,6 +69,7 @@ class FaultCode(IntEnum):
     END_LIMIT = 6  # an end-limit switch closed while armed
     PROTOCOL = 7  # a malformed or out-of-order frame from the host
     BOARD_RESET = 8  # the board reset (power-on, brown-out, firmware watchdog)
+    CONFLICTING_COMMANDER = 9  # two different VALVE_CMDs of the owner's session for one seq
 
 
 class Status(IntFlag):
@@ -77,6 +90,7 @@ class Command(IntEnum):
     ARM = 1
     DISARM = 2
     RESET_FAULT = 3
+    RELEASE = 4  # the owner ends its session: valve null, the board is free for another host
 
 
 class CommandResult(IntEnum):
@@ -86,6 +100,17 @@ class CommandResult(IntEnum):
     REFUSED_FAULT_LATCHED = 1  # ARM while a fault is latched
     REFUSED_NOT_IDENTIFIED = 2  # ARM before a HELLO
     REFUSED_BAD_STATE = 3  # e.g. RESET_FAULT while the fault cause persists
+    REFUSED_NOT_OWNER = 4  # the COMMAND's session does not own the board
+
+
+class SessionResult(IntEnum):
+    """What the board did with a HELLO of its version (the SESSION answer)."""
+
+    ACCEPTED = 0  # nobody owned the board: the HELLO's session owns it now
+    RESUMED = 1  # the HELLO came from the owner itself (a retry or a reconnect)
+    TAKEN_OVER_TIMEOUT = 2  # another session owned it, but sent nothing for SESSION_TIMEOUT_MS
+    TAKEN_OVER_FORCED = 3  # another, live session owned it: taken over by HELLO's FORCE flag
+    REFUSED_IN_USE = 4  # another, live session owns it; nothing changed (not even disarmed)
 
 
 # ---- host -> board -------------------------------------------------------------------
@@ -96,6 +121,7 @@ class Sync:
     """Starts a sample period: the board latches encoder and both ADCs and answers SAMPLE."""
 
     seq: int  # u8
+    session: int  # u16, 1..SESSION_MAX: the sending host's session
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,27 +130,31 @@ class ValveCmd:
 
     seq: int  # u8, the SYNC this command answers
     dac_counts: int  # i16, signed DAC counts; null is 0
+    session: int  # u16, 1..SESSION_MAX
 
 
 @dataclass(frozen=True, slots=True)
 class CommandMsg:
-    """ARM, DISARM or RESET_FAULT."""
+    """ARM, DISARM, RESET_FAULT or RELEASE."""
 
     command: Command
+    session: int  # u16, 1..SESSION_MAX
 
 
 @dataclass(frozen=True, slots=True)
 class Hello:
-    """Host identifies itself and asks the board to identify."""
+    """Host opens (or resumes, or with `force` takes over) a session and asks for IDENTIFY."""
 
     protocol_version: int  # u8
-    host_id: int  # u16, free-form (e.g. hydrod's pid & 0xFFFF), echoed nowhere
+    session: int  # 15 bit, 0..SESSION_MAX; 0 asks for IDENTIFY only (a version query)
+    force: bool = False  # bit 15: take the board over from a live owner
 
 
 @dataclass(frozen=True, slots=True)
 class HostHeartbeat:
     state: HostState
     counter: int  # u8, increments per heartbeat
+    session: int  # u16, 1..SESSION_MAX
 
 
 # ---- board -> host -------------------------------------------------------------------
@@ -160,6 +190,18 @@ class CommandAck:
     command: Command
     result: CommandResult
     state: BoardState  # the state after the command
+    session: int  # u16, the COMMAND's session (each host knows its own answers)
+
+
+@dataclass(frozen=True, slots=True)
+class Session:
+    """The board's answer to a HELLO of its own version, right after IDENTIFY."""
+
+    result: SessionResult
+    state: BoardState  # the state after the HELLO
+    session: int  # u16, the HELLO's session (each host knows its own answer)
+    owner: int  # u16, the session that owns the board now (0: none)
+    previous: int  # u16, the owner before this HELLO (0: none)
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,6 +209,7 @@ class BoardHeartbeat:
     state: BoardState
     status: Status
     counter: int  # u8
+    owner: int  # u16, the session owning the board (0: none)
 
 
 @dataclass(frozen=True, slots=True)
@@ -179,8 +222,8 @@ class Fault:
 
 
 HostMessage = Sync | ValveCmd | CommandMsg | Hello | HostHeartbeat
-BoardMessage = Sample | Identify | CommandAck | BoardHeartbeat | Fault
+BoardMessage = Sample | Identify | CommandAck | Session | BoardHeartbeat | Fault
 Message = HostMessage | BoardMessage
 
 HOST_MESSAGES: Final = (Sync, ValveCmd, CommandMsg, Hello, HostHeartbeat)
-BOARD_MESSAGES: Final = (Sample, Identify, CommandAck, BoardHeartbeat, Fault)
+BOARD_MESSAGES: Final = (Sample, Identify, CommandAck, Session, BoardHeartbeat, Fault)

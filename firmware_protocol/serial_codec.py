@@ -17,7 +17,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any, Final, Literal
 
-from ._fields import LOOKUPS, make_packer, py_value
+from ._fields import make_packer, make_unpacker
 from .errors import (
     CrcError,
     DecodeError,
@@ -115,14 +115,9 @@ def encode_serial(msg: Message) -> bytes:
 
 
 def _payload_decoder(lay: MessageLayout) -> Callable[[bytes], Message]:
-    unpack = lay.serial_struct.unpack
     size = lay.serial_struct.size
-    cls: Any = lay.message_type
     name = lay.name
-    fields = lay.serial_fields
-    names = [f.name for f in fields]
-    # Plain integer fields pass through; enum/flag fields go through a dict lookup.
-    tables = [(i, f, LOOKUPS[(name, f.name)]) for i, f in enumerate(fields) if f.kind is not None]
+    unpack = make_unpacker(lay, lay.serial_fields, lay.serial_struct)
 
     def decode(payload: bytes) -> Message:
         if len(payload) != size:
@@ -130,14 +125,7 @@ def _payload_decoder(lay: MessageLayout) -> Callable[[bytes], Message]:
                 f"{name} (serial type {lay.serial_type:#04x}): payload of {len(payload)} "
                 f"bytes, expected {size}"
             )
-        values = list(unpack(payload))
-        for i, f, table in tables:
-            raw = values[i]
-            if table is None or raw not in table:
-                py_value(name, f, raw)  # raises the named DecodeError
-            else:
-                values[i] = table[raw]
-        return cls(**dict(zip(names, values, strict=True)))  # type: ignore[no-any-return]
+        return unpack(payload)
 
     return decode
 
@@ -186,7 +174,6 @@ class StreamDecoder:
         self.accept: Literal["host", "board"] = accept
         self.max_frame_bytes = max_frame_bytes
         self.error_count = 0
-        self.frame_count = 0
         self._buf = bytearray()
         self._overflow = False
         self._errors: deque[ProtocolError] = deque(maxlen=MAX_KEPT_ERRORS)
@@ -223,7 +210,6 @@ class StreamDecoder:
             self._buf.clear()
             try:
                 out.append(decode_serial_frame(frame, self.accept))
-                self.frame_count += 1
             except ProtocolError as exc:
                 self._record(exc)
 

@@ -10,13 +10,15 @@ from typing import Any
 
 from hypothesis import strategies as st
 
-from firmware_protocol.layout import LAYOUTS, Field, MessageLayout
+from firmware_protocol.layout import LAYOUTS, Bits, Field, MessageLayout
 from firmware_protocol.messages import BOARD_MESSAGES, Message
 
 
-def field_strategy(f: Field) -> st.SearchStrategy[Any]:
+def field_strategy(f: Field | Bits) -> st.SearchStrategy[Any]:
     if f.kind is None:
         return st.integers(min_value=f.lo, max_value=f.hi)
+    if f.kind is bool:
+        return st.booleans()
     if issubclass(f.kind, IntFlag):
         kind = f.kind
         return st.sampled_from(sorted(f.allowed())).map(kind)
@@ -24,7 +26,7 @@ def field_strategy(f: Field) -> st.SearchStrategy[Any]:
 
 
 def message_strategy(lay: MessageLayout) -> st.SearchStrategy[Message]:
-    return st.builds(lay.message_type, **{f.name: field_strategy(f) for f in lay.serial_fields})
+    return st.builds(lay.message_type, **{f.name: field_strategy(f) for f in lay.attributes})
 
 
 def extreme_messages(lay: MessageLayout) -> list[Message]:
@@ -32,9 +34,11 @@ def extreme_messages(lay: MessageLayout) -> list[Message]:
     out = []
     for pick in (min, max):
         kwargs: dict[str, Any] = {}
-        for f in lay.serial_fields:
+        for f in lay.attributes:
             if f.kind is None:
                 kwargs[f.name] = pick(f.lo, f.hi)
+            elif f.kind is bool:
+                kwargs[f.name] = pick(False, True)
             elif issubclass(f.kind, IntFlag):
                 kwargs[f.name] = f.kind(pick(f.allowed()))
             else:

@@ -65,7 +65,7 @@ def test_identifiers_are_function_code_plus_node_id_and_fit_11_bits() -> None:
                 assert ident & 0x7F == node
                 assert ident not in seen, (ident, seen[ident], lay.name, node)
                 seen[ident] = (lay.name, node)
-    assert len(seen) == 127 * 11
+    assert len(seen) == 127 * 12  # 11 messages, SAMPLE in two frames
 
 
 def test_suggested_scheme_is_the_documented_one() -> None:
@@ -82,7 +82,7 @@ def test_node_id_outside_1_to_127_is_refused(node_id: Any) -> None:
     with pytest.raises(ValueError, match="node_id"):
         CanDecoder(node_id, accept="host")
     with pytest.raises(EncodeError, match="node_id"):
-        encode_can(Sync(1), node_id)
+        encode_can(Sync(1, 1), node_id)
 
 
 def test_can_id_refuses_non_message_types() -> None:
@@ -140,7 +140,7 @@ def test_sample_layout_bytes_are_little_endian_as_documented() -> None:
 @pytest.mark.parametrize("lay", LAYOUTS, ids=LAYOUT_IDS)
 def test_every_field_just_outside_its_range_is_refused_naming_it(lay: MessageLayout) -> None:
     base = extreme_messages(lay)[0]
-    for f in lay.serial_fields:
+    for f in lay.attributes:
         bad_values: list[Any] = [f.hi + 1, f.lo - 1, 1.5] if f.kind is None else [f.hi + 1, -1]
         if f.kind is not None and f.kind is Status:
             bad_values = [0x40, 0x80, 0x100, -1]
@@ -156,9 +156,9 @@ def test_out_of_range_is_never_wrapped() -> None:
     with pytest.raises(
         EncodeError, match=r"ValveCmd\.dac_counts=32768: out of range -32768\.\.32767"
     ):
-        encode_can(ValveCmd(seq=0, dac_counts=32768), 1)
+        encode_can(ValveCmd(seq=0, dac_counts=32768, session=1), 1)
     with pytest.raises(EncodeError, match=r"Sync\.seq=256"):
-        encode_can(Sync(seq=256), 1)
+        encode_can(Sync(seq=256, session=1), 1)
 
 
 def test_encoding_something_else_is_refused() -> None:
@@ -175,7 +175,7 @@ def frame(ident: int, data: bytes, **kw: Any) -> can.Message:
 
 def test_frames_of_other_nodes_and_the_other_direction_are_ignored() -> None:
     host_side = CanDecoder(1, accept="board")
-    assert host_side.feed(encode_can(Sync(3), 1)[0]) is None  # the host's own direction
+    assert host_side.feed(encode_can(Sync(3, 1), 1)[0]) is None  # the host's own direction
     assert host_side.feed(encode_can(make_sample(), 2)[0]) is None  # node 2's sample half
     assert host_side.feed(frame(0x000, b"\x01\x01")) is None  # CANopen NMT, not ours
     assert host_side.feed(can.Message(is_error_frame=True)) is None
@@ -184,13 +184,16 @@ def test_frames_of_other_nodes_and_the_other_direction_are_ignored() -> None:
 @pytest.mark.parametrize(
     ("bad", "match"),
     [
-        (frame(0x101, b"\x01\x02"), "DLC 2 with 2 data bytes, expected 1"),
-        (frame(0x101, b""), "expected 1"),
+        (frame(0x101, b"\x01\x02"), "DLC 2 with 2 data bytes, expected 3"),
+        (frame(0x101, b""), "expected 3"),
+        (frame(0x101, b"\x01"), "DLC 1 with 1 data bytes, expected 3"),  # a version 1 SYNC
+        (frame(0x101, b"\x01\x00\x00"), r"Sync\.session=0: out of range 1\.\.32767"),
+        (frame(0x101, b"\x01\x00\x80"), r"Sync\.session=32768: out of range"),
         (frame(0x101, b"\x01", ext=True), "extended"),
         (frame(0x101, b"", is_remote_frame=True, dlc=1), "remote frame"),
         (frame(0x101, b"\x01", is_fd=True), "CAN FD"),
-        (frame(0x301, b"\x09"), r"CommandMsg\.command=0x09: unknown value"),
-        (frame(0x781, b"\x07\x00"), r"HostHeartbeat\.state=0x07"),
+        (frame(0x301, b"\x09\x01\x00"), r"CommandMsg\.command=0x09: unknown value"),
+        (frame(0x781, b"\x07\x00\x01\x00"), r"HostHeartbeat\.state=0x07"),
     ],
 )
 def test_bad_frames_for_this_node_raise_decode_errors_naming_the_problem(
@@ -210,8 +213,8 @@ def test_sample_with_reserved_status_bits_or_unknown_fault_is_refused() -> None:
     decoder = CanDecoder(1, accept="board")
     with pytest.raises(DecodeError, match="status=0x40: reserved bits"):
         decoder.feed(frame(0x181, bytes([7, 0x40]) + bytes(a.data)[2:]))
-    with pytest.raises(DecodeError, match="fault=0x09"):
-        decoder.feed(frame(0x281, bytes(b.data)[:7] + b"\x09"))
+    with pytest.raises(DecodeError, match="fault=0x0a"):
+        decoder.feed(frame(0x281, bytes(b.data)[:7] + b"\x0a"))
 
 
 def test_halves_of_different_samples_are_never_combined() -> None:

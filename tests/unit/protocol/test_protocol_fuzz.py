@@ -103,7 +103,7 @@ def test_can_decoders_survive_random_and_mutated_frames() -> None:
             except ProtocolError:
                 errors += 1
         if i % 500 == 0:
-            assert decoders["host"].feed(encode_can(Sync(i % 256), 1)[0]) == Sync(i % 256)
+            assert decoders["host"].feed(encode_can(Sync(i % 256, 7), 1)[0]) == Sync(i % 256, 7)
             # Garbage may leave a half of seq 77 waiting; two full pairs always end correct.
             out = [feed_or_none(decoders["board"], f) for _ in range(2) for f in check_frames]
             assert out[-1] == check
@@ -164,7 +164,7 @@ def test_serial_decoders_survive_random_and_mutated_streams() -> None:
 
 def test_the_fuzzers_examples_cover_every_message_type() -> None:
     kinds = {type(m) for m in example_messages(400, seed=1)}
-    assert len(kinds) == 10, kinds
+    assert len(kinds) == len(LAYOUTS), kinds
 
 
 @settings(max_examples=300, deadline=None)

@@ -104,12 +104,12 @@ def test_host_and_board_exchange_every_hot_path_message(
     request: pytest.FixtureRequest, kind: str
 ) -> None:
     host, board = pair(request, kind)
-    host.send(Sync(seq=9))
-    assert board.recv(timeout_s=2.0) == Sync(seq=9)
+    host.send(Sync(seq=9, session=5))
+    assert board.recv(timeout_s=2.0) == Sync(seq=9, session=5)
     board.send(sample(9))
     assert host.recv(timeout_s=2.0) == sample(9)
-    host.send(ValveCmd(seq=9, dac_counts=-1500))
-    assert board.recv(timeout_s=2.0) == ValveCmd(seq=9, dac_counts=-1500)
+    host.send(ValveCmd(seq=9, dac_counts=-1500, session=5))
+    assert board.recv(timeout_s=2.0) == ValveCmd(seq=9, dac_counts=-1500, session=5)
     assert host.error_count == board.error_count == 0
 
 
@@ -132,7 +132,7 @@ def test_a_host_waiting_for_one_seq_reads_past_older_samples(
     host, board = pair(request, kind)
     for seq in (1, 2, 3):
         board.send(sample(seq))
-    board.send(BoardHeartbeat(state=BoardState.ARMED, status=Status.ARMED, counter=1))
+    board.send(BoardHeartbeat(state=BoardState.ARMED, status=Status.ARMED, counter=1, owner=5))
     got = []
     while (msg := host.recv(timeout_s=2.0)) is not None and msg != sample(3):
         got.append(msg)
@@ -149,9 +149,9 @@ def test_each_end_refuses_to_send_the_peers_messages(
     with pytest.raises(EncodeError, match="Sample is not a host message"):
         host.send(sample(1))
     with pytest.raises(EncodeError, match="Sync is not a board message"):
-        board.send(Sync(seq=1))
+        board.send(Sync(seq=1, session=5))
     with pytest.raises(EncodeError, match=r"ValveCmd\.dac_counts=40000"):
-        host.send(ValveCmd(seq=1, dac_counts=40000))
+        host.send(ValveCmd(seq=1, dac_counts=40000, session=5))
 
 
 def test_can_bad_frames_are_counted_and_skipped(
@@ -187,7 +187,7 @@ def test_can_transport_failure_is_a_link_error(
     host, _, _ = can_pair
     host._bus.shutdown()  # the socket goes away under the link
     with pytest.raises(LinkError, match="CAN send of Sync failed"):
-        host.send(Sync(seq=1))
+        host.send(Sync(seq=1, session=5))
 
 
 def test_serial_transport_failure_is_a_link_error(
@@ -198,7 +198,7 @@ def test_serial_transport_failure_is_a_link_error(
     with pytest.raises(LinkError, match="serial receive failed"):
         host.recv(timeout_s=0.01)
     with pytest.raises(LinkError, match="serial send of Sync failed"):
-        host.send(Sync(seq=1))
+        host.send(Sync(seq=1, session=5))
 
 
 @pytest.mark.parametrize("kind", ["can", "serial"])
@@ -209,7 +209,7 @@ def test_a_closed_link_refuses_io(request: pytest.FixtureRequest, kind: str) -> 
     with pytest.raises(LinkError, match="closed"):
         host.recv(timeout_s=0.0)
     with pytest.raises(LinkError, match="closed"):
-        host.send(Sync(seq=1))
+        host.send(Sync(seq=1, session=5))
 
 
 def test_role_must_be_host_or_board() -> None:

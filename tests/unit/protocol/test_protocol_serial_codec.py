@@ -98,11 +98,11 @@ def test_cobs_decode_refuses_invalid_input(bad: bytes, match: str) -> None:
 
 
 def test_frame_layout_is_delimiter_cobs_type_payload_crc_big_endian() -> None:
-    frame = encode_serial(ValveCmd(seq=5, dac_counts=-2))
+    frame = encode_serial(ValveCmd(seq=5, dac_counts=-2, session=5))
     assert frame[0] == 0 and frame[-1] == 0 and 0 not in frame[1:-1]
     raw = cobs_decode(frame[1:-1])
     body, crc = raw[:-2], raw[-2:]
-    assert body == bytes([0x04, 5]) + (-2).to_bytes(2, "little", signed=True)
+    assert body == bytes([0x04, 5]) + (-2).to_bytes(2, "little", signed=True) + bytes([5, 0])
     assert crc == crc16_ccitt_false(body).to_bytes(2, "big")
 
 
@@ -173,8 +173,9 @@ def body_frame(body: bytes) -> bytes:
         (b"\x00\x03\x11\x00", FramingError, "truncated"),
         (b"\x00\x02\x11\x00", FramingError, "shorter than type"),
         (body_frame(b"\x7f\x00"), UnknownMessageError, "0x7f"),
-        (body_frame(b"\x02\x01\x02"), DecodeError, "payload of 2 bytes, expected 1"),
-        (body_frame(b"\x06\x09"), DecodeError, r"CommandMsg\.command=0x09"),
+        (body_frame(b"\x02\x01\x02"), DecodeError, "payload of 2 bytes, expected 3"),
+        (body_frame(b"\x06\x09\x01\x00"), DecodeError, r"CommandMsg\.command=0x09"),
+        (body_frame(b"\x02\x01\x00\x00"), DecodeError, r"Sync\.session=0: out of range"),
         (body_frame(b"\x0c" + bytes(4)), DecodeError, r"Hello.*payload of 4 bytes, expected 3"),
     ],
 )
@@ -186,7 +187,7 @@ def test_bad_frames_are_recorded_not_raised(stream: bytes, error: type, match: s
     assert re.search(match, str(err)), str(err)
     assert decoder.error_count == 1
     assert decoder.take_errors() == []
-    assert decoder.feed(encode_serial(Sync(9))) == [Sync(9)]
+    assert decoder.feed(encode_serial(Sync(9, 5))) == [Sync(9, 5)]
 
 
 def test_a_message_of_the_wrong_direction_is_an_error() -> None:
