@@ -1,13 +1,44 @@
 """The virtual DSP/DAQ board: pure logic, no I/O and no clock (time is passed in).
 
 `VirtualBoard` does what the board firmware does (firmware_protocol/PROTOCOL.md): it answers
-HELLO with IDENTIFY, sends a HEARTBEAT every HEARTBEAT_PERIOD_MS, latches the encoder counter
-and both pressure ADCs at SYNC and answers with SAMPLE, drives the valve DAC from VALVE_CMD
-while ARMED (null otherwise), runs the command watchdog, and latches faults (FAULT frame on
-latch, FAULT with code NONE when RESET_FAULT clears it).
+HELLO with IDENTIFY and SESSION, keeps one host session as its owner, sends a HEARTBEAT every
+HEARTBEAT_PERIOD_MS, latches the encoder counter and both pressure ADCs at SYNC and answers
+with SAMPLE, drives the valve DAC from VALVE_CMD while ARMED (null otherwise), runs the
+command watchdog, and latches faults (FAULT frame on latch, FAULT with code NONE when
+RESET_FAULT clears it).
 
-The rules are PROTOCOL.md's (sections 5, 8, 9 and 11); the decisions it leaves to the board
-firmware, and this board's choices, in short:
+The rules are PROTOCOL.md's (sections 5, 8, 9, 9.1 and 11); the decisions it leaves to the
+board firmware, and this board's choices, in short:
+
+Sessions (PROTOCOL.md §9.1):
+
+* The owner is one session id (0: none) and the time of its last frame (any host message of
+  its session). It is alive while that is at most SESSION_TIMEOUT_MS ago. Power-on and a
+  board reset leave the board without an owner.
+* HELLO of this board's version, session s (not 0): no owner -> ACCEPTED; s is the owner ->
+  RESUMED; another owner that timed out -> TAKEN_OVER_TIMEOUT; another live owner and FORCE
+  -> TAKEN_OVER_FORCED; another live owner without FORCE -> REFUSED_IN_USE. Every result but
+  the refusal makes s the owner, identifies the board and disarms it (valve null; a session
+  starts unarmed); the refusal changes nothing at all (not the arm state, not the lockstep
+  session). Each is answered with IDENTIFY then SESSION(result, state, s, owner, previous).
+* HELLO with session 0 (a version query) and HELLO of another version: IDENTIFY only, nothing
+  changes (another version leaves the board unidentified; ARM then stays refused).
+* While an owner exists, every frame of another session is refused: SYNC and VALVE_CMD are
+  ignored (no latch, no SAMPLE, not applied, not range-checked), HOST_HEARTBEAT is ignored,
+  COMMAND gets REFUSED_NOT_OWNER. They are counted (`foreign_frames`); no fault is latched for
+  them (that would let any node stop the owner's run; the host detects foreign frames). With no
+  owner, SYNC of any session is answered (sensors are harmless to read), VALVE_CMDs are
+  ignored, ARM is refused (REFUSED_NOT_IDENTIFIED in BOOT, else REFUSED_NOT_OWNER), DISARM,
+  RESET_FAULT and RELEASE act as usual (none can move the valve).
+* RELEASE from the owner: valve null, no owner (the board stays identified: IDLE, or FAULT).
+* A take-over only happens through HELLO: an owner whose session timed out is still obeyed
+  until another session takes over (a dead host is the command watchdog's job: it trips long
+  before the session times out).
+* One command per period: the first valid VALVE_CMD of the owner for the current seq sets
+  the period's command; a repeat of it, or a null (0), is applied; any other value latches
+  CONFLICTING_COMMANDER (info = that value as u16) in any state, valve null.
+
+The rest:
 
 * The valve is at null (0 V) whenever the board is not ARMED. ARM starts from null, the DAC
   then holds the last valid VALVE_CMD (a ZOH) until the next one or a trip.
@@ -27,17 +58,15 @@ firmware, and this board's choices, in short:
   limit over_pressure_bar latches OVER_PRESSURE (info = the raw reading). RESET_FAULT is
   refused (REFUSED_BAD_STATE) while the latest latched reading still shows the cause.
   Pressure faults latch in any state (the board protects the rig even when idle).
-* HELLO with another protocol version is answered with IDENTIFY (carrying this board's
-  version, so the host can refuse the link with a clear error) and leaves the board
-  unidentified; ARM then stays refused. HELLO with the right version identifies the host and
-  disarms (a new session starts unarmed).
-* SYNC is answered in every state, BOOT included: reading sensors is harmless.
+* SYNC (of the owner, or of anyone with no owner) is answered in every state, BOOT included:
+  reading sensors is harmless.
 * A board reset (fault injection, as after a brown-out or a firmware watchdog) forgets the
-  arm state and the identification, restarts the board clock and the heartbeat counter,
-  latches BOARD_RESET (the reset-cause register says it was not a clean power-on) and sends
-  FAULT BOARD_RESET, then heartbeats in BOOT state. The host must HELLO and RESET_FAULT
-  before it can ARM again. The encoder counter is re-referenced at reset (the simulated
-  encoder behaves as a homed/absolute one, as at power-on), so earlier glitches are gone.
+  arm state, the identification and the session owner, restarts the board clock and the
+  heartbeat counter, latches BOARD_RESET (the reset-cause register says it was not a clean
+  power-on) and sends FAULT BOARD_RESET, then heartbeats in BOOT state (owner 0). The host
+  must HELLO and RESET_FAULT before it can ARM again. The encoder counter is re-referenced at
+  reset (the simulated encoder behaves as a homed/absolute one, as at power-on), so earlier
+  glitches are gone.
   A clean power-on (constructing the board) latches nothing.
 * Encoder and DAC faults exist only by injection: a glitch the counter detects latches
   ENCODER (info 1 = quadrature error); a DAC read-back failure latches DAC (info = the count).
@@ -66,6 +95,7 @@ import numpy as np
 
 from firmware_protocol.messages import (
     HEARTBEAT_PERIOD_MS,
+    SESSION_TIMEOUT_MS,
     BoardHeartbeat,
     BoardMessage,
     BoardState,
@@ -80,6 +110,8 @@ from firmware_protocol.messages import (
     HostMessage,
     Identify,
     Sample,
+    Session,
+    SessionResult,
     Status,
     Sync,
     ValveCmd,
@@ -90,6 +122,7 @@ from sim_target.plants.base import Plant, PlantOutputs
 
 _U32 = 1 << 32
 _HEARTBEAT_US = HEARTBEAT_PERIOD_MS * 1000
+_SESSION_TIMEOUT_US = SESSION_TIMEOUT_MS * 1000
 
 
 def discrete_period_s(plant: Plant[Any]) -> float | None:
@@ -160,6 +193,11 @@ class VirtualBoard:
         self.syncs = 0
         self.valid_cmds = 0
         self.stale_cmds = 0
+        #: host frames of a session that does not own the board (refused, never applied)
+        self.foreign_frames = 0
+        #: the board's answer to the latest HELLO of its version, and how many it gave
+        self.last_session: Session | None = None
+        self.sessions_answered = 0
 
     # ---- state ---------------------------------------------------------------------------
 
@@ -173,6 +211,10 @@ class VirtualBoard:
         self._hb_counter = 0
         self._next_hb_us = now_us  # the boot-up heartbeat goes out at once (CANopen-style)
         self._last_sync_seq: int | None = None
+        self._owner = 0  # the session owning the board (0: none)
+        self._owner_seen_us = now_us
+        #: the dac_counts of the period's first valid VALVE_CMD (None: none yet this period)
+        self._period_dac: int | None = None
         #: lockstep: whether this session (since HELLO) has had a SYNC: the next one steps
         self._session_synced = False
         self._cmd_this_period = False
@@ -193,6 +235,15 @@ class VirtualBoard:
     @property
     def fault(self) -> FaultCode:
         return self._fault
+
+    @property
+    def owner(self) -> int:
+        """The session that owns the board (0: none)."""
+        return self._owner
+
+    def owner_alive(self, now_us: int) -> bool:
+        """Whether the owner sent a frame within SESSION_TIMEOUT_MS."""
+        return self._owner != 0 and now_us - self._owner_seen_us <= _SESSION_TIMEOUT_US
 
     @property
     def fault_info(self) -> int:
@@ -254,7 +305,7 @@ class VirtualBoard:
             if inj.until_us is not None and now_us >= inj.until_us:
                 del self._pressure_inj[ch]
         if now_us >= self._next_hb_us:
-            out.append(BoardHeartbeat(self.state, self.status(), self._hb_counter))
+            out.append(BoardHeartbeat(self.state, self.status(), self._hb_counter, self._owner))
             self._hb_counter = (self._hb_counter + 1) % 256
             # Catch up without a burst if the caller was late (a real timer would just fire).
             late_periods = (now_us - self._next_hb_us) // _HEARTBEAT_US
@@ -265,18 +316,29 @@ class VirtualBoard:
         out: list[BoardMessage] = []
         self._advance_realtime(now_us, out)
         self._check_watchdog(now_us, out)
+        if isinstance(msg, Hello):
+            self._on_hello(msg, now_us, out)
+            return out
+        if not isinstance(msg, Sync | ValveCmd | CommandMsg | HostHeartbeat):
+            raise TypeError(f"not a host message: {msg!r}")  # pragma: no cover - link checks
+        if self._owner != 0:
+            if msg.session != self._owner:
+                self.foreign_frames += 1
+                if isinstance(msg, CommandMsg):
+                    out.append(CommandAck(msg.command, CommandResult.REFUSED_NOT_OWNER,
+                                          self.state, msg.session))
+                return out
+            self._owner_seen_us = now_us
         if isinstance(msg, Sync):
             self._on_sync(msg, now_us, out)
         elif isinstance(msg, ValveCmd):
-            self._on_valve_cmd(msg, now_us, out)
+            if self._owner == 0:
+                self.foreign_frames += 1  # nobody may command a board nobody owns
+            else:
+                self._on_valve_cmd(msg, now_us, out)
         elif isinstance(msg, CommandMsg):
             self._on_command(msg, now_us, out)
-        elif isinstance(msg, Hello):
-            self._on_hello(msg, out)
-        elif isinstance(msg, HostHeartbeat):
-            pass  # not needed: the command watchdog is the board's guard against a dead host
-        else:  # pragma: no cover - the link only yields host messages to a board
-            raise TypeError(f"not a host message: {msg!r}")
+        # HOST_HEARTBEAT: it kept the owner alive above; nothing else to do
         return out
 
     def inject(
@@ -368,6 +430,7 @@ class VirtualBoard:
         )
         self._last_sync_seq = msg.seq
         self._cmd_this_period = False
+        self._period_dac = None
         raw = self._read_adcs(now_us)
         self._last_raw = raw
         self._have_sample = True
@@ -413,6 +476,13 @@ class VirtualBoard:
         if self._last_sync_seq is None or msg.seq != self._last_sync_seq:
             self.stale_cmds += 1
             return
+        first = self._period_dac
+        if first is not None and msg.dac_counts not in (first, 0):
+            # A second, different command for the period: two commanders.
+            self._latch(FaultCode.CONFLICTING_COMMANDER, msg.dac_counts & 0xFFFF, now_us, out)
+            return
+        if first is None or msg.dac_counts == 0:
+            self._period_dac = msg.dac_counts
         self.valid_cmds += 1
         self._cmd_this_period = True
         self._last_valid_cmd_us = now_us
@@ -420,11 +490,14 @@ class VirtualBoard:
             self._dac_counts = msg.dac_counts
 
     def _on_command(self, msg: CommandMsg, now_us: int, out: list[BoardMessage]) -> None:
+        # Only the owner's commands (or any, with no owner) get here: handle() refused the rest.
         cmd = msg.command
         result = CommandResult.OK
         if cmd == Command.ARM:
             if not self._identified:
                 result = CommandResult.REFUSED_NOT_IDENTIFIED
+            elif self._owner == 0:
+                result = CommandResult.REFUSED_NOT_OWNER
             elif self._fault != FaultCode.NONE:
                 result = CommandResult.REFUSED_FAULT_LATCHED
             elif not self._armed:
@@ -435,6 +508,9 @@ class VirtualBoard:
                 self._cmd_this_period = True
         elif cmd == Command.DISARM:
             self._disarm()
+        elif cmd == Command.RELEASE:
+            self._disarm()
+            self._owner = 0
         elif cmd == Command.RESET_FAULT and self._fault != FaultCode.NONE:
             if self._cause_persists():
                 result = CommandResult.REFUSED_BAD_STATE
@@ -442,20 +518,39 @@ class VirtualBoard:
                 self._fault = FaultCode.NONE
                 self._fault_info = 0
                 out.append(Fault(FaultCode.NONE, 0, self.board_time_us(now_us)))
-        out.append(CommandAck(cmd, result, self.state))
+        out.append(CommandAck(cmd, result, self.state, msg.session))
 
-    def _on_hello(self, msg: Hello, out: list[BoardMessage]) -> None:
+    def _on_hello(self, msg: Hello, now_us: int, out: list[BoardMessage]) -> None:
         major, minor, patch = self.config.firmware_tuple
         ours = self.config.protocol_version
-        if msg.protocol_version == ours:
+        timeout_ms = self.config.command_timeout_ms
+        out.append(Identify(ours, self.config.board_id, major, minor, patch, timeout_ms))
+        if msg.protocol_version != ours or msg.session == 0:
+            return  # another version, or a version query: IDENTIFY only
+        previous = self._owner
+        if previous == 0:
+            result = SessionResult.ACCEPTED
+        elif previous == msg.session:
+            result = SessionResult.RESUMED
+        elif not self.owner_alive(now_us):
+            result = SessionResult.TAKEN_OVER_TIMEOUT
+        elif msg.force:
+            result = SessionResult.TAKEN_OVER_FORCED
+        else:
+            result = SessionResult.REFUSED_IN_USE
+        if result != SessionResult.REFUSED_IN_USE:
+            self._owner = msg.session
+            self._owner_seen_us = now_us
             self._identified = True
             self._disarm()
             # lockstep: the plant waits for the host, also while it reconnects; the new
             # session's seq numbers say nothing about the time in between.
             self._session_synced = False
             self._align_grid = self._plant_step_us is not None and not self._lockstep
-        timeout_ms = self.config.command_timeout_ms
-        out.append(Identify(ours, self.config.board_id, major, minor, patch, timeout_ms))
+        answer = Session(result, self.state, msg.session, self._owner, previous)
+        self.last_session = answer
+        self.sessions_answered += 1
+        out.append(answer)
 
     # ---- faults --------------------------------------------------------------------------
 

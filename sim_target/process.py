@@ -1,7 +1,8 @@
 """The virtual board as its own process: the I/O around `SimCore`.
 
-Opens the transport from the config (a python-can bus with this board's node id, or a serial
-device path such as a pty slave), logs `board_ready`, then runs one event loop: receive with a
+Opens the transport from the config (a python-can bus with this board's node id, udp_multicast
+bound to its group by firmware_protocol.udp_multicast, or a serial device path such as a pty
+slave), logs `board_ready`, then runs one event loop: receive with a
 timeout up to the next deadline (heartbeat, watchdog, a delayed reply, a scheduled fault),
 hand each message to the core, put what is due on the wire. SIGTERM / SIGINT: valve null,
 transport closed, exit 0.
@@ -25,7 +26,8 @@ import can
 import structlog
 from pydantic import ValidationError
 
-from firmware_protocol import CanDecoder, CanLink, Link, LinkError, SerialLink, Sync
+from firmware_protocol import CanDecoder, CanLink, Link, LinkError, SerialLink, SessionResult, Sync
+from firmware_protocol.udp_multicast import open_bus
 from sim_target.board import discrete_period_s
 from sim_target.config import (
     CanTransport,
@@ -143,6 +145,7 @@ class BoardProcess:
         self._reply_us = _Stats()
         self._logged_state = self.core.board.state
         self._logged_fault = self.core.board.fault
+        self._logged_sessions = 0
         # Longer than the command timeout, so a board whose host vanished with its end of the
         # wire has tripped (and logged) its watchdog before it gives up on the transport.
         self._link_lost_s = max(_LINK_LOST_S, 2 * config.command_timeout_ms / 1000)
@@ -154,7 +157,7 @@ class BoardProcess:
             if t.bitrate is not None:
                 kwargs["bitrate"] = t.bitrate
             kwargs.setdefault("can_filters", CanDecoder(t.node_id, accept="host").can_filters())
-            self._bus = can.Bus(interface=t.interface, channel=t.channel, **kwargs)
+            self._bus = open_bus(t.interface, t.channel, **kwargs)
             return CanLink(self._bus, t.node_id, role="board")
         import serial
 
@@ -199,6 +202,16 @@ class BoardProcess:
                 log.warning("fault_latched", fault=fault.name, info=b.fault_info,
                             valve_volts=b.valve_volts, board_time_us=b.board_time_us(now_us()))
             self._logged_fault = fault
+        if b.sessions_answered != self._logged_sessions and b.last_session is not None:
+            # Every HELLO decision of this board's version; a refusal or a forced take-over
+            # is a warning: another host meant to command this board.
+            answer = b.last_session
+            quiet = answer.result in (SessionResult.ACCEPTED, SessionResult.RESUMED)
+            (log.info if quiet else log.warning)(
+                "session", result=answer.result.name, session=f"{answer.session:#06x}",
+                owner=f"{answer.owner:#06x}", previous=f"{answer.previous:#06x}",
+                state=answer.state.name)
+            self._logged_sessions = b.sessions_answered
         if state != self._logged_state:
             log.info("state_changed", state=state.name, was=self._logged_state.name,
                      valve_volts=b.valve_volts)
@@ -226,10 +239,12 @@ class BoardProcess:
         return {
             "state": b.state.name, "fault": b.fault.name, "valve_volts": b.valve_volts,
             "syncs": b.syncs, "valid_cmds": b.valid_cmds, "stale_cmds": b.stale_cmds,
+            "owner_session": b.owner, "foreign_frames": b.foreign_frames,
             "y_mm": b.plant_outputs.y_mm, "plant_time_us": b.plant_time_us,
             "dropped": s.dropped, "delayed": s.delayed, "corrupted": s.corrupted,
             "silenced": s.silenced, "silent": s.silent, "sent": self.sent,
             "link_errors": self.link.error_count,
+            "link_errors_by_kind": dict(self.link.error_counts),
             "sync_reply_us_mean": round(self._reply_us.mean, 1),
             "sync_reply_us_median": self._reply_us.median,
             "sync_reply_us_max": self._reply_us.max,

@@ -18,6 +18,8 @@ from sim_target.config import SimConfig, parse_sim_config
 from sim_target.process import build_plant
 
 MS = 1000  # µs per ms
+#: The test host's session (the one identified_board's HELLO opens).
+S = 0x0042
 
 
 def make_config(**overrides: Any) -> SimConfig:
@@ -39,13 +41,13 @@ def make_board(start_us: int = 0, **overrides: Any) -> VirtualBoard:
 def identified_board(start_us: int = 0, **overrides: Any) -> VirtualBoard:
     board = make_board(start_us=start_us, **overrides)
     board.tick(start_us)  # the boot-up heartbeat
-    board.handle(Hello(PROTOCOL_VERSION, 1), start_us)
+    board.handle(Hello(PROTOCOL_VERSION, S), start_us)
     return board
 
 
 def armed_board(start_us: int = 0, **overrides: Any) -> VirtualBoard:
     board = identified_board(start_us=start_us, **overrides)
-    board.handle(CommandMsg(Command.ARM), start_us)
+    board.handle(CommandMsg(Command.ARM, S), start_us)
     return board
 
 

@@ -6,7 +6,7 @@ from typing import Any
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from sim_helpers import make_config
+from sim_helpers import S, make_config
 
 from firmware_protocol.messages import (
     PROTOCOL_VERSION,
@@ -78,12 +78,12 @@ def test_valve_is_null_unless_armed_and_status_matches_state(
             core.inject(parse_fault(ev), now)
         elif isinstance(ev, tuple) and ev[0] == "cycle":
             k = (k + 1) % 256
-            core.handle(Sync(k), now)
-            core.handle(ValveCmd(k, ev[1]), now)
+            core.handle(Sync(k, S), now)
+            core.handle(ValveCmd(k, ev[1], S), now)
         elif isinstance(ev, tuple):
-            core.handle(Hello(PROTOCOL_VERSION, 1), now)
-            core.handle(CommandMsg(Command.RESET_FAULT), now)
-            core.handle(CommandMsg(Command.ARM), now)
+            core.handle(Hello(PROTOCOL_VERSION, S), now)
+            core.handle(CommandMsg(Command.RESET_FAULT, S), now)
+            core.handle(CommandMsg(Command.ARM, S), now)
         else:
             core.handle(ev, now)
         for out in core.due(now):

@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 from pydantic import ValidationError
-from sim_helpers import MS, make_config
+from sim_helpers import MS, S, make_config
 
 from firmware_protocol import CanDecoder, StreamDecoder
 from firmware_protocol.errors import CrcError, DecodeError
@@ -37,7 +37,7 @@ def make_core(serial: bool = False, **overrides: Any) -> SimCore:
     cfg = make_config(**overrides)
     core = SimCore(cfg, build_plant(cfg), start_us=0, serial=serial)
     core.tick(0)
-    core.handle(Hello(PROTOCOL_VERSION, 1), 0)
+    core.handle(Hello(PROTOCOL_VERSION, S), 0)
     core.due(0)
     return core
 
@@ -47,7 +47,7 @@ def inject(core: SimCore, now_us: int, **spec: Any) -> None:
 
 
 def sync_round(core: SimCore, seq: int, now_us: int) -> list[Outgoing]:
-    core.handle(Sync(seq), now_us)
+    core.handle(Sync(seq, S), now_us)
     return core.due(now_us)
 
 
@@ -72,7 +72,7 @@ def test_drop_replies_drops_exactly_the_next_n_samples() -> None:
 def test_drop_replies_keeps_heartbeats_and_acks() -> None:
     core = make_core()
     inject(core, 0, kind="drop_replies", count=10)
-    core.handle(CommandMsg(Command.ARM), 1)
+    core.handle(CommandMsg(Command.ARM, S), 1)
     core.tick(600 * MS)
     out = msgs(core.due(600 * MS))
     assert any(isinstance(m, CommandAck) for m in out)
@@ -83,7 +83,7 @@ def test_delay_replies_holds_a_sample_for_the_delay_and_keeps_order() -> None:
     core = make_core()
     inject(core, 0, kind="delay_replies", delay_ms=40, count=1)
     assert sync_round(core, 0, 10 * MS) == []
-    core.handle(CommandMsg(Command.ARM), 20 * MS)
+    core.handle(CommandMsg(Command.ARM, S), 20 * MS)
     assert core.due(20 * MS) == []  # nothing overtakes the delayed reply
     assert core.next_deadline_us() == 50 * MS
     out = core.due(50 * MS)
@@ -167,7 +167,7 @@ def test_silence_until_resume() -> None:
 
 def test_a_silent_board_still_trips_its_watchdog_and_reports_it_when_heard_again() -> None:
     core = make_core()
-    core.handle(CommandMsg(Command.ARM), 0)
+    core.handle(CommandMsg(Command.ARM, S), 0)
     core.due(0)
     inject(core, 0, kind="silence")
     core.tick(400 * MS)
@@ -218,15 +218,15 @@ def test_out_of_range_pressure_reads_full_scale_and_latches_an_adc_fault() -> No
         (FaultCode.ADC, 0)
     ]
     # The fault persists until the sensor is back.
-    core.handle(CommandMsg(Command.RESET_FAULT), 1)
+    core.handle(CommandMsg(Command.RESET_FAULT, S), 1)
     ack = core.due(1)[-1].msg
     assert isinstance(ack, CommandAck) and ack.result == CommandResult.REFUSED_BAD_STATE
     inject(core, 2, kind="clear")
     sync_round(core, 1, 100 * MS)
-    core.handle(CommandMsg(Command.RESET_FAULT), 101 * MS)
+    core.handle(CommandMsg(Command.RESET_FAULT, S), 101 * MS)
     assert msgs(core.due(101 * MS)) == [
         Fault(FaultCode.NONE, 0, 101 * MS),
-        CommandAck(Command.RESET_FAULT, CommandResult.OK, BoardState.IDLE),
+        CommandAck(Command.RESET_FAULT, CommandResult.OK, BoardState.IDLE, S),
     ]
 
 
@@ -248,9 +248,9 @@ def test_encoder_glitch_jumps_the_count_and_the_jump_stays() -> None:
 
 def test_board_reset_forgets_arm_latches_board_reset_and_needs_hello_again() -> None:
     core = make_core()
-    core.handle(CommandMsg(Command.ARM), 0)
-    core.handle(Sync(0), 0)
-    core.handle(ValveCmd(0, 100), 0)
+    core.handle(CommandMsg(Command.ARM, S), 0)
+    core.handle(Sync(0, S), 0)
+    core.handle(ValveCmd(0, 100, S), 0)
     core.due(0)
     assert core.board.valve_volts != 0.0
     inject(core, 200 * MS, kind="board_reset")
@@ -258,23 +258,21 @@ def test_board_reset_forgets_arm_latches_board_reset_and_needs_hello_again() -> 
     out = msgs(core.due(200 * MS))
     assert out == [
         Fault(FaultCode.BOARD_RESET, 0, 0),  # the board clock restarted
-        BoardHeartbeat(BoardState.BOOT, Status.FAULT_LATCHED, 0),
+        BoardHeartbeat(BoardState.BOOT, Status.FAULT_LATCHED, 0, owner=0),  # no owner
     ]
     assert core.board.valve_volts == 0.0
-    core.handle(CommandMsg(Command.ARM), 201 * MS)
+    core.handle(CommandMsg(Command.ARM, S), 201 * MS)
     assert msgs(core.due(201 * MS)) == [
-        CommandAck(Command.ARM, CommandResult.REFUSED_NOT_IDENTIFIED, BoardState.BOOT)
+        CommandAck(Command.ARM, CommandResult.REFUSED_NOT_IDENTIFIED, BoardState.BOOT, S)
     ]
-    core.handle(Hello(PROTOCOL_VERSION, 1), 202 * MS)
-    core.handle(CommandMsg(Command.ARM), 202 * MS)
+    core.handle(Hello(PROTOCOL_VERSION, S), 202 * MS)
+    core.handle(CommandMsg(Command.ARM, S), 202 * MS)
     assert msgs(core.due(202 * MS))[-1] == CommandAck(
-        Command.ARM, CommandResult.REFUSED_FAULT_LATCHED, BoardState.FAULT
-    )
-    core.handle(CommandMsg(Command.RESET_FAULT), 203 * MS)
-    core.handle(CommandMsg(Command.ARM), 203 * MS)
+        Command.ARM, CommandResult.REFUSED_FAULT_LATCHED, BoardState.FAULT, S)
+    core.handle(CommandMsg(Command.RESET_FAULT, S), 203 * MS)
+    core.handle(CommandMsg(Command.ARM, S), 203 * MS)
     assert msgs(core.due(203 * MS))[-1] == CommandAck(
-        Command.ARM, CommandResult.OK, BoardState.ARMED
-    )
+        Command.ARM, CommandResult.OK, BoardState.ARMED, S)
 
 
 # ---- schedule ---------------------------------------------------------------------------
@@ -326,7 +324,7 @@ def test_bad_fault_specs_are_refused_naming_the_field(spec: dict[str, Any], fiel
 
 def test_detected_encoder_glitch_latches_an_encoder_fault() -> None:
     core = make_core()
-    core.handle(CommandMsg(Command.ARM), 0)
+    core.handle(CommandMsg(Command.ARM, S), 0)
     core.due(0)
     inject(core, 10, kind="encoder_glitch", counts=40, detected=True)
     assert msgs(core.due(10)) == [Fault(FaultCode.ENCODER, 1, 10)]
@@ -335,9 +333,9 @@ def test_detected_encoder_glitch_latches_an_encoder_fault() -> None:
 
 def test_dac_failure_latches_a_dac_fault_with_the_failed_count_and_nulls_the_valve() -> None:
     core = make_core()
-    core.handle(CommandMsg(Command.ARM), 0)
-    core.handle(Sync(0), 0)
-    core.handle(ValveCmd(0, -300), 0)
+    core.handle(CommandMsg(Command.ARM, S), 0)
+    core.handle(Sync(0, S), 0)
+    core.handle(ValveCmd(0, -300, S), 0)
     core.due(0)
     inject(core, 10, kind="dac_failure")
     assert msgs(core.due(10)) == [Fault(FaultCode.DAC, -300 & 0xFFFF, 10)]

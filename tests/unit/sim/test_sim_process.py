@@ -22,7 +22,7 @@ from typing import Any
 import can
 import pytest
 import yaml
-from sim_helpers import udp_endpoint, udp_transport
+from sim_helpers import S, udp_endpoint, udp_transport
 
 from firmware_protocol import CanLink, Link, SerialLink
 from firmware_protocol.errors import CrcError
@@ -43,6 +43,7 @@ from firmware_protocol.messages import (
     Sync,
     ValveCmd,
 )
+from firmware_protocol.udp_multicast import open_bus
 from sim_target.control import ControlError, query_status, send_fault
 from sim_target.ptyport import PtyMasterPort
 
@@ -121,20 +122,20 @@ def recv_until(
 
 
 def hello_and_arm(link: Link) -> Identify:
-    link.send(Hello(PROTOCOL_VERSION, 1))
+    link.send(Hello(PROTOCOL_VERSION, S))
     got = recv_until(link, lambda m: isinstance(m, Identify))
     ident = got[-1]
     assert isinstance(ident, Identify)
-    link.send(CommandMsg(Command.ARM))
+    link.send(CommandMsg(Command.ARM, S))
     ack = recv_until(link, lambda m: isinstance(m, CommandAck))[-1]
-    assert ack == CommandAck(Command.ARM, CommandResult.OK, BoardState.ARMED)
+    assert ack == CommandAck(Command.ARM, CommandResult.OK, BoardState.ARMED, S)
     return ident
 
 
 def cycle(link: Link, seq: int, dac: int = 200) -> Sample:
-    link.send(Sync(seq))
+    link.send(Sync(seq, S))
     sample = recv_until(link, lambda m: isinstance(m, Sample) and m.seq == seq)[-1]
-    link.send(ValveCmd(seq, dac))
+    link.send(ValveCmd(seq, dac, S))
     assert isinstance(sample, Sample)
     return sample
 
@@ -151,8 +152,8 @@ def can_board(tmp_path: Path) -> Iterator[tuple[BoardProc, CanLink, Path]]:
     try:
         ready = board.wait_event("board_ready")
         assert ready["channel"] == group and ready["node_id"] == 5
-        bus = can.Bus(interface="udp_multicast", channel=group, port=port)
-        link = CanLink(bus, 5, role="host")
+        # The host's bus as hydrod opens it (group-bound: firmware_protocol.udp_multicast).
+        link = CanLink(open_bus("udp_multicast", group, port=port), 5, role="host")
         yield board, link, tmp_path / "ctl.sock"
     finally:
         if link is not None:
@@ -183,10 +184,10 @@ def test_control_channel_drops_a_reply_and_reports_status(
     hello_and_arm(link)
     cycle(link, 0)
     send_fault(ctl, {"kind": "drop_replies", "count": 1})
-    link.send(Sync(1))
-    link.send(ValveCmd(1, 0))  # the host answers on time even without the sample
+    link.send(Sync(1, S))
+    link.send(ValveCmd(1, 0, S))  # the host answers on time even without the sample
     after = cycle(link, 2)
-    link.send(Sync(3))
+    link.send(Sync(3, S))
     seen = [m.seq for m in recv_until(link, lambda m: isinstance(m, Sample) and m.seq == 3)
             if isinstance(m, Sample)]
     assert after.seq == 2 and 1 not in seen
@@ -211,7 +212,7 @@ def test_watchdog_trips_in_the_process_when_the_host_stops_commanding(
     got = recv_until(link, lambda m: isinstance(m, Fault))
     fault = got[-1]
     assert isinstance(fault, Fault) and fault.code == FaultCode.WATCHDOG
-    link.send(Sync(1))
+    link.send(Sync(1, S))
     sample = recv_until(link, lambda m: isinstance(m, Sample))[-1]
     assert isinstance(sample, Sample) and sample.fault == FaultCode.WATCHDOG
     assert query_status(ctl)["valve_volts"] == 0.0
@@ -226,9 +227,9 @@ def test_board_reset_announces_boot_and_needs_hello_again(
     got = recv_until(link, lambda m: isinstance(m, BoardHeartbeat) and m.state == BoardState.BOOT)
     faults = [m for m in got if isinstance(m, Fault)]
     assert [f.code for f in faults] == [FaultCode.BOARD_RESET]
-    link.send(CommandMsg(Command.ARM))
+    link.send(CommandMsg(Command.ARM, S))
     ack = recv_until(link, lambda m: isinstance(m, CommandAck))[-1]
-    assert ack == CommandAck(Command.ARM, CommandResult.REFUSED_NOT_IDENTIFIED, BoardState.BOOT)
+    assert ack == CommandAck(Command.ARM, CommandResult.REFUSED_NOT_IDENTIFIED, BoardState.BOOT, S)
 
 
 def test_sigint_stops_the_board_cleanly(can_board: tuple[BoardProc, CanLink, Path]) -> None:
@@ -275,8 +276,8 @@ def test_corrupted_serial_reply_shows_as_a_crc_error_at_the_host(
     cycle(link, 0)
     link.take_errors()
     send_fault(ctl, {"kind": "corrupt_replies", "count": 1})
-    link.send(Sync(1))
-    link.send(ValveCmd(1, 0))
+    link.send(Sync(1, S))
+    link.send(ValveCmd(1, 0, S))
     after = cycle(link, 2)
     errors = link.take_errors()
     assert after.seq == 2
@@ -307,16 +308,16 @@ def test_delay_silence_and_glitch_through_the_control_channel(
     hello_and_arm(link)
     base = cycle(link, 0, dac=0).encoder_count
     send_fault(ctl, {"kind": "delay_replies", "delay_ms": 150, "count": 1})
-    link.send(Sync(1))
-    link.send(ValveCmd(1, 0))
+    link.send(Sync(1, S))
+    link.send(ValveCmd(1, 0, S))
     late = recv_until(link, lambda m: isinstance(m, Sample) and m.seq == 1)[-1]
     assert isinstance(late, Sample)
     assert query_status(ctl)["delayed"] == 1
     send_fault(ctl, {"kind": "silence"})
-    link.send(Sync(2))
-    link.send(ValveCmd(2, 0))
-    link.send(Sync(3))
-    link.send(ValveCmd(3, 0))
+    link.send(Sync(2, S))
+    link.send(ValveCmd(2, 0, S))
+    link.send(Sync(3, S))
+    link.send(ValveCmd(3, 0, S))
     # The control socket is another channel: resume only once the board has handled both
     # SYNCs (else the resume could overtake a SYNC still queued on the bus).
     end = time.monotonic() + WAIT_S
@@ -324,7 +325,7 @@ def test_delay_silence_and_glitch_through_the_control_channel(
         time.sleep(0.01)
     send_fault(ctl, {"kind": "resume"})
     send_fault(ctl, {"kind": "encoder_glitch", "counts": 321})
-    link.send(Sync(4))
+    link.send(Sync(4, S))
     got = recv_until(link, lambda m: isinstance(m, Sample) and m.seq == 4)
     after = got[-1]
     assert isinstance(after, Sample)
@@ -391,3 +392,42 @@ def test_control_cli_injects_reports_and_refuses(
     assert status.returncode == 0 and json.loads(status.stdout)["state"] == "BOOT"
     bad = cli("fault", "delay_replies", "delay_ms=-5")
     assert bad.returncode == 1 and "delay_ms" in bad.stderr
+
+
+def test_the_board_process_drops_bad_datagrams_and_unicasts_and_keeps_running(
+    can_board: tuple[BoardProc, CanLink, Path],
+) -> None:
+    """udp_multicast hardening on the board's side: a datagram that is not a python-can frame
+    is counted (status link_errors_by_kind) and dropped; one sent unicast to the port never
+    reaches the board (its socket is bound to the group); the board answers as before."""
+    import socket
+
+    board, link, ctl = can_board
+    ready = next(e for e in board.log if e.get("event") == "board_ready")
+    group, port = ready["channel"], ready["bus_kwargs"]["port"]
+    with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as s:
+        s.sendto(b"\x00 not a frame", (group, port))
+        s.sendto(b"\x00 unicast", ("::1", port))
+    hello_and_arm(link)
+    assert cycle(link, 0).seq == 0
+    status = query_status(ctl)
+    # Only the board's own datagram error: the host's bus dropped its copy too, counted there.
+    assert status["link_errors_by_kind"] == {"DatagramError": 1}, status
+    assert status["state"] == "ARMED"
+    assert link.error_counts == {"DatagramError": 1}
+
+
+def test_a_second_hosts_hello_is_logged_as_a_refusal_and_changes_nothing(
+    can_board: tuple[BoardProc, CanLink, Path],
+) -> None:
+    board, link, ctl = can_board
+    hello_and_arm(link)
+    cycle(link, 0)
+    link.send(Hello(PROTOCOL_VERSION, 0x1234))
+    entry = board.wait_event("session")
+    while entry["result"] != "REFUSED_IN_USE":
+        entry = board.wait_event("session")
+    assert entry["level"] == "warning"
+    assert (entry["session"], entry["owner"], entry["state"]) == ("0x1234", f"{S:#06x}", "ARMED")
+    status = query_status(ctl)
+    assert status["state"] == "ARMED" and status["owner_session"] == S
