@@ -1,35 +1,81 @@
-"""The board on a serial port (pyserial), and a pyserial-like port over a pty master fd."""
+"""The board on a serial port (pyserial), and a pyserial-like port over a pty master fd.
+
+The port is opened exclusively (pyserial's flock), so a second hydrod on the same port is
+refused at once with a message saying so, before it can send anything.
+"""
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import os
 import select
 import struct
 import termios
+from typing import Protocol
 
 import serial
 
 from firmware_protocol.link import Link, SerialLink
-from hydrod.config import SerialLinkConfig
-from hydrod.drivers.base import BoardDriver, LinkLostError
+from hydrod.drivers.base import SIM_HINT, BoardDriver, LinkLostError
+
+
+class SerialPortSettings(Protocol):
+    """What SerialDriver reads of its config (hydrod.config.SerialLinkConfig has all of it)."""
+
+    @property
+    def port(self) -> str: ...
+    @property
+    def baudrate(self) -> int: ...
+    @property
+    def handshake_timeout_s(self) -> float: ...
+
+
+def cannot_open_text(port: str, baudrate: int, exc: BaseException) -> str:
+    """Why a serial port did not open and what to check (missing, busy, no permission)."""
+    head = f"cannot open serial port {port} @ {baudrate} ({exc})"
+    code = getattr(exc, "errno", None)
+    text = str(exc)
+    if code in (errno.EAGAIN, errno.EBUSY) or "exclusively lock" in text:
+        return (
+            f"{head}. The port is busy: another program has it open (a second hydrod, a "
+            f"terminal program, ModemManager). Check with: fuser -v {port}. {SIM_HINT}"
+        )
+    if code == errno.ENOENT or "No such file" in text:
+        return (
+            f"{head}. The port does not exist: is the USB-serial adapter plugged in, and is "
+            f"`link.port` its name? List the ports with: python -m serial.tools.list_ports -v "
+            f"(stable names: ls -l /dev/serial/by-id/). {SIM_HINT}"
+        )
+    if code == errno.EACCES or "ermission denied" in text:
+        return (
+            f"{head}. Permission denied: add the user to the port's group (usually dialout: "
+            f"sudo usermod -aG dialout $USER, then log in again). Check with: ls -l {port}."
+        )
+    return f"{head}. Check `link.port` and `link.baudrate` against the board. {SIM_HINT}"
 
 
 class SerialDriver(BoardDriver):
     kind = "serial"
 
-    def __init__(self, cfg: SerialLinkConfig) -> None:
+    def __init__(self, cfg: SerialPortSettings) -> None:
         super().__init__(cfg.handshake_timeout_s)
         self.cfg = cfg
 
     def describe(self) -> str:
         return f"serial {self.cfg.port} @ {self.cfg.baudrate}"
 
+    def no_answer_hint(self) -> str:
+        return (
+            f"is the board powered and connected to {self.cfg.port}, at {self.cfg.baudrate} "
+            "baud (`link.baudrate`), with TX and RX not swapped?"
+        )
+
     def _open_link(self) -> Link:
         try:
-            port = serial.Serial(self.cfg.port, self.cfg.baudrate, timeout=0)
+            port = serial.Serial(self.cfg.port, self.cfg.baudrate, timeout=0, exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
-            raise LinkLostError(f"cannot open {self.describe()}: {exc}") from exc
+            raise LinkLostError(cannot_open_text(self.cfg.port, self.cfg.baudrate, exc)) from exc
         return SerialLink(port, role="host")
 
 
@@ -89,6 +135,9 @@ class PtyDriver(BoardDriver):
     def describe(self) -> str:
         return f"pty master fd {self._master_fd}"
 
+    def no_answer_hint(self) -> str:
+        return "the virtual board on the other end of the pty did not answer (see its log)"
+
     def _open_link(self) -> Link:
         if self._master_fd < 0:
             raise LinkLostError("the pty was closed")
@@ -99,7 +148,7 @@ class PtyDriver(BoardDriver):
             raise LinkLostError(f"pty unusable: {exc}") from exc
         return SerialLink(FdPort(fd), role="host")
 
-    def release(self) -> None:
+    def close_pty(self) -> None:
         self.close()
         if self._master_fd >= 0:
             os.close(self._master_fd)

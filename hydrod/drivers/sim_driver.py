@@ -3,8 +3,9 @@
 Transport `serial`: a fresh pty pair, the board opens the slave path, hydrod keeps the master.
 Transport `can`: a fresh random interface-local udp_multicast group (ff11::1:xxxx) on a
 random UDP port below the ephemeral range (hydrod.drivers.udp_ports), so concurrent runs on one
-host never hear each other (python-can binds to ("", port) and Linux delivers every group
-joined on the host to every socket on that port, so the group alone does not separate them).
+host never hear each other (both ends bind the group: firmware_protocol.udp_multicast; a
+python-can bus bound to ("", port) elsewhere on the host would still hear a run on its port,
+so each run keeps a port of its own too).
 The board is ready when it logs `board_ready` on stderr; it is stopped with SIGTERM (SIGKILL
 after a grace period).
 """
@@ -19,23 +20,38 @@ import threading
 import time
 import tty
 from collections import deque
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
 from firmware_protocol.link import Link
-from hydrod.config import CanLinkConfig, SimLinkConfig
 from hydrod.drivers.base import BoardDriver, DriverError, LinkLostError
 from hydrod.drivers.can_driver import CanDriver
 from hydrod.drivers.serial_driver import PtyDriver
 from hydrod.drivers.udp_ports import private_multicast_group, private_udp_port
+
+if TYPE_CHECKING:
+    from hydrod.config import SimLinkConfig
 
 STOP_GRACE_S = 5.0
 
 
 class BoardProcessError(DriverError):
     """The virtual board process did not start (its last stderr lines are in the message)."""
+
+
+@dataclass(frozen=True)
+class _PrivateBus:
+    """The udp_multicast bus of one sim run (CanDriver's settings)."""
+
+    channel: str
+    handshake_timeout_s: float
+    interface: str = "udp_multicast"
+    bitrate: int | None = None
+    node_id: int = 1
+    bus_kwargs: dict[str, Any] = field(default_factory=dict)
 
 
 class SimDriver(BoardDriver):
@@ -50,7 +66,6 @@ class SimDriver(BoardDriver):
         self._tmpdir: tempfile.TemporaryDirectory[str] | None = None
         self.stderr_tail: deque[str] = deque(maxlen=40)
         self._ready = threading.Event()
-        self.board_transport: dict[str, Any] = {}
 
     def describe(self) -> str:
         inner = self._inner.describe() if self._inner else "not started"
@@ -71,13 +86,10 @@ class SimDriver(BoardDriver):
             self._inner = PtyDriver(master, self.cfg.handshake_timeout_s)
         else:
             group, port = private_multicast_group(), private_udp_port()
-            transport = {"kind": "can", "interface": "udp_multicast", "channel": group,
-                         "node_id": 1, "bus_kwargs": {"port": port}}
-            self._inner = CanDriver(
-                CanLinkConfig(kind="can", interface="udp_multicast", channel=group,
-                              bitrate=None, node_id=1, bus_kwargs={"port": port})
-            )
-        self.board_transport = transport
+            bus = _PrivateBus(group, self.cfg.handshake_timeout_s, bus_kwargs={"port": port})
+            transport = {"kind": "can", "interface": bus.interface, "channel": group,
+                         "node_id": bus.node_id, "bus_kwargs": {"port": port}}
+            self._inner = CanDriver(bus)
         board = self.cfg.board.model_dump(mode="json")
         board["transport"] = transport
         self._tmpdir = tempfile.TemporaryDirectory(prefix="hydrod-sim-")
@@ -113,6 +125,10 @@ class SimDriver(BoardDriver):
             if "board_ready" in line:
                 self._ready.set()
 
+    def no_answer_hint(self) -> str:
+        tail = " | ".join(list(self.stderr_tail)[-3:]) or "(no output)"
+        return f"the virtual board process (pid {self.pid}) did not answer; its last lines: {tail}"
+
     def _open_link(self) -> Link:
         if self._inner is None:
             raise LinkLostError("the virtual board was not started")
@@ -135,7 +151,7 @@ class SimDriver(BoardDriver):
                     proc.wait()
             code = proc.returncode
         if isinstance(self._inner, PtyDriver):
-            self._inner.release()
+            self._inner.close_pty()
         if self._slave_fd >= 0:
             os.close(self._slave_fd)
             self._slave_fd = -1
@@ -145,4 +161,5 @@ class SimDriver(BoardDriver):
         return code
 
     def shutdown(self) -> None:
+        # No RELEASE: the board process goes away with its bus, nobody else can be on it.
         self.stop()

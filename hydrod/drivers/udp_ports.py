@@ -1,9 +1,11 @@
 """Group and port for a private python-can udp_multicast bus (a sim link, a HIL test).
 
-A group alone does not isolate two buses: python-can binds its socket to ("", port) and Linux
-delivers a datagram to every socket bound to that port that any socket of the host joined the
-group for. So each private bus gets its own port as well, drawn below the kernel's ephemeral
-range (ip_local_port_range), where no port the OS numbers by itself sits.
+hydrod and the virtual board bind their sockets to the group (firmware_protocol.udp_multicast),
+but a group alone does not isolate a bus from python-can's stock udp_multicast bus (a recorder,
+a test's third node): that binds its socket to ("", port), and Linux delivers to it every
+datagram to that port for any group a socket of the host joined. So each private bus gets its
+own port as well, drawn below the kernel's ephemeral range (ip_local_port_range), where no port
+the OS numbers by itself sits.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """Private udp_multicast buses: one helper draws their ports, below the kernel's ephemeral range.
 
-python-can's udp_multicast binds ("", port) and Linux delivers a group's datagrams to every
-socket on that port, so each private bus needs its own port; one in the ephemeral range could
-be taken at any moment by a socket the OS numbered itself. `hydrod run` (kind sim, transport
+python-can's stock udp_multicast bus binds ("", port) and Linux delivers a group's datagrams to
+every socket on that port, so each private bus needs its own port (hydrod's own sockets bind
+the group, a stock bus beside them does not); one in the ephemeral range could be taken at any
+moment by a socket the OS numbered itself. `hydrod run` (kind sim, transport
 can) and the HIL harness draw from the same function.
 """
 
@@ -46,13 +47,32 @@ def test_groups_are_interface_local() -> None:
         assert group.startswith("ff11::1:") and 0x1000 <= int(group.rsplit(":", 1)[1], 16) <= 0xFFFF
 
 
-def test_sim_driver_draws_from_this_helper() -> None:
-    """One function everywhere: the sim driver's ports and groups come from it."""
-    from hydrod.drivers import sim_driver
+def test_a_sim_run_gets_a_private_group_and_port_from_this_helper() -> None:
+    """`link: {kind: sim, transport: can}`: the board process and the driver meet on an
+    ff11::1:xxxx group and a port below the ephemeral range, fresh for each run."""
+    from hydrod.config import SimLinkConfig
+    from hydrod.drivers.sim_driver import SimDriver
 
-    names = vars(sim_driver)
-    assert names["private_udp_port"] is private_udp_port
-    assert names["private_multicast_group"] is private_multicast_group
+    cfg = SimLinkConfig.model_validate({"kind": "sim", "transport": "can", "board": {
+        "plant": {"name": "table1", "mass": "15kg"}, "y0_mm": 50.0}})
+    buses = []
+    for _ in range(2):
+        driver = SimDriver(cfg)
+        try:
+            driver.start()
+            driver.connect()
+            driver.handshake()
+            inner = driver._inner
+            assert inner is not None
+            bus = inner.cfg  # type: ignore[attr-defined]
+            buses.append((bus.channel, bus.bus_kwargs["port"]))
+        finally:
+            driver.shutdown()
+    floor = ephemeral_port_floor()
+    for group, port in buses:
+        assert group.startswith("ff11::1:")
+        assert udp_ports.LOWEST_PORT <= port < floor
+    assert buses[0] != buses[1]
 
 
 def test_the_hil_harness_draws_from_this_helper() -> None:
