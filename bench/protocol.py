@@ -9,7 +9,8 @@ ValveCmd: what the 10 Hz..1 kHz loop sends every period).
 
 With --links it also measures the Links end to end in this process: SYNC -> SAMPLE round trip
 (a board thread answers every SYNC) and how far recv(timeout_s=1 ms) overshoots its deadline
-with nothing to receive, over an os.openpty pair and over python-can udp_multicast on an
+with nothing to receive, over an os.openpty pair and over udp_multicast (the group-bound bus
+of firmware_protocol.udp_multicast, as hydrod opens it) on an
 interface-local IPv6 group.
 
     /tmp/venv/bin/python bench/protocol.py [--n 20000] [--repeat 5] [--links]
@@ -46,6 +47,7 @@ from firmware_protocol import (
     encode_serial,
 )
 from firmware_protocol.layout import MessageLayout, random_message
+from firmware_protocol.udp_multicast import open_bus
 from hydrod.drivers.udp_ports import private_multicast_group, private_udp_port
 from sim_target.ptyport import PtyMasterPort
 
@@ -124,7 +126,7 @@ def can_links() -> Iterator[tuple[Link, Link]]:
     group, port = private_multicast_group(rng), private_udp_port(rng)
 
     def bus() -> can.BusABC:
-        return can.Bus(interface="udp_multicast", channel=group, port=port, fd=False)
+        return open_bus("udp_multicast", group, port=port, fd=False)
 
     host, board = CanLink(bus(), 1, role="host"), CanLink(bus(), 1, role="board")
     try:
@@ -153,7 +155,7 @@ def link_figures(host: Link, board: Link, n: int) -> tuple[list[float], list[flo
         for i in range(n):
             seq = i % 256
             start = time.perf_counter()
-            host.send(Sync(seq))
+            host.send(Sync(seq, 1))
             while True:
                 msg = host.recv(timeout_s=1.0)
                 if msg is None:

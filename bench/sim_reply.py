@@ -26,7 +26,6 @@ import tty
 from pathlib import Path
 from typing import Any
 
-import can
 import yaml
 
 from firmware_protocol import (
@@ -45,6 +44,7 @@ from firmware_protocol import (
     Sync,
     ValveCmd,
 )
+from firmware_protocol.udp_multicast import open_bus
 from hydrod.drivers.udp_ports import private_multicast_group, private_udp_port
 from sim_target.control import query_status
 from sim_target.ptyport import PtyMasterPort
@@ -93,13 +93,14 @@ def run_one(transport: str, plant: str, cycles: int, period_s: float) -> dict[st
         _wait_ready(proc)
         link: Link
         if transport == "udp_multicast":
-            bus = can.Bus(interface="udp_multicast", channel=group, port=port)
+            bus = open_bus("udp_multicast", group, port=port)
             link = CanLink(bus, 1, role="host")
         else:
             link = SerialLink(PtyMasterPort(master), role="host")
-        link.send(Hello(PROTOCOL_VERSION, 1))
+        session = 1
+        link.send(Hello(PROTOCOL_VERSION, session))
         _recv(link, Identify)
-        link.send(CommandMsg(Command.ARM))
+        link.send(CommandMsg(Command.ARM, session))
         ack = _recv(link, CommandAck)
         if ack.result != CommandResult.OK:
             raise SystemExit(f"ARM refused: {ack}")
@@ -108,7 +109,7 @@ def run_one(transport: str, plant: str, cycles: int, period_s: float) -> dict[st
         for k in range(cycles):
             next_t += period_s
             t0 = time.perf_counter()
-            link.send(Sync(k % 256))
+            link.send(Sync(k % 256, session))
             while True:
                 s = _recv(link, Sample)
                 if s.seq == k % 256:
@@ -117,7 +118,7 @@ def run_one(transport: str, plant: str, cycles: int, period_s: float) -> dict[st
             # A P controller between 40 and 60 mm keeps the rod off the end limits.
             target_mm = 40.0 if (k // 30) % 2 == 0 else 60.0
             dac = round(100.0 * (target_mm - s.encoder_count * 0.001))
-            link.send(ValveCmd(k % 256, max(-2047, min(2047, dac))))
+            link.send(ValveCmd(k % 256, max(-2047, min(2047, dac)), session))
             time.sleep(max(0.0, next_t - time.perf_counter()))
         status = query_status(ctl)
         link.close()

@@ -674,8 +674,9 @@ def test_board_reset_hold_policy_holds_null_until_sigusr1_then_resumes(rig: Rig)
                       "10 commands after the re-arm")
         daemon.signal(signal.SIGTERM)
         assert sc.wait_exit() == EXIT_OK, daemon.tail()
-        assert [c for c in sc.bus.commands() if c != Command.DISARM] == [
+        assert [c for c in sc.bus.commands() if c not in (Command.DISARM, Command.RELEASE)] == [
             Command.ARM, Command.RESET_FAULT, Command.ARM]
+        assert sc.bus.commands()[-1] == Command.RELEASE  # the session ends at shutdown
         assert len(sc.bus.of(Hello)) == 2
     run = sc.log()
     code, dac = run.field("fault_code"), run.field("dac_counts")

@@ -286,6 +286,7 @@ class Host:
     sent at chosen times of the board's own µs clock, the command 20 ms after each SYNC."""
 
     CMD_AFTER_SYNC_US = 20_000
+    SESSION = 7  # this host's session (PROTOCOL.md §9.1)
 
     def __init__(self, rig: Rig) -> None:
         assert rig.group is not None and rig.udp_port is not None
@@ -295,21 +296,21 @@ class Host:
         self.seq = 0
         # The board's clock against ours, from one SYNC (before the session proper: HELLO
         # starts a new session afterwards).
-        self.link.send(Hello(PROTOCOL_VERSION, 7))
+        self.link.send(Hello(PROTOCOL_VERSION, self.SESSION))
         _await(self.link, Identify)
         t_host_us = time.monotonic_ns() // 1000
-        self.link.send(Sync(self.seq))
+        self.link.send(Sync(self.seq, self.SESSION))
         self.board_minus_host_us = int(_await(self.link, Sample).board_time_us) - t_host_us
         self.seq += 1
 
     def start_session(self) -> None:
-        self.link.send(Hello(PROTOCOL_VERSION, 7))
+        self.link.send(Hello(PROTOCOL_VERSION, self.SESSION))
         _await(self.link, Identify)
-        self.link.send(CommandMsg(Command.ARM))
+        self.link.send(CommandMsg(Command.ARM, self.SESSION))
         assert _await(self.link, CommandAck).state.name == "ARMED"
 
     def end_session(self) -> None:
-        self.link.send(CommandMsg(Command.DISARM))
+        self.link.send(CommandMsg(Command.DISARM, self.SESSION))
         _await(self.link, CommandAck)
 
     def board_now_us(self) -> int:
@@ -323,10 +324,11 @@ class Host:
         """One host period: SYNC at `sync_board_us` (board clock), its SAMPLE's encoder count,
         then the command `w_volts` 20 ms after the SYNC."""
         self._until(sync_board_us)
-        self.link.send(Sync(self.seq & 0xFF))
+        self.link.send(Sync(self.seq & 0xFF, self.SESSION))
         count = int(_await(self.link, Sample).encoder_count)
         self._until(sync_board_us + self.CMD_AFTER_SYNC_US)
-        self.link.send(ValveCmd(self.seq & 0xFF, self.cal.volts_to_dac(w_volts)))
+        self.link.send(ValveCmd(self.seq & 0xFF, self.cal.volts_to_dac(w_volts),
+                                    self.SESSION))
         self.seq += 1
         return count
 

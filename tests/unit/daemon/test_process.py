@@ -83,9 +83,9 @@ def test_sigterm_stops_cleanly_with_exit_0_and_a_complete_log(tmp_path: Path) ->
 
 
 def test_protocol_version_mismatch_is_refused_before_any_command(tmp_path: Path) -> None:
-    """A board speaking protocol v2: exit 3 with a clear message, no log, valve never commanded
+    """A board speaking protocol v1: exit 3 with a clear message, no log, valve never commanded
     (nothing was armed, so there is no run log at all)."""
-    cfg = parse_config(yaml.safe_load(write_config(tmp_path, protocol_version=2).read_text()))
+    cfg = parse_config(yaml.safe_load(write_config(tmp_path, protocol_version=1).read_text()))
     outcome = run_daemon(cfg, configure_logs=False)
     assert outcome.exit_code == EXIT_BOARD
     assert outcome.log_paths == []
@@ -129,7 +129,7 @@ def test_an_arm_whose_ack_never_came_is_followed_by_a_disarm(
         real_disarm = driver.disarm
 
         def arm() -> None:
-            driver._send(CommandMsg(command=Command.ARM))
+            driver._send(CommandMsg(command=Command.ARM, session=driver.session))
             calls.append("arm")
             raise HandshakeError("no CommandAck from the board within 2 s (ack of ARM)")
 

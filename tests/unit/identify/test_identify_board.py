@@ -92,10 +92,10 @@ def test_cli_board_path_exit_status_on_a_fault(tmp_path: Path,
 
 def test_a_board_of_another_protocol_version_is_refused_and_its_process_stopped(
         tmp_path: Path) -> None:
-    """A virtual board speaking protocol v2: open() raises TargetError naming the mismatch
+    """A virtual board speaking protocol v1: open() raises TargetError naming the mismatch
     (which `hydrod identify` reports with exit 3, not a traceback), and the board process that
     open() started is stopped again."""
-    cfg = load_config(board_config(tmp_path, protocol_version=2))
+    cfg = load_config(board_config(tmp_path, protocol_version=1))
     target = BoardTarget(cfg)
     try:
         with pytest.raises(TargetError, match="protocol version mismatch"):
