@@ -30,10 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from hydrod.logs import RunLogger, read_run
-from hydrod.logs.schemas import tuple_logger
 from hydrod.control import ControllerParams, make_controller
 from hydrod.cycle import sample_layout
+from hydrod.logs import RunLogger, read_run
+from hydrod.logs.schemas import tuple_logger
 
 BASE_FIELDS = [
     "cycle", "seq", "t_mono_ns", "t_board_us", "encoder_count", "p_a_raw", "p_b_raw", "status",

@@ -9,9 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from hydrod.config import load_config
+from hydrod.cycle import sample_layout
 from hydrod.daemon import build_control
 from hydrod.logs import LOG_TOPIC, SAMPLE_TOPIC
-from hydrod.cycle import sample_layout
 
 REPO = Path(__file__).resolve().parents[3]
 LAYOUT = REPO / "configs" / "foxglove" / "hydrod.json"
