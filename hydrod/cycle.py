@@ -32,6 +32,13 @@ The decisions, in the order a cycle takes them:
   reports itself ARMED while hydrod is not commanding (an ARM hydrod did not send, or a DISARM
   that was lost) is disarmed again (`CycleResult.disarm`), at once and then every
   REDISARM_CYCLES while it persists, with a `board_armed_unexpectedly` event per episode.
+* The bus (`bus`, what the driver heard outside the SAMPLE; `BusInput`): while commanding,
+  a command for this board that hydrod did not send is FOREIGN_COMMANDER, a second SAMPLE
+  for one SYNC is DUPLICATE_SAMPLE, a board heartbeat in another state than ARMED or a lost
+  session is BOARD_STATE, a board that lost its state (BOOT heartbeat, counter jump) is
+  BOARD_RESTARTED. Not commanding, each is reported (`bus_anomaly`) and changes nothing; a
+  reply to another host's session is only reported (`foreign_reply`). What the core acted on
+  comes back in `CycleResult.bus` (the loop logs it as input events for replay).
 * Control (`step`, or the caller's own command between `begin` and `finish`): only while
   commanding and with no fault this cycle. The reference starts at the first sample of a
   (re)start: r(k) = r0 + reference(k - k0), r0 = y there when `relative_to_start`, and the
@@ -176,6 +183,27 @@ class Next(Enum):
     RECONNECT = "reconnect"  # reopen the link, HELLO again (and re-arm when configured)
 
 
+@dataclass(frozen=True, slots=True)
+class BusInput:
+    """One thing the bus told the host outside the SAMPLE (hydrod.drivers' bus events reduced
+    to what the core decides on). `kind`: foreign_command | foreign_reply | duplicate_sample |
+    board_heartbeat | board_rebooted | session_lost; `board_state` for a heartbeat."""
+
+    kind: str
+    detail: str
+    board_state: str | None = None
+
+
+#: A bus input while commanding -> the fault it is (board_heartbeat: unless it says ARMED).
+_BUS_FAULTS: dict[str, FaultReason] = {
+    "foreign_command": FaultReason.FOREIGN_COMMANDER,
+    "duplicate_sample": FaultReason.DUPLICATE_SAMPLE,
+    "board_heartbeat": FaultReason.BOARD_STATE,
+    "session_lost": FaultReason.BOARD_STATE,
+    "board_rebooted": FaultReason.BOARD_RESTARTED,
+}
+
+
 @dataclass(slots=True)
 class Measured:
     """What `begin` found: the estimates, and whether the caller may command this cycle."""
@@ -198,6 +226,7 @@ class CycleResult:
     missed_warning: bool = False  # a SAMPLE was missed on a live link (throttled warning)
     disarm: bool = False  # the board must be sent DISARM (it is armed while it should not be)
     events: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
+    bus: list[BusInput] = field(default_factory=list)  # the bus inputs the core acted on
 
 
 class CycleCore:
@@ -225,7 +254,8 @@ class CycleCore:
         self._last_count: int | None = None
         self._armed_unexpected = -1  # cycles the board has reported ARMED uncommanded (-1: no)
         self._pending: tuple[SampleRecord, Fault | None, bool, list[Fault],
-                             list[tuple[str, dict[str, Any]]], bool, bool] | None = None
+                             list[tuple[str, dict[str, Any]]], bool, bool,
+                             list[BusInput]] | None = None
 
     @property
     def commanding(self) -> bool:
@@ -239,7 +269,8 @@ class CycleCore:
 
     def begin(self, cycle: int, t_mono_ns: int, sample: Sample | None, *,
               overran: bool = False, link_lost: str | None = None,
-              board_faults: tuple[FaultFrame, ...] | list[FaultFrame] = ()) -> Measured:
+              board_faults: tuple[FaultFrame, ...] | list[FaultFrame] = (),
+              bus: tuple[BusInput, ...] | list[BusInput] = ()) -> Measured:
         """The measurement half of cycle `cycle` (the loop's count, skipped deadlines
         included; the SYNC seq is it mod 256)."""
         if self._pending is not None:
@@ -262,6 +293,7 @@ class CycleCore:
                             new)
             elif f.code == FaultCode.BOARD_RESET:
                 events.append(("board_reset", {}))
+        acted = [b for b in bus if self._on_bus(b, new, events)]
         fault: Fault | None = None
         count_changed = True
         disarm = False
@@ -288,7 +320,7 @@ class CycleCore:
             disarm = self._armed_while_not_commanding(was_commanding, sample, events)
         commanding = self.commanding and fault is None and sample is not None
         self._pending = (rec, fault, count_changed, new, events,
-                         link_lost is None and sample is None, disarm)
+                         link_lost is None and sample is None, disarm, acted)
         return Measured(y, v, p_a, p_b, commanding)
 
     def finish(self, w_raw_volts: float | None, telemetry: Telemetry | None = None
@@ -297,7 +329,7 @@ class CycleCore:
         computed this cycle); `telemetry` the controller's record of it."""
         if self._pending is None:
             raise RuntimeError("finish() without begin()")
-        rec, fault, count_changed, new, events, missed_live, disarm = self._pending
+        rec, fault, count_changed, new, events, missed_live, disarm, bus = self._pending
         self._pending = None
         rec.control = telemetry
         if rec.missed:
@@ -316,16 +348,17 @@ class CycleCore:
         latched = self.safety.latched
         rec.fault_code = int(latched.reason) if latched is not None else 0
         rec.host_state = int(self.state)
-        return CycleResult(dac, rec, new[0] if new else None, missed_live, disarm, events)
+        return CycleResult(dac, rec, new[0] if new else None, missed_live, disarm, events, bus)
 
     def step(self, cycle: int, t_mono_ns: int, sample: Sample | None, *,
              overran: bool = False, link_lost: str | None = None,
              board_faults: tuple[FaultFrame, ...] | list[FaultFrame] = (),
+             bus: tuple[BusInput, ...] | list[BusInput] = (),
              r_mm: float | None = None) -> CycleResult:
         """One whole cycle with the configured controller; r(k) from the configured reference,
         or `r_mm` when given (hydrod replay, where a file reference cannot be re-read)."""
         m = self.begin(cycle, t_mono_ns, sample, overran=overran, link_lost=link_lost,
-                       board_faults=board_faults)
+                       board_faults=board_faults, bus=bus)
         if not m.commanding or self.controller is None:
             return self.finish(None)
         if self._r0_mm is None:
@@ -383,7 +416,7 @@ class CycleCore:
         latched = self.safety.latched
         if latched is not None and not self.commanding:
             if rc.enabled and rc.auto_rearm and (
-                    latched.reason == FaultReason.MISSED_SAMPLES
+                    latched.reason in (FaultReason.MISSED_SAMPLES, FaultReason.BOARD_RESTARTED)
                     or latched.board_code == FaultCode.BOARD_RESET):
                 return Next.RECONNECT
             if stop_policy:
@@ -391,6 +424,27 @@ class CycleCore:
         return Next.CONTINUE
 
     # ---- internals ----------------------------------------------------------------------
+
+    def _on_bus(self, b: BusInput, new: list[Fault],
+                events: list[tuple[str, dict[str, Any]]]) -> bool:
+        """Act on one bus input (module docstring); whether it had an effect."""
+        if b.kind == "foreign_reply":
+            events.append(("foreign_reply", {"detail": b.detail}))
+            return True
+        reason = _BUS_FAULTS.get(b.kind)
+        if reason is None or (b.kind == "board_heartbeat" and b.board_state == "ARMED"):
+            return False
+        if b.kind == "board_heartbeat":
+            if not self.commanding:
+                return False  # not armed, as expected: the board's state agrees
+            detail = f"the board's heartbeat says {b.board_state} while hydrod commands it"
+        else:
+            detail = b.detail
+        if self.commanding:
+            self._fault(Fault(reason, detail), new)
+        else:
+            events.append(("bus_anomaly", {"anomaly": b.kind, "detail": detail}))
+        return True
 
     def _armed_while_not_commanding(self, was_commanding: bool, sample: Sample,
                                     events: list[tuple[str, dict[str, Any]]]) -> bool:

@@ -27,6 +27,7 @@ from typing import Any
 import structlog
 
 from firmware_protocol.errors import VersionMismatchError
+from firmware_protocol.messages import SessionResult
 from hydrod import __version__
 from hydrod.config import FileReference, HydrodConfig, resolved_data, resolved_yaml
 from hydrod.control import (
@@ -41,7 +42,7 @@ from hydrod.control import (
 )
 from hydrod.control.reference import FromSamples, Ramp, Reference, Sine, Square, Step
 from hydrod.cycle import LOG_FORMAT, CycleCore, sample_layout
-from hydrod.drivers import BoardDriver, DriverError, make_driver
+from hydrod.drivers import BoardDriver, DriverError, SessionRefusedError, make_driver
 from hydrod.live import LiveConfig, LiveTap
 from hydrod.logs.mcap_log import DEFAULT_LIVE_PERIOD_S, RunLogger
 from hydrod.logs.setup import configure_logging, say_error
@@ -157,8 +158,11 @@ class RunOutcome:
 
 
 def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
-               configure_logs: bool = True) -> RunOutcome:
-    """Run one session to its end; never raises for board, link or config problems."""
+               configure_logs: bool = True, take_over: bool = False) -> RunOutcome:
+    """Run one session to its end; never raises for board, link or config problems.
+
+    `take_over`: HELLO with the force flag, taking the board from another host's live session
+    (PROTOCOL.md §9.1; logged). Without it a board in use is refused (exit 3), untouched."""
     if configure_logs:
         configure_logging(json=cfg.logging.json_logs, level=cfg.logging.level)
     log = structlog.get_logger("hydrod")
@@ -178,16 +182,23 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
         try:
             driver.start()
             driver.connect()
-            ident = driver.handshake()
+            ident = driver.handshake(force=take_over)
         except VersionMismatchError as exc:
             say_error(log, "board_refused", f"hydrod: {exc}", reason="protocol_version",
                       error=str(exc), local=exc.local, remote=exc.remote)
+            return RunOutcome(EXIT_BOARD, None, [])
+        except SessionRefusedError as exc:
+            say_error(log, "board_in_use", f"hydrod: {exc}", owner_session=exc.owner_session,
+                      board_state=exc.state.name)
             return RunOutcome(EXIT_BOARD, None, [])
         except DriverError as exc:
             say_error(log, "board_unreachable",
                       f"hydrod: board unreachable ({driver.describe()}): {exc}",
                       driver=driver.describe(), error=str(exc))
             return RunOutcome(EXIT_BOARD, None, [])
+        taken = _session_taken(driver)
+        if taken is not None:
+            log.warning("session_taken_over", **taken)
         log.info("board_identified", driver=driver.describe(), board_id=ident.board_id,
                  firmware=f"{ident.fw_major}.{ident.fw_minor}.{ident.fw_patch}",
                  protocol_version=ident.protocol_version,
@@ -229,7 +240,9 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                           error=str(exc), disarmed=disarmed)
                 loop.event("arm_refused", reason=str(exc), disarmed=disarmed)
                 return RunOutcome(EXIT_BOARD, None, logger.paths)
-            loop.event("armed", board_id=ident.board_id)
+            if taken is not None:
+                loop.event("session_taken_over", **taken)
+            loop.event("armed", board_id=ident.board_id, session=driver.session)
             log.info("armed", period_s=cfg.period_s, loop_period_s=cfg.loop_period_s,
                      log=str(logger.paths[-1]) if logger.paths else None)
             wall_s = None if cfg.duration_s is None else cfg.duration_s / cfg.time_scale
@@ -282,6 +295,16 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                 _restore_signals(original)
 
 
+def _session_taken(driver: BoardDriver) -> dict[str, Any] | None:
+    """How this host's session took the board from another one, if it did (for the logs)."""
+    answer = driver.session_answer
+    if answer is None or answer.result not in (SessionResult.TAKEN_OVER_TIMEOUT,
+                                               SessionResult.TAKEN_OVER_FORCED):
+        return None
+    return {"how": answer.result.name, "previous_session": answer.previous,
+            "session": answer.session}
+
+
 def open_run_logger(cfg: HydrodConfig, controller: Controller,
                     metadata: Mapping[str, Mapping[str, str]],
                     live: LiveConfig | None = None) -> RunLogger:
@@ -317,6 +340,7 @@ def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,
         "period_s": repr(cfg.period_s),
         "loop_period_s": repr(cfg.loop_period_s),
         "log_format": str(LOG_FORMAT),
+        "session": f"{driver.session:#06x}",
     }
     if ident is not None:
         run.update(board_id=str(ident.board_id),

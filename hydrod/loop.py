@@ -34,8 +34,19 @@ from firmware_protocol.messages import HEARTBEAT_PERIOD_MS, Sample
 from firmware_protocol.messages import Fault as FaultFrame
 from hydrod.config import HydrodConfig
 from hydrod.control.base import Telemetry
-from hydrod.cycle import CycleCore, CycleResult, Next, SampleRecord
-from hydrod.drivers.base import BoardDriver, DriverError, LinkLostError
+from hydrod.cycle import BusInput, CycleCore, CycleResult, Next, SampleRecord
+from hydrod.drivers.base import (
+    BoardDriver,
+    BoardHeartbeatSeen,
+    BoardRebooted,
+    BusEvent,
+    DriverError,
+    DuplicateSample,
+    ForeignCommand,
+    ForeignReply,
+    LinkLostError,
+    SessionLost,
+)
 from hydrod.progress import ProgressSnapshot, format_duration
 from hydrod.runtime import Notifier, sleep_until_ns
 from hydrod.safety import Fault, FaultReason
@@ -59,6 +70,10 @@ PROGRESS_INTERVAL_NS = 10_000_000_000
 #: While reconnecting, the loop wakes this often to stay responsive to a stop and to keep
 #: systemd's watchdog fed.
 RECONNECT_POLL_S = 0.05
+
+
+#: Events of the cycle core that also go to the journal as (throttled) warnings.
+_WARNED_EVENTS = frozenset({"bus_anomaly", "foreign_reply", "board_armed_unexpectedly"})
 
 
 class SampleSink(Protocol):
@@ -139,6 +154,18 @@ class Exchange:
     t_sync_ns: int
     t_sample_ns: int
     faults: list[FaultFrame]
+    bus: list[BusInput]
+
+
+def bus_input(ev: BusEvent) -> BusInput:
+    """A driver's bus event as the cycle core takes it."""
+    if isinstance(ev, BoardHeartbeatSeen):
+        return BusInput("board_heartbeat", f"owner session {ev.owner_session:#06x}",
+                        ev.state.name)
+    kind = {ForeignCommand: "foreign_command", ForeignReply: "foreign_reply",
+            DuplicateSample: "duplicate_sample", BoardRebooted: "board_rebooted",
+            SessionLost: "session_lost"}[type(ev)]
+    return BusInput(kind, ev.detail)
 
 
 class BoardIO:
@@ -164,7 +191,8 @@ class BoardIO:
         except LinkLostError as exc:
             lost = str(exc)
         t_sample = clock()
-        return Exchange(sample, lost, t_sync, t_sample, self.driver.take_faults())
+        bus = [bus_input(ev) for ev in self.driver.take_bus_events()]
+        return Exchange(sample, lost, t_sync, t_sample, self.driver.take_faults(), bus)
 
     def write(self, seq: int, dac: int) -> str | None:
         try:
@@ -511,7 +539,7 @@ class ControlLoop:
             self.event("board_fault_frame", board_code=f.code.name, code=int(f.code),
                        info=f.info, board_time_us=f.board_time_us)
         res = self.core.step(cycle, ex.t_sync_ns, ex.sample, overran=overran, link_lost=lost,
-                             board_faults=ex.faults)
+                             board_faults=ex.faults, bus=ex.bus)
         t_compute = clock()
         if lost is None:
             lost = self.io.write(seq, res.dac)
@@ -520,6 +548,8 @@ class ControlLoop:
                 self.event("link_lost", stage="write", detail=lost)
                 self.core.write_failed(res, lost)
         t_cmd = clock()
+        for b in res.bus:  # what the core acted on: inputs for replay, before the sample
+            self.event("bus_event", bus=b.kind, detail=b.detail, board_state=b.board_state)
         self._report(res, t_compute)
         if lost is not None:
             self.driver.close()
@@ -559,10 +589,11 @@ class ControlLoop:
                                timeout_s=self.io.sample_timeout_s)
         for kind, fields in res.events:
             self.event(kind, **fields)
+            if kind in _WARNED_EVENTS:
+                self.throttle.warn(kind, now_ns, cycle=self.cycle, **fields)
         fault = res.new_fault
         if res.disarm and fault is None and self.driver.connected:
-            self.log.warning("board_armed_unexpectedly", cycle=self.cycle,
-                             disarmed=self._disarm())
+            self.event("disarm_sent", disarmed=self._disarm())
         if fault is None:
             return
         latched = self.core.latched or fault

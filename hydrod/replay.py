@@ -7,7 +7,9 @@ The log holds everything the cycle core decides on (run metadata ``log_format`` 
   and fault code) or its absence (``missed``); a gap in the cycle numbers is the skipped
   deadlines before a cycle (an overrun);
 - as events, in file order before the cycle's sample: a lost link (``link_lost``, at read or
-  at write) and the board's FAULT frames (``board_fault_frame``); and the state changes made
+  at write), the board's FAULT frames (``board_fault_frame``) and what the bus told the core
+  that it acted on (``bus_event``: a foreign command, a second SAMPLE, a board heartbeat in
+  the wrong state, ...); and the state changes made
   outside the cycle: ``rearmed`` (a reset or a reconnect re-armed the board), ``safe_stop``.
 
 The same core is fed the same inputs and must produce the same record: estimates, the
@@ -39,7 +41,7 @@ from firmware_protocol.messages import FaultCode, Sample, Status
 from hydrod.config import ConfigError, HydrodConfig, parse_config
 from hydrod.control import MODES, ControlConfigError, Controller, make_controller
 from hydrod.control.reference import Reference
-from hydrod.cycle import LOG_FORMAT, TIMING_FIELDS, CycleCore, sample_layout
+from hydrod.cycle import LOG_FORMAT, TIMING_FIELDS, BusInput, CycleCore, sample_layout
 from hydrod.daemon import controller_params, make_reference
 from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC
 from hydrod.logs.read import (
@@ -298,6 +300,7 @@ class _Replayer:
         self.prev_cycle: int | None = None
         self._link_lost: dict[str, str] = {}  # stage -> detail, for the next sample
         self._frames: list[FaultFrame] = []
+        self._bus: list[BusInput] = []
 
     # -- events ---------------------------------------------------------------------------
 
@@ -317,6 +320,10 @@ class _Replayer:
                                        f"code {code!r}, info {info!r} not a FAULT frame"
                                        ) from None
             self._frames.append(frame)
+        elif kind == "bus_event":
+            state = ev.get("board_state")
+            self._bus.append(BusInput(str(ev.get("bus")), str(ev.get("detail", "")),
+                                      None if state is None else str(state)))
         elif kind == "fault":
             self.res.faults += 1
         elif kind == "rearmed":
@@ -362,16 +369,15 @@ class _Replayer:
                             board_time_us=_int_field(s, "t_board_us", cycle),
                             status=Status(_int_field(s, "status", cycle)),
                             fault=_board_fault(_int_field(s, "board_fault", cycle), cycle))
-        lost = self._link_lost
-        frames = self._frames
-        self._link_lost, self._frames = {}, []
+        lost, frames, bus = self._link_lost, self._frames, self._bus
+        self._link_lost, self._frames, self._bus = {}, [], []
         logged_r = s.get("r_mm")
         core = self.core
         r_override = None
         if core.reference is None and isinstance(logged_r, int | float):
             r_override = float(logged_r)
         res = core.step(cycle, 0, sample, overran=overran, link_lost=lost.get("read"),
-                        board_faults=frames, r_mm=r_override)
+                        board_faults=frames, bus=bus, r_mm=r_override)
         if "write" in lost:
             core.write_failed(res, lost["write"])
         self.res.resets = core.resets

@@ -32,6 +32,8 @@ class FaultReason(IntEnum):
     OVERRUN = 10  # overrun_budget consecutive cycles missed their deadline
     BOARD_STATE = 11  # the board reports not being armed while hydrod commands it
     BOARD_RESTARTED = 12  # the board's clock jumped: it restarted, or the SAMPLE is not its own
+    FOREIGN_COMMANDER = 13  # a command on the bus for this board that hydrod did not send
+    DUPLICATE_SAMPLE = 14  # a second SAMPLE for one SYNC: a second responder on the bus
 
 
 @dataclass(frozen=True, slots=True)

@@ -31,6 +31,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--config", required=True, metavar="FILE", help="YAML config")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--log-dir", metavar="DIR", help="MCAP log directory (overrides the config)")
+    p.add_argument("--take-over", action="store_true",
+                   help="take the board from another host's live session (HELLO with the "
+                   "force flag; logged). Without it a board in use is refused, untouched")
     p.set_defaults(func=main)
 
 
@@ -52,7 +55,7 @@ def main(args: argparse.Namespace) -> int:
                              ensure_ascii=False), file=sys.stderr)
         return EXIT_CONFIG
     cfg = with_overrides(cfg, duration_s=args.duration, log_dir=args.log_dir)
-    outcome = run_daemon(cfg, source=str(args.config))
+    outcome = run_daemon(cfg, source=str(args.config), take_over=args.take_over)
     if outcome.result is not None:
         report_summary(outcome)
     return outcome.exit_code

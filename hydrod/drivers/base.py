@@ -499,6 +499,12 @@ class BoardDriver(ABC):
             raise HandshakeError(
                 f"board refused ARM: {ack.result.name} (board state {ack.state.name}){why}"
             )
+        # What was heard of the board before the ack describes it before this ARM (links keep
+        # the board's order): its heartbeats, a restart or a session lost that the handshake
+        # just dealt with must not be judged as its state now. A foreign command stays news.
+        kept = [e for e in self._events if isinstance(e, ForeignCommand)]
+        self._events.clear()
+        self._events.extend(kept)
 
     def reset_fault(self) -> CommandAck:
         return self._command(Command.RESET_FAULT)

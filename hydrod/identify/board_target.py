@@ -147,7 +147,7 @@ class BoardTarget:
                               self._ticker.period_ns // 2)
             ex = self._io.exchange(cycle & 0xFF)
             m = self.core.begin(cycle, ex.t_sync_ns, ex.sample, overran=overran,
-                                link_lost=ex.link_lost, board_faults=ex.faults)
+                                link_lost=ex.link_lost, board_faults=ex.faults, bus=ex.bus)
             if m.commanding:
                 assert ex.sample is not None
                 self._awaiting_command = True

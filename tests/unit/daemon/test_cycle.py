@@ -16,7 +16,7 @@ from firmware_protocol.messages import FaultCode, Sample, Status
 from hydrod.config import HydrodConfig, parse_config
 from hydrod.control import ControllerParams, make_controller
 from hydrod.control.reference import Step
-from hydrod.cycle import REDISARM_CYCLES, CycleCore, Next, sample_layout
+from hydrod.cycle import REDISARM_CYCLES, BusInput, CycleCore, Next, sample_layout
 from hydrod.lifecycle import State
 from hydrod.safety import FaultReason
 
@@ -227,3 +227,41 @@ def test_the_same_inputs_give_the_same_records_bit_for_bit() -> None:
         return out
 
     assert run() == run()
+
+
+@pytest.mark.parametrize(("bus", "reason"), [
+    (BusInput("foreign_command", "VALVE_CMD seq 1 dac 2047 of session 0x0123"),
+     FaultReason.FOREIGN_COMMANDER),
+    (BusInput("duplicate_sample", "a second SAMPLE for seq 1"), FaultReason.DUPLICATE_SAMPLE),
+    (BusInput("board_heartbeat", "owner session 0x1111", "IDLE"), FaultReason.BOARD_STATE),
+    (BusInput("session_lost", "owned by session 0x0042"), FaultReason.BOARD_STATE),
+    (BusInput("board_rebooted", "heartbeat in BOOT"), FaultReason.BOARD_RESTARTED),
+])
+def test_what_the_bus_says_outside_the_sample_faults_while_commanding(
+        bus: BusInput, reason: FaultReason) -> None:
+    c = core()
+    c.step(0, 0, sample(0))
+    res = c.step(1, 0, sample(1), bus=[bus])
+    assert res.new_fault is not None and res.new_fault.reason == reason
+    assert res.dac == 0 and res.record.control is None  # before the controller ran
+    assert res.bus == [bus]  # acted on: the loop logs it for replay
+
+
+def test_a_heartbeat_that_says_armed_while_commanding_is_nothing() -> None:
+    c = core()
+    c.step(0, 0, sample(0))
+    res = c.step(1, 0, sample(1), bus=[BusInput("board_heartbeat", "", "ARMED")])
+    assert res.new_fault is None and res.bus == []
+
+
+def test_not_commanding_the_bus_anomalies_are_reported_and_change_nothing() -> None:
+    c = core(config(safety={"fault_policy": "hold", "missed_sample_budget": 1}))
+    c.step(0, 0, sample(0))
+    c.step(1, 0, None)  # MISSED_SAMPLES: holding
+    res = c.step(2, 0, sample(2, status=Status.NONE), bus=[
+        BusInput("foreign_command", "ARM of session 0x0123"),
+        BusInput("board_heartbeat", "", "IDLE"),
+        BusInput("foreign_reply", "SESSION REFUSED_IN_USE to session 0x0123")])
+    assert res.new_fault is None and res.record.fault_code == FaultReason.MISSED_SAMPLES
+    assert [k for k, _ in res.events] == ["bus_anomaly", "foreign_reply"]
+    assert [b.kind for b in res.bus] == ["foreign_command", "foreign_reply"]
