@@ -41,6 +41,7 @@ from hydrod.control.experiments import (
     square_wave_metrics,
 )
 from hydrod.control.mrac import MracController
+from hydrod.control.params import PAPER_INITIAL_RELATIVE_ERROR
 from hydrod.control.reference import Square
 from hydrod.control.tuning import nelder_mead
 from sim_target.plants.table1 import Table1Plant
@@ -70,7 +71,8 @@ def reference_for(mass: str) -> Square:
 
 
 def params_for(mass: str, mode: str, pid: PidGains | None = None) -> ControllerParams:
-    base = ControllerParams(mode=mode, nominal=NominalModel.table1(mass))  # type: ignore[arg-type]
+    base = ControllerParams(mode=mode, nominal=NominalModel.table1(mass),  # type: ignore[arg-type]
+                            initial_relative_error=PAPER_INITIAL_RELATIVE_ERROR)
     return replace(base, pid=pid) if pid is not None else base
 
 
@@ -335,7 +337,8 @@ def run(args: argparse.Namespace) -> int:
         plot(plot_traces, plot_mass, args.out)
     if args.json:
         doc = dict(results)
-        doc["meta"] = {"duration_s": args.duration, "mrac_initial_relative_error": 0.4,
+        doc["meta"] = {"duration_s": args.duration,
+                       "mrac_initial_relative_error": PAPER_INITIAL_RELATIVE_ERROR,
                        "param_drift": "max_i |dθ_i over last 20 s| / max(|θ_i|, 0.1)",
                        "long_s": args.long,
                        "encoder_quantum_mm": QUANTUM_MM, "pid_tuning": tuning,

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from hydrod.config import HydrodConfig, parse_config
+from hydrod.control.params import NominalModel
 from hydrod.daemon import run_daemon
 from hydrod.logs.read import RunData, read_run
 
@@ -76,7 +77,7 @@ def demo_config(log_dir: Path, mode: str = "both", mass: str = "15kg") -> Hydrod
     data["logging"] = {**data["logging"], "directory": str(log_dir)}
     data["controller"] = {**data["controller"], "mode": mode}
     if mass == "1.5kg":
-        data["controller"]["nominal"] = {"a1": 1.7261, "a2": -0.7261, "b0": 0.0222, "b1": 0.0045}
+        data["controller"]["nominal"] = NominalModel.table1(mass)
         data["reference"] = {**data["reference"], "amplitude_mm": 2.0}
     return parse_config(data, "hydrod demo")
 

@@ -10,26 +10,38 @@ from hydrod.control.factory import make_controller
 from hydrod.control.mrac import MracController, theta_star
 from hydrod.control.params import (
     MODES,
+    PAPER_INITIAL_RELATIVE_ERROR,
+    TABLE1_COEFFICIENTS,
+    Adaptation,
     ControlConfigError,
     ControllerParams,
+    ControllerSettings,
     FrictionVolts,
     NominalModel,
     PidGains,
     ReferenceModel,
+    RestGuard,
+    SecondOrderModel,
 )
 from hydrod.control.pid import PidController
 
 __all__ = [
     "MODES",
+    "PAPER_INITIAL_RELATIVE_ERROR",
+    "TABLE1_COEFFICIENTS",
+    "Adaptation",
     "ControlConfigError",
     "Controller",
     "ControllerParams",
+    "ControllerSettings",
     "FrictionVolts",
     "MracController",
     "NominalModel",
     "PidController",
     "PidGains",
     "ReferenceModel",
+    "RestGuard",
+    "SecondOrderModel",
     "make_controller",
     "theta_star",
 ]

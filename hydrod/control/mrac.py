@@ -40,9 +40,9 @@ zero and (F) may not hold (w was inside the band): only the friction coefficient
 Deviations from the derivation, and why:
 * The first two samples after a reset do not adapt: φ̄(k-1) needs y(k-2) and w(k-2) from a real
   past, not from the at-rest initial fill.
-* The "velocity zero" threshold is |Δy_m| <= v_zero·T (from the config in mm/s), compared on the
-  measured position, as the derivation's n_q·q with n_q·q = v_zero·T (with the rest guard half
-  a quantum lower, see below).
+* The "velocity zero" threshold is |Δy_m| <= v_zero·T (adaptation.velocity_zero_counts quanta),
+  compared on the measured position, as the derivation's n_q·q with n_q·q = v_zero·T (with the
+  rest guard half a quantum lower, see below).
 * Hunting at rest: the rest guard (`rest_guard`, on by default; off is the paper's scheme,
   bit for bit). Derivation §8 names the mechanism: with σ switching on sign(u), w sits at a
   break-away edge whenever u ≈ 0. Measured on the table1 plant (15 kg, 40 % off, 120 s) the
@@ -53,16 +53,16 @@ Deviations from the derivation, and why:
   held in the band, but the model says w(k-1) - f̂(k-1)) depend on p(k-1), and while θ̂ is still
   off they swing u by tens of mV: p(k) = not p(k-1), a period-2 limit cycle. The guard:
   1. Rest hold, "nothing to break away for": at rest (s(k) = 1) with x(k+1) and r(k) both within
-     `rest_hold_counts[0]` quanta of y(k) (default 1) no static compensation is applied
+     `rest_guard.hold_counts[0]` quanta of y(k) (default 1) no static compensation is applied
      (σ = 0, w = u, which the band holds). It ends at once when r moves, or when |x(k+1) - y(k)|
-     exceeds `rest_hold_counts[1]` quanta (default 2) on two samples in a row (one noisy
+     exceeds `rest_guard.hold_counts[1]` quanta (default 2) on two samples in a row (one noisy
      reading does not kick the valve). Entering needs r as well as x: otherwise the tail of the
      reference model would carry x on after the hold began and leave a steady error.
   2. The break-away direction at rest follows the position demand α̂0·(x(k+1) - y(k)), not u
      (cause b), with a hysteresis: it changes only when |α̂0·(x(k+1) - y(k))| exceeds
-     `break_away_hysteresis_volts` (default ε0, the adaptation dead zone: a demand smaller than
-     quantisation's worst-case effect on ε carries no direction). Starting from rest on a
-     real demand the direction is sign(u)'s, as in the derivation (same sign); only the
+     `rest_guard.break_away_hysteresis_volts` (default ε0, the adaptation dead zone: a demand
+     smaller than quantisation's worst-case effect on ε carries no direction). Starting from
+     rest on a real demand the direction is sign(u)'s, as in the derivation (same sign); only the
      near-zero cases differ, where u's extra terms are the model error of (b).
   3. "At rest" is |Δy_m| <= v_zero·T - q/2: an increment of exactly the threshold may be a mass
      moving just above the plant's static band; calling it at rest puts w at a break-away edge
@@ -162,9 +162,9 @@ class MracController(Controller):
         b0_init = nom.b0 * (1.0 + err)  # derivation §7: b0, b1 both 1.4x too large
         b1_init = nom.b1 * (1.0 + err)
         beta_init = b1_init / b0_init
-        fr = params.nominal_friction.scaled(1.0 - err)  # friction at 0.6x the measured values
-        cur_f, del_f = friction_theta(cur, dl, beta_init, fr.f_s_pos, fr.f_s_neg, fr.f_c_pos,
-                                      fr.f_c_neg)
+        fr = params.friction.scaled(1.0 - err)  # friction at 0.6x the measured values
+        cur_f, del_f = friction_theta(cur, dl, beta_init, fr.f_s_pos_volts, fr.f_s_neg_volts,
+                                      fr.f_c_pos_volts, fr.f_c_neg_volts)
         theta0 = [1.0 / b0_init, nom.a2 / b0_init, -beta_init, *cur_f, *del_f]
         if params.initial_theta is not None:
             if len(params.initial_theta) != self.n_params:
@@ -174,48 +174,49 @@ class MracController(Controller):
                     f"{len(params.initial_theta)}")
             theta0 = [float(v) for v in params.initial_theta]
         alpha0_init = 1.0 / b0_init
-        lo, hi = params.alpha0_bounds
+        ad = params.adaptation
+        lo, hi = ad.alpha0_bounds
         bounds = sorted((lo * alpha0_init, hi * alpha0_init))
         self._alpha0_lo, self._alpha0_hi = bounds[0], bounds[1]
         a1_bounds = sorted((0.0, -hi * alpha0_init))  # a2/b0 = -a/b0 with 0 < a < 1
         self._alpha1_lo, self._alpha1_hi = a1_bounds[0], a1_bounds[1]
-        self._beta_max = params.beta_max
-        self._fmax = params.friction_max_volts
+        self._beta_max = ad.beta_max
+        self._fmax = ad.friction_max_volts
 
         self.theta = theta0
         self._project(self.theta)
         self.theta_initial = tuple(self.theta)
 
-        g_y = (1.0 / (b0_init * b0_init)) if params.gamma_scaling else 1.0
+        g_y = (1.0 / (b0_init * b0_init)) if ad.gamma_scaling else 1.0
         self._gamma = [g_y, g_y] + [1.0] * (self.n_params - 2)
-        if params.epsilon0_volts is None:
+        if ad.epsilon0_volts is None:
             # ½·q·Σ|α̂_i(0)| of the paper form (α0, α1, α2 = 1, -a1, -a2 over b0): the worst
             # case effect of encoder quantisation on ε.
             self.epsilon0_volts = (0.5 * params.encoder_quantum_mm
                                    * (1.0 + abs(nom.a1) + abs(nom.a2)) / abs(b0_init))
         else:
-            self.epsilon0_volts = params.epsilon0_volts
-        self._c = params.c
-        self._a = params.gain_a
-        self._adapt = params.adapt
+            self.epsilon0_volts = ad.epsilon0_volts
+        self._c = ad.c
+        self._a = ad.gain_a
+        self._adapt = ad.adapt
         self._dy_zero = params.v_zero_mm_s * params.sample_period_s
         # Rest guard (docstring, "Hunting at rest"); only modes with static compensation.
         q_mm = params.encoder_quantum_mm
-        self._guard = params.rest_guard and "s" in cur
+        self._guard = params.rest_guard.enabled and "s" in cur
         if self._guard:
             # An increment of exactly the threshold can come from a mass moving just above it;
             # calling that "at rest" puts the valve at a break-away edge while the mass moves
             # (a kick of f_s; the safe side is "moving"). Half a quantum below the threshold.
             self._dy_zero -= 0.5 * q_mm
-        self._hold_on = self._guard and params.rest_hold_counts is not None
-        enter, leave = params.rest_hold_counts or (0.0, 0.0)
+        self._hold_on = self._guard and params.rest_guard.hold_counts is not None
+        enter, leave = params.rest_guard.hold_counts or (0.0, 0.0)
         # Half a quantum of slack: the windows are compared with whole quanta of y.
         self._hold_enter_mm = (enter + 0.5) * q_mm
         self._hold_leave_mm = (leave + 0.5) * q_mm
         self._q_half = 0.5 * q_mm
-        self.break_away_hysteresis_volts = (self.epsilon0_volts
-                                            if params.break_away_hysteresis_volts is None
-                                            else params.break_away_hysteresis_volts)
+        hysteresis = params.rest_guard.break_away_hysteresis_volts
+        self.break_away_hysteresis_volts = (self.epsilon0_volts if hysteresis is None
+                                            else hysteresis)
         self._wmax = params.w_max_volts
         self._ref = ReferenceModelState(params.reference, 0.0)
 

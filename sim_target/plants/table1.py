@@ -41,15 +41,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any, NamedTuple
 
+from hydrod.control.params import TABLE1_COEFFICIENTS as TABLE1_COEFFICIENTS  # defined once
 from sim_target.plants.base import Plant, PlantOutputs, register_plant
-
-#: Table 1 of the paper (1.5 kg and 15 kg), as printed; see the derivation §1 on why the b's are
-#: not an exact ZOH of eq. 1 (they are used as printed, as the reference simulation did).
-TABLE1_COEFFICIENTS: dict[str, tuple[float, float, float, float, float]] = {
-    # name: (mass_kg, a1, a2, b0, b1)
-    "1.5kg": (1.5, 1.7261, -0.7261, 0.0222, 0.0045),
-    "15kg": (15.0, 1.9685, -0.9685, 0.2174, 0.0049),
-}
 
 
 class Table1ConfigError(ValueError):

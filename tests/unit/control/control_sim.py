@@ -8,6 +8,7 @@ from dataclasses import replace
 from hydrod.control import ControllerParams, NominalModel, theta_star
 from hydrod.control.experiments import Trace, simulate
 from hydrod.control.mrac import MracController
+from hydrod.control.params import PAPER_INITIAL_RELATIVE_ERROR, Adaptation
 from hydrod.control.reference import Reference, Square
 from sim_target.plants.table1 import Table1Plant
 
@@ -25,7 +26,8 @@ def square(mass: str = "15kg") -> Square:
 
 
 def params(mode: str = "both", mass: str = "15kg", **kw: object) -> ControllerParams:
-    base = ControllerParams(mode=mode, nominal=NominalModel.table1(mass))  # type: ignore[arg-type]
+    base = ControllerParams(mode=mode, nominal=NominalModel.table1(mass),  # type: ignore[arg-type]
+                            initial_relative_error=PAPER_INITIAL_RELATIVE_ERROR)
     return replace(base, **kw)  # type: ignore[arg-type]
 
 
@@ -37,7 +39,8 @@ def true_theta(mode: str = "both", mass: str = "15kg") -> tuple[float, ...]:
 
 def frozen_at_truth(mode: str = "both", mass: str = "15kg", **kw: object) -> ControllerParams:
     """θ̂ = θ* and adaptation off."""
-    return params(mode, mass, initial_theta=true_theta(mode, mass), adapt=False, **kw)
+    return params(mode, mass, initial_theta=true_theta(mode, mass),
+                  adaptation=Adaptation(adapt=False), **kw)
 
 
 def run(controller: MracController | object, mass: str = "15kg", n: int = 1200,

@@ -9,6 +9,7 @@ from control_sim import QUANTUM_MM, frozen_at_truth, params, run, true_theta
 
 from hydrod.control import MracController, make_controller
 from hydrod.control.experiments import rms
+from hydrod.control.params import Adaptation
 
 
 @pytest.mark.parametrize(("mode", "length"),
@@ -128,7 +129,8 @@ def test_adaptation_dead_zone_defaults_to_the_quantisation_effect_on_epsilon() -
     """ε0 = ½·q·Σ|α̂_i(0)|: 0.006 V for 15 kg and 0.055 V for 1.5 kg (derivation §8)."""
     assert MracController(params("both", "15kg")).epsilon0_volts == pytest.approx(0.0065, abs=5e-4)
     assert MracController(params("both", "1.5kg")).epsilon0_volts == pytest.approx(0.055, abs=2e-3)
-    assert MracController(params("both", epsilon0_volts=0.02)).epsilon0_volts == 0.02
+    fixed = Adaptation(epsilon0_volts=0.02)
+    assert MracController(params("both", adaptation=fixed)).epsilon0_volts == 0.02
 
 
 def test_standstill_adapts_only_the_friction_terms() -> None:

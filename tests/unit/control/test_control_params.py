@@ -15,6 +15,7 @@ from hydrod.control import (
     make_controller,
 )
 from hydrod.control.mrac import MracController
+from hydrod.control.params import Adaptation
 from hydrod.control.pid import PidController
 
 
@@ -49,17 +50,19 @@ def test_underdamped_reference_models_are_discretised_exactly() -> None:
         (lambda: ReferenceModel(1.34064, -0.449329, 0.0, 0.108689), "reference.b0",
          "relative degree"),
         (lambda: ReferenceModel.second_order(-1.0, 4.0, 0.1), "reference.zeta", "> 0"),
-        (lambda: ControllerParams(c=0.5), "c", "0.95, 0.99"),
-        (lambda: ControllerParams(gain_a=2.0), "gain_a", "(0, 2)"),
+        (lambda: Adaptation(c=0.5), "adaptation.c", "0.95, 0.99"),
+        (lambda: Adaptation(gain_a=2.0), "adaptation.gain_a", "(0, 2)"),
         (lambda: ControllerParams(mode="adaptive"), "mode", "one of"),  # type: ignore[arg-type]
-        (lambda: ControllerParams(v_zero_mm_s=0.01), "v_zero_mm_s", "2 encoder quanta"),
-        (lambda: ControllerParams(alpha0_bounds=(0.0, 3.0)), "alpha0_bounds", "away from zero"),
+        (lambda: Adaptation(velocity_zero_counts=1), "adaptation.velocity_zero_counts",
+         "2 encoder quanta"),
+        (lambda: Adaptation(alpha0_bounds=(0.0, 3.0)), "adaptation.alpha0_bounds",
+         "away from zero"),
         (lambda: ControllerParams(w_max_volts=-1.0), "w_max_volts", "> 0"),
-        (lambda: ControllerParams(sample_period_s=0.05), "reference", "T=0.1"),
-        (lambda: ControllerParams(epsilon0_volts=float("nan")), "epsilon0_volts", "finite"),
+        (lambda: ControllerParams(sample_period_s=0.0), "sample_period_s", "> 0"),
+        (lambda: Adaptation(epsilon0_volts=float("nan")), "adaptation.epsilon0_volts", "finite"),
         (lambda: NominalModel(1.9, -0.95, 0.2, 0.005), "nominal.a1+a2", "integrates"),
         (lambda: NominalModel(1.9685, -0.9685, 0.01, 0.02), "nominal.b1", "minimum phase"),
-        (lambda: FrictionVolts(f_s_pos=-0.1), "friction.f_s_pos", ">= 0"),
+        (lambda: FrictionVolts(f_s_pos_volts=-0.1), "friction.f_s_pos_volts", ">= 0"),
         (lambda: PidGains(kp_v_per_mm=-1.0), "pid.kp_v_per_mm", ">= 0"),
         (lambda: MracController(ControllerParams(initial_theta=(1.0, 2.0))), "initial_theta",
          "10 parameters"),
@@ -85,8 +88,12 @@ def test_factory_builds_by_mode() -> None:
         assert isinstance(c, MracController) and c.mode == mode
 
 
-def test_other_sample_periods_need_their_own_reference_model() -> None:
-    """At T = 0.05 s a reference discretised for 0.05 s is accepted."""
-    p = ControllerParams(sample_period_s=0.05, v_zero_mm_s=0.1,
-                         reference=ReferenceModel.second_order(1.0, 4.0, 0.05))
+def test_the_reference_model_is_discretised_at_the_loops_own_period() -> None:
+    """The reference model is a ZOH at the params' sample period, whatever T is (at 0.05 s
+    the same ζ, ωn give the 0.05 s coefficients, still of unit DC gain), and the velocity-zero
+    threshold is its count of encoder quanta per sample period."""
+    p = ControllerParams(sample_period_s=0.05)
+    assert p.reference == ReferenceModel.second_order(1.0, 4.0, 0.05)
+    assert p.reference != ControllerParams().reference
     assert p.reference.dc_gain == pytest.approx(1.0)
+    assert p.v_zero_mm_s == pytest.approx(10 * 0.001 / 0.05)

@@ -14,6 +14,7 @@ from control_sim import QUANTUM_MM, frozen_at_truth, params, run, true_theta
 
 from hydrod.control.experiments import Trace, rms
 from hydrod.control.mrac import MracController
+from hydrod.control.params import Adaptation, RestGuard
 
 # ------------------------------------------------------------------ wrong variants
 
@@ -132,7 +133,8 @@ def check_friction_read_off(cls: type[MracController]) -> None:
     for alpha0_factor in (1.0, 0.5, 2.0):
         th = star.copy()
         th[0] *= alpha0_factor
-        c = cls(params("both", initial_theta=tuple(th), alpha0_bounds=(0.1, 10.0)))
+        c = cls(params("both", initial_theta=tuple(th),
+                           adaptation=Adaptation(alpha0_bounds=(0.1, 10.0))))
         assert c.friction_estimates() == pytest.approx((1.0, 0.6, 0.5, 0.3))
 
 
@@ -145,7 +147,7 @@ def check_alpha0_kept_away_from_zero(cls: type[MracController]) -> None:
     alpha0 = c.theta[0]
     trace = run(c, n=300)
     alpha0_trace = [alpha0, *trace.column("theta_0")]
-    lo = base.params.alpha0_bounds[0] * base.theta_initial[0]
+    lo = base.params.adaptation.alpha0_bounds[0] * base.theta_initial[0]
     assert min(alpha0_trace) >= lo - 1e-12
 
 
@@ -200,7 +202,7 @@ def test_no_redundant_friction_column() -> None:
     with pytest.raises(AssertionError):
         check_parameters_identifiable(RedundantColumn)
 
-    wrong = RedundantColumn(params("both", rest_guard=False))
+    wrong = RedundantColumn(params("both", rest_guard=RestGuard(enabled=False)))
     trace = run(wrong, n=1200)
     null = [row_s + row_s1 - row_ds - row_ds1 for row_s, row_s1, row_ds, row_ds1 in zip(
         trace.column("theta_3"), trace.column("theta_5"), trace.column("theta_7"),
@@ -247,7 +249,9 @@ def test_alpha0_stays_bounded_away_from_zero_with_the_right_sign() -> None:
 def test_velocity_zero_threshold_comes_from_the_config() -> None:
     """§8: s(k) = [|Δy_m| <= v_zero·T]; a threshold 5x too large costs tracking accuracy."""
     right = rms(run(MracController(params("both")), n=1200).e_mm[600:])
-    too_large = rms(run(MracController(params("both", v_zero_mm_s=0.5)), n=1200).e_mm[600:])
+    five_times = Adaptation(velocity_zero_counts=50)
+    too_large = rms(run(MracController(params("both", adaptation=five_times)),
+                        n=1200).e_mm[600:])
     assert too_large > 2.0 * right
 
 

@@ -12,9 +12,10 @@ from __future__ import annotations
 import pytest
 from control_sim import QUANTUM_MM, Y0_MM, params, run
 
-from hydrod.control import ControlConfigError, ControllerParams
+from hydrod.control import ControlConfigError
 from hydrod.control.experiments import Trace, rms
 from hydrod.control.mrac import MracController
+from hydrod.control.params import RestGuard
 from hydrod.control.reference import Step
 
 N_SAMPLES = 1200  # the paper's 120 s: 12 plateaus of 10 s
@@ -40,8 +41,8 @@ def chatter(trace: Trace) -> tuple[int, int]:
 def check_quiet_at_rest(guard: bool, mass: str, noise_mm: float, seed: int) -> None:
     """Over the 588 settled samples σ may change sign at most 10 times (never without noise)
     and w may step by more than 0.5 V at most 30 times (3 without noise)."""
-    trace = run(MracController(params("both", mass, rest_guard=guard)), mass=mass,
-                n=N_SAMPLES, noise_mm=noise_mm, seed=seed)
+    trace = run(MracController(params("both", mass, rest_guard=RestGuard(enabled=guard))),
+                mass=mass, n=N_SAMPLES, noise_mm=noise_mm, seed=seed)
     sign_changes, jumps = chatter(trace)
     if noise_mm == 0.0:
         assert sign_changes == 0 and jumps <= 3, (sign_changes, jumps)
@@ -109,19 +110,19 @@ def test_a_small_step_from_the_hold_is_still_executed() -> None:
 
 def test_paper_scheme_is_available_and_unchanged() -> None:
     """rest_guard=False is the paper's scheme: σ at rest switches on sign(u) every sample."""
-    trace = run(MracController(params("both", rest_guard=False)), n=300)
+    trace = run(MracController(params("both", rest_guard=RestGuard(enabled=False))), n=300)
     assert set(trace.column("rest_hold")) == {0.0}
     assert chatter(trace)[0] > 0
 
 
 @pytest.mark.parametrize(("kwargs", "name"), [
-    ({"rest_hold_counts": (3.0, 1.0)}, "rest_hold_counts"),
-    ({"rest_hold_counts": (-1.0, 1.0)}, "rest_hold_counts"),
-    ({"rest_hold_counts": (1.0, float("nan"))}, "rest_hold_counts[1]"),
-    ({"break_away_hysteresis_volts": -0.1}, "break_away_hysteresis_volts"),
+    ({"hold_counts": (3.0, 1.0)}, "rest_guard.hold_counts"),
+    ({"hold_counts": (-1.0, 1.0)}, "rest_guard.hold_counts"),
+    ({"hold_counts": (1.0, float("nan"))}, "rest_guard.hold_counts[1]"),
+    ({"break_away_hysteresis_volts": -0.1}, "rest_guard.break_away_hysteresis_volts"),
 ])
 def test_bad_rest_guard_settings_are_refused_by_name(kwargs: dict[str, object],
                                                      name: str) -> None:
     with pytest.raises(ControlConfigError) as info:
-        ControllerParams(**kwargs)  # type: ignore[arg-type]
+        RestGuard(**kwargs)  # type: ignore[arg-type]
     assert info.value.parameter == name

@@ -16,6 +16,7 @@ from typing import Any
 import structlog
 
 from hydrod.config import HydrodConfig, parse_config
+from hydrod.control.params import PAPER_INITIAL_RELATIVE_ERROR
 from hydrod.daemon import build_control, open_run_logger
 from hydrod.drivers import BoardDriver, make_driver
 from hydrod.logs.mcap_log import RunLogger
@@ -41,6 +42,8 @@ def sim_config(tmp_path: Path, *, faults: list[dict[str, Any]] | None = None,
         },
         "period_s": 0.1,
         "time_scale": 5.0,
+        # The paper's start, 40 % off: the estimates adapt, so the valve is never at rest.
+        "controller": {"initial_relative_error": PAPER_INITIAL_RELATIVE_ERROR},
         "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
         "logging": {"directory": str(tmp_path / "runs"), "status_line": False},
     }
