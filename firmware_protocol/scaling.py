@@ -9,34 +9,65 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
+
+
+class CalibrationError(ValueError):
+    """An invalid calibration: `field` is the attribute, `value` what it was, `reason` why."""
+
+    def __init__(self, field: str, value: object, reason: str) -> None:
+        super().__init__(f"{field}={value!r}: {reason}")
+        self.field = field
+        self.value = value
+        self.reason = reason
+
+
+_I32 = (-(2**31), 2**31 - 1)
 
 
 @dataclass(frozen=True, slots=True)
 class Calibration:
-    encoder_mm_per_count: float = 0.001  # 1 um per count
-    encoder_zero_count: int = 0  # count at y = 0 mm (fully retracted)
+    """Counts <-> engineering units. The one definition of the calibration: both ends' configs
+    (hydrod's `calibration:`, the virtual board's) use this class as their section, so its
+    defaults and checks are the same everywhere; host and board must be given the same values.
+    """
+
+    # Read by pydantic when a config validates this class as its section (no import here).
+    __pydantic_config__: ClassVar[dict[str, object]] = {"extra": "forbid",
+                                                        "use_attribute_docstrings": True}
+
+    encoder_mm_per_count: float = 0.001
+    """encoder resolution, mm per count (default 1 µm)"""
+    encoder_zero_count: int = 0
+    """the encoder count at y = 0 mm (fully retracted); a 32-bit count"""
     adc_bits: int = 12
-    pressure_full_scale_bar: float = 250.0  # transducer span: 0 .. full scale -> 0 .. 2**bits - 1
-    dac_bits: int = 12  # signed: -(2**(bits-1) - 1) .. 2**(bits-1) - 1 counts
-    dac_full_scale_volts: float = 10.0  # +full scale counts <-> +dac_full_scale_volts
+    """pressure ADC resolution, 8..16 bits (u16 on the wire)"""
+    pressure_full_scale_bar: float = 250.0
+    """transducer span: 0 .. full scale bar -> 0 .. 2**adc_bits - 1 counts"""
+    dac_bits: int = 12
+    """valve DAC resolution, 8..16 bits, signed: ±(2**(bits-1) - 1) counts (i16 on the wire)"""
+    dac_full_scale_volts: float = 10.0
+    """+full-scale DAC counts <-> +this many volts"""
 
     def __post_init__(self) -> None:
-        if not (self.encoder_mm_per_count > 0 and math.isfinite(self.encoder_mm_per_count)):
-            raise ValueError(
-                f"encoder_mm_per_count={self.encoder_mm_per_count!r}: must be a positive number"
-            )
-        if not 8 <= self.adc_bits <= 16:
-            raise ValueError(f"adc_bits={self.adc_bits!r}: must be 8..16 (u16 on the wire)")
-        if not 8 <= self.dac_bits <= 16:
-            raise ValueError(f"dac_bits={self.dac_bits!r}: must be 8..16 (i16 on the wire)")
-        if not self.pressure_full_scale_bar > 0:
-            raise ValueError(
-                f"pressure_full_scale_bar={self.pressure_full_scale_bar!r}: must be positive"
-            )
-        if not self.dac_full_scale_volts > 0:
-            raise ValueError(
-                f"dac_full_scale_volts={self.dac_full_scale_volts!r}: must be positive"
-            )
+        for name in ("encoder_mm_per_count", "pressure_full_scale_bar", "dac_full_scale_volts"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not math.isfinite(value) or not value > 0:
+                raise CalibrationError(name, value, "must be a finite number > 0")
+        for name, lo, hi, why in (("encoder_zero_count", *_I32, "a 32-bit count"),
+                                  ("adc_bits", 8, 16, "u16 on the wire"),
+                                  ("dac_bits", 8, 16, "i16 on the wire")):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise CalibrationError(name, value, "must be a whole number")
+            if not lo <= value <= hi:
+                raise CalibrationError(name, value, f"must be {lo}..{hi} ({why})")
+
+    def to_calibration(self) -> Calibration:
+        """This calibration: a config's `calibration` section is a Calibration already (kept
+        so that callers written for the former config model need no change)."""
+        return self
 
     @property
     def adc_max(self) -> int:

@@ -29,18 +29,15 @@ import structlog
 
 from firmware_protocol.errors import VersionMismatchError
 from hydrod import __version__
-from hydrod.config import FileReference, HydrodConfig, resolved_data, resolved_yaml
-from hydrod.control import (
-    ControlConfigError,
-    Controller,
-    ControllerParams,
-    FrictionVolts,
-    NominalModel,
-    PidGains,
-    ReferenceModel,
-    make_controller,
+from hydrod.config import (
+    HydrodConfig,
+    controller_params,
+    make_reference,
+    resolved_data,
+    resolved_yaml,
 )
-from hydrod.control.reference import FromSamples, Ramp, Reference, Sine, Square, Step
+from hydrod.control import ControlConfigError, Controller, make_controller
+from hydrod.control.reference import Reference
 from hydrod.drivers import BoardDriver, DriverError, make_driver
 from hydrod.logs.mcap_log import RunLogger
 from hydrod.logs.setup import configure_logging
@@ -57,74 +54,6 @@ EXIT_OK = 0
 EXIT_FAULT = 1
 EXIT_CONFIG = 2
 EXIT_BOARD = 3
-
-
-def controller_params(cfg: HydrodConfig) -> ControllerParams:
-    """Map the pydantic controller section onto hydrod.control's frozen dataclasses."""
-    c = cfg.controller
-    a = c.adaptation
-    T = cfg.period_s
-    q = cfg.calibration.encoder_mm_per_count
-    return ControllerParams(
-        mode=c.mode,
-        sample_period_s=T,
-        reference=ReferenceModel.second_order(c.reference_model.zeta,
-                                              c.reference_model.omega_n_rad_s, T),
-        nominal=NominalModel(c.nominal.a1, c.nominal.a2, c.nominal.b0, c.nominal.b1),
-        nominal_friction=FrictionVolts(c.friction.f_s_pos_volts, c.friction.f_s_neg_volts,
-                                       c.friction.f_c_pos_volts, c.friction.f_c_neg_volts),
-        initial_relative_error=c.initial_relative_error,
-        c=a.c,
-        gain_a=a.gain_a,
-        epsilon0_volts=a.epsilon0_volts,
-        encoder_quantum_mm=q,
-        v_zero_mm_s=a.velocity_zero_counts * q / T,
-        w_max_volts=min(c.w_max_volts, cfg.safety.max_valve_volts),
-        alpha0_bounds=a.alpha0_bounds,
-        friction_max_volts=a.friction_max_volts,
-        beta_max=a.beta_max,
-        gamma_scaling=a.gamma_scaling,
-        adapt=a.adapt,
-        rest_guard=c.rest_guard.enabled,
-        rest_hold_counts=c.rest_guard.hold_counts,
-        break_away_hysteresis_volts=c.rest_guard.break_away_hysteresis_volts,
-        pid=PidGains(c.pid.kp_v_per_mm, c.pid.ki_v_per_mm_s, c.pid.kd_v_s_per_mm, c.pid.tf_s),
-    )
-
-
-def make_reference(cfg: HydrodConfig) -> Reference:
-    """r(k) relative to the start position (the loop adds it when relative_to_start)."""
-    ref = cfg.reference
-    T = cfg.period_s
-    if ref.kind == "square":
-        return Square(ref.amplitude_mm, ref.period_s, ref.offset_mm, ref.start_high, T)
-    if ref.kind == "step":
-        return Step(ref.initial_mm, ref.final_mm, ref.at_s, T)
-    if ref.kind == "sine":
-        return Sine(ref.amplitude_mm, ref.period_s, ref.offset_mm, ref.phase_rad, T)
-    if ref.kind == "ramp":
-        return Ramp(ref.start_mm, ref.rate_mm_s, ref.end_mm, T)
-    assert isinstance(ref, FileReference)
-    return FromSamples(_read_reference_file(ref.path), T)
-
-
-def _read_reference_file(path: Path) -> list[float]:
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except OSError as exc:
-        raise ControlConfigError("reference.path", str(path),
-                                 f"cannot read: {exc.strerror or exc}") from None
-    values = []
-    for i, line in enumerate(lines, 1):
-        text = line.split("#", 1)[0].strip()
-        if not text:
-            continue
-        try:
-            values.append(float(text.split(",")[-1]))
-        except ValueError:
-            raise ControlConfigError("reference.path", f"{path}:{i}", f"not a number: {text!r}"
-                                     ) from None
-    return values
 
 
 @dataclass

@@ -45,10 +45,15 @@ from typing import Any
 from mcap.records import Channel, Message, Metadata, Schema
 
 from firmware_protocol.messages import FaultCode, Sample, Status
-from hydrod.config import ConfigError, HydrodConfig, parse_config
+from hydrod.config import (
+    ConfigError,
+    HydrodConfig,
+    controller_params,
+    make_reference,
+    parse_config,
+)
 from hydrod.control import MODES, ControlConfigError, Controller, make_controller
 from hydrod.control.reference import Reference
-from hydrod.daemon import controller_params, make_reference
 from hydrod.logs.mcap_log import (
     EVENT_TOPIC,
     SAMPLE_SCHEMA_NAME,

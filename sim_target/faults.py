@@ -24,22 +24,28 @@ from firmware_protocol.messages import BoardMessage, Sample
 
 
 class _Fault(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # The attribute docstrings are the config schema's descriptions.
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
 
 class DropReplies(_Fault):
     """The next `count` SAMPLE replies are never sent."""
 
     kind: Literal["drop_replies"]
+    """`drop_replies`"""
     count: int = Field(default=1, ge=1)
+    """how many SAMPLE replies are dropped"""
 
 
 class DelayReplies(_Fault):
     """The next `count` SAMPLE replies are sent `delay_ms` late (order is kept)."""
 
     kind: Literal["delay_replies"]
+    """`delay_replies`"""
     delay_ms: float = Field(gt=0, le=60_000)
+    """how late each reply is sent (ms)"""
     count: int = Field(default=1, ge=1)
+    """how many SAMPLE replies are delayed"""
 
 
 class CorruptReplies(_Fault):
@@ -51,8 +57,11 @@ class CorruptReplies(_Fault):
     """
 
     kind: Literal["corrupt_replies"]
+    """`corrupt_replies`"""
     count: int = Field(default=1, ge=1)
+    """how many SAMPLE replies are corrupted"""
     can_mode: Literal["dlc", "seq_mismatch"] = "dlc"
+    """on CAN: dlc (first frame one byte short) or seq_mismatch (halves of two seqs)"""
 
 
 class PressureFault(_Fault):
@@ -61,10 +70,15 @@ class PressureFault(_Fault):
     transducer driven beyond its span). `duration_ms` None = until a `clear`."""
 
     kind: Literal["pressure"]
+    """`pressure`: a transducer fault"""
     channel: Literal["a", "b"]
+    """the transducer: a (cap side) or b (rod side)"""
     mode: Literal["stuck", "out_of_range"]
+    """stuck (the reading freezes) or out_of_range (reads `raw`)"""
     raw: int | None = Field(default=None, ge=0, le=0xFFFF)
+    """the ADC reading to show; null: the reading at the start (stuck) or full scale"""
     duration_ms: float | None = Field(default=None, gt=0)
+    """how long it lasts (ms); null: until a `clear`"""
 
 
 class EncoderGlitch(_Fault):
@@ -74,8 +88,11 @@ class EncoderGlitch(_Fault):
     error (both channels changing at once) and latches ENCODER (info 1)."""
 
     kind: Literal["encoder_glitch"]
+    """`encoder_glitch`: the encoder count jumps"""
     counts: int = Field(ge=-(2**31), le=2**31 - 1)
+    """the jump (counts, non-zero)"""
     detected: bool = False
+    """the counter sees the quadrature error and latches ENCODER"""
 
     @model_validator(mode="after")
     def _nonzero(self) -> EncoderGlitch:
@@ -89,6 +106,7 @@ class DacFailure(_Fault):
     count that failed, as u16) and drives the valve to null."""
 
     kind: Literal["dac_failure"]
+    """`dac_failure`: the DAC read-back differs"""
 
 
 class BoardReset(_Fault):
@@ -96,25 +114,30 @@ class BoardReset(_Fault):
     FAULT BOARD_RESET latched and sent, board clock restarts, HELLO needed again."""
 
     kind: Literal["board_reset"]
+    """`board_reset`: the board resets"""
 
 
 class Silence(_Fault):
     """The board stops sending anything, for `duration_ms` or (None) until `resume`."""
 
     kind: Literal["silence"]
+    """`silence`: the board sends nothing"""
     duration_ms: float | None = Field(default=None, gt=0)
+    """how long (ms); null: until a `resume`"""
 
 
 class Resume(_Fault):
     """Ends a `silence`."""
 
     kind: Literal["resume"]
+    """`resume`: ends a silence"""
 
 
 class Clear(_Fault):
     """Ends every active injection: pressure faults, silence, pending drops/delays/corruptions."""
 
     kind: Literal["clear"]
+    """`clear`: ends every active injection"""
 
 
 FaultSpec = Annotated[
@@ -141,11 +164,14 @@ class ScheduledFault(BaseModel):
     `after_syncs` (counted from 1 since the process started; fired just before that SYNC is
     handled)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
     at_s: float | None = Field(default=None, ge=0)
+    """fire this long after start (s; wall time, plant time in lockstep)"""
     after_syncs: int | None = Field(default=None, ge=1)
+    """fire just before this SYNC (counted from 1)"""
     fault: FaultSpec
+    """the fault (its `kind` picks one)"""
 
     @model_validator(mode="after")
     def _one_trigger(self) -> ScheduledFault:
