@@ -294,25 +294,35 @@ class BoardProcess:
                  exit_code=code, **self.status())
 
 
-def run(config_path: str) -> int:
-    """Load the config, run the board until SIGTERM / SIGINT; the process exit status."""
+def run(config_path: str | Sequence[str]) -> int:
+    """Load the config (one file, or layered files), run the board until SIGTERM / SIGINT; the
+    process exit status."""
     configure_logging()
     stop = StopRequest()
     stop.install()
     try:
         config = load_sim_config(config_path)
     except SimConfigError as exc:
-        log.error("config_invalid", path=config_path, error=str(exc))
-        print(f"sim_target: invalid config {config_path}:\n{exc}", file=sys.stderr)
+        log.error("config_invalid", path=exc.source, errors=exc.errors)
+        print(f"sim_target: {exc}", file=sys.stderr)
         return 2
+    return serve(config, stop)
+
+
+def serve(config: SimConfig, stop: StopRequest | None = None) -> int:
+    """Run the board of a validated config until SIGTERM / SIGINT; the process exit status."""
+    if stop is None:
+        configure_logging()
+        stop = StopRequest()
+        stop.install()
     try:
         proc = BoardProcess(config, stop)
     except (ValueError, TypeError) as exc:  # a plant's from_config refusing its mapping
-        log.error("config_invalid", path=config_path, error=str(exc))
-        print(f"sim_target: invalid config {config_path}: {exc}", file=sys.stderr)
+        log.error("config_invalid", error=str(exc))
+        print(f"sim_target: invalid config: {exc}", file=sys.stderr)
         return 2
     except (OSError, can.CanError, LinkError) as exc:
-        log.error("transport_failed", path=config_path, error=str(exc))
+        log.error("transport_failed", error=str(exc))
         print(f"sim_target: cannot open the transport: {exc}", file=sys.stderr)
         return 3
     return proc.run()
@@ -324,7 +334,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim_target",
                                      description="Run the virtual DSP/DAQ board.")
     parser.add_argument(
-        "--config", required=True, help="YAML file (a SimConfig, or a `sim:` section)"
+        "--config", required=True, action="append",
+        help="YAML file (a SimConfig, or a `sim:` section); repeat to layer files",
     )
     args = parser.parse_args(argv)
     return run(args.config)

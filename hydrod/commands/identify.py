@@ -19,8 +19,9 @@ import signal
 import sys
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from hydrod.cli import add_config_argument, config_source
 from hydrod.config import ConfigError, HydrodConfig, SimLinkConfig, load_config
 from hydrod.identify import (
     IdentificationError,
@@ -34,8 +35,9 @@ from hydrod.identify import (
 )
 from hydrod.identify.fragment import fragment_text
 from hydrod.identify.target import IdentTarget, TransducerNoise
-from sim_target.config import SimConfig
-from sim_target.plants.base import plant_class
+
+if TYPE_CHECKING:  # sim_target only when a virtual board is used: a rig never imports it
+    from sim_target.config import BoardSettings
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_BOARD = 0, 1, 2, 3
 
@@ -47,7 +49,7 @@ def register(subparsers: Any) -> None:
         description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--config", required=True, metavar="FILE", help="YAML daemon config")
+    add_config_argument(p)
     p.add_argument("--out", metavar="FRAGMENT.yaml", help="write the fragment here (else stdout)")
     p.add_argument("--in-process", action="store_true",
                    help="run on the config's sim plant in this process (no board, no link)")
@@ -69,7 +71,7 @@ def limits_from_config(cfg: HydrodConfig) -> SafetyLimits:
                         s.max_valve_volts)
 
 
-def sim_board_config(cfg: HydrodConfig) -> SimConfig | None:
+def sim_board_config(cfg: HydrodConfig) -> BoardSettings | None:
     if isinstance(cfg.link, SimLinkConfig):
         return cfg.link.board
     return cfg.sim
@@ -82,6 +84,8 @@ def plant_target(cfg: HydrodConfig) -> tuple[PlantTarget, PistonAreas | None]:
         raise ConfigError("--in-process", [
             "link: needs `link.kind: sim` (or a `sim:` section) to know which plant to simulate"
         ])
+    from sim_target.plants.base import plant_class
+
     cls = plant_class(board.plant.name)
     factory = getattr(cls, "from_config", None)
     if factory is None:
@@ -133,7 +137,7 @@ def main(args: argparse.Namespace) -> int:
     limits = limits_from_config(cfg)
     target: IdentTarget
     areas: PistonAreas | None
-    source = str(args.config)
+    source = config_source(args.config)
     try:
         if args.in_process:
             target, areas = plant_target(cfg)

@@ -7,7 +7,8 @@ import math
 import sys
 from typing import Any
 
-from hydrod.config import ConfigError, load_config
+from hydrod.cli import add_config_argument, config_source
+from hydrod.config import ConfigError, load_checked
 from hydrod.daemon import EXIT_CONFIG, run_daemon, with_overrides
 
 
@@ -20,7 +21,7 @@ def register(subparsers: Any) -> None:
         "stop (duration, SIGTERM, SIGINT), 1 fault, 2 invalid config, 3 board unreachable or "
         "refused (e.g. protocol version mismatch). SIGUSR1 clears a held fault and re-arms.",
     )
-    p.add_argument("--config", required=True, metavar="FILE", help="YAML config")
+    add_config_argument(p)
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--log-dir", metavar="DIR", help="MCAP log directory (overrides the config)")
     p.set_defaults(func=main)
@@ -33,9 +34,11 @@ def main(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_CONFIG
     try:
-        cfg = load_config(args.config)
+        cfg, warnings = load_checked(args.config)
     except ConfigError as exc:
         print(f"hydrod: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    for warning in warnings:
+        print(f"hydrod: warning: {warning}", file=sys.stderr)
     cfg = with_overrides(cfg, duration_s=args.duration, log_dir=args.log_dir)
-    return run_daemon(cfg, source=str(args.config)).exit_code
+    return run_daemon(cfg, source=config_source(args.config)).exit_code
