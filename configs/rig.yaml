@@ -41,8 +41,11 @@ reference:                    # the paper's square wave, relative to where the r
   period_s: 20.0
 
 safety:
-  position_min_mm: 5.0        # soft limits, inside the end stops (stroke 0..200 mm)
-  position_max_mm: 195.0
+  stroke_mm: 200.0            # end stop to end stop
+  position_min_mm: 25.0       # soft limits: at least max_speed_mm_s x period_s (250 mm/s x 0.1 s
+  position_max_mm: 175.0      #   = 25 mm) from each end stop, or a rod at full speed could pass
+                              #   the limit and hit the stop between two samples
+  max_speed_mm_s: 250.0       # faster than the rod can move: an encoder jump beyond is a glitch
   max_pressure_bar: 180.0     # below the board's own hard limit
   max_valve_volts: 10.0
   missed_sample_budget: 3     # 3 missed samples in a row -> fault

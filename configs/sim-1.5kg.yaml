@@ -25,5 +25,5 @@ controller:
   rest_guard: {hold_counts: [30, 60]}
 # 20 mm as for 15 kg (Table 1 configs use 2 mm for their 10x smaller 1.5 kg gain; this one is equal)
 reference: {kind: square, amplitude_mm: 20.0, period_s: 20.0}
-safety: {position_min_mm: 5.0, position_max_mm: 195.0}
+safety: {position_min_mm: 25.0, position_max_mm: 175.0}   # >= max_speed_mm_s x period_s (25 mm) from the stops
 logging: {directory: runs}

@@ -24,5 +24,5 @@ controller:
   # A 30/60 um window stops that (measured in-process: RMS at rest 0.061 -> 0.020 mm).
   rest_guard: {hold_counts: [30, 60]}
 reference: {kind: square, amplitude_mm: 20.0, period_s: 20.0}
-safety: {position_min_mm: 5.0, position_max_mm: 195.0}
+safety: {position_min_mm: 25.0, position_max_mm: 175.0}   # >= max_speed_mm_s x period_s (25 mm) from the stops
 logging: {directory: runs}

@@ -13,5 +13,5 @@ controller:
   nominal: {a1: 1.7261, a2: -0.7261, b0: 0.0222, b1: 0.0045}
   initial_relative_error: 0.4   # the paper's 40 % initial error
 reference: {kind: square, amplitude_mm: 2.0, period_s: 20.0}
-safety: {position_min_mm: 5.0, position_max_mm: 195.0}
+safety: {position_min_mm: 25.0, position_max_mm: 175.0}   # >= max_speed_mm_s x period_s (25 mm) from the stops
 logging: {directory: runs}

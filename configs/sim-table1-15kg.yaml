@@ -13,5 +13,5 @@ controller:
   nominal: {a1: 1.9685, a2: -0.9685, b0: 0.2174, b1: 0.0049}
   initial_relative_error: 0.4   # the paper's 40 % initial error
 reference: {kind: square, amplitude_mm: 20.0, period_s: 20.0}
-safety: {position_min_mm: 5.0, position_max_mm: 195.0}
+safety: {position_min_mm: 25.0, position_max_mm: 175.0}   # >= max_speed_mm_s x period_s (25 mm) from the stops
 logging: {directory: runs}

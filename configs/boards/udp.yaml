@@ -1,5 +1,6 @@
 # The virtual board on python-can's udp_multicast bus (no SocketCAN needed).
-# Run:  hydrod sim --config configs/sim-board-udp.yaml   (or python -m sim_target --config ...)
+# Run:  hydrod sim --config configs/boards/udp.yaml   (or python -m sim_target --config ...)
+# A board config (a `transport:`, no `link:`); `hydrod check-config` validates it as one.
 # The group must be interface-local IPv6 (ff11::...): other groups leave the host.
 # python-can binds the wildcard address, so on Linux every bus on the same UDP port hears
 # every group's traffic: runs that must not hear each other need distinct ports, too.
@@ -14,7 +15,7 @@ sample_period_s: 0.1
 plant:
   name: table1            # the paper's discrete model; or "hydraulic"
   mass: 15kg
-y0_mm: 10.0
+y0_mm: 100.0             # mid-stroke: inside the daemon's soft limits (25..175 mm)
 calibration:
   encoder_mm_per_count: 0.001
   adc_bits: 12
