@@ -2,7 +2,7 @@
 
 Each row breaks one field of a config that is otherwise valid (the first test shows the base
 passes), so the refusal is caused by that field alone. The specification, for every row:
-a non-zero exit (run: 2, check-config: 1, as their --help says), a stderr message that names
+exit 2 (every command: invalid config, as their --help says), a stderr message that names
 the field path and the offending value, no traceback, and no board contact or log written.
 """
 
@@ -18,7 +18,7 @@ import pytest
 from harness import DELETE, Rig, deep_merge, hydrod_argv, load_yaml, rig_at, write_yaml
 
 EXIT_RUN_CONFIG = 2  # `hydrod run --help`: 2 invalid config
-EXIT_CHECK_INVALID = 1  # `hydrod check-config --help`: 1 with the errors
+EXIT_CHECK_INVALID = 2  # `hydrod check-config --help`: 2 with the errors
 EXIT_SIM_CONFIG = 2  # sim_target.process: 2 bad config
 
 # (id, overrides on the valid base, strings stderr must contain: the field path and the value)
@@ -43,7 +43,13 @@ BROKEN: list[tuple[str, dict[str, Any], tuple[str, ...]]] = [
     ("adaptation gain outside (0, 2)", {"controller": {"adaptation": {"gain_a": 2.5}}},
      ("controller.adaptation.gain_a", "2.5")),
     ("nominal model without the integrator", {"controller": {"nominal": {"a1": 1.5}}},
-     ("controller.nominal", "a1 + a2")),
+     ("controller.nominal", "a1+a2")),
+    ("a misspelt key", {"perod_s": 0.1}, ("perod_s", "did you mean 'period_s'?")),
+    ("a reference the soft limits cannot hold", {"reference": {"amplitude_mm": 5000.0}},
+     ("reference", "5000", "soft limits [25, 175] mm")),
+    ("a soft limit closer to its end stop than one period at top speed",
+     {"safety": {"position_min_mm": 5.0}},
+     ("safety.position_min_mm", "5.0", "safety.max_speed_mm_s")),
     ("flush interval > 1 s (kill -9 would lose more)", {"logging": {"flush_interval_s": 5}},
      ("logging.flush_interval_s", "5")),
     ("SCHED_FIFO priority > 99", {"scheduling": {"fifo_priority": 120}},
@@ -112,7 +118,7 @@ def test_the_base_config_is_valid(rig: Rig) -> None:
                          ids=[r[0] for r in BROKEN])
 def test_check_config_refuses_naming_the_field(outcomes: dict[tuple[str, str], Outcome],
                                                row_id: str, needles: tuple[str, ...]) -> None:
-    """`hydrod check-config FILE`: exit 1, the field path and value on stderr, nothing on
+    """`hydrod check-config FILE`: exit 2, the field path and value on stderr, nothing on
     stdout (no half-resolved config printed)."""
     out = outcomes["check-config", row_id]
     assert out.returncode == EXIT_CHECK_INVALID, out.stderr
@@ -150,8 +156,11 @@ def test_sim_refuses_naming_the_field(outcomes: dict[tuple[str, str], Outcome],
     [
         ("link: {kind: can\nperiod_s: 0.1\n", ("YAML", "line")),
         ("- just\n- a list\n", ("(top level)", "mapping")),
+        ("period_s: 0.1\nlink: {kind: can}\nperiod_s: 0.2\n",
+         ("duplicate key 'period_s' at line 3 (first at line 1)",)),
+        ("link: &l {kind: can, bus_kwargs: {a: *l}}\n", ("recursive alias",)),
     ],
-    ids=["YAML syntax error", "not a mapping"],
+    ids=["YAML syntax error", "not a mapping", "duplicate key", "recursive alias"],
 )
 def test_unparseable_files_are_refused_with_the_place(rig: Rig, text: str,
                                                       needles: tuple[str, ...]) -> None:

@@ -10,6 +10,7 @@ from ident_builders import LIMITS, areas_from_plant, table1_target
 
 from hydrod.cli import main
 from hydrod.config import ConfigError, load_config
+from hydrod.control.params import FrictionVolts, NominalModel
 from hydrod.daemon import build_control
 from hydrod.identify import identify
 from hydrod.identify.fragment import (
@@ -75,11 +76,14 @@ def test_cli_in_process_writes_a_fragment_hydrod_run_accepts(
                  "--velocity-repeats", "2"])
     assert code == 0
     frag = yaml.safe_load(out.read_text(encoding="utf-8"))
-    merged = tmp_path / "merged.yaml"
-    base = yaml.safe_load(BASE.read_text(encoding="utf-8"))
-    base["controller"].update(frag["controller"])
-    merged.write_text(yaml.safe_dump(base), encoding="utf-8")
-    cfg = load_config(merged)
+    # Layered on the config it came from (`hydrod run --config BASE --config X`), the
+    # fragment's own values are the controller's: not the base's, which differ from them.
+    cfg = load_config([BASE, out])
+    base = load_config(BASE)
+    assert cfg.controller.nominal == NominalModel(**frag["controller"]["nominal"])
+    assert cfg.controller.friction == FrictionVolts(**frag["controller"]["friction"])
+    assert cfg.controller.nominal != base.controller.nominal
+    assert cfg.controller.friction != base.controller.friction
     assert cfg.controller.nominal.a1 == pytest.approx(1.9685, rel=0.05)
     assert "identified:" in capsys.readouterr().err
 
