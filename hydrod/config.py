@@ -675,8 +675,8 @@ def rig_checks(cfg: HydrodConfig) -> RigChecks:
 
     Margins: between two samples a rod at `safety.max_speed_mm_s` moves max_speed · period_s;
     a soft limit closer than that to its end stop could be crossed and the stop hit before a
-    sample shows it. (The loop also checks the position predicted one step ahead; README.md,
-    "Safety".)
+    sample shows it. (The loop also judges the position predicted at the measured velocity,
+    y + v·T·k: hydrod.safety.PREDICTION_PERIODS.)
     """
     out = RigChecks()
     try:
