@@ -176,7 +176,7 @@ def json_value(value: Any) -> Any:
 class _Refused(yaml.YAMLError):
     """A document the loader refuses (too deep, too big, recursive, duplicate keys)."""
 
-    def __init__(self, problem: str, mark: yaml.Mark | None) -> None:
+    def __init__(self, problem: str, mark: Any) -> None:
         super().__init__(problem)
         self.problem = problem
         self.problem_mark = mark
