@@ -143,6 +143,25 @@ def sample_layout(controller: Controller | None) -> Layout:
     )
 
 
+def sample_fields_markdown() -> str:
+    """The sample channel's field tables of hydrod/logs/SCHEMA.md, generated from the records
+    (a test keeps the document equal to this): the MRAC in mode both, then what the PID logs in
+    place of the MRAC's own fields."""
+    from hydrod.control import ControllerParams, make_controller
+
+    both = sample_layout(make_controller(ControllerParams(mode="both")))
+    pid = sample_layout(make_controller(ControllerParams(mode="pid")))
+    pid_only = [f.name for f in pid.fields if f.name not in both.by_name]
+    mrac_only = [f.name for f in both.fields if f.name not in pid.by_name]
+    rows = [r for r in pid.markdown_table().splitlines()[2:] if r.split("`")[1] in pid_only]
+    return (both.markdown_table()
+            + "\nThe MRAC's θ̂ has 3 entries in mode none, 7 in static and coulomb, 10 in both "
+            "(`theta_0` .. `theta_9`). In mode `pid` these fields are absent: "
+            + ", ".join(f"`{n}`" for n in mrac_only if not n.startswith("theta_"))
+            + " and the θ̂ entries; the PID logs instead:\n\n"
+            + "\n".join(pid.markdown_table().splitlines()[:2] + rows) + "\n")
+
+
 class Estimator:
     """Counts -> engineering units, and a backward-difference velocity (optionally filtered)."""
 

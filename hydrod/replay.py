@@ -38,11 +38,16 @@ from mcap.records import Channel, Message, Metadata
 
 from firmware_protocol.messages import Fault as FaultFrame
 from firmware_protocol.messages import FaultCode, Sample, Status
-from hydrod.config import ConfigError, HydrodConfig, parse_config
+from hydrod.config import (
+    ConfigError,
+    HydrodConfig,
+    controller_params,
+    make_reference,
+    parse_config,
+)
 from hydrod.control import MODES, ControlConfigError, Controller, make_controller
 from hydrod.control.reference import Reference
 from hydrod.cycle import LOG_FORMAT, TIMING_FIELDS, BusInput, CycleCore, sample_layout
-from hydrod.daemon import controller_params, make_reference
 from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC
 from hydrod.logs.read import (
     FileInfo,

@@ -11,6 +11,7 @@ ends with the command that looks closer at it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from hydrod.config import ConfigError, HydrodConfig, LoggingConfig, parse_config
+from hydrod.control.params import NominalModel
 from hydrod.daemon import run_daemon
 from hydrod.logs.read import RunData, read_run
 from sim_target.plants.base import plant_class
@@ -128,7 +130,7 @@ def demo_config(log_dir: Path, mode: str = "both", mass: str = "15kg",
     if mode == "pid":
         data["controller"]["pid"] = demo_pid_gains(mass)
     if mass == "1.5kg":
-        data["controller"]["nominal"] = {"a1": 1.7261, "a2": -0.7261, "b0": 0.0222, "b1": 0.0045}
+        data["controller"]["nominal"] = NominalModel.table1(mass)
         data["reference"] = {**data["reference"], "amplitude_mm": 2.0}
     return parse_config(data, "hydrod demo")
 
@@ -290,7 +292,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"hydrod demo: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     print(f"hydrod demo: {cfg.duration_s:g} s of the paper's square wave on the virtual "
-          f"board (table1 {args.mass}), {describe_mode(cfg.controller.model_dump())}, "
+          f"board (table1 {args.mass}), {describe_mode(dataclasses.asdict(cfg.controller))}, "
           f"{cfg.time_scale:g}x real time; log in {log_dir}/", file=sys.stderr)
     outcome = run_daemon(cfg, source="hydrod demo")
     if outcome.log_paths:

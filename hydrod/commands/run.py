@@ -10,7 +10,8 @@ from typing import Any
 
 import structlog
 
-from hydrod.config import ConfigError, load_config
+from hydrod.cli import add_config_argument, config_source
+from hydrod.config import ConfigError, load_checked
 from hydrod.daemon import EXIT_CONFIG, RunOutcome, run_daemon, with_overrides
 from hydrod.logs.setup import json_mode
 
@@ -28,7 +29,7 @@ def register(subparsers: Any) -> None:
         "stop (duration, SIGTERM, SIGINT), 1 fault, 2 invalid config, 3 board unreachable or "
         "refused (e.g. protocol version mismatch). SIGUSR1 clears a held fault and re-arms.",
     )
-    p.add_argument("--config", required=True, metavar="FILE", help="YAML config")
+    add_config_argument(p)
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--log-dir", metavar="DIR", help="MCAP log directory (overrides the config)")
     p.add_argument("--take-over", action="store_true",
@@ -44,7 +45,7 @@ def main(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_CONFIG
     try:
-        cfg = load_config(args.config)
+        cfg, warnings = load_checked(args.config)
     except ConfigError as exc:
         if sys.stderr.isatty():
             print(f"hydrod: {exc}", file=sys.stderr)
@@ -54,8 +55,15 @@ def main(args: argparse.Namespace) -> int:
                               "message": f"hydrod: {exc}"},
                              ensure_ascii=False), file=sys.stderr)
         return EXIT_CONFIG
+    for warning in warnings:
+        if sys.stderr.isatty():
+            print(f"hydrod: warning: {warning}", file=sys.stderr)
+        else:  # one JSON object per line, as every other line
+            print(json.dumps({"event": "config_warning", "level": "warning",
+                              "message": f"hydrod: warning: {warning}"}, ensure_ascii=False),
+                  file=sys.stderr)
     cfg = with_overrides(cfg, duration_s=args.duration, log_dir=args.log_dir)
-    outcome = run_daemon(cfg, source=str(args.config), take_over=args.take_over)
+    outcome = run_daemon(cfg, source=config_source(args.config), take_over=args.take_over)
     if outcome.result is not None:
         report_summary(outcome)
     return outcome.exit_code

@@ -25,7 +25,8 @@ from hydrod.commands.demo import (
     demo_pid_gains,
     summarize,
 )
-from hydrod.config import LoggingConfig, PidConfig, SafetyConfig, parse_config
+from hydrod.config import LoggingConfig, SafetyConfig, parse_config
+from hydrod.control.params import PidGains
 from hydrod.daemon import run_daemon
 from hydrod.logs import RunLogger
 from hydrod.logs.schemas import tuple_logger
@@ -164,8 +165,8 @@ def test_demo_pid_gains_are_what_the_fig10_bench_tunes_for_each_mass() -> None:
             f"{mass}: the bench tunes other gains now: run `python bench/demo_pid_gains.py "
             "--write`")
         cfg = demo_config(Path("unused"), "pid", mass)
-        assert cfg.controller.pid.model_dump() == stored
-        assert cfg.controller.pid != PidConfig()
+        assert dataclasses.asdict(cfg.controller.pid) == stored
+        assert cfg.controller.pid != PidGains()
 
 
 def test_demo_pid_is_a_fair_baseline_and_says_it_does_not_adapt(tmp_path: Path) -> None:
