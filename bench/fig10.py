@@ -1,11 +1,11 @@
 """The paper's Fig. 10 on the table1 plant (same as `hydrod bench fig10`); see
-hydrod/bench_fig10.py for the scenario, the PID tuning and how step_us is measured."""
+hydrod/paper/fig10.py for the scenario, the PID tuning and how step_us is measured."""
 
 from __future__ import annotations
 
 import sys
 
-from hydrod.bench_fig10 import main
+from hydrod.paper.fig10 import main
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))

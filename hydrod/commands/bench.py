@@ -1,4 +1,4 @@
-"""`hydrod bench <name>`: reproducible benchmarks (currently the paper's Fig. 10)."""
+"""`hydrod bench <name>`: reproducible benchmarks (hydrod.paper), each printing its figures."""
 
 from __future__ import annotations
 
@@ -7,14 +7,20 @@ from typing import Any
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser("bench", help="run a benchmark (fig10)")
+    parser = subparsers.add_parser("bench", help="run a benchmark (fig10, identify)")
     benches = parser.add_subparsers(dest="bench", metavar="BENCH")
     fig10 = benches.add_parser(
         "fig10", help="the paper's Fig. 10: MRAC none/static/coulomb/both vs tuned PID")
-    from hydrod.bench_fig10 import add_arguments, run
+    from hydrod.paper import fig10 as fig10_bench
 
-    add_arguments(fig10)
-    fig10.set_defaults(func=run)
+    fig10_bench.add_arguments(fig10)
+    fig10.set_defaults(func=fig10_bench.run)
+    ident = benches.add_parser(
+        "identify", help="hydrod identify's accuracy against the plant's truth, over noise seeds")
+    from hydrod.paper import identify_accuracy
+
+    identify_accuracy.add_arguments(ident)
+    ident.set_defaults(func=identify_accuracy.run)
 
     def no_bench(args: argparse.Namespace) -> int:
         parser.print_help()

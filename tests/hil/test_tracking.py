@@ -51,9 +51,9 @@ from firmware_protocol.messages import (
 )
 from firmware_protocol.scaling import Calibration
 from hydrod.config import HydrodConfig, load_config
-from hydrod.control.experiments import Trace, simulate, square_wave_metrics
 from hydrod.control.reference import Square
 from hydrod.daemon import build_control
+from hydrod.paper.experiments import Trace, simulate, square_wave_metrics
 from sim_target.plants.hydraulic import HydraulicPlant
 from sim_target.plants.linearise import friction_in_volts, linearise
 from sim_target.plants.table1 import Table1Params

@@ -6,9 +6,9 @@ from __future__ import annotations
 from dataclasses import replace
 
 from hydrod.control import ControllerParams, NominalModel, theta_star
-from hydrod.control.experiments import Trace, simulate
 from hydrod.control.mrac import MracController
 from hydrod.control.reference import Reference, Square
+from hydrod.paper.experiments import Trace, simulate
 from sim_target.plants.table1 import Table1Plant
 
 QUANTUM_MM = 0.001

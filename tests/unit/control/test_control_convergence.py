@@ -7,8 +7,8 @@ import math
 import pytest
 from control_sim import params, run
 
-from hydrod.control.experiments import rms
 from hydrod.control.mrac import MracController
+from hydrod.paper.experiments import rms
 
 FRICTION_NAMES = ("f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts")
 TRUE_FRICTION = (1.0, 0.6, 0.5, 0.3)

@@ -8,7 +8,7 @@ import pytest
 from control_sim import QUANTUM_MM, frozen_at_truth, params, run, true_theta
 
 from hydrod.control import MracController, make_controller
-from hydrod.control.experiments import rms
+from hydrod.paper.experiments import rms
 
 
 @pytest.mark.parametrize(("mode", "length"),

@@ -7,8 +7,8 @@ import pytest
 from control_sim import run
 
 from hydrod.control import ControllerParams, PidGains
-from hydrod.control.experiments import rms
 from hydrod.control.pid import PidController
+from hydrod.paper.experiments import rms
 
 
 def pid(kp: float = 1.0, ki: float = 0.0, kd: float = 0.0, tf: float = 0.2,

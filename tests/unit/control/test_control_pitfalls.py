@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from control_sim import QUANTUM_MM, frozen_at_truth, params, run, true_theta
 
-from hydrod.control.experiments import Trace, rms
 from hydrod.control.mrac import MracController
+from hydrod.paper.experiments import Trace, rms
 
 # ------------------------------------------------------------------ wrong variants
 

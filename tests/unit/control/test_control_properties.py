@@ -9,9 +9,9 @@ from control_sim import Y0_MM, params
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hydrod.control.experiments import simulate
 from hydrod.control.mrac import MracController
 from hydrod.control.reference import Reference, Sine, Square
+from hydrod.paper.experiments import simulate
 from sim_target.plants.table1 import Table1Params, Table1Plant
 
 MODE_NAN_FIELDS = {

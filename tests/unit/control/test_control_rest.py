@@ -13,9 +13,9 @@ import pytest
 from control_sim import QUANTUM_MM, Y0_MM, params, run
 
 from hydrod.control import ControlConfigError, ControllerParams
-from hydrod.control.experiments import Trace, rms
 from hydrod.control.mrac import MracController
 from hydrod.control.reference import Step
+from hydrod.paper.experiments import Trace, rms
 
 N_SAMPLES = 1200  # the paper's 120 s: 12 plateaus of 10 s
 SETTLED_FROM = 51  # the last 4.9 s of each plateau: the reference model has settled

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import pytest
 
-from hydrod.control.tuning import nelder_mead
+from hydrod.paper.tuning import nelder_mead
 
 
 def rosenbrock(x: Sequence[float]) -> float:

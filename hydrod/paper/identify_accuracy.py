@@ -1,10 +1,11 @@
-"""Accuracy sweep: `python -m hydrod.identify.sweep [--plant table1|hydraulic] [--mass M]
-[--seeds N] [--noise-bar S]` runs the in-process identification over N transducer-noise seeds
-and prints each identified value against the plant's truth (the figures in the report).
+"""How well `hydrod identify` recovers a plant: `hydrod bench identify [--plant table1|hydraulic]
+[--mass M] [--seeds N] [--noise-bar S]` runs the in-process identification over N
+transducer-noise seeds and prints each identified value's error against the plant's truth,
+then the worst error of each over the seeds (README, "Looking at runs", quotes the table1 run).
 
-Truth: table1 — Table 1 and the plant's friction volts; hydraulic — the friction forces of
-its parameters (static at each break-away position, Coulomb, viscous) and the volt
-equivalents of its linearisation (sim_target.plants.linearise).
+Truth: table1 — Table 1 (and its lag pole a = -a2) and the plant's friction volts; hydraulic —
+the friction forces of its parameters (static at each break-away position, Coulomb, viscous)
+and the volt equivalents of its linearisation (sim_target.plants.linearise).
 """
 
 from __future__ import annotations
@@ -26,10 +27,12 @@ LIMITS = SafetyLimits(5.0, 195.0, 210.0, 10.0)
 def _err(x: float | None, true: float) -> str:
     if x is None:
         return "   n/a"
-    return f"{100.0 * (x - true) / abs(true):+6.1f}%"
+    return f"{100.0 * (x - true) / abs(true):+7.2f}%"
 
 
-def sweep(plant_name: str, mass: str, seeds: int, noise_bar: float) -> list[str]:
+def sweep(plant_name: str, mass: str, seeds: int, noise_bar: float
+          ) -> tuple[list[str], dict[str, float]]:
+    """The report's lines, and the worst relative error of each quantity over the seeds."""
     lines = []
     worst: dict[str, float] = {}
     for seed in range(seeds):
@@ -46,7 +49,8 @@ def sweep(plant_name: str, mass: str, seeds: int, noise_bar: float) -> list[str]
         if isinstance(plant, Table1Plant):
             _, a1, a2, b0, b1 = TABLE1_COEFFICIENTS[mass]
             tp = plant.params
-            rows += [("a1", arx.a1, a1), ("a2", arx.a2, a2), ("b0", arx.b0, b0),
+            rows += [("a1", arx.a1, a1), ("a2", arx.a2, a2), ("pole", arx.a, -a2),
+                     ("b0", arx.b0, b0),
                      ("b1/b0", (arx.b1 - b1) / abs(b0) + 1.0, 1.0),
                      ("f_s+", r.f_s_pos_volts, tp.f_s_pos_volts),
                      ("f_s-", r.f_s_neg_volts, tp.f_s_neg_volts),
@@ -83,25 +87,32 @@ def sweep(plant_name: str, mass: str, seeds: int, noise_bar: float) -> list[str]
             if x is not None:
                 key = name.split(" ")[0] if "mm" in name else name
                 worst[key] = max(worst.get(key, 0.0), abs(x - t) / abs(t))
-    lines.append("worst |error|: " + "  ".join(f"{k} {100 * v:.1f}%" for k, v in worst.items()))
-    return lines
+    lines.append("worst |error|: " + "  ".join(f"{k} {100 * v:.2f}%" for k, v in worst.items()))
+    return lines, worst
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m hydrod.identify.sweep", description=__doc__)
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", choices=["table1", "hydraulic"], default="hydraulic")
     p.add_argument("--mass", choices=sorted(TABLE1_COEFFICIENTS), default="15kg")
     p.add_argument("--seeds", type=int, default=8)
     p.add_argument("--noise-bar", type=float, default=0.2,
                    help="pressure transducer noise (standard deviation), the sim's default")
-    args = p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         print(f"--seeds {args.seeds}: must be >= 1", file=sys.stderr)
         return 2
-    for line in sweep(args.plant, args.mass, args.seeds, args.noise_bar):
+    if not args.noise_bar >= 0.0:
+        print(f"--noise-bar {args.noise_bar}: must be >= 0", file=sys.stderr)
+        return 2
+    lines, _ = sweep(args.plant, args.mass, args.seeds, args.noise_bar)
+    for line in lines:
         print(line)
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="hydrod bench identify", description=__doc__)
+    add_arguments(p)
+    return run(p.parse_args(argv))

@@ -33,16 +33,16 @@ from pathlib import Path
 from typing import Any
 
 from hydrod.control import ControllerParams, NominalModel, PidGains, make_controller
-from hydrod.control.experiments import (
+from hydrod.control.mrac import MracController
+from hydrod.control.reference import Square
+from hydrod.paper.experiments import (
     Trace,
     parameter_drift,
     rms,
     simulate,
     square_wave_metrics,
 )
-from hydrod.control.mrac import MracController
-from hydrod.control.reference import Square
-from hydrod.control.tuning import nelder_mead
+from hydrod.paper.tuning import nelder_mead
 from sim_target.plants.table1 import Table1Plant
 
 MASSES = ("15kg", "1.5kg")
