@@ -40,9 +40,23 @@ zero and (F) may not hold (w was inside the band): only the friction coefficient
 Deviations from the derivation, and why:
 * The first two samples after a reset do not adapt: φ̄(k-1) needs y(k-2) and w(k-2) from a real
   past, not from the at-rest initial fill.
-* The "velocity zero" threshold is |Δy_m| <= v_zero·T (from the config in mm/s), compared on the
-  measured position, as the derivation's n_q·q with n_q·q = v_zero·T (with the rest guard half
-  a quantum lower, see below).
+* The "velocity zero" threshold is |Δy_m| <= v_zero·T (from the config in mm/s), the
+  derivation's n_q·q with n_q·q = v_zero·T (with the rest guard half a quantum lower, see
+  below), decided on whole encoder counts: |n| <= N with the increment n in counts and the
+  integer threshold N = floor(v_zero·T/q + 1e-9) (the 1e-9 quanta absorb the rounding of
+  v_zero·T/q itself, e.g. 0.1·0.1/0.001).
+* Whole counts, relative to the reset position. The law only ever uses differences of
+  positions, so it works in coordinates relative to the y it was reset at (the origin), with y
+  rounded to whole quanta, y_rel = q·round((y - origin)/q) (the board's y is counts·q, so this
+  only removes the float representation error of the absolute position), and r_rel = r -
+  origin. Then the same run anywhere on the stroke is the same arithmetic, bit for bit, when
+  the reference's levels are exact in binary (as the paper's square wave is). Before, in
+  absolute mm, an increment of exactly N counts read as 0.00999999999999801 or
+  0.0100000000000051 depending on where the rod was, so the same Fig. 10 run started at 0 mm
+  instead of 50 mm took other "velocity zero" decisions (15 kg coulomb: second-half RMS 0.0518
+  vs 0.0507 mm; 1.5 kg none 0.0199 vs 0.0218 mm), and even with the decision on counts the
+  float rounding of the absolute positions, amplified by the adaptation, moved the commands of
+  a 50 mm vs 100 mm run apart by up to 1.5e-9 V in 120 s. Telemetry reports r, x, y absolute.
 * Hunting at rest: the rest guard (`rest_guard`, on by default; off is the paper's scheme,
   bit for bit). Derivation §8 names the mechanism: with σ switching on sign(u), w sits at a
   break-away edge whenever u ≈ 0. Measured on the table1 plant (15 kg, 40 % off, 120 s) the
@@ -64,7 +78,8 @@ Deviations from the derivation, and why:
      quantisation's worst-case effect on ε carries no direction). Starting from rest on a
      real demand the direction is sign(u)'s, as in the derivation (same sign); only the
      near-zero cases differ, where u's extra terms are the model error of (b).
-  3. "At rest" is |Δy_m| <= v_zero·T - q/2: an increment of exactly the threshold may be a mass
+  3. "At rest" is |Δy_m| <= v_zero·T - q/2 (|n| <= N - 1 in counts): an increment of exactly
+     the threshold may be a mass
      moving just above the plant's static band; calling it at rest puts w at a break-away edge
      while the mass moves (a 0.1-0.2 mm kick with θ̂ = θ*). Calling it moving only
      under-compensates by f_s - f_c for one sample.
@@ -74,7 +89,8 @@ Deviations from the derivation, and why:
   on every sample). A held sample that stayed at rest is not adapted on: w was in the band and
   (F) says nothing there (its ε is within the dead zone anyway, as the hold window is about
   ε0/α̂0). Cost, measured with bench/fig10.py: 15 kg MRAC-both rms_second_half 0.0166 ->
-  0.0209 mm (0.086x the PID's, 0.10x none's; targets 0.1x, 0.15x), steady state 0.75 -> 0.83
+  0.0209 mm (0.086x the PID's, 0.095x none's since "velocity zero" is decided on
+  counts; targets 0.1x, 0.15x), steady state 0.75 -> 0.83
   counts: the paper's hunting happened to excite the friction adaptation a little more.
 """
 
@@ -198,15 +214,20 @@ class MracController(Controller):
         self._c = params.c
         self._a = params.gain_a
         self._adapt = params.adapt
-        self._dy_zero = params.v_zero_mm_s * params.sample_period_s
-        # Rest guard (docstring, "Hunting at rest"); only modes with static compensation.
+        # "Velocity zero" on whole counts (docstring): |round(Δy/q)| <= N, never on the float
+        # difference of two absolute positions, whose rounding depends on where the rod is.
         q_mm = params.encoder_quantum_mm
+        zero_counts = params.v_zero_mm_s * params.sample_period_s / q_mm
+        # Rest guard (docstring, "Hunting at rest"); only modes with static compensation.
         self._guard = params.rest_guard and "s" in cur
         if self._guard:
             # An increment of exactly the threshold can come from a mass moving just above it;
             # calling that "at rest" puts the valve at a break-away edge while the mass moves
             # (a kick of f_s; the safe side is "moving"). Half a quantum below the threshold.
-            self._dy_zero -= 0.5 * q_mm
+            zero_counts -= 0.5
+        self._zero_counts = math.floor(zero_counts + 1e-9)
+        self._q = q_mm
+        self._inv_q = 1.0 / q_mm
         self._hold_on = self._guard and params.rest_hold_counts is not None
         enter, leave = params.rest_hold_counts or (0.0, 0.0)
         # Half a quantum of slack: the windows are compared with whole quanta of y.
@@ -322,9 +343,12 @@ class MracController(Controller):
 
     # ------------------------------------------------------------------ interface
     def reset(self, y_mm: float) -> None:
-        self._ref.reset(y_mm)
-        self._y1 = y_mm  # y(k-1)
-        self._y2 = y_mm  # y(k-2)
+        # Positions are kept relative to where the controller was reset (docstring, "Whole
+        # counts"): the origin is this y; the reference model, y(k-1), y(k-2) start at 0.
+        self._origin = y_mm
+        self._ref.reset(0.0)
+        self._y1 = 0.0  # y(k-1), relative to the origin
+        self._y2 = 0.0  # y(k-2)
         self._w1 = 0.0  # w(k-1)
         self._w2 = 0.0  # w(k-2)
         self._ind1: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # χ(k-1): at rest
@@ -332,7 +356,7 @@ class MracController(Controller):
         self._rest1 = 1.0  # s(k-1) as measured (χ(k-1) holds the applied s, 0 while holding)
         self._p1 = 0.0  # p(k-1), the break-away direction kept by the hysteresis
         self._hold = False  # whether sample k-1 was in the rest hold
-        self._hold_r = y_mm  # the target r the hold was entered on
+        self._hold_r = 0.0  # the target r the hold was entered on (relative)
         self._hold_out = 0  # consecutive held samples with the demand beyond `leave`
         self._since_reset = 0
         self._initialised = True
@@ -342,9 +366,17 @@ class MracController(Controller):
         if not self._initialised:
             self.reset(y_mm)
         th = self.theta
+        # Relative to the origin, y in whole counts: the same run anywhere on the stroke is
+        # the same arithmetic, bit for bit (docstring, "Whole counts").
+        origin = self._origin
+        y_abs = y_mm
+        y_mm = self._q * round((y_abs - origin) * self._inv_q)
+        r_abs = r_mm
+        r_mm = r_abs - origin
         x_k, x_next = self._ref.advance(r_mm)
         dy = y_mm - self._y1
-        s = 1.0 if -self._dy_zero <= dy <= self._dy_zero else 0.0
+        n_dy = round(dy * self._inv_q)  # the increment in whole encoder counts (exact here)
+        s = 1.0 if -self._zero_counts <= n_dy <= self._zero_counts else 0.0
         s1 = 1.0 - s
         q = self._motion_sign(dy)
         q_star = q * s1
@@ -417,7 +449,7 @@ class MracController(Controller):
         self._p1 = p
         self._hold = hold
         self._since_reset += 1
-        self._last = (r_mm, x_k, y_mm, x_k - y_mm, u, sigma, w, eps,
+        self._last = (r_abs, x_k + origin, y_abs, x_k - y_mm, u, sigma, w, eps,
                       s, s1, p, q, p * s, q_star, adapted, 1.0 if hold else 0.0)
         return w
 
