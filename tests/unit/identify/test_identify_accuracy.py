@@ -1,9 +1,11 @@
 """Accuracy of the whole identification (issue 7): Table 1 and the friction, in-process.
 
-table1 plant: Table 1 within 5 % (b1 judged against b0: |b1_hat − b1| <= 0.05·|b0|) and the
-four friction values within 5 %. hydraulic plant (15 kg, the sim's default transducer noise
-of 0.2 bar): the friction parameters within 15 % of the plant's true values in N, and of the
-volt equivalents of its linearisation.
+table1 plant: Table 1 at the README's accuracy (the lag pole a = −a2 within 0.002 % at 15 kg
+and 0.02 % at 1.5 kg, b0 within 0.2 %; measured 0.0011 %, 0.014 %, 0.17 %, 0.05 %; b1 judged
+against b0: |b1_hat − b1| <= 0.05·|b0|) and the four friction values within 5 %. A bound on a1
+alone would be no bound on stability: a1 5 % high is a pole at 1.067. hydraulic plant (15 kg,
+the sim's default transducer noise of 0.2 bar): the friction parameters within 15 % of the
+plant's true values in N, and of the volt equivalents of its linearisation.
 """
 
 from __future__ import annotations
@@ -24,16 +26,21 @@ def rel(x: float, true: float) -> float:
     return abs(x - true) / abs(true)
 
 
+#: relative accuracy of the lag pole a = −a2 the README claims, per mass
+POLE_TOLERANCE = {"15kg": 2e-5, "1.5kg": 2e-4}
+
+
 @pytest.mark.parametrize("mass", ["15kg", "1.5kg"])
-def test_table1_plant_gives_table1_and_its_friction_within_5_percent(mass: str) -> None:
+def test_table1_plant_gives_table1_and_its_friction(mass: str) -> None:
     """The least squares recovers Table 1, the break-away and Fig. 8b runs the friction."""
     target = table1_target(mass, noise_bar=0.2)
     result = identify(target, LIMITS, areas_from_plant(target.plant))
     _, a1, a2, b0, b1 = TABLE1_COEFFICIENTS[mass]
     arx = result.arx
-    assert rel(arx.a1, a1) <= 0.05
-    assert rel(arx.a2, a2) <= 0.05
-    assert rel(arx.b0, b0) <= 0.05
+    assert rel(arx.a1, a1) <= POLE_TOLERANCE[mass]
+    assert rel(arx.a, -a2) <= POLE_TOLERANCE[mass]
+    assert (arx.a1, arx.a2) == pytest.approx((1.0 + arx.a, -arx.a))  # the integrator built in
+    assert rel(arx.b0, b0) <= 0.002
     assert abs(arx.b1 - b1) <= 0.05 * abs(b0)
     for name, true in FRICTION_VOLTS.items():
         assert rel(getattr(result, name), true) <= 0.05, name

@@ -41,7 +41,9 @@ def board_config(tmp_path: Path, **board: Any) -> Path:
 
 
 def test_identification_over_the_virtual_board_recovers_table1(tmp_path: Path) -> None:
-    """Driver + protocol + board process: Table 1 within 5 %, friction within 5 %."""
+    """Driver + protocol + board process: Table 1 at the README's accuracy (the lag pole
+    a = −a2 within 0.002 %, b0 within 0.2 %; measured 0.0011 % and 0.17 %, as in-process),
+    friction within 5 %."""
     cfg = load_config(board_config(tmp_path))
     target = BoardTarget(cfg)
     target.open()
@@ -53,9 +55,10 @@ def test_identification_over_the_virtual_board_recovers_table1(tmp_path: Path) -
     assert target.missed == 0
     _, a1, a2, b0, b1 = TABLE1_COEFFICIENTS["15kg"]
     arx = result.arx
-    assert abs(arx.a1 - a1) <= 0.05 * abs(a1)
-    assert abs(arx.a2 - a2) <= 0.05 * abs(a2)
-    assert abs(arx.b0 - b0) <= 0.05 * abs(b0)
+    assert abs(arx.a - (-a2)) <= 2e-5 * abs(a2)
+    assert (arx.a1, arx.a2) == pytest.approx((1.0 + arx.a, -arx.a))
+    assert abs(arx.a1 - a1) <= 2e-5 * abs(a1)
+    assert abs(arx.b0 - b0) <= 0.002 * abs(b0)
     assert abs(arx.b1 - b1) <= 0.05 * abs(b0)
     for got, true in ((result.f_s_pos_volts, 1.0), (result.f_s_neg_volts, 0.6),
                       (result.f_c_pos_volts, 0.5), (result.f_c_neg_volts, 0.3)):

@@ -39,3 +39,29 @@ def test_fixed_pid_gains_skip_tuning_and_bad_gains_are_refused(
     assert main(["bench", "fig10", "--duration", "10", "--no-plot",
                  "--pid-gains", "1,-2,0,0.2"]) == 2
     assert "pid.ki_v_per_mm_s" in capsys.readouterr().err
+
+
+def test_headline_mrac_both_beats_the_tuned_pid_by_the_readme_ratio(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """README "The controller": the paper's Fig. 10 run as the bench does it (120 s, 40 % off,
+    the PID tuned per mass). 15 kg: MRAC-both's second-half RMS is 0.086x the tuned PID's
+    (0.0209 vs 0.242 mm; the bench is deterministic, the band is rounding of the README's
+    figure) and the best of all modes. 1.5 kg: MRAC-both 0.0021 vs the PID's 0.0231 mm
+    (0.092x); the other MRAC modes beat the PID there too, but by 1.06-1.44x only."""
+    assert main(["bench", "fig10", "--json", "--no-plot"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    rms2 = {mass: {mode: doc[mass][mode]["rms_second_half_mm"] for mode in doc[mass]}
+            for mass in ("15kg", "1.5kg")}
+    heavy, light = rms2["15kg"], rms2["1.5kg"]
+    assert heavy["both"] / heavy["pid"] == pytest.approx(0.086, abs=0.0006)
+    assert heavy["both"] == pytest.approx(0.0209, abs=0.0001)
+    assert min(heavy, key=heavy.__getitem__) == "both"
+    assert doc["meta"]["targets_15kg"]["both_vs_pid_rms_second_half"]["met"] is True
+    assert light["both"] / light["pid"] == pytest.approx(0.092, abs=0.002)
+    assert min(light, key=light.__getitem__) == "both"
+    for mode in ("none", "static", "coulomb"):
+        assert 0.6 <= light[mode] / light["pid"] < 1.0, mode
+    # the tuner finds the gains the PID specification uses (test_control_pid.TUNED_15KG)
+    gains = doc["15kg"]["pid"]["pid_gains"]
+    assert gains["kp_v_per_mm"] == pytest.approx(6.4787, rel=1e-3)
+    assert gains["ki_v_per_mm_s"] == pytest.approx(57.484, rel=1e-3)
