@@ -16,7 +16,8 @@ S = TypeVar("S")
 
 @dataclass(frozen=True, slots=True)
 class PlantOutputs:
-    """What the board's transducers see (before quantisation, noise and offset)."""
+    """What the board's transducers see (before quantisation, noise and offset; a plant may add
+    its own encoder jitter, as `hydraulic`'s position_noise_mm does)."""
 
     y_mm: float  # rod position, 0 = fully retracted
     v_mm_s: float  # rod velocity, positive = extending

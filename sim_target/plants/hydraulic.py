@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
+from itertools import pairwise
 from typing import Any, ClassVar
 
 import numpy as np
@@ -21,6 +22,7 @@ from sim_target.plants import hydraulic_kernel as _k
 from sim_target.plants.base import Plant, PlantOutputs, register_plant
 
 _BAR_PA = 1.0e5
+_U64 = (1 << 64) - 1
 _L_MIN_M3_S = 1.0e-3 / 60.0
 
 #: the two load masses of the paper's experiments
@@ -44,8 +46,25 @@ _MAY_BE_ZERO = frozenset(
         "stick_band_mm_s",
         "end_stop_restitution",
         "limit_switch_band_mm",
+        "coulomb_friction_pressure_n_per_bar",
+        "mass_step_at_s",
+        "mass_step_kg",
+        "mass_step_back_at_s",
+        "position_noise_mm",
+        "position_noise_seed",
     }
 )
+
+#: the variation options `from_mapping` takes on top of the parameters (a scenario matrix's
+#: knobs; each maps onto the physical parameters, so the plant sees plain values)
+VARIATIONS: dict[str, str] = {
+    "friction_scale": "multiplies every friction parameter (static, Coulomb, viscous, the "
+    "pressure coefficient)",
+    "friction_reversed": "1: swap the extending and retracting friction parameters (the "
+    "retract side larger with the defaults)",
+    "supply_pressure_scale": "multiplies supply_pressure_bar",
+    "overlap_scale": "multiplies both valve overlaps",
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,6 +110,18 @@ class HydraulicParams:
     static_end_rise_frac: float = 1.0  # static friction at an end stop = (1 + this) x mid-stroke
     static_end_length_mm: float = 10.0  # decay length of that rise away from the ends
     stick_band_mm_s: float = 0.001  # Karnopp band: below it and under break-away force, it sticks
+    # pressure-loaded seals (Simscape Fluids' form): F_c = F_c0 + f·(p_A + p_B), gauge, p >= 0;
+    # the break-away excess F_s - F_c stays that of the parameters
+    coulomb_friction_pressure_n_per_bar: float = 0.0
+    # a load change: from plant time mass_step_at_s on the moving mass is mass_step_kg, and
+    # mass_kg again from mass_step_back_at_s on (if later); mass_step_kg 0 = no change
+    mass_step_at_s: float = 0.0
+    mass_step_kg: float = 0.0
+    mass_step_back_at_s: float = 0.0
+    # encoder jitter: the position output is off by -1, 0 or +1 times this (equally likely, a
+    # fresh draw per step, deterministic from the seed and the step count); 0 = none
+    position_noise_mm: float = 0.0
+    position_noise_seed: float = 0.0
     # end stops and switches
     end_stop_restitution: float = 0.3  # rigid stops; rebound speed / impact speed, <= 1
     limit_switch_band_mm: float = 1.0
@@ -147,6 +178,18 @@ class HydraulicParams:
             "must be < 10",
         )
         self._check(
+            self.position_noise_seed == int(self.position_noise_seed),
+            "position_noise_seed",
+            self.position_noise_seed,
+            "must be a whole number",
+        )
+        self._check(
+            self.mass_step_back_at_s == 0.0 or self.mass_step_back_at_s > self.mass_step_at_s,
+            "mass_step_back_at_s",
+            self.mass_step_back_at_s,
+            "must be 0 (never) or after mass_step_at_s",
+        )
+        self._check(
             self.integration_step_s <= 2.0e-4,
             "integration_step_s",
             self.integration_step_s,
@@ -171,7 +214,8 @@ class HydraulicParams:
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any]) -> HydraulicParams:
-        """Build from a config mapping: optional "mass" preset name, plus field overrides.
+        """Build from a config mapping: optional "mass" preset name, field overrides, and the
+        variation options (VARIATIONS), which apply after the overrides.
 
         `mass` and `mass_kg` are mutually exclusive. Unknown keys and bad values raise
         ValueError / TypeError naming the key.
@@ -179,13 +223,15 @@ class HydraulicParams:
         if not isinstance(mapping, Mapping):
             raise TypeError(f"hydraulic plant config: expected a mapping, got {mapping!r}")
         known = {f.name for f in fields(cls)}
-        unknown = sorted(str(k) for k in mapping if k != "mass" and k not in known)
+        unknown = sorted(
+            str(k) for k in mapping if k != "mass" and k not in known and k not in VARIATIONS
+        )
         if unknown:
             raise ValueError(
                 f"hydraulic plant config: unknown key(s) {', '.join(map(repr, unknown))}; "
-                f"known keys: mass, {', '.join(sorted(known))}"
+                f"known keys: mass, {', '.join(sorted(known | set(VARIATIONS)))}"
             )
-        overrides = {str(k): v for k, v in mapping.items() if k != "mass"}
+        overrides = {str(k): v for k, v in mapping.items() if k in known}
         base = cls()
         if "mass" in mapping:
             if "mass_kg" in mapping:
@@ -199,10 +245,55 @@ class HydraulicParams:
                     f"({', '.join(sorted(MASS_PRESETS_KG))}), got {mass!r}"
                 )
             base = cls.preset(mass)
-        for key, value in overrides.items():
+        numbers = {**overrides, **{k: v for k, v in mapping.items() if k in VARIATIONS}}
+        for key, value in numbers.items():
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise TypeError(f"hydraulic plant config: {key!r} must be a number, got {value!r}")
-        return replace(base, **{k: float(v) for k, v in overrides.items()})
+        params = replace(base, **{k: float(v) for k, v in overrides.items()})
+        return params.varied(**{k: float(v) for k, v in mapping.items() if k in VARIATIONS})
+
+    def varied(
+        self,
+        friction_scale: float = 1.0,
+        friction_reversed: float = 0.0,
+        supply_pressure_scale: float = 1.0,
+        overlap_scale: float = 1.0,
+    ) -> HydraulicParams:
+        """These parameters with the VARIATIONS applied (reversal first, then the scales)."""
+        for name, value in (("friction_scale", friction_scale),
+                            ("supply_pressure_scale", supply_pressure_scale),
+                            ("overlap_scale", overlap_scale)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"hydraulic plant config: {name!r} must be > 0, got {value!r}")
+        if friction_reversed not in (0.0, 1.0):
+            raise ValueError(
+                f"hydraulic plant config: 'friction_reversed' must be 0 or 1, got "
+                f"{friction_reversed!r}"
+            )
+        out = self
+        if friction_reversed:
+            swap: dict[str, float] = {}
+            for kind in ("static_friction", "coulomb_friction"):
+                swap[f"{kind}_extend_n"] = getattr(self, f"{kind}_retract_n")
+                swap[f"{kind}_retract_n"] = getattr(self, f"{kind}_extend_n")
+            swap["viscous_friction_extend_n_s_per_m"] = self.viscous_friction_retract_n_s_per_m
+            swap["viscous_friction_retract_n_s_per_m"] = self.viscous_friction_extend_n_s_per_m
+            out = replace(out, **swap)
+        if friction_scale != 1.0:
+            names = [f"{k}_friction_{d}_n" for k in ("static", "coulomb")
+                     for d in ("extend", "retract")]
+            names += ["viscous_friction_extend_n_s_per_m", "viscous_friction_retract_n_s_per_m",
+                      "coulomb_friction_pressure_n_per_bar"]
+            out = replace(out, **{n: getattr(out, n) * friction_scale for n in names})
+        if supply_pressure_scale != 1.0:
+            out = replace(out, supply_pressure_bar=out.supply_pressure_bar * supply_pressure_scale)
+        if overlap_scale != 1.0:
+            out = replace(
+                out,
+                overlap_extend_frac=out.overlap_extend_frac * overlap_scale,
+                overlap_retract_frac=out.overlap_retract_frac * overlap_scale,
+            )
+        return out
 
     # ---- derived SI quantities -------------------------------------------------------------
 
@@ -291,6 +382,7 @@ class HydraulicParams:
         p[_k.P_END_LEN] = self.static_end_length_mm * 1e-3
         p[_k.P_STICK_BAND] = self.stick_band_mm_s * 1e-3
         p[_k.P_STOP_E] = self.end_stop_restitution
+        p[_k.P_FC_PRESS] = self.coulomb_friction_pressure_n_per_bar / _BAR_PA
         p.setflags(write=False)
         return p
 
@@ -305,6 +397,10 @@ class HydraulicState:
     p_b_pa: float  # rod-side chamber pressure, gauge
     spool_frac: float  # spool position, ±1 = full travel
     spool_rate_per_s: float
+    #: plant time since initial_state, integer ns (a mass step's time is hit exactly)
+    t_ns: int = 0
+    #: steps taken since initial_state (indexes the position noise)
+    steps: int = 0
 
     def as_array(self) -> np.ndarray[Any, np.dtype[np.float64]]:
         return np.array(
@@ -332,8 +428,18 @@ class HydraulicPlant(Plant[HydraulicState]):
 
     def __init__(self, params: HydraulicParams | None = None) -> None:
         self._params = params if params is not None else HydraulicParams()
-        self._prm = self._params.kernel_vector()
-        self._h_max_s = self._params.integration_step_s
+        p = self._params
+        self._prm = p.kernel_vector()
+        self._h_max_s = p.integration_step_s
+        # a load change: the parameter vector with the other mass, and its window in ns
+        self._prm_step: np.ndarray[Any, np.dtype[np.float64]] | None = None
+        self._step_window_ns = (0, 0)
+        if p.mass_step_kg > 0.0:
+            self._prm_step = replace(p, mass_kg=p.mass_step_kg).kernel_vector()
+            back_ns = round(p.mass_step_back_at_s * 1e9) if p.mass_step_back_at_s else -1
+            self._step_window_ns = (round(p.mass_step_at_s * 1e9), back_ns)
+        self._noise_mm = p.position_noise_mm
+        self._noise_key = int(p.position_noise_seed) << 32
 
     @classmethod
     def from_config(cls, mapping: Mapping[str, Any]) -> HydraulicPlant:
@@ -369,18 +475,62 @@ class HydraulicPlant(Plant[HydraulicState]):
             raise ValueError(f"hydraulic plant: dt_s must be finite and >= 0, got {dt_s!r}")
         if dt_s == 0.0:
             return state
-        n = self.substeps(dt_s)
-        out = _k.advance(state.as_array(), float(w_volts), n, dt_s / n, self._prm)
-        return HydraulicState.from_array(out)
+        t0 = state.t_ns
+        t1 = t0 + round(dt_s * 1e9)
+        a = state.as_array()
+        if self._prm_step is None:
+            n = self.substeps(dt_s)
+            a = _k.advance(a, float(w_volts), n, dt_s / n, self._prm)
+        else:
+            for seg_s, prm in self._segments(t0, t1, dt_s):
+                n = self.substeps(seg_s)
+                a = _k.advance(a, float(w_volts), n, seg_s / n, prm)
+        return HydraulicState(float(a[0]), float(a[1]), float(a[2]), float(a[3]), float(a[4]),
+                              float(a[5]), t1, state.steps + 1)
+
+    def mass_kg_at(self, t_ns: int) -> float:
+        """The moving mass at plant time t_ns (the load change of mass_step_*)."""
+        p = self._params
+        return p.mass_step_kg if self._stepped(t_ns) else p.mass_kg
+
+    def _stepped(self, t_ns: int) -> bool:
+        at_ns, back_ns = self._step_window_ns
+        return self._prm_step is not None and t_ns >= at_ns and (back_ns < 0 or t_ns < back_ns)
+
+    def _segments(self, t0_ns: int, t1_ns: int, dt_s: float
+                  ) -> list[tuple[float, np.ndarray[Any, np.dtype[np.float64]]]]:
+        """[t0, t1) split at the load change's instants, each part with its parameters."""
+        step = self._prm_step
+        assert step is not None
+        cuts = [t for t in self._step_window_ns if t0_ns < t < t1_ns]
+        if not cuts:  # the common case: the whole step, its dt exactly as given
+            return [(dt_s, step if self._stepped(t0_ns) else self._prm)]
+        edges = [t0_ns, *cuts, t1_ns]
+        return [((b_ns - a_ns) / 1e9, step if self._stepped(a_ns) else self._prm)
+                for a_ns, b_ns in pairwise(edges)]
+
+    def position_noise_mm(self, steps: int) -> float:
+        """The encoder jitter after `steps` steps: -1, 0 or +1 times position_noise_mm."""
+        if self._noise_mm == 0.0:
+            return 0.0
+        return self._noise_mm * (_splitmix64(self._noise_key + steps) % 3 - 1)
 
     def outputs(self, state: HydraulicState) -> PlantOutputs:
         y_mm = state.x_m * 1e3
         band = self._params.limit_switch_band_mm
         return PlantOutputs(
-            y_mm=y_mm,
+            y_mm=y_mm + self.position_noise_mm(state.steps) if self._noise_mm else y_mm,
             v_mm_s=state.v_m_s * 1e3,
             p_a_bar=state.p_a_pa / _BAR_PA,
             p_b_bar=state.p_b_pa / _BAR_PA,
             limit_retracted=y_mm <= band,
             limit_extended=y_mm >= self._params.stroke_mm - band,
         )
+
+
+def _splitmix64(x: int) -> int:
+    """SplitMix64's output function (Steele et al. 2014): a well-mixed 64-bit hash of x."""
+    z = (x + 0x9E3779B97F4A7C15) & _U64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _U64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _U64
+    return z ^ (z >> 31)

@@ -66,7 +66,8 @@ P_END_RISE = 26
 P_END_LEN = 27
 P_STICK_BAND = 28
 P_STOP_E = 29  # end-stop coefficient of restitution
-N_PARAM = 30
+P_FC_PRESS = 30  # pressure-loaded seals: friction per (p_A + p_B), N/Pa
+N_PARAM = 31
 
 _TINY = 1.0e-100  # far below any physical resolution, far above the subnormal range
 
@@ -99,8 +100,8 @@ def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F6
     leak = prm[P_LEAK]
     fs_pos0 = prm[P_FS_POS]
     fs_neg0 = prm[P_FS_NEG]
-    fc_pos = prm[P_FC_POS]
-    fc_neg = prm[P_FC_NEG]
+    fc_pos0 = prm[P_FC_POS]
+    fc_neg0 = prm[P_FC_NEG]
     b_pos = prm[P_B_POS]
     b_neg = prm[P_B_NEG]
     v_st = prm[P_V_STRIBECK]
@@ -109,6 +110,7 @@ def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F6
     end_len = prm[P_END_LEN]
     band = prm[P_STICK_BAND]
     e_stop = prm[P_STOP_E]
+    fc_press = prm[P_FC_PRESS]
 
     u = w_volts / prm[P_W_RATED]
     if u > 1.0:
@@ -145,8 +147,15 @@ def _advance_py(state: F64Array, w_volts: float, n_sub: int, h_s: float, prm: F6
         force = pa * area_a - pb * area_b
         xc = min(max(x, 0.0), stroke)
         rise = 1.0 + end_rise * (math.exp(-xc / end_len) + math.exp(-(stroke - xc) / end_len))
-        fs_pos = fs_pos0 * rise
-        fs_neg = fs_neg0 * rise
+        # pressure-loaded seals: F_c = F_c0 + f·(p_A + p_B) (gauge, >= 0), the same added to
+        # the break-away force (0.0 when f = 0: the sums below are then exact no-ops)
+        p_fric = 0.0
+        if fc_press != 0.0 and pa + pb > 0.0:
+            p_fric = fc_press * (pa + pb)
+        fs_pos = fs_pos0 * rise + p_fric
+        fs_neg = fs_neg0 * rise + p_fric
+        fc_pos = fc_pos0 + p_fric
+        fc_neg = fc_neg0 + p_fric
         if v == 0.0:
             # stuck: it breaks away only when the applied force exceeds static friction
             if force > fs_pos:

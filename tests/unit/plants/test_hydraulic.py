@@ -119,7 +119,8 @@ def test_rest_state_is_a_force_equilibrium_that_holds_bit_exactly(y0_mm: float) 
     ps, pt = p.supply_pressure_bar * BAR, p.tank_pressure_bar * BAR
     assert s0.p_a_pa * p.area_a_m2 == pytest.approx(s0.p_b_pa * p.area_b_m2, rel=1e-14)
     assert (ps - s0.p_a_pa) * alpha**2 == pytest.approx(s0.p_b_pa - pt, rel=1e-14)
-    assert run(plant, s0, 0.0, 10.0) == s0
+    # (the clock and the step count move on; the physical state does not)
+    assert run(plant, s0, 0.0, 10.0).as_array().tolist() == s0.as_array().tolist()
     # inside the overlap the valve passes nothing either; 0.95 of it because the spool
     # (ζ = 0.7) overshoots its step by e^(−πζ/sqrt(1−ζ²)) = 4.6 %
     for w in (0.95 * p.overlap_extend_frac, -0.95 * p.overlap_retract_frac):
@@ -133,7 +134,7 @@ def test_with_piston_leakage_the_rest_state_is_equal_zero_gauge_pressures() -> N
     plant = HydraulicPlant.from_config({"piston_leakage_l_min_per_bar": 0.01})
     s0 = plant.initial_state(100.0)
     assert (s0.p_a_pa, s0.p_b_pa) == (0.0, 0.0)
-    assert run(plant, s0, 0.0, 5.0) == s0
+    assert run(plant, s0, 0.0, 5.0).as_array().tolist() == s0.as_array().tolist()
     stuck = replace(s0, p_a_pa=0.5 * BAR)  # 63 N: under static friction, so only oil leaks
     after = plant.step(stuck, 0.0, 0.1)
     assert after.x_m == s0.x_m
@@ -214,7 +215,7 @@ def test_break_away_happens_exactly_at_the_static_friction_force(
     fs = plant.params.static_friction_n(y_mm, extending)
     sign = 1.0 if extending else -1.0
     below = stuck_with_force(plant, y_mm, sign * fs * (1 - 1e-9))
-    assert run(plant, below, 0.0, 5.0) == below
+    assert run(plant, below, 0.0, 5.0).as_array().tolist() == below.as_array().tolist()
     above = stuck_with_force(plant, y_mm, sign * fs * (1 + 1e-9))
     moved = plant.step(above, 0.0, H)
     assert moved.v_m_s * sign > 0.0
