@@ -11,6 +11,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from hydrod.control.feedforward import PidFeedforward
+
 MODES = ("pid", "none", "static", "coulomb", "both")
 Mode = Literal["pid", "none", "static", "coulomb", "both"]
 
@@ -249,6 +251,8 @@ class ControllerParams:
         exceeds `leave` quanta on two samples in a row. None: no hold.
     break_away_hysteresis_volts: at rest the break-away direction changes only when the demand
         exceeds this; None -> the adaptation dead zone ε0.
+    feedforward: the PID's velocity / acceleration / friction feedforward
+        (hydrod.control.feedforward); all zero (the default) is the plain PID.
     """
 
     mode: Mode = "both"
@@ -273,6 +277,7 @@ class ControllerParams:
     rest_hold_counts: tuple[float, float] | None = (1.0, 2.0)
     break_away_hysteresis_volts: float | None = None
     pid: PidGains = field(default_factory=PidGains)
+    feedforward: PidFeedforward = field(default_factory=PidFeedforward)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

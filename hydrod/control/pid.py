@@ -3,10 +3,14 @@
 Parallel form, acting on the error to the same reference model output x the MRAC tracks (so
 both are judged against the same x):
 
-    u(k) = kp·e(k) + I(k) + D(k)
+    u(k) = kp·e(k) + I(k) + D(k) + ff(k) + σ(k)
     D(k) = tf/(tf+T)·D(k-1) + kd/(tf+T)·(e(k) - e(k-1))       (backward-Euler filtered derivative)
     I(k+1) = I(k) + ki·T·e(k)     only if that does not deepen saturation (conditional integration)
     w(k) = sat(u(k))
+
+with the optional feedforward ff (velocity and acceleration of x, LinuxCNC's FF1 / FF2) and
+σ (a fixed friction term), hydrod.control.feedforward; without it ff = σ = 0 and the telemetry
+is the plain PID's (with it, σ is `sigma_volts` and ff is `pid_ff_volts`).
 """
 
 from __future__ import annotations
@@ -24,8 +28,9 @@ from hydrod.control.params import ControlConfigError, ControllerParams
 class PidController(Controller):
     """Discrete PID with filtered derivative and conditional-integration anti-windup."""
 
-    telemetry_fields = ("r_mm", "x_mm", "y_mm", "e_mm", "u_volts", "sigma_volts", "w_volts",
-                        "pid_p_volts", "pid_i_volts", "pid_d_volts", "integrating")
+    telemetry_fields: tuple[str, ...] = (
+        "r_mm", "x_mm", "y_mm", "e_mm", "u_volts", "sigma_volts", "w_volts",
+        "pid_p_volts", "pid_i_volts", "pid_d_volts", "integrating")
 
     def __init__(self, params: ControllerParams) -> None:
         if params.mode != "pid":
@@ -37,6 +42,15 @@ class PidController(Controller):
         self._d_pole = g.tf_s / (g.tf_s + T)
         self._d_gain = g.kd_v_s_per_mm / (g.tf_s + T)
         self._wmax = params.w_max_volts
+        ff = params.feedforward
+        self._ff_on = ff.active
+        self._ff1 = ff.ff1_v_s_per_mm / T
+        self._ff2 = ff.ff2_v_s2_per_mm / (T * T)
+        self._f_pos = ff.friction_pos_volts
+        self._f_neg = ff.friction_neg_volts
+        self._dx_dir = ff.direction_threshold_mm_s * T
+        if self._ff_on:
+            self.telemetry_fields = (*type(self).telemetry_fields, "pid_ff_volts")
         self._ref = ReferenceModelState(params.reference, 0.0)
         self._initialised = False
         self._integral = 0.0
@@ -47,6 +61,7 @@ class PidController(Controller):
     def reset(self, y_mm: float) -> None:
         """Also clears the integrator: after a hold, the PID has nothing worth keeping."""
         self._ref.reset(y_mm)
+        self._x_prev = y_mm  # x(k-1), for the acceleration feedforward
         self._e_prev = 0.0
         self._d = 0.0
         self._integral = 0.0
@@ -56,11 +71,21 @@ class PidController(Controller):
         require_finite(r_mm, y_mm)
         if not self._initialised:
             self.reset(y_mm)
-        x_k, _ = self._ref.advance(r_mm)
+        x_k, x_next = self._ref.advance(r_mm)
         e = x_k - y_mm
         self._d = self._d_pole * self._d + self._d_gain * (e - self._e_prev)
         p_term = self._kp * e
         u = p_term + self._integral + self._d
+        ff = sigma = 0.0
+        if self._ff_on:
+            dx = x_next - x_k
+            ff = self._ff1 * dx + self._ff2 * (x_next - 2.0 * x_k + self._x_prev)
+            if dx > self._dx_dir:
+                sigma = self._f_pos
+            elif dx < -self._dx_dir:
+                sigma = -self._f_neg
+            u += ff + sigma
+            self._x_prev = x_k
         wmax = self._wmax
         w = saturate(u, wmax)
         i_used = self._integral
@@ -69,8 +94,10 @@ class PidController(Controller):
         if integrating:
             self._integral += self._ki_t * e
         self._e_prev = e
-        self._last = (r_mm, x_k, y_mm, e, u, 0.0, w, p_term, i_used, self._d,
+        self._last = (r_mm, x_k, y_mm, e, u, sigma, w, p_term, i_used, self._d,
                       1.0 if integrating else 0.0)
+        if self._ff_on:
+            self._last = (*self._last, ff)
         return w
 
     def telemetry(self) -> tuple[float, ...]:

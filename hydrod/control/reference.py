@@ -111,6 +111,45 @@ class Square(Reference):
 
 
 @dataclass(frozen=True, slots=True)
+class Trapezoid(Reference):
+    """Ramp up by amplitude_mm in ramp_s, hold hold_s, ramp back down in ramp_s, hold hold_s,
+    from offset_mm (the first ramp starts at t = 0). Ramps and holds are whole samples."""
+
+    amplitude_mm: float
+    ramp_s: float
+    hold_s: float
+    offset_mm: float = 0.0
+    sample_period_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        _check("amplitude_mm", self.amplitude_mm)
+        _check("ramp_s", self.ramp_s, positive=True)
+        _check("hold_s", self.hold_s, positive=True)
+        _check("offset_mm", self.offset_mm)
+        _check("sample_period_s", self.sample_period_s, positive=True)
+        for name in ("ramp_s", "hold_s"):
+            n = getattr(self, name) / self.sample_period_s
+            if abs(n - round(n)) > 1e-9:
+                raise ControlConfigError(name, getattr(self, name),
+                                         f"must be a whole number of samples of "
+                                         f"{self.sample_period_s} s")
+
+    def value(self, k: int) -> float:
+        n_ramp = round(self.ramp_s / self.sample_period_s)
+        n_hold = round(self.hold_s / self.sample_period_s)
+        i = k % (2 * (n_ramp + n_hold))
+        if i < n_ramp:
+            frac = i / n_ramp
+        elif i < n_ramp + n_hold:
+            frac = 1.0
+        elif i < 2 * n_ramp + n_hold:
+            frac = 1.0 - (i - n_ramp - n_hold) / n_ramp
+        else:
+            frac = 0.0
+        return self.offset_mm + self.amplitude_mm * frac
+
+
+@dataclass(frozen=True, slots=True)
 class Sine(Reference):
     """offset_mm + amplitude_mm·sin(2π t/period_s + phase_rad)."""
 

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from hydrod.control import ControlConfigError
-from hydrod.control.reference import Constant, FromSamples, Ramp, Sine, Square, Step
+from hydrod.control.reference import Constant, FromSamples, Ramp, Sine, Square, Step, Trapezoid
 
 
 def test_square_wave_is_the_papers_test_signal() -> None:
@@ -58,3 +58,18 @@ def test_references_are_immutable_values() -> None:
     with pytest.raises(AttributeError):
         sq.amplitude_mm = 3.0  # type: ignore[misc]
     assert Square(20.0, 20.0) == sq
+
+
+def test_trapezoid_ramps_holds_and_returns() -> None:
+    """2 s ramps, 8 s holds at T = 0.1 s: up 1 mm per sample for 20 samples, 80 at the top,
+    down, 80 at the bottom; period 20 s."""
+    tz = Trapezoid(20.0, ramp_s=2.0, hold_s=8.0, offset_mm=50.0)
+    r = tz.samples(401)
+    assert r[0] == 50.0 and r[1] == pytest.approx(51.0) and r[10] == pytest.approx(60.0)
+    assert r[20:100] == [70.0] * 80
+    assert r[110] == pytest.approx(60.0)
+    assert r[120:200] == [50.0] * 80 and r[200] == 50.0 and r[400] == 50.0
+    with pytest.raises(ControlConfigError, match="ramp_s"):
+        Trapezoid(1.0, ramp_s=0.25, hold_s=8.0)
+    with pytest.raises(ControlConfigError, match="hold_s"):
+        Trapezoid(1.0, ramp_s=2.0, hold_s=0.0)
