@@ -9,28 +9,48 @@ both are judged against the same x):
     w(k) = sat(u(k))
 
 with the optional feedforward ff (velocity and acceleration of x, LinuxCNC's FF1 / FF2) and
-σ (a fixed friction term), hydrod.control.feedforward; without it ff = σ = 0 and the telemetry
-is the plain PID's (with it, σ is `sigma_volts` and ff is `pid_ff_volts`).
+σ (a fixed friction term), hydrod.control.feedforward: `PidFeedforwardController`, whose
+telemetry adds `pid_ff_volts` (σ is `sigma_volts`); without it ff = σ = 0, the plain PID.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
 
 from hydrod.control.base import (
     NAN,
     Controller,
     ReferenceModelState,
+    Telemetry,
     require_finite,
     saturate,
 )
 from hydrod.control.params import ControlConfigError, ControllerParams
+from hydrod.record import logged
+
+
+@dataclass(slots=True)
+class PidTelemetry(Telemetry):
+    """The PID's last step: its three terms and whether it integrated (sigma is 0)."""
+
+    pid_p_volts: float = logged("number", "V", "proportional term")
+    pid_i_volts: float = logged("number", "V", "integral term used this step")
+    pid_d_volts: float = logged("number", "V", "filtered derivative term")
+    integrating: float = logged("integer", "", "the integrator moved this step (0/1)")
+
+
+@dataclass(slots=True)
+class PidFfTelemetry(PidTelemetry):
+    """The PID with feedforward: also the FF1/FF2 part (the friction term is sigma)."""
+
+    pid_ff_volts: float = logged("number", "V", "velocity and acceleration feedforward")
 
 
 class PidController(Controller):
     """Discrete PID with filtered derivative and conditional-integration anti-windup."""
 
-    telemetry_fields: tuple[str, ...] = (
-        "r_mm", "x_mm", "y_mm", "e_mm", "u_volts", "sigma_volts", "w_volts",
-        "pid_p_volts", "pid_i_volts", "pid_d_volts", "integrating")
+    telemetry_type: ClassVar[type[Telemetry]] = PidTelemetry
 
     def __init__(self, params: ControllerParams) -> None:
         if params.mode != "pid":
@@ -44,17 +64,19 @@ class PidController(Controller):
         self._wmax = params.w_max_volts
         ff = params.feedforward
         self._ff_on = ff.active
+        if self._ff_on != (self.telemetry_type is PidFfTelemetry):
+            raise ControlConfigError(
+                "feedforward", ff, "a PID with feedforward is a PidFeedforwardController and "
+                "one without a PidController (make_controller picks)")
         self._ff1 = ff.ff1_v_s_per_mm / T
         self._ff2 = ff.ff2_v_s2_per_mm / (T * T)
         self._f_pos = ff.friction_pos_volts
         self._f_neg = ff.friction_neg_volts
         self._dx_dir = ff.direction_threshold_mm_s * T
-        if self._ff_on:
-            self.telemetry_fields = (*type(self).telemetry_fields, "pid_ff_volts")
         self._ref = ReferenceModelState(params.reference, 0.0)
         self._initialised = False
         self._integral = 0.0
-        self._last: tuple[float, ...] = (NAN,) * len(self.telemetry_fields)
+        self._last = PidTelemetry(*(NAN,) * 10)
         self.reset(0.0)
         self._initialised = False
 
@@ -94,11 +116,20 @@ class PidController(Controller):
         if integrating:
             self._integral += self._ki_t * e
         self._e_prev = e
-        self._last = (r_mm, x_k, y_mm, e, u, sigma, w, p_term, i_used, self._d,
-                      1.0 if integrating else 0.0)
         if self._ff_on:
-            self._last = (*self._last, ff)
+            self._last = PidFfTelemetry(r_mm, x_k, e, u, sigma, w, p_term, i_used, self._d,
+                                        1.0 if integrating else 0.0, ff)
+        else:
+            self._last = PidTelemetry(r_mm, x_k, e, u, 0.0, w, p_term, i_used, self._d,
+                                      1.0 if integrating else 0.0)
         return w
 
-    def telemetry(self) -> tuple[float, ...]:
+    def telemetry(self) -> PidTelemetry:
         return self._last
+
+
+class PidFeedforwardController(PidController):
+    """The PID with feedforward (hydrod.control.feedforward); make_controller picks it when
+    `params.feedforward` is active."""
+
+    telemetry_type: ClassVar[type[Telemetry]] = PidFfTelemetry

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import pytest
 
-from hydrod.control import ControlConfigError, ControllerParams, PidGains
+from hydrod.control import ControlConfigError, ControllerParams, PidGains, make_controller
 from hydrod.control.feedforward import PidFeedforward
-from hydrod.control.pid import PidController
+from hydrod.control.pid import PidController, PidFeedforwardController
 from hydrod.control.reference import Ramp, Trapezoid
 
 T = 0.1
@@ -16,9 +16,11 @@ T = 0.1
 
 def ff_only(**ff: float) -> PidController:
     """Feedforward alone (all PID gains 0), no saturation in the way."""
-    return PidController(ControllerParams(mode="pid", w_max_volts=1000.0,
-                                          pid=PidGains(0.0, 0.0, 0.0, 0.2),
-                                          feedforward=PidFeedforward(**ff)))
+    c = make_controller(ControllerParams(mode="pid", w_max_volts=1000.0,
+                                         pid=PidGains(0.0, 0.0, 0.0, 0.2),
+                                         feedforward=PidFeedforward(**ff)))
+    assert isinstance(c, PidFeedforwardController)
+    return c
 
 
 def x_and_w(c: PidController, refs: list[float], y_mm: float = 0.0
@@ -27,16 +29,23 @@ def x_and_w(c: PidController, refs: list[float], y_mm: float = 0.0
     xs, ws, tels = [], [], []
     for r in refs:
         ws.append(c.step(r, y_mm))
-        tel = dict(zip(c.telemetry_fields, c.telemetry(), strict=True))
+        tel = c.telemetry_values()
         xs.append(tel["x_mm"])
         tels.append(tel)
     return xs, ws, tels
 
 
 def test_without_feedforward_the_pid_and_its_telemetry_are_the_plain_pid() -> None:
-    plain = PidController(ControllerParams(mode="pid"))
+    plain = make_controller(ControllerParams(mode="pid"))
+    assert type(plain) is PidController and PidFeedforward().active is False
     assert "pid_ff_volts" not in plain.telemetry_fields
-    assert PidFeedforward().active is False
+    assert "pid_ff_volts" in ff_only(ff1_v_s_per_mm=0.1).telemetry_fields
+    # each class keeps to its kind: no feedforward silently dropped or invented
+    with pytest.raises(ControlConfigError, match="feedforward"):
+        PidController(ControllerParams(mode="pid",
+                                       feedforward=PidFeedforward(ff1_v_s_per_mm=0.1)))
+    with pytest.raises(ControlConfigError, match="feedforward"):
+        PidFeedforwardController(ControllerParams(mode="pid"))
 
 
 def test_ff1_is_the_demanded_velocity_over_the_next_period() -> None:

@@ -26,7 +26,7 @@ def dy_is_rest(mode: str, counts: int, y0_mm: float, **kw: object) -> bool:
     c.reset(y0_mm)
     c.step(y0_mm, y0_mm)
     c.step(y0_mm, y0_mm + counts * QUANTUM_MM)
-    tel = dict(zip(c.telemetry_fields, c.telemetry(), strict=True))
+    tel = c.telemetry_values()
     return tel["ind_s"] == 1.0
 
 
@@ -66,12 +66,12 @@ def test_the_same_run_offset_along_the_stroke_gives_the_same_commands(mode: str,
 
 
 def test_telemetry_reports_absolute_positions() -> None:
-    """Relative arithmetic inside; r, x, y in the telemetry are the absolute values."""
+    """Relative arithmetic inside; r and x in the telemetry are the absolute values."""
     c = MracController(params("both"))
     c.reset(120.0)
     c.step(121.0, 120.0)
     c.step(121.0, 120.004)
-    tel = dict(zip(c.telemetry_fields, c.telemetry(), strict=True))
-    assert tel["r_mm"] == 121.0 and tel["y_mm"] == 120.004
+    tel = c.telemetry_values()
+    assert tel["r_mm"] == 121.0
     assert 120.0 < tel["x_mm"] < 121.0
     assert tel["e_mm"] == pytest.approx(tel["x_mm"] - 120.004, abs=1e-12)

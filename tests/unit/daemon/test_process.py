@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import shutil
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -15,7 +18,7 @@ from typing import Any
 import pytest
 import yaml
 
-from firmware_protocol.messages import Command, CommandMsg
+from firmware_protocol.messages import Command, CommandMsg, Hello
 from hydrod import daemon
 from hydrod.cli import main as cli_main
 from hydrod.config import parse_config
@@ -39,38 +42,59 @@ def write_config(tmp_path: Path, **board: object) -> Path:
     return path
 
 
+class NotifyListener:
+    """A NOTIFY_SOCKET read continuously, as systemd reads it (its datagram queue holds 10)."""
+
+    def __init__(self, path: str) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(path)
+        self.sock.settimeout(0.2)
+        self.messages: list[str] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                self.messages.append(self.sock.recv(4096).decode())
+
+    def wait_for(self, predicate: Any, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not predicate(self.messages):
+            assert time.monotonic() < deadline, f"notify messages so far: {self.messages}"
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sock.close()
+
+
 def test_sigterm_stops_cleanly_with_exit_0_and_a_complete_log(tmp_path: Path) -> None:
     """SIGTERM mid-run: valve null, disarm, 'finished' logged, exit 0, log not truncated;
-    READY=1 arrives on NOTIFY_SOCKET only after the board handshake, STOPPING=1 at the end."""
-    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    READY=1 arrives on NOTIFY_SOCKET only after the board handshake, WATCHDOG=1 while it runs,
+    STOPPING=1 at the end."""
     notify_path = str(tmp_path / "notify.sock")
-    notify.bind(notify_path)
-    notify.settimeout(20)
+    notify = NotifyListener(notify_path)
     env = {**os.environ, "NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "400000"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "hydrod", "run", "--config", str(write_config(tmp_path))],
         stderr=subprocess.PIPE, text=True, env=env)
     try:
-        messages = [notify.recv(4096).decode()]
-        assert messages[0].startswith("READY=1")
-        # Watchdog pets come from the running loop (WATCHDOG_USEC/4 = 100 ms apart).
-        messages.append(notify.recv(4096).decode())
-        assert messages[1] == "WATCHDOG=1"
+        notify.wait_for(lambda m: "WATCHDOG=1" in m, 30)
+        assert notify.messages[0].startswith("READY=1")
         time.sleep(1.0)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=20)
+        notify.wait_for(lambda m: m[-1] == "STOPPING=1", 2)
     finally:
         if proc.poll() is None:
             proc.kill()
+        notify.close()
     assert proc.returncode == 0, err
-    notify.settimeout(0.5)
-    rest = []
-    try:
-        while True:
-            rest.append(notify.recv(4096).decode())
-    except TimeoutError:
-        pass
-    assert rest[-1] == "STOPPING=1"
+    # Watchdog pets come from the running loop, every WATCHDOG_USEC/4 = 100 ms.
+    assert notify.messages.count("WATCHDOG=1") >= 8
     assert '"event": "finished"' in err and '"reason": "SIGTERM"' in err
     run = read_run(sorted((tmp_path / "runs").glob("*.mcap")))
     assert not run.truncated
@@ -82,13 +106,31 @@ def test_sigterm_stops_cleanly_with_exit_0_and_a_complete_log(tmp_path: Path) ->
     assert "config" in run.metadata and "run" in run.metadata
 
 
-def test_protocol_version_mismatch_is_refused_before_any_command(tmp_path: Path) -> None:
-    """A board speaking protocol v2: exit 3 with a clear message, no log, valve never commanded
-    (nothing was armed, so there is no run log at all)."""
+def test_protocol_version_mismatch_is_refused_before_any_command(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A board speaking another protocol version: exit 3 with a clear message, no log, and
+    nothing but HELLO sent: no SYNC, no ARM, no VALVE_CMD (nothing was armed, so there is no
+    run log at all)."""
+    sent: list[type] = []
+    real_make_driver = daemon.make_driver
+
+    def recording_driver(link: Any) -> BoardDriver:
+        driver = real_make_driver(link)
+        real_send = driver._send
+
+        def send(msg: Any) -> None:
+            sent.append(type(msg))
+            real_send(msg)
+
+        driver._send = send  # type: ignore[method-assign]
+        return driver
+
+    monkeypatch.setattr(daemon, "make_driver", recording_driver)
     cfg = parse_config(yaml.safe_load(write_config(tmp_path, protocol_version=2).read_text()))
     outcome = run_daemon(cfg, configure_logs=False)
     assert outcome.exit_code == EXIT_BOARD
     assert outcome.log_paths == []
+    assert sent and set(sent) == {Hello}, sent
     assert not (tmp_path / "runs").exists() or not list((tmp_path / "runs").iterdir())
 
 
@@ -243,3 +285,87 @@ def test_sigterm_while_holding_a_fault_exits_0_and_names_the_fault(tmp_path: Pat
     finished = _finished_line(err)
     assert finished["reason"] == "SIGTERM" and finished["fault"] == "MISSED_SAMPLES"
     assert finished["fault_code"] == int(FaultReason.MISSED_SAMPLES)
+
+
+def _json_lines(err: str) -> list[dict[str, Any]]:
+    """Every stderr line as a JSON object (a line that is not one fails the spec)."""
+    out = []
+    for line in err.splitlines():
+        if line.strip():
+            obj = json.loads(line)
+            assert isinstance(obj, dict), line
+            out.append(obj)
+    return out
+
+
+def test_sigterm_during_start_up_is_a_clean_stop_that_leaves_nothing_behind(
+        tmp_path: Path) -> None:
+    """SIGTERM while the virtual board is still starting: a `finished` line, exit 0, the board
+    process stopped and its temporary directory gone (TMPDIR is this test's)."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hydrod", "run", "--config", str(write_config(tmp_path))],
+        stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 30
+        while not list(tmp.glob("hydrod-sim-*")):  # the board's start has begun
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.005)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    lines = _json_lines(err)
+    finished = [x for x in lines if x["event"] == "finished"]
+    assert finished and finished[-1]["reason"] == "SIGTERM" and finished[-1]["exit_code"] == 0
+    assert not any(x["event"] == "armed" for x in lines)
+    assert list(tmp.iterdir()) == [], "the virtual board's files were left behind"
+
+
+def test_with_json_logs_every_stderr_line_is_json_and_the_error_comes_once(
+        tmp_path: Path) -> None:
+    """A board that cannot be reached (a CAN interface this machine does not have): exit 3,
+    stderr is JSON lines only (jq can read it) and the error is one line with its message."""
+    path = tmp_path / "can.yaml"
+    path.write_text(yaml.safe_dump({"link": {"kind": "can", "interface": "socketcan",
+                                             "channel": "hydrod-no-such-can"},
+                                    "logging": {"directory": str(tmp_path / "runs")}}))
+    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config", str(path)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == EXIT_BOARD, proc.stderr
+    lines = _json_lines(proc.stderr)
+    errors = [x for x in lines if x["level"] == "error"]
+    assert len(errors) == 1 and errors[0]["event"] == "board_unreachable", lines
+    assert "hydrod-no-such-can" in errors[0]["message"]
+
+
+def test_a_config_error_off_a_terminal_is_one_json_line(tmp_path: Path) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text("link: {kind: can, node_id: 300}\n")
+    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config", str(path)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == EXIT_CONFIG
+    (line,) = _json_lines(proc.stderr)
+    assert line["event"] == "config_invalid" and line["level"] == "error"
+    assert any("link.node_id" in e for e in line["errors"]), line
+
+
+def test_run_ends_with_a_summary_and_the_command_to_look_closer(tmp_path: Path) -> None:
+    """The last line of a run: cycles, missed, the tracking error, the friction estimates, the
+    fault, and `hydrod report <log>` (JSON off a terminal)."""
+    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config",
+                           str(write_config(tmp_path, timing="lockstep")), "--duration", "2"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    summary = _json_lines(proc.stderr)[-1]
+    assert summary["event"] == "summary" and summary["cycles"] == 20 and summary["missed"] == 0
+    assert 0 < summary["rms_e_mm"] <= summary["max_abs_e_mm"] < 25
+    assert set(summary["friction_volts"]) == {"f_s_pos_volts", "f_s_neg_volts",
+                                              "f_c_pos_volts", "f_c_neg_volts"}
+    assert summary["fault"] is None
+    log = summary["next"].removeprefix("hydrod report ")
+    assert summary["next"].startswith("hydrod report ") and Path(log).is_file()

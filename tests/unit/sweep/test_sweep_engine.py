@@ -67,9 +67,8 @@ def test_rows_carry_the_run_identity_and_a_failing_run_is_a_row_with_its_error(
     assert rows[("15kg/coulomb_x2/square", "mrac_both")]["config_hash"] != ok["config_hash"]
     for c in ("pid", "mrac_both"):
         bad = rows[("15kg/nominal/too_far", c)]
-        # the rod runs into the end stop within a period: the board's END_LIMIT
-        assert bad["error"].startswith("fault BOARD_FAULT") and "END_LIMIT" in bad["error"]
-        assert bad["diverged"] is True
+        # the cycle core's soft limit on the predicted position stops it
+        assert bad["error"].startswith("fault SOFT_LIMIT") and bad["diverged"] is True
         assert bad["cycles"] < bad["cycles_planned"]
 
 

@@ -34,14 +34,19 @@ def test_a_run_is_deterministic_and_measures_in_encoder_counts() -> None:
 
 def test_the_commands_are_the_daemons_controller_on_the_measured_samples() -> None:
     """Replaying the run's (r, y) through the controller the daemon builds for the config
-    gives the run's commands exactly: the run drives that controller and nothing else."""
+    gives the run's commands exactly: the run drives that controller (through the daemon's
+    cycle core) and nothing else."""
     result = run_variant(spec())
     assert result.trace is not None
     controller = make_controller(controller_params(config_of(spec())))
     ys, rs = result.trace["y_mm"], result.trace["r_mm"]
     controller.reset(ys[0])
     replay = [controller.step(r, y) for r, y in zip(rs, ys, strict=True)]
-    assert replay == result.trace["w_volts"] == result.trace["w_applied_volts"]
+    assert replay == result.trace["w_volts"]
+    # and the board got them as DAC counts (12 bit, +-10 V)
+    cal = config_of(spec()).calibration.to_calibration()
+    assert result.trace["w_applied_volts"] == [cal.dac_to_volts(cal.volts_to_dac(w))
+                                               for w in replay]
 
 
 def test_the_board_runs_in_lockstep_whatever_the_config_says() -> None:
