@@ -34,7 +34,7 @@ from hydrod.commands.sweep import _json_safe, write_outputs
 from hydrod.sweep.execute import DaskExecutor, Progress, run_matrix, run_task
 from hydrod.sweep.friction import run_friction_check
 from hydrod.sweep.matrix import load_matrix
-from hydrod.sweep.results import add_ratios, format_summary, summary
+from hydrod.sweep.results import add_ratios, format_summary, markdown_table, summary
 from hydrod.sweep.tune import Resolved
 
 MATRIX = Path(__file__).resolve().parent / "scenarios" / "matrix.yaml"
@@ -133,6 +133,8 @@ def main() -> int:
     ap.add_argument("--out", type=Path, help="also write the table, summary and figure here")
     ap.add_argument("--speedup-runs", type=int, default=56,
                     help="runs in the speed-up sample (0: skip)")
+    ap.add_argument("--table-md", type=Path, metavar="FILE",
+                    help="write the per-variant ratio table as Markdown (docs/control-matrix.md)")
     args = ap.parse_args()
     spec, variants = load_matrix(args.matrix)
     names = list(spec.controllers)
@@ -155,6 +157,9 @@ def main() -> int:
     tolerance = spec.friction_check.tolerance if spec.friction_check else math.nan
     targets = check_targets(summ, friction, outcome.wall_s, spd, tolerance)
     paths = write_outputs(args.out, outcome, names, spec, summ, True) if args.out else {}
+    if args.table_md:
+        args.table_md.write_text(markdown_table(outcome.rows, names) + "\n", encoding="utf-8")
+        paths["table_md"] = str(args.table_md)
     doc = {
         "matrix": spec.name, "variants": len(variants), "runs": outcome.runs,
         "controllers": summ, "wall_s": outcome.wall_s, "runs_per_s": outcome.runs_per_s,

@@ -97,8 +97,12 @@ def write_outputs(out: Path, outcome: Any, names: list[str], spec: Any, summ: di
     (out / "summary.json").write_text(json.dumps(_json_safe(doc), indent=2), encoding="utf-8")
     paths["summary"] = str(out / "summary.json")
     if figure:
-        paths["figure"] = str(plot_ratios(outcome.rows, names, out / "ratios.png",
-                                          f"{spec.name}: RMS e ratio to the best baseline"))
+        try:
+            paths["figure"] = str(plot_ratios(outcome.rows, names, out / "ratios.png",
+                                              f"{spec.name}: RMS e ratio to the best baseline"))
+        except ImportError:
+            print("hydrod sweep: no figure: matplotlib is not installed "
+                  "(pip install 'hydrod[sweep]')", file=sys.stderr)
     return paths
 
 

@@ -45,13 +45,15 @@ def _guarded(what: str, fn: Callable[..., Any], *args: Any) -> Any:
 
 
 def identify_task(variant: Variant) -> Identified | Failed:
-    return _guarded(f"identify {variant.name}", identify_nominal, variant)  # type: ignore[no-any-return]
+    out: Identified | Failed = _guarded(f"identify {variant.name}", identify_nominal, variant)
+    return out
 
 
 def resolve_task(name: str, spec: Any, nominal: Variant, identified: Identified | Failed | None
                  ) -> Resolved | Failed:
-    return _guarded(f"{name} for {nominal.mass}", resolve, name, spec, nominal,  # type: ignore[no-any-return]
-                    identified)
+    out: Resolved | Failed = _guarded(f"{name} for {nominal.mass}", resolve, name, spec,
+                                      nominal, identified)
+    return out
 
 
 def run_task(matrix: str, variant: Variant, controller: str, baseline: bool,
@@ -148,7 +150,7 @@ class DaskExecutor:
             self._client = dist.Client(self._cluster)
             self.describe = f"dask LocalCluster, {n} worker processes"
         else:
-            self._client = dist.Client(scheduler, timeout="10s")
+            self._client = dist.Client(scheduler, timeout="5s")
             self.describe = f"dask scheduler {scheduler}"
         self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
         if scheduler is not None:

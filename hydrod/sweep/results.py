@@ -166,3 +166,33 @@ def plot_ratios(rows: list[dict[str, Any]], controllers: Sequence[str], out: Pat
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def markdown_table(rows: list[dict[str, Any]], controllers: Sequence[str]) -> str:
+    """Per variant: the best baseline's RMS e (2nd half, µm) and every controller's ratio
+    (bold below 1: it beats every baseline there; "fault": a safety fault stopped the run,
+    "div": it diverged otherwise, "err": it could not run)."""
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    by = {(r["variant"], r["controller"]): r for r in rows}
+    head = "| variant | best baseline (µm) | " + " | ".join(controllers) + " |"
+    lines = [head, "|---|---:|" + "---:|" * len(controllers)]
+    for v in variants:
+        first = next(r for r in rows if r["variant"] == v)
+        best = first.get("best_baseline_rms_mm", math.nan)
+        cells = []
+        for c in controllers:
+            r = by.get((v, c))
+            if r is None:
+                cells.append("")
+            elif str(r.get("error") or "").startswith("fault "):
+                cells.append("fault")
+            elif r.get("error"):
+                cells.append("err")
+            elif not ok(r):
+                cells.append("div")
+            else:
+                ratio = float(r["ratio"])
+                cells.append(f"**{ratio:.2f}**" if ratio < 1.0 else f"{ratio:.2f}")
+        best_s = f"{1000 * best:.1f}" if isinstance(best, float) and math.isfinite(best) else "-"
+        lines.append(f"| {v} | {best_s} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

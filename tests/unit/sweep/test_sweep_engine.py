@@ -18,7 +18,7 @@ from hydrod import __version__
 from hydrod.cli import main
 from hydrod.sweep.execute import DaskExecutor, SerialExecutor, SweepOutcome, run_matrix
 from hydrod.sweep.matrix import parse_matrix
-from hydrod.sweep.results import add_ratios, read_table, summary
+from hydrod.sweep.results import add_ratios, markdown_table, read_table, summary
 
 pytestmark = pytest.mark.slow
 #: what may differ between two executions of the same run
@@ -82,6 +82,9 @@ def test_ratios_are_to_the_best_baseline_of_the_variant(serial: SweepOutcome) ->
         assert mrac["ratio"] == pytest.approx(mrac["rms_e_second_half_mm"]
                                               / pid["rms_e_second_half_mm"])
     assert math.isnan(by[("15kg/nominal/too_far", "mrac_both")]["ratio"])
+    table = markdown_table(rows, ["pid", "mrac_both"]).splitlines()
+    assert table[0] == "| variant | best baseline (µm) | pid | mrac_both |"
+    assert len(table) == 2 + 6 and "| 15kg/nominal/too_far | - | fault | fault |" in table
     s = summary(rows, ["pid", "mrac_both"])
     assert s["pid"]["median_ratio"] == 1.0 and s["pid"]["diverged"] == 2
     assert s["mrac_both"]["diverged"] == 2 and s["mrac_both"]["runs"] == 6
@@ -140,3 +143,30 @@ def test_bad_invocations_exit_2_or_3_with_a_message(tmp_path: Path,
     # nothing listens there: the engine cannot start
     assert main(["sweep", str(path), "--scheduler", "tcp://127.0.0.1:9"]) == 3
     assert "cannot start the engine" in capsys.readouterr().err
+
+
+def test_hydrod_sweep_runs_unchanged_on_a_users_scheduler(tmp_path: Path,
+                                                           serial: SweepOutcome,
+                                                           capsys: pytest.CaptureFixture[str]
+                                                           ) -> None:
+    """`--scheduler ADDRESS`: a scheduler started elsewhere (here a LocalCluster's, as a user's
+    cluster would be) runs the same sweep, with the serial numbers."""
+    from distributed import LocalCluster
+
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(TINY), encoding="utf-8")
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        assert main(["sweep", str(path), "--scheduler", cluster.scheduler_address,
+                     "--variants", "coulomb_x2", "--out", str(tmp_path / "o"),
+                     "--no-figure"]) == 0
+    out = capsys.readouterr()
+    assert f"dask scheduler {cluster.scheduler_address}, 2 workers" in out.err
+    rows = {(r["variant"], r["controller"]): r for r in read_table(tmp_path / "o" /
+                                                                    "runs.parquet")}
+    assert len(rows) == 8  # 3 coulomb_x2 variants and the nominal one, 2 controllers each
+    for r in serial.rows:
+        mine = rows.get((r["variant"], r["controller"]))
+        if mine is not None:
+            assert all(same(r[k], mine[k]) for k in ("rms_e_second_half_mm", "max_abs_e_mm",
+                                                     "holds_within_1_count", "error"))
