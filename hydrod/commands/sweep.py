@@ -29,9 +29,11 @@ EXIT_OK, EXIT_CONFIG, EXIT_ENGINE = 0, 2, 3
 
 def register(subparsers: Any) -> None:
     p: argparse.ArgumentParser = subparsers.add_parser(
-        "sweep", help="run a scenario matrix (plants x controllers x references) on Dask",
+        "sweep",
+        help="run a scenario matrix (plants x controllers x references) on Dask",
         description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_arguments(p)
     p.set_defaults(func=main)
 
@@ -39,15 +41,22 @@ def register(subparsers: Any) -> None:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("matrix", metavar="MATRIX.yaml", type=Path)
     engine = p.add_mutually_exclusive_group()
-    engine.add_argument("--scheduler", metavar="ADDRESS",
-                        help="a running Dask scheduler, e.g. tcp://HOST:8786")
+    engine.add_argument(
+        "--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://HOST:8786"
+    )
     engine.add_argument("--serial", action="store_true", help="run in this process")
-    p.add_argument("--workers", type=int, metavar="N",
-                   help="worker processes of the local cluster (default: one per CPU)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="worker processes of the local cluster (default: one per CPU)",
+    )
     p.add_argument("--controllers", metavar="A,B,...", help="only these controllers")
-    p.add_argument("--variants", metavar="TEXT",
-                   help="only variants whose name contains TEXT (the nominal ones are kept "
-                   "for tuning)")
+    p.add_argument(
+        "--variants",
+        metavar="TEXT",
+        help="only variants whose name contains TEXT (the nominal ones are kept for tuning)",
+    )
     p.add_argument("--out", type=Path, metavar="DIR", help="output directory")
     p.add_argument("--no-figure", action="store_true", help="skip ratios.png")
 
@@ -67,8 +76,9 @@ def select(args: argparse.Namespace, spec: Any, variants: list[Any]) -> tuple[li
         names = [c.strip() for c in args.controllers.split(",") if c.strip()]
         unknown = [c for c in names if c not in spec.controllers]
         if unknown:
-            raise ValueError(f"--controllers: unknown {unknown}; the matrix has "
-                             f"{list(spec.controllers)}")
+            raise ValueError(
+                f"--controllers: unknown {unknown}; the matrix has {list(spec.controllers)}"
+            )
     if args.variants:
         keep = set(spec.nominal.values())
         chosen = [v for v in variants if args.variants in v.name or v.name in keep]
@@ -78,31 +88,55 @@ def select(args: argparse.Namespace, spec: Any, variants: list[Any]) -> tuple[li
     return names, variants
 
 
-def write_outputs(out: Path, outcome: Any, names: list[str], spec: Any, summ: dict[str, Any],
-                  figure: bool) -> dict[str, str]:
+def write_outputs(
+    out: Path, outcome: Any, names: list[str], spec: Any, summ: dict[str, Any], figure: bool
+) -> dict[str, str]:
     from hydrod.sweep.results import plot_ratios, write_table
 
     paths = {"table": str(write_table(outcome.rows, out))}
-    resolved = {f"{c}/{m}": (r.tuning | {"controller_patch": r.controller_patch,
-                                          "feedforward": r.feedforward})
-                if hasattr(r, "tuning") else {"error": r.error}
-                for (c, m), r in outcome.resolved.items()}
-    identified = {m: (i.fragment if hasattr(i, "fragment") else {"error": i.error})
-                  for m, i in outcome.identified.items()}
-    doc = {"matrix": spec.name, "format_version": spec.version, "variants": len(
-        {r["variant"] for r in outcome.rows}), "runs": outcome.runs,
-        "wall_s": outcome.wall_s, "runs_per_s": outcome.runs_per_s, "engine": outcome.engine,
-        "workers": outcome.workers, "controllers": summ, "resolved": resolved,
-        "identified": identified}
+    resolved = {
+        f"{c}/{m}": (
+            r.tuning | {"controller_patch": r.controller_patch, "feedforward": r.feedforward}
+        )
+        if hasattr(r, "tuning")
+        else {"error": r.error}
+        for (c, m), r in outcome.resolved.items()
+    }
+    identified = {
+        m: (i.fragment if hasattr(i, "fragment") else {"error": i.error})
+        for m, i in outcome.identified.items()
+    }
+    doc = {
+        "matrix": spec.name,
+        "format_version": spec.version,
+        "variants": len({r["variant"] for r in outcome.rows}),
+        "runs": outcome.runs,
+        "wall_s": outcome.wall_s,
+        "runs_per_s": outcome.runs_per_s,
+        "engine": outcome.engine,
+        "workers": outcome.workers,
+        "controllers": summ,
+        "resolved": resolved,
+        "identified": identified,
+    }
     (out / "summary.json").write_text(json.dumps(_json_safe(doc), indent=2), encoding="utf-8")
     paths["summary"] = str(out / "summary.json")
     if figure:
         try:
-            paths["figure"] = str(plot_ratios(outcome.rows, names, out / "ratios.png",
-                                              f"{spec.name}: RMS e ratio to the best baseline"))
+            paths["figure"] = str(
+                plot_ratios(
+                    outcome.rows,
+                    names,
+                    out / "ratios.png",
+                    f"{spec.name}: RMS e ratio to the best baseline",
+                )
+            )
         except ImportError:
-            print("hydrod sweep: no figure: matplotlib is not installed "
-                  "(pip install 'hydrod[sweep]')", file=sys.stderr)
+            print(
+                "hydrod sweep: no figure: matplotlib is not installed "
+                "(pip install 'hydrod[sweep]')",
+                file=sys.stderr,
+            )
     return paths
 
 
@@ -132,14 +166,23 @@ def main(args: argparse.Namespace) -> int:
     try:
         executor = make_executor(args)
     except Exception as exc:  # a scheduler that does not answer, Dask not installed, ...
-        print(f"hydrod sweep: cannot start the engine: {type(exc).__name__}: {exc}",
-              file=sys.stderr)
+        print(
+            f"hydrod sweep: cannot start the engine: {type(exc).__name__}: {exc}", file=sys.stderr
+        )
         return EXIT_ENGINE
     try:
-        print(f"hydrod sweep: {spec.name}: {len(variants)} variants x {len(names)} "
-              f"controllers on {executor.describe}", file=sys.stderr)
-        outcome = run_matrix(spec, variants, executor, controllers=names,
-                             progress=Progress(len(variants) * len(names)))
+        print(
+            f"hydrod sweep: {spec.name}: {len(variants)} variants x {len(names)} "
+            f"controllers on {executor.describe}",
+            file=sys.stderr,
+        )
+        outcome = run_matrix(
+            spec,
+            variants,
+            executor,
+            controllers=names,
+            progress=Progress(len(variants) * len(names)),
+        )
     finally:
         executor.close()
     add_ratios(outcome.rows)
@@ -149,8 +192,10 @@ def main(args: argparse.Namespace) -> int:
     paths = write_outputs(out, outcome, names, spec, summ, not args.no_figure)
     print(format_summary(summ))
     failed = sum(1 for r in outcome.rows if r.get("error"))
-    print(f"{outcome.runs} runs in {outcome.wall_s:.1f} s ({outcome.runs_per_s:.2f} runs/s, "
-          f"{outcome.engine}); {failed} failed")
+    print(
+        f"{outcome.runs} runs in {outcome.wall_s:.1f} s ({outcome.runs_per_s:.2f} runs/s, "
+        f"{outcome.engine}); {failed} failed"
+    )
     for kind, path in paths.items():
         print(f"{kind}: {path}")
     return EXIT_OK

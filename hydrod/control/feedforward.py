@@ -36,8 +36,13 @@ class PidFeedforward:
         # Imported here: params imports this module for its ControllerParams field.
         from hydrod.control.params import ControlConfigError
 
-        for name in ("ff1_v_s_per_mm", "ff2_v_s2_per_mm", "friction_pos_volts",
-                     "friction_neg_volts", "direction_threshold_mm_s"):
+        for name in (
+            "ff1_v_s_per_mm",
+            "ff2_v_s2_per_mm",
+            "friction_pos_volts",
+            "friction_neg_volts",
+            "direction_threshold_mm_s",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ControlConfigError(f"feedforward.{name}", value, "must be a number")
@@ -46,5 +51,9 @@ class PidFeedforward:
 
     @property
     def active(self) -> bool:
-        return (self.ff1_v_s_per_mm != 0.0 or self.ff2_v_s2_per_mm != 0.0
-                or self.friction_pos_volts != 0.0 or self.friction_neg_volts != 0.0)
+        return (
+            self.ff1_v_s_per_mm != 0.0
+            or self.ff2_v_s2_per_mm != 0.0
+            or self.friction_pos_volts != 0.0
+            or self.friction_neg_volts != 0.0
+        )

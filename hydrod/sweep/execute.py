@@ -49,30 +49,48 @@ def identify_task(variant: Variant) -> Identified | Failed:
     return out
 
 
-def resolve_task(name: str, spec: Any, nominal: Variant, identified: Identified | Failed | None
-                 ) -> Resolved | Failed:
-    out: Resolved | Failed = _guarded(f"{name} for {nominal.mass}", resolve, name, spec,
-                                      nominal, identified)
+def resolve_task(
+    name: str, spec: Any, nominal: Variant, identified: Identified | Failed | None
+) -> Resolved | Failed:
+    out: Resolved | Failed = _guarded(
+        f"{name} for {nominal.mass}", resolve, name, spec, nominal, identified
+    )
     return out
 
 
-def run_task(matrix: str, variant: Variant, controller: str, baseline: bool,
-             resolved: Resolved | Failed, duration_s: float) -> dict[str, Any]:
+def run_task(
+    matrix: str,
+    variant: Variant,
+    controller: str,
+    baseline: bool,
+    resolved: Resolved | Failed,
+    duration_s: float,
+) -> dict[str, Any]:
     """One run as a result row (module docstring); never raises."""
     from hydrod.sweep.run import run_variant
 
-    row: dict[str, Any] = {"matrix": matrix, "format_version": FORMAT_VERSION,
-                           "hydrod_version": __version__, "variant": variant.name,
-                           "controller": controller, "baseline": baseline,
-                           "mass": variant.mass, **{f"axis_{k}": v for k, v in
-                                                    variant.levels.items()}}
+    row: dict[str, Any] = {
+        "matrix": matrix,
+        "format_version": FORMAT_VERSION,
+        "hydrod_version": __version__,
+        "variant": variant.name,
+        "controller": controller,
+        "baseline": baseline,
+        "mass": variant.mass,
+        **{f"axis_{k}": v for k, v in variant.levels.items()},
+    }
     if isinstance(resolved, Failed):
         row.update(config_hash="", error=f"{resolved.what}: {resolved.error}", wall_s=0.0)
         return row
     spec = run_spec(variant, resolved, duration_s)
-    row["config_hash"] = config_hash({"config": spec.config, "reference": spec.reference,
-                                      "feedforward": spec.feedforward,
-                                      "duration_s": spec.duration_s})
+    row["config_hash"] = config_hash(
+        {
+            "config": spec.config,
+            "reference": spec.reference,
+            "feedforward": spec.feedforward,
+            "duration_s": spec.duration_s,
+        }
+    )
     result = run_variant(spec)
     row["error"] = result.error
     row["wall_s"] = result.wall_s
@@ -137,16 +155,21 @@ class DaskExecutor:
         try:
             import distributed
         except ImportError:
-            raise RuntimeError("Dask is not installed: pip install 'hydrod[sweep]' (or run "
-                               "serially)") from None
+            raise RuntimeError(
+                "Dask is not installed: pip install 'hydrod[sweep]' (or run serially)"
+            ) from None
         dist: Any = distributed  # untyped
         self._cluster: Any = None
         self._client: Any
         if scheduler is None:
             n = workers or os.cpu_count() or 1
-            self._cluster = dist.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                         dashboard_address=None,
-                                         silence_logs=logging.ERROR)
+            self._cluster = dist.LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
+            )
             self._client = dist.Client(self._cluster)
             self.describe = f"dask LocalCluster, {n} worker processes"
         else:
@@ -190,8 +213,10 @@ class Progress:
         rate = self.done / elapsed if elapsed > 0 else 0.0
         width = 30
         filled = round(width * self.done / self.total) if self.total else width
-        line = (f"[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
-                f"{self.label}  {rate:.2f}/s  {elapsed:.0f} s")
+        line = (
+            f"[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
+            f"{self.label}  {rate:.2f}/s  {elapsed:.0f} s"
+        )
         decile = 10 * self.done // max(self.total, 1)
         if self._tty:
             self.stream.write("\r" + line + ("\n" if self.done >= self.total else ""))
@@ -219,30 +244,53 @@ class SweepOutcome:
         return self.runs / self.wall_s if self.wall_s > 0 else math.nan
 
 
-def run_matrix(spec: MatrixSpec, variants: list[Variant], executor: Executor, *,
-               controllers: Iterable[str] | None = None,
-               progress: Progress | None = None) -> SweepOutcome:
+def run_matrix(
+    spec: MatrixSpec,
+    variants: list[Variant],
+    executor: Executor,
+    *,
+    controllers: Iterable[str] | None = None,
+    progress: Progress | None = None,
+) -> SweepOutcome:
     """Identify, resolve and run every variant × controller on `executor` (module docstring)."""
     t0 = time.perf_counter()
     names = list(controllers) if controllers is not None else list(spec.controllers)
     by_name = {v.name: v for v in variants}
     masses = sorted({v.mass for v in variants})
     nominal = {m: by_name.get(spec.nominal.get(m, "")) for m in masses}
-    needs_identify = {m for m in masses for n in names
-                      if spec.controllers[n].nominal_from_identify
-                      or spec.controllers[n].friction_feedforward_from_identify}
-    identified_f = {m: executor.submit(f"identify-{m}", identify_task, nominal[m])
-                    for m in sorted(needs_identify) if nominal[m] is not None}
+    needs_identify = {
+        m
+        for m in masses
+        for n in names
+        if spec.controllers[n].nominal_from_identify
+        or spec.controllers[n].friction_feedforward_from_identify
+    }
+    identified_f = {
+        m: executor.submit(f"identify-{m}", identify_task, nominal[m])
+        for m in sorted(needs_identify)
+        if nominal[m] is not None
+    }
     resolved_f: dict[tuple[str, str], Future] = {}
     for m in masses:
         nom = nominal[m] or next(v for v in variants if v.mass == m)
         for n in names:
-            resolved_f[(n, m)] = executor.submit(f"resolve-{n}-{m}", resolve_task, n,
-                                                 spec.controllers[n], nom, identified_f.get(m))
-    run_f = [executor.submit(f"run-{v.name}-{n}", run_task, spec.name, v, n,
-                             spec.controllers[n].baseline, resolved_f[(n, v.mass)],
-                             spec.duration_s)
-             for v in variants for n in names]
+            resolved_f[(n, m)] = executor.submit(
+                f"resolve-{n}-{m}", resolve_task, n, spec.controllers[n], nom, identified_f.get(m)
+            )
+    run_f = [
+        executor.submit(
+            f"run-{v.name}-{n}",
+            run_task,
+            spec.name,
+            v,
+            n,
+            spec.controllers[n].baseline,
+            resolved_f[(n, v.mass)],
+            spec.duration_s,
+        )
+        for v in variants
+        for n in names
+    ]
     rows = []
     for row in executor.completed(run_f):
         rows.append(row)
@@ -252,5 +300,6 @@ def run_matrix(spec: MatrixSpec, variants: list[Variant], executor: Executor, *,
     rows.sort(key=lambda r: order[(r["variant"], r["controller"])])
     identified = {m: f.result() for m, f in identified_f.items()}
     resolved = {k: f.result() for k, f in resolved_f.items()}
-    return SweepOutcome(rows, identified, resolved, time.perf_counter() - t0,
-                        executor.describe, executor.workers)
+    return SweepOutcome(
+        rows, identified, resolved, time.perf_counter() - t0, executor.describe, executor.workers
+    )

@@ -24,8 +24,9 @@ def plant_friction_volts(config: dict[str, Any]) -> dict[str, float]:
     return {k: float(getattr(params, k)) for k in KEYS}
 
 
-def friction_task(name: str, config: dict[str, Any], reference: dict[str, Any],
-                  duration_s: float) -> dict[str, Any]:
+def friction_task(
+    name: str, config: dict[str, Any], reference: dict[str, Any], duration_s: float
+) -> dict[str, Any]:
     """One scenario's estimates, true values and relative errors (errors as a row field)."""
     out: dict[str, Any] = {"scenario": name, "duration_s": duration_s}
     try:
@@ -40,18 +41,31 @@ def friction_task(name: str, config: dict[str, Any], reference: dict[str, Any],
     if m is None or result.error:
         return out
     est = {k: float(getattr(m, k)) for k in KEYS}
-    rel = {k: abs(est[k] - t) / t if t > 0 and math.isfinite(est[k]) else math.nan
-           for k, t in out["true_volts"].items()}
-    out.update(estimates_volts=est, relative_error=rel,
-               worst_relative_error=max(rel.values()) if rel else math.nan)
+    rel = {
+        k: abs(est[k] - t) / t if t > 0 and math.isfinite(est[k]) else math.nan
+        for k, t in out["true_volts"].items()
+    }
+    out.update(
+        estimates_volts=est,
+        relative_error=rel,
+        worst_relative_error=max(rel.values()) if rel else math.nan,
+    )
     return out
 
 
 def run_friction_check(check: FrictionCheckSpec, executor: Executor) -> list[dict[str, Any]]:
     """Every scenario of the check, on `executor`, in the file's order."""
     base, reference = split_reference(deep_merge(check.config, {"reference": check.reference}))
-    futures = [executor.submit(f"friction-{name}", friction_task, name,
-                               deep_merge(base, patch), reference, check.duration_s)
-               for name, patch in check.scenarios.items()]
+    futures = [
+        executor.submit(
+            f"friction-{name}",
+            friction_task,
+            name,
+            deep_merge(base, patch),
+            reference,
+            check.duration_s,
+        )
+        for name, patch in check.scenarios.items()
+    ]
     order = {name: i for i, name in enumerate(check.scenarios)}
     return sorted(executor.completed(futures), key=lambda r: order[r["scenario"]])

@@ -51,12 +51,19 @@ from hydrod.sweep.references import ReferenceSpecError, check_reference
 FORMAT_VERSION = 1
 
 #: what tuning may vary: the PID gains and the feedforward gains
-TUNABLE = ("kp_v_per_mm", "ki_v_per_mm_s", "kd_v_s_per_mm", "tf_s", "ff1_v_s_per_mm",
-           "ff2_v_s2_per_mm")
+TUNABLE = (
+    "kp_v_per_mm",
+    "ki_v_per_mm_s",
+    "kd_v_s_per_mm",
+    "tf_s",
+    "ff1_v_s_per_mm",
+    "ff2_v_s2_per_mm",
+)
 PID_GAINS = TUNABLE[:4]
 
-Tunable = Literal["kp_v_per_mm", "ki_v_per_mm_s", "kd_v_s_per_mm", "tf_s", "ff1_v_s_per_mm",
-                  "ff2_v_s2_per_mm"]
+Tunable = Literal[
+    "kp_v_per_mm", "ki_v_per_mm_s", "kd_v_s_per_mm", "tf_s", "ff1_v_s_per_mm", "ff2_v_s2_per_mm"
+]
 
 
 class MatrixError(ValueError):
@@ -115,16 +122,18 @@ class MatrixSpec(_Model):
     @model_validator(mode="after")
     def _consistent(self) -> MatrixSpec:
         if self.version != FORMAT_VERSION:
-            raise ValueError(f"version {self.version}: this hydrod reads matrix format "
-                             f"{FORMAT_VERSION}")
+            raise ValueError(
+                f"version {self.version}: this hydrod reads matrix format {FORMAT_VERSION}"
+            )
         for i, rule in enumerate(self.exclude):
             for axis, levels in rule.items():
                 unknown = set(levels) - set(self.axes.get(axis, {}))
                 if axis not in self.axes or unknown:
                     raise ValueError(f"exclude[{i}]: {axis}: {sorted(unknown) or 'no such axis'}")
-        needs_nominal = any(c.tune or c.nominal_from_identify
-                            or c.friction_feedforward_from_identify
-                            for c in self.controllers.values())
+        needs_nominal = any(
+            c.tune or c.nominal_from_identify or c.friction_feedforward_from_identify
+            for c in self.controllers.values()
+        )
         if needs_nominal and not self.nominal:
             raise ValueError("nominal: needed (a controller is tuned or identified per mass)")
         return self
@@ -214,8 +223,9 @@ def parse_matrix(data: Any, source: str = "<matrix>") -> tuple[MatrixSpec, list[
             problems.append(f"nominal.{mass}: {name!r} has plant mass {by_name[name].mass!r}")
     masses = {v.mass for v in found}
     if spec.nominal and masses - set(spec.nominal):
-        problems.append(f"nominal: no variant named for the plant mass(es) "
-                        f"{sorted(masses - set(spec.nominal))}")
+        problems.append(
+            f"nominal: no variant named for the plant mass(es) {sorted(masses - set(spec.nominal))}"
+        )
     for ref in {json.dumps(v.reference, sort_keys=True) for v in found}:
         try:
             check_reference(json.loads(ref), float(spec.base.get("period_s", 0.1)))

@@ -79,12 +79,18 @@ def _longest_run(mask: np.ndarray) -> int:
     return best
 
 
-def compute_metrics(trace: Mapping[str, Sequence[float]], period_s: float, quantum_mm: float,
-                    w_max_volts: float, cycles_planned: int, *,
-                    theta_half: Sequence[float] | None = None,
-                    theta_end: Sequence[float] | None = None,
-                    friction_volts: Sequence[float] | None = None,
-                    fault: str | None = None) -> RunMetrics:
+def compute_metrics(
+    trace: Mapping[str, Sequence[float]],
+    period_s: float,
+    quantum_mm: float,
+    w_max_volts: float,
+    cycles_planned: int,
+    *,
+    theta_half: Sequence[float] | None = None,
+    theta_end: Sequence[float] | None = None,
+    friction_volts: Sequence[float] | None = None,
+    fault: str | None = None,
+) -> RunMetrics:
     """The figures of one run's trace (columns r_mm, y_mm, e_mm, w_volts; module docstring)."""
     e = np.asarray(trace["e_mm"], dtype=np.float64)
     r = list(trace["r_mm"])
@@ -92,7 +98,7 @@ def compute_metrics(trace: Mapping[str, Sequence[float]], period_s: float, quant
     w = np.asarray(trace["w_volts"], dtype=np.float64)
     n = len(e)
     nan = math.nan
-    half = e[n // 2:] if n else e
+    half = e[n // 2 :] if n else e
     rms = float(np.sqrt(np.mean(e * e))) if n else nan
     rms2 = float(np.sqrt(np.mean(half * half))) if len(half) else nan
     off_counts = np.abs(np.asarray(r, dtype=np.float64) - y) / quantum_mm
@@ -101,7 +107,7 @@ def compute_metrics(trace: Mapping[str, Sequence[float]], period_s: float, quant
     unsettled = 0
     for a, b in holds_of(r, period_s):
         steady.append(float(np.round(off_counts[b])))
-        inside = off_counts[a:b + 1] <= SETTLE_COUNTS + 1e-6
+        inside = off_counts[a : b + 1] <= SETTLE_COUNTS + 1e-6
         if not inside[-1]:
             unsettled += 1
             continue
@@ -109,7 +115,7 @@ def compute_metrics(trace: Mapping[str, Sequence[float]], period_s: float, quant
         first_in = 0 if outside.size == 0 else int(outside[-1]) + 1
         settle.append(first_in * period_s)
     saturated = np.abs(w) >= w_max_volts * (1.0 - 1e-9)
-    longest_sat = _longest_run(saturated[n // 2:]) * period_s
+    longest_sat = _longest_run(saturated[n // 2 :]) * period_s
     growth = nan
     if theta_half is not None and theta_end is not None:
         growth = max(abs(v) for v in theta_end) / max(max(abs(v) for v in theta_half), 1e-12)
@@ -139,7 +145,10 @@ def compute_metrics(trace: Mapping[str, Sequence[float]], period_s: float, quant
         saturation_count=int(np.sum(saturated)),
         longest_saturation_second_half_s=longest_sat,
         theta_growth=growth,
-        f_s_pos_volts=fr[0], f_s_neg_volts=fr[1], f_c_pos_volts=fr[2], f_c_neg_volts=fr[3],
+        f_s_pos_volts=fr[0],
+        f_s_neg_volts=fr[1],
+        f_c_pos_volts=fr[2],
+        f_c_neg_volts=fr[3],
         diverged=bool(reasons) or n < cycles_planned,
         divergence="; ".join(reasons),
     )

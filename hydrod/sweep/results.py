@@ -37,8 +37,7 @@ def add_ratios(rows: list[dict[str, Any]]) -> None:
         r["best_baseline"] = b[1] if b else ""
         r["best_baseline_rms_mm"] = b[0] if b else math.nan
         rms = r.get(RMS)
-        r["ratio"] = (float(rms) / b[0] if b and rms is not None and ok(r) and b[0] > 0
-                      else math.nan)
+        r["ratio"] = float(rms) / b[0] if b and rms is not None and ok(r) and b[0] > 0 else math.nan
 
 
 def summary(rows: list[dict[str, Any]], controllers: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -47,8 +46,11 @@ def summary(rows: list[dict[str, Any]], controllers: Sequence[str]) -> dict[str,
     out: dict[str, dict[str, Any]] = {}
     for c in controllers:
         mine = [r for r in rows if r["controller"] == c]
-        ratios = [(float(r["ratio"]), r["variant"]) for r in mine
-                  if isinstance(r.get("ratio"), float) and math.isfinite(r["ratio"])]
+        ratios = [
+            (float(r["ratio"]), r["variant"])
+            for r in mine
+            if isinstance(r.get("ratio"), float) and math.isfinite(r["ratio"])
+        ]
         diverged = [r["variant"] for r in mine if not ok(r)]
         holds = sum(int(r.get("holds") or 0) for r in mine if ok(r))
         within = sum(int(r.get("holds_within_1_count") or 0) for r in mine if ok(r))
@@ -66,24 +68,30 @@ def summary(rows: list[dict[str, Any]], controllers: Sequence[str]) -> dict[str,
             "diverged_variants": diverged,
             "holds": holds,
             "holds_within_1_count_fraction": within / holds if holds else math.nan,
-            "median_rms_e_second_half_mm": statistics.median(
-                float(r[RMS]) for r in mine if ok(r)) if any(ok(r) for r in mine) else math.nan,
+            "median_rms_e_second_half_mm": statistics.median(float(r[RMS]) for r in mine if ok(r))
+            if any(ok(r) for r in mine)
+            else math.nan,
         }
     return out
 
 
 def format_summary(summ: dict[str, dict[str, Any]]) -> str:
-    head = (f"{'controller':22} {'median':>8} {'worst':>8} {'beats':>6} {'loses':>6} "
-            f"{'diverged':>8} {'ss<=1ct':>8}  worst variant")
+    head = (
+        f"{'controller':22} {'median':>8} {'worst':>8} {'beats':>6} {'loses':>6} "
+        f"{'diverged':>8} {'ss<=1ct':>8}  worst variant"
+    )
     lines = [head, "-" * len(head)]
     for c, s in summ.items():
         tag = " (baseline)" if s["baseline"] else ""
         lines.append(
             f"{(c + tag):22} {s['median_ratio']:8.3f} {s['worst_ratio']:8.3f} "
             f"{s['beats_best_baseline']:6d} {s['loses_to_a_baseline']:6d} {s['diverged']:8d} "
-            f"{100 * s['holds_within_1_count_fraction']:7.1f}%  {s['worst_variant']}")
-    lines.append("ratio = RMS e (2nd half) / the best baseline's on the same variant; "
-                 "beats/loses: variants with ratio < 1 / >= 1")
+            f"{100 * s['holds_within_1_count_fraction']:7.1f}%  {s['worst_variant']}"
+        )
+    lines.append(
+        "ratio = RMS e (2nd half) / the best baseline's on the same variant; "
+        "beats/loses: variants with ratio < 1 / >= 1"
+    )
     return "\n".join(lines)
 
 
@@ -133,8 +141,9 @@ def read_table(path: Path) -> list[dict[str, Any]]:
         return list(csv.DictReader(f))
 
 
-def plot_ratios(rows: list[dict[str, Any]], controllers: Sequence[str], out: Path,
-                title: str) -> Path:
+def plot_ratios(
+    rows: list[dict[str, Any]], controllers: Sequence[str], out: Path, title: str
+) -> Path:
     """RMS ratio per variant (log scale), one marker per controller; 1 = the best baseline."""
     import matplotlib
 
@@ -146,15 +155,21 @@ def plot_ratios(rows: list[dict[str, Any]], controllers: Sequence[str], out: Pat
     markers = "os^vD<>xP*h+"
     fig, ax = plt.subplots(figsize=(max(10.0, 0.12 * len(variants)), 5.5))
     for j, c in enumerate(controllers):
-        pts = [(index[r["variant"]], r["ratio"]) for r in rows if r["controller"] == c
-               and isinstance(r.get("ratio"), float) and math.isfinite(r["ratio"])]
+        pts = [
+            (index[r["variant"]], r["ratio"])
+            for r in rows
+            if r["controller"] == c
+            and isinstance(r.get("ratio"), float)
+            and math.isfinite(r["ratio"])
+        ]
         if pts:
             xs, ys = zip(*pts, strict=True)
             ax.scatter(xs, ys, s=16, marker=markers[j % len(markers)], label=c, alpha=0.8)
         bad = [index[r["variant"]] for r in rows if r["controller"] == c and not ok(r)]
         if bad:
-            ax.scatter(bad, [ax.get_ylim()[1] if pts else 1.0] * len(bad), s=30, marker="x",
-                       color="red")
+            ax.scatter(
+                bad, [ax.get_ylim()[1] if pts else 1.0] * len(bad), s=30, marker="x", color="red"
+            )
     ax.axhline(1.0, color="0.3", lw=0.8)
     ax.set_yscale("log")
     ax.set_xlabel("variant (matrix order)")

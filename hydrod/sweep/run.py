@@ -98,8 +98,9 @@ def controller_of(spec: RunSpec, cfg: HydrodConfig) -> Controller:
 class _LockstepRun:
     """The board and the daemon's cycle core of one run (module docstring)."""
 
-    def __init__(self, cfg: HydrodConfig, controller: Controller, reference: Reference,
-                 relative: bool) -> None:
+    def __init__(
+        self, cfg: HydrodConfig, controller: Controller, reference: Reference, relative: bool
+    ) -> None:
         assert isinstance(cfg.link, SimLinkConfig)
         board_cfg = cfg.link.board
         self.board = VirtualBoard(board_cfg, board_cfg.plant.build())
@@ -141,8 +142,7 @@ def run_variant(spec: RunSpec) -> RunResult:
         n = round(spec.duration_s / cfg.period_s)
         if n < 2:
             raise ValueError(f"duration_s={spec.duration_s}: needs at least two periods")
-        trace: dict[str, list[float]] = {f: [] for f in (*_TRACE_FIELDS, "y_mm",
-                                                          "w_applied_volts")}
+        trace: dict[str, list[float]] = {f: [] for f in (*_TRACE_FIELDS, "y_mm", "w_applied_volts")}
         mrac = controller if isinstance(controller, MracController) else None
         theta_half: tuple[float, ...] | None = None
         for k in range(n):
@@ -159,16 +159,25 @@ def run_variant(spec: RunSpec) -> RunResult:
                 break
         fault = run.core.latched
         metrics = compute_metrics(
-            trace, cfg.period_s, cfg.calibration.encoder_mm_per_count,
-            min(cfg.controller.w_max_volts, cfg.safety.max_valve_volts), n,
+            trace,
+            cfg.period_s,
+            cfg.calibration.encoder_mm_per_count,
+            min(cfg.controller.w_max_volts, cfg.safety.max_valve_volts),
+            n,
             theta_half=theta_half,
             theta_end=tuple(mrac.theta) if mrac is not None else None,
             friction_volts=mrac.friction_estimates() if mrac is not None else None,
-            fault=None if fault is None else f"{fault.reason.name}: {fault.detail}")
+            fault=None if fault is None else f"{fault.reason.name}: {fault.detail}",
+        )
         error = None if fault is None else f"fault {fault.reason.name}: {fault.detail}"
-        return RunResult(spec.variant, spec.controller, metrics, error,
-                         time.perf_counter() - t0, trace if spec.keep_trace else None)
+        return RunResult(
+            spec.variant,
+            spec.controller,
+            metrics,
+            error,
+            time.perf_counter() - t0,
+            trace if spec.keep_trace else None,
+        )
     except Exception as exc:  # a failing run is a row with its error, not a crashed sweep
         message = f"{type(exc).__name__}: {exc}"
         return RunResult(spec.variant, spec.controller, None, message, time.perf_counter() - t0)
-

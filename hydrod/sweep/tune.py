@@ -67,29 +67,43 @@ def identify_nominal(variant: Variant) -> Identified:
         result = identify(target, limits_from_config(cfg), areas)
     finally:
         target.close()
-    return Identified(variant.mass, fragment_mapping(result), result.samples,
-                      result.velocity_fits[1].K_mm_s_per_volt,
-                      result.velocity_fits[-1].K_mm_s_per_volt)
+    return Identified(
+        variant.mass,
+        fragment_mapping(result),
+        result.samples,
+        result.velocity_fits[1].K_mm_s_per_volt,
+        result.velocity_fits[-1].K_mm_s_per_volt,
+    )
 
 
-def run_spec(variant: Variant, resolved: Resolved, duration_s: float,
-             keep_trace: bool = False) -> RunSpec:
+def run_spec(
+    variant: Variant, resolved: Resolved, duration_s: float, keep_trace: bool = False
+) -> RunSpec:
     """The run of `resolved` on `variant`."""
     config = deep_merge(variant.config, {"controller": resolved.controller_patch})
-    return RunSpec(variant.name, resolved.controller, config, variant.reference, duration_s,
-                   dict(resolved.feedforward), keep_trace)
+    return RunSpec(
+        variant.name,
+        resolved.controller,
+        config,
+        variant.reference,
+        duration_s,
+        dict(resolved.feedforward),
+        keep_trace,
+    )
 
 
-def _with_values(patch: Mapping[str, Any], ff: Mapping[str, float],
-                 values: Mapping[str, float]) -> tuple[dict[str, Any], dict[str, float]]:
+def _with_values(
+    patch: Mapping[str, Any], ff: Mapping[str, float], values: Mapping[str, float]
+) -> tuple[dict[str, Any], dict[str, float]]:
     gains = {k: v for k, v in values.items() if k in PID_GAINS}
     out_patch = deep_merge(patch, {"pid": gains}) if gains else dict(patch)
     out_ff = {**ff, **{k: v for k, v in values.items() if k not in PID_GAINS}}
     return out_patch, out_ff
 
 
-def resolve(name: str, spec: ControllerSpec, nominal: Variant,
-            identified: Identified | None) -> Resolved:
+def resolve(
+    name: str, spec: ControllerSpec, nominal: Variant, identified: Identified | None
+) -> Resolved:
     """The controller `name` for `nominal`'s mass: identified values filled in, tuned."""
     patch: dict[str, Any] = dict(spec.controller)
     ff: dict[str, float] = dict(spec.feedforward)
@@ -98,8 +112,9 @@ def resolve(name: str, spec: ControllerSpec, nominal: Variant,
             raise ValueError(f"{name}: needs the identification of {nominal.mass}")
         fragment = identified.fragment["controller"]
         if spec.nominal_from_identify:
-            patch = deep_merge(patch, {"nominal": fragment["nominal"],
-                                       "friction": fragment["friction"]})
+            patch = deep_merge(
+                patch, {"nominal": fragment["nominal"], "friction": fragment["friction"]}
+            )
         if spec.friction_feedforward_from_identify:
             ff["friction_pos_volts"] = fragment["friction"]["f_c_pos_volts"]
             ff["friction_neg_volts"] = fragment["friction"]["f_c_neg_volts"]
@@ -116,8 +131,7 @@ def resolve(name: str, spec: ControllerSpec, nominal: Variant,
         if any(v > LOG_LIMIT for v in z):
             return math.inf
         p, f = _with_values(patch, ff, values(z))
-        result = run_variant(run_spec(nominal, Resolved(name, nominal.mass, p, f),
-                                      tune.duration_s))
+        result = run_variant(run_spec(nominal, Resolved(name, nominal.mass, p, f), tune.duration_s))
         m = result.metrics
         if result.error is not None or m is None or m.diverged:
             return math.inf
@@ -136,8 +150,12 @@ def resolve(name: str, spec: ControllerSpec, nominal: Variant,
     if not math.isfinite(best.fun):
         raise ValueError(f"{name} ({nominal.mass}): no start gave a run without a fault")
     p, f = _with_values(patch, ff, values(best.x))
-    info = {"method": f"Nelder-Mead on RMS e over {tune.duration_s:g} s of {nominal.name}, "
-                      f"log coordinates, {len(tune.starts)} start(s)",
-            "rms_mm": best.fun, "evaluations": evaluations, "best_start": best_start,
-            "values": values(best.x)}
+    info = {
+        "method": f"Nelder-Mead on RMS e over {tune.duration_s:g} s of {nominal.name}, "
+        f"log coordinates, {len(tune.starts)} start(s)",
+        "rms_mm": best.fun,
+        "evaluations": evaluations,
+        "best_start": best_start,
+        "values": values(best.x),
+    }
     return Resolved(name, nominal.mass, p, f, info)

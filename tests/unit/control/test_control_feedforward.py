@@ -16,15 +16,21 @@ T = 0.1
 
 def ff_only(**ff: float) -> PidController:
     """Feedforward alone (all PID gains 0), no saturation in the way."""
-    c = make_controller(ControllerParams(mode="pid", w_max_volts=1000.0,
-                                         pid=PidGains(0.0, 0.0, 0.0, 0.2),
-                                         feedforward=PidFeedforward(**ff)))
+    c = make_controller(
+        ControllerParams(
+            mode="pid",
+            w_max_volts=1000.0,
+            pid=PidGains(0.0, 0.0, 0.0, 0.2),
+            feedforward=PidFeedforward(**ff),
+        )
+    )
     assert isinstance(c, PidFeedforwardController)
     return c
 
 
-def x_and_w(c: PidController, refs: list[float], y_mm: float = 0.0
-            ) -> tuple[list[float], list[float], list[dict[str, float]]]:
+def x_and_w(
+    c: PidController, refs: list[float], y_mm: float = 0.0
+) -> tuple[list[float], list[float], list[dict[str, float]]]:
     c.reset(y_mm)
     xs, ws, tels = [], [], []
     for r in refs:
@@ -42,8 +48,7 @@ def test_without_feedforward_the_pid_and_its_telemetry_are_the_plain_pid() -> No
     assert "pid_ff_volts" in ff_only(ff1_v_s_per_mm=0.1).telemetry_fields
     # each class keeps to its kind: no feedforward silently dropped or invented
     with pytest.raises(ControlConfigError, match="feedforward"):
-        PidController(ControllerParams(mode="pid",
-                                       feedforward=PidFeedforward(ff1_v_s_per_mm=0.1)))
+        PidController(ControllerParams(mode="pid", feedforward=PidFeedforward(ff1_v_s_per_mm=0.1)))
     with pytest.raises(ControlConfigError, match="feedforward"):
         PidFeedforwardController(ControllerParams(mode="pid"))
 
@@ -76,8 +81,9 @@ def test_friction_term_follows_the_direction_of_the_demand() -> None:
     _, ws, tels = x_and_w(c, tz.samples(200))
     assert ws[5] == 0.9 and ws[105] == -0.7  # on the ramps
     assert ws[95] == 0.0 and ws[195] == 0.0  # settled on the holds
-    assert all(t["pid_ff_volts"] == 0.0 and t["sigma_volts"] == w for t, w in zip(tels, ws,
-                                                                                  strict=True))
+    assert all(
+        t["pid_ff_volts"] == 0.0 and t["sigma_volts"] == w for t, w in zip(tels, ws, strict=True)
+    )
     slow = ff_only(friction_pos_volts=0.9, direction_threshold_mm_s=0.05)
     _, ws, _ = x_and_w(slow, Ramp(0.0, 0.04).samples(200))
     assert set(ws) == {0.0}

@@ -31,8 +31,7 @@ def dy_is_rest(mode: str, counts: int, y0_mm: float, **kw: object) -> bool:
 
 
 @pytest.mark.parametrize("y0_mm", POSITIONS_MM)
-def test_an_increment_of_exactly_the_threshold_is_velocity_zero_everywhere(y0_mm: float
-                                                                           ) -> None:
+def test_an_increment_of_exactly_the_threshold_is_velocity_zero_everywhere(y0_mm: float) -> None:
     """velocity_zero_counts = 10 (v_zero 0.1 mm/s at T = 0.1 s): |Δcount| <= 10 is at rest in
     modes none/coulomb, <= 9 with the rest guard (half a quantum below, static/both)."""
     for mode in ("none", "coulomb"):
@@ -48,14 +47,19 @@ def test_an_increment_of_exactly_the_threshold_is_velocity_zero_everywhere(y0_mm
 def square_run(mode: str, mass: str, y0_mm: float) -> Trace:
     """The Fig. 10 run (120 s, 40 % off) with the square wave starting at y0."""
     reference = Square(AMPLITUDE_MM[mass], 20.0, offset_mm=y0_mm)
-    return simulate(plant(mass), make_controller(params(mode, mass)), reference, 1200, y0_mm,
-                    quantum_mm=QUANTUM_MM)
+    return simulate(
+        plant(mass),
+        make_controller(params(mode, mass)),
+        reference,
+        1200,
+        y0_mm,
+        quantum_mm=QUANTUM_MM,
+    )
 
 
 @pytest.mark.parametrize("mass", ["15kg", "1.5kg"])
 @pytest.mark.parametrize("mode", ["none", "static", "coulomb", "both"])
-def test_the_same_run_offset_along_the_stroke_gives_the_same_commands(mode: str, mass: str
-                                                                      ) -> None:
+def test_the_same_run_offset_along_the_stroke_gives_the_same_commands(mode: str, mass: str) -> None:
     """50 mm vs 100 mm: no command differs by more than 1e-9 V (before: up to 1.3 V at 1.5 kg
     coulomb from the decision, 1.5e-9 V at 1.5 kg none from absolute-position rounding)."""
     a = square_run(mode, mass, 50.0)

@@ -21,8 +21,7 @@ def test_table1_sweep_reports_every_quantity_and_its_worst_error() -> None:
     assert max(worst[k] for k in ("f_s+", "f_s-", "f_c+", "f_c-")) <= 0.01
 
 
-def test_cli_prints_the_sweep_and_refuses_bad_arguments(
-        capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_prints_the_sweep_and_refuses_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "identify", "--plant", "table1", "--seeds", "1"]) == 0
     out = capsys.readouterr().out
     assert "pole" in out and "worst |error|:" in out

@@ -20,10 +20,22 @@ from sim_target.plants.hydraulic import HydraulicParams
 #: (command V, periods, substeps of 0.1 ms per period): rest, creep through stick-slip, both
 #: ways, bang-bang reversals in 1 ms periods, a spool driven past full travel, into the
 #: extended stop and through the stroke into the other one
-SCHEDULE = ((0.0, 2, 500), (1.03, 6, 500), (4.0, 3, 500), (-4.0, 3, 500),
-            (10.0, 60, 10), (-10.0, 60, 10), (10.0, 60, 10), (-10.0, 60, 10),
-            (10.0, 14, 500), (12.0, 2, 500), (-10.0, 28, 500), (-0.5, 3, 500), (-12.0, 3, 500),
-            (3.0, 4, 500))
+SCHEDULE = (
+    (0.0, 2, 500),
+    (1.03, 6, 500),
+    (4.0, 3, 500),
+    (-4.0, 3, 500),
+    (10.0, 60, 10),
+    (-10.0, 60, 10),
+    (10.0, 60, 10),
+    (-10.0, 60, 10),
+    (10.0, 14, 500),
+    (12.0, 2, 500),
+    (-10.0, 28, 500),
+    (-0.5, 3, 500),
+    (-12.0, 3, 500),
+    (3.0, 4, 500),
+)
 #: then, from a rod coasting at 2 m/s with the valve closed at 1 bar, substep by substep: the
 #: expanding chamber cavitates (the valve's pressures never get there)
 COAST = (0.1, 2.0, 1.0e5, 1.0e5, 0.0, 0.0)
@@ -32,8 +44,11 @@ H_S = 1.0e-4
 CASES = {
     "15kg": HydraulicParams(),
     "1.5kg, leakage, pressure-loaded seals": replace(
-        HydraulicParams(), mass_kg=1.5, piston_leakage_l_min_per_bar=0.01,
-        coulomb_friction_pressure_n_per_bar=1.0),
+        HydraulicParams(),
+        mass_kg=1.5,
+        piston_leakage_l_min_per_bar=0.01,
+        coulomb_friction_pressure_n_per_bar=1.0,
+    ),
 }
 
 
@@ -43,8 +58,13 @@ def test_compiled_kernel_equals_the_python_twin_bit_for_bit(name: str) -> None:
     prm = p.kernel_vector()
     pa, pb = p.rest_pressures_pa()
     state = np.array([0.15, 0.0, pa, pb, 0.0, 0.0])
-    seen = {"stuck under drive": False, "extended stop": False, "retracted stop": False,
-            "cavitation": False, "spool at full travel": False}
+    seen = {
+        "stuck under drive": False,
+        "extended stop": False,
+        "retracted stop": False,
+        "cavitation": False,
+        "spool at full travel": False,
+    }
     floor = prm[k.P_PFLOOR]
     for w, periods, n_sub in (*SCHEDULE, (None, 100, 1)):
         if w is None:
@@ -54,8 +74,10 @@ def test_compiled_kernel_equals_the_python_twin_bit_for_bit(name: str) -> None:
             nb = k.advance(state, w, n_sub, H_S, prm)
             if not np.array_equal(py, nb):
                 rel = np.max(np.abs(py - nb) / np.maximum(np.abs(py), 1e-300))
-                pytest.fail(f"w={w}: compiled {nb.tolist()} != python {py.tolist()} "
-                            f"(max relative difference {rel:.3g})")
+                pytest.fail(
+                    f"w={w}: compiled {nb.tolist()} != python {py.tolist()} "
+                    f"(max relative difference {rel:.3g})"
+                )
             state = nb
             seen["stuck under drive"] |= w != 0.0 and state[k.S_V_M_S] == 0.0
             seen["extended stop"] |= state[k.S_X_M] == prm[k.P_STROKE]

@@ -13,9 +13,14 @@ from sim_target.plants.hydraulic import HydraulicParams, HydraulicPlant, Hydraul
 
 BAR = 1.0e5
 H = 1.0e-4
-FRICTION = ("static_friction_extend_n", "static_friction_retract_n",
-            "coulomb_friction_extend_n", "coulomb_friction_retract_n",
-            "viscous_friction_extend_n_s_per_m", "viscous_friction_retract_n_s_per_m")
+FRICTION = (
+    "static_friction_extend_n",
+    "static_friction_retract_n",
+    "coulomb_friction_extend_n",
+    "coulomb_friction_retract_n",
+    "viscous_friction_extend_n_s_per_m",
+    "viscous_friction_retract_n_s_per_m",
+)
 
 
 def physical(s: HydraulicState) -> list[float]:
@@ -25,8 +30,9 @@ def physical(s: HydraulicState) -> list[float]:
 def stuck_with_force(p: HydraulicParams, y_mm: float, force_n: float) -> HydraulicState:
     """At rest at y_mm, valve closed, p_B at its rest value and p_A giving the net force."""
     _, pb = p.rest_pressures_pa()
-    return HydraulicState(y_mm * 1e-3, 0.0, (force_n + pb * p.area_b_m2) / p.area_a_m2, pb,
-                          0.0, 0.0)
+    return HydraulicState(
+        y_mm * 1e-3, 0.0, (force_n + pb * p.area_b_m2) / p.area_a_m2, pb, 0.0, 0.0
+    )
 
 
 # ---- pressure-loaded seals ---------------------------------------------------------------
@@ -34,7 +40,8 @@ def stuck_with_force(p: HydraulicParams, y_mm: float, force_n: float) -> Hydraul
 
 @pytest.mark.parametrize("extending", [True, False])
 def test_pressure_loaded_seals_break_away_at_static_plus_f_times_the_pressure_sum(
-        extending: bool) -> None:
+    extending: bool,
+) -> None:
     """F_s(p) = F_s + f·(p_A + p_B): with p_A = (F + p_B·A_B)/A_A the threshold force solves
     F* = (F_s + f·p_B·(1 + A_B/A_A)) / (1 ∓ f/A_A). Stuck at F*(1 - 1e-9), moving at
     F*(1 + 1e-9); the pressure-free threshold F_s is far below (the seals hold ~50 N more)."""
@@ -69,8 +76,11 @@ def test_pressure_loaded_seals_raise_the_sliding_friction_by_f_times_the_pressur
     force = a2.p_a_pa * p.area_a_m2 - a2.p_b_pa * p.area_b_m2
     accel = (a2.v_m_s - a1.v_m_s) / H
     friction = force - p.mass_kg * accel
-    expected = (p.coulomb_friction_extend_n + (a1.p_a_pa + a1.p_b_pa) / BAR
-                + p.viscous_friction_extend_n_s_per_m * a1.v_m_s)
+    expected = (
+        p.coulomb_friction_extend_n
+        + (a1.p_a_pa + a1.p_b_pa) / BAR
+        + p.viscous_friction_extend_n_s_per_m * a1.v_m_s
+    )
     assert a1.v_m_s > 0.05
     assert friction == pytest.approx(expected, rel=0.02)
 
@@ -86,7 +96,13 @@ def test_the_mass_steps_at_its_time_and_back() -> None:
     heavy = HydraulicPlant(HydraulicParams())
     light = HydraulicPlant(replace(HydraulicParams(), mass_kg=1.5))
     assert [plant.mass_kg_at(round(t * 1e9)) for t in (0.0, 0.999, 1.0, 1.999, 2.0, 9.0)] == [
-        15.0, 15.0, 1.5, 1.5, 15.0, 15.0]
+        15.0,
+        15.0,
+        1.5,
+        1.5,
+        15.0,
+        15.0,
+    ]
     s = plant.initial_state(100.0)
     ref = heavy.initial_state(100.0)
     for k in range(10):  # 0.3 s steps: 0.9 -> 1.2 and 1.8 -> 2.1 straddle the instants
@@ -128,16 +144,21 @@ def test_position_noise_is_plus_minus_one_count_equally_likely_and_reproducible(
         offsets.append(round((noisy.y_mm - true.y_mm) / q))
         assert noisy.y_mm - true.y_mm == pytest.approx(offsets[-1] * q, abs=1e-12)
         assert (noisy.v_mm_s, noisy.p_a_bar, noisy.limit_extended) == (
-            true.v_mm_s, true.p_a_bar, true.limit_extended)
+            true.v_mm_s,
+            true.p_a_bar,
+            true.limit_extended,
+        )
     counts = Counter(offsets)
     assert set(counts) == {-1, 0, 1}
     assert all(900 <= n <= 1100 for n in counts.values()), counts
     again = HydraulicPlant(p)
     assert [again.position_noise_mm(k) for k in range(1, 50)] == [
-        plant.position_noise_mm(k) for k in range(1, 50)]
+        plant.position_noise_mm(k) for k in range(1, 50)
+    ]
     other = HydraulicPlant(replace(p, position_noise_seed=8.0))
     assert [other.position_noise_mm(k) for k in range(1, 50)] != [
-        plant.position_noise_mm(k) for k in range(1, 50)]
+        plant.position_noise_mm(k) for k in range(1, 50)
+    ]
     with pytest.raises(ValueError, match="position_noise_seed"):
         HydraulicParams(position_noise_seed=1.5)
 
@@ -158,21 +179,26 @@ def test_variation_options_map_onto_the_physical_parameters() -> None:
     assert sag.supply_pressure_bar == pytest.approx(56.0)
     assert (sag.overlap_extend_frac, sag.overlap_retract_frac) == pytest.approx((0.05, 0.04))
     # overrides first, then the variations (reversal, then the scales)
-    both = HydraulicParams.from_mapping({"coulomb_friction_extend_n": 100, "friction_scale": 0.5,
-                                         "friction_reversed": 1})
+    both = HydraulicParams.from_mapping(
+        {"coulomb_friction_extend_n": 100, "friction_scale": 0.5, "friction_reversed": 1}
+    )
     assert both.coulomb_friction_retract_n == 50.0
     assert base.mass_kg == 1.5 and doubled.mass_kg == 1.5
 
 
-@pytest.mark.parametrize(("mapping", "match"), [
-    ({"friction_scale": 0}, "friction_scale"),
-    ({"friction_reversed": 0.5}, "friction_reversed"),
-    ({"friction_reversed": True}, "friction_reversed"),
-    ({"overlap_scale": 12}, "overlap"),
-    ({"supply_pressure_scale": -1}, "supply_pressure_scale"),
-    ({"friction_scales": 2}, "unknown key"),
-])
-def test_bad_variation_options_are_refused_naming_the_key(mapping: dict[str, object],
-                                                          match: str) -> None:
+@pytest.mark.parametrize(
+    ("mapping", "match"),
+    [
+        ({"friction_scale": 0}, "friction_scale"),
+        ({"friction_reversed": 0.5}, "friction_reversed"),
+        ({"friction_reversed": True}, "friction_reversed"),
+        ({"overlap_scale": 12}, "overlap"),
+        ({"supply_pressure_scale": -1}, "supply_pressure_scale"),
+        ({"friction_scales": 2}, "unknown key"),
+    ],
+)
+def test_bad_variation_options_are_refused_naming_the_key(
+    mapping: dict[str, object], match: str
+) -> None:
     with pytest.raises((ValueError, TypeError), match=match):
         HydraulicPlant.from_config(mapping)

@@ -18,24 +18,38 @@ TINY: dict[str, Any] = {
         "load": {"15kg": {"link": {"board": {"plant": {"mass": "15kg"}}}}},
         "plant": {
             "nominal": {},
-            "coulomb_x2": {"link": {"board": {"plant": {"f_c_pos_volts": 1.0,
-                                                        "f_c_neg_volts": 0.6}}}},
+            "coulomb_x2": {
+                "link": {"board": {"plant": {"f_c_pos_volts": 1.0, "f_c_neg_volts": 0.6}}}
+            },
         },
         "reference": {
             "square": {"reference": {"kind": "square", "amplitude_mm": 5.0, "period_s": 10.0}},
-            "trapezoid": {"reference": {"kind": "trapezoid", "amplitude_mm": 5.0,
-                                        "ramp_s": 1.0, "hold_s": 4.0}},
+            "trapezoid": {
+                "reference": {
+                    "kind": "trapezoid",
+                    "amplitude_mm": 5.0,
+                    "ramp_s": 1.0,
+                    "hold_s": 4.0,
+                }
+            },
             # 150 mm up from 100 mm: beyond the stroke, every run faults
-            "too_far": {"reference": {"kind": "step", "initial_mm": 0.0, "final_mm": 150.0,
-                                      "at_s": 1.0}},
+            "too_far": {
+                "reference": {"kind": "step", "initial_mm": 0.0, "final_mm": 150.0, "at_s": 1.0}
+            },
         },
     },
     "nominal": {"15kg": "15kg/nominal/square"},
     "controllers": {
-        "pid": {"baseline": True, "controller": {"mode": "pid"},
-                "tune": {"parameters": ["kp_v_per_mm", "ki_v_per_mm_s"],
-                         "starts": [{"kp_v_per_mm": 2.0, "ki_v_per_mm_s": 5.0}],
-                         "max_evaluations": 12, "duration_s": 10.0}},
+        "pid": {
+            "baseline": True,
+            "controller": {"mode": "pid"},
+            "tune": {
+                "parameters": ["kp_v_per_mm", "ki_v_per_mm_s"],
+                "starts": [{"kp_v_per_mm": 2.0, "ki_v_per_mm_s": 5.0}],
+                "max_evaluations": 12,
+                "duration_s": 10.0,
+            },
+        },
         "mrac_both": {"controller": {"mode": "both"}, "nominal_from_identify": True},
     },
 }

@@ -56,7 +56,8 @@ def test_a_local_cluster_of_two_workers_gives_the_serial_numbers(serial: SweepOu
 
 
 def test_rows_carry_the_run_identity_and_a_failing_run_is_a_row_with_its_error(
-        serial: SweepOutcome) -> None:
+    serial: SweepOutcome,
+) -> None:
     rows = {(r["variant"], r["controller"]): r for r in serial.rows}
     ok = rows[("15kg/nominal/square", "mrac_both")]
     assert ok["error"] is None and ok["hydrod_version"] == __version__
@@ -79,8 +80,9 @@ def test_ratios_are_to_the_best_baseline_of_the_variant(serial: SweepOutcome) ->
     for v in ("15kg/nominal/square", "15kg/coulomb_x2/trapezoid"):
         pid, mrac = by[(v, "pid")], by[(v, "mrac_both")]
         assert pid["ratio"] == 1.0 and pid["best_baseline"] == "pid"
-        assert mrac["ratio"] == pytest.approx(mrac["rms_e_second_half_mm"]
-                                              / pid["rms_e_second_half_mm"])
+        assert mrac["ratio"] == pytest.approx(
+            mrac["rms_e_second_half_mm"] / pid["rms_e_second_half_mm"]
+        )
     assert math.isnan(by[("15kg/nominal/too_far", "mrac_both")]["ratio"])
     table = markdown_table(rows, ["pid", "mrac_both"]).splitlines()
     assert table[0] == "| variant | best baseline (µm) | pid | mrac_both |"
@@ -91,27 +93,30 @@ def test_ratios_are_to_the_best_baseline_of_the_variant(serial: SweepOutcome) ->
     assert s["mrac_both"]["worst_ratio"] >= s["mrac_both"]["median_ratio"]
 
 
-def test_hydrod_sweep_writes_table_summary_and_figure(tmp_path: Path,
-                                                      capsys: pytest.CaptureFixture[str]
-                                                      ) -> None:
+def test_hydrod_sweep_writes_table_summary_and_figure(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(TINY), encoding="utf-8")
     out = tmp_path / "out"
-    assert main(["sweep", str(path), "--serial", "--variants", "trapezoid", "--out",
-                 str(out)]) == 0
+    assert main(["sweep", str(path), "--serial", "--variants", "trapezoid", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "mrac_both" in text and "runs/s" in text
     rows = read_table(out / "runs.parquet")
-    assert {r["variant"] for r in rows} == {"15kg/nominal/square", "15kg/nominal/trapezoid",
-                                            "15kg/coulomb_x2/trapezoid"}
+    assert {r["variant"] for r in rows} == {
+        "15kg/nominal/square",
+        "15kg/nominal/trapezoid",
+        "15kg/coulomb_x2/trapezoid",
+    }
     assert all(r["config_hash"] and r["hydrod_version"] == __version__ for r in rows)
     doc = json.loads((out / "summary.json").read_text())
     assert set(doc["controllers"]) == {"pid", "mrac_both"} and doc["runs"] == 6
     assert (out / "ratios.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_without_pyarrow_the_table_is_csv(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
-                                          serial: SweepOutcome) -> None:
+def test_without_pyarrow_the_table_is_csv(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, serial: SweepOutcome
+) -> None:
     import builtins
 
     from hydrod.sweep.results import write_table
@@ -131,9 +136,9 @@ def test_without_pyarrow_the_table_is_csv(monkeypatch: pytest.MonkeyPatch, tmp_p
     assert float(rows[0]["rms_e_mm"]) == pytest.approx(serial.rows[0]["rms_e_mm"], rel=1e-12)
 
 
-def test_bad_invocations_exit_2_or_3_with_a_message(tmp_path: Path,
-                                                    capsys: pytest.CaptureFixture[str]
-                                                    ) -> None:
+def test_bad_invocations_exit_2_or_3_with_a_message(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(TINY), encoding="utf-8")
     assert main(["sweep", str(tmp_path / "missing.yaml"), "--serial"]) == 2
@@ -145,28 +150,42 @@ def test_bad_invocations_exit_2_or_3_with_a_message(tmp_path: Path,
     assert "cannot start the engine" in capsys.readouterr().err
 
 
-def test_hydrod_sweep_runs_unchanged_on_a_users_scheduler(tmp_path: Path,
-                                                           serial: SweepOutcome,
-                                                           capsys: pytest.CaptureFixture[str]
-                                                           ) -> None:
+def test_hydrod_sweep_runs_unchanged_on_a_users_scheduler(
+    tmp_path: Path, serial: SweepOutcome, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`--scheduler ADDRESS`: a scheduler started elsewhere (here a LocalCluster's, as a user's
     cluster would be) runs the same sweep, with the serial numbers."""
     from distributed import LocalCluster
 
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(TINY), encoding="utf-8")
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster:
-        assert main(["sweep", str(path), "--scheduler", cluster.scheduler_address,
-                     "--variants", "coulomb_x2", "--out", str(tmp_path / "o"),
-                     "--no-figure"]) == 0
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        assert (
+            main(
+                [
+                    "sweep",
+                    str(path),
+                    "--scheduler",
+                    cluster.scheduler_address,
+                    "--variants",
+                    "coulomb_x2",
+                    "--out",
+                    str(tmp_path / "o"),
+                    "--no-figure",
+                ]
+            )
+            == 0
+        )
     out = capsys.readouterr()
     assert f"dask scheduler {cluster.scheduler_address}, 2 workers" in out.err
-    rows = {(r["variant"], r["controller"]): r for r in read_table(tmp_path / "o" /
-                                                                    "runs.parquet")}
+    rows = {(r["variant"], r["controller"]): r for r in read_table(tmp_path / "o" / "runs.parquet")}
     assert len(rows) == 8  # 3 coulomb_x2 variants and the nominal one, 2 controllers each
     for r in serial.rows:
         mine = rows.get((r["variant"], r["controller"]))
         if mine is not None:
-            assert all(same(r[k], mine[k]) for k in ("rms_e_second_half_mm", "max_abs_e_mm",
-                                                     "holds_within_1_count", "error"))
+            assert all(
+                same(r[k], mine[k])
+                for k in ("rms_e_second_half_mm", "max_abs_e_mm", "holds_within_1_count", "error")
+            )

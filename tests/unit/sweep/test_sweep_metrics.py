@@ -48,11 +48,13 @@ def test_saturation_and_persistent_saturation_in_the_second_half_is_divergence()
 
 def test_theta_growth_nan_a_fault_and_a_short_run_are_divergence() -> None:
     r = [0.0] * 40
-    grown = compute_metrics(trace(r, r), T, Q, 10.0, 40, theta_half=(1.0, -2.0),
-                            theta_end=(1.0, -5.0))
+    grown = compute_metrics(
+        trace(r, r), T, Q, 10.0, 40, theta_half=(1.0, -2.0), theta_end=(1.0, -5.0)
+    )
     assert grown.theta_growth == 2.5 and "theta growth" in grown.divergence
-    steady = compute_metrics(trace(r, r), T, Q, 10.0, 40, theta_half=(1.0, -2.0),
-                             theta_end=(1.1, -2.1))
+    steady = compute_metrics(
+        trace(r, r), T, Q, 10.0, 40, theta_half=(1.0, -2.0), theta_end=(1.1, -2.1)
+    )
     assert not steady.diverged
     nan = compute_metrics(trace(r, [0.0] * 39 + [math.nan]), T, Q, 10.0, 40)
     assert "non-finite" in nan.divergence

@@ -18,8 +18,15 @@ SQUARE = {"kind": "square", "amplitude_mm": 5.0, "period_s": 10.0}
 
 
 def spec(config: dict[str, Any] | None = None, **kw: Any) -> RunSpec:
-    return RunSpec("v", "c", config or CONFIG, kw.pop("reference", SQUARE), kw.pop("d", 20.0),
-                   keep_trace=True, **kw)
+    return RunSpec(
+        "v",
+        "c",
+        config or CONFIG,
+        kw.pop("reference", SQUARE),
+        kw.pop("d", 20.0),
+        keep_trace=True,
+        **kw,
+    )
 
 
 def test_a_run_is_deterministic_and_measures_in_encoder_counts() -> None:
@@ -45,20 +52,25 @@ def test_the_commands_are_the_daemons_controller_on_the_measured_samples() -> No
     assert replay == result.trace["w_volts"]
     # and the board got them as DAC counts (12 bit, +-10 V)
     cal = config_of(spec()).calibration.to_calibration()
-    assert result.trace["w_applied_volts"] == [cal.dac_to_volts(cal.volts_to_dac(w))
-                                               for w in replay]
+    assert result.trace["w_applied_volts"] == [
+        cal.dac_to_volts(cal.volts_to_dac(w)) for w in replay
+    ]
 
 
 def test_the_board_runs_in_lockstep_whatever_the_config_says() -> None:
-    realtime = {**CONFIG, "link": {"kind": "sim", "board": {**CONFIG["link"]["board"],
-                                                            "timing": "realtime"}}}
+    realtime = {
+        **CONFIG,
+        "link": {"kind": "sim", "board": {**CONFIG["link"]["board"], "timing": "realtime"}},
+    }
     assert config_of(spec(realtime)).link.board.timing == "lockstep"  # type: ignore[union-attr]
     assert run_variant(spec(realtime)).trace == run_variant(spec()).trace
 
 
 def test_a_bad_spec_is_a_result_with_its_error_not_an_exception() -> None:
-    bad_plant = {**CONFIG, "link": {"kind": "sim", "board": {"plant": {"name": "table1",
-                                                                         "frictoin": 1}}}}
+    bad_plant = {
+        **CONFIG,
+        "link": {"kind": "sim", "board": {"plant": {"name": "table1", "frictoin": 1}}},
+    }
     r = run_variant(spec(bad_plant))
     assert r.metrics is None and r.error is not None and "frictoin" in r.error
     r = run_variant(spec({**CONFIG, "link": {"kind": "can"}}))
