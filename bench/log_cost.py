@@ -11,7 +11,8 @@ per sample (process CPU time of the paced loop with logging minus the same loop 
 bytes per sample and MB per hour at 10 Hz. Targets (issue 5): <= 50 µs per sample
 in total and <= 10 MB per hour.
 
-    /tmp/venv/bin/python bench/log_cost.py [--samples N] [--flush-interval S] [--fields N]
+    .venv/bin/python bench/log_cost.py [--samples N] [--flush-interval S] [--fields N]
+        [--feed-hz HZ] [--from RUN.mcap] [--live]
 """
 
 from __future__ import annotations
@@ -19,15 +20,20 @@ from __future__ import annotations
 import argparse
 import math
 import random
+import socket
 import tempfile
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from hydrod.control import ControllerParams, make_controller
+from hydrod.cycle import sample_layout
 from hydrod.logs import RunLogger, read_run
-from hydrod.loop import logged_decimals
+from hydrod.logs.schemas import tuple_logger
 
 BASE_FIELDS = [
     "cycle", "seq", "t_mono_ns", "t_board_us", "encoder_count", "p_a_raw", "p_b_raw", "status",
@@ -37,6 +43,17 @@ BASE_FIELDS = [
     "ind_p_star", "ind_q_star", "adapted", "dac_counts", "lateness_us", "sync_to_sample_us",
     "compute_us", "sync_to_cmd_us", "fault_code", "missed",
 ]
+
+
+def logged_decimals(fields: list[str]) -> dict[str, int]:
+    """The daemon's logged precision of those of `fields` it rounds (its record layout)."""
+    specs = sample_layout(make_controller(ControllerParams(mode="both"))).by_name
+    out: dict[str, int] = {}
+    for name in fields:
+        spec = specs.get(name)
+        if spec is not None and spec.decimals is not None:
+            out[name] = spec.decimals
+    return out
 
 
 def sample_fields(n_fields: int = 60) -> list[str]:
@@ -102,7 +119,8 @@ class LogCost:
 def file_bytes_split(paths: list[Path]) -> tuple[int, int]:
     """(bytes that grow with the samples, bytes a file has once) of finished MCAP files.
 
-    The growing part is the chunk records and their chunk index records; the rest (magic,
+    The growing part is the chunk records, their message indexes and their chunk index
+    records; the rest (magic,
     header, schemas, channels, metadata, statistics, summary, footer) is paid once per file,
     i.e. once per hour with the daemon's rotate_s. A short run extrapolated to an hour must
     not count that part once per run.
@@ -119,7 +137,8 @@ def file_bytes_split(paths: list[Path]) -> tuple[int, int]:
         for ci in summary.chunk_indexes:
             builder = RecordBuilder()
             ci.write(builder)
-            growing += ci.chunk_length + len(builder.end())  # type: ignore[no-untyped-call]
+            growing += (ci.chunk_length + ci.message_index_length
+                        + len(builder.end()))  # type: ignore[no-untyped-call]
     return growing, total - growing
 
 
@@ -140,14 +159,14 @@ def measure_log_cost(
     feed_hz: float = 400.0,
     directory: Path | None = None,
     recorded: Path | None = None,
+    live: bool = False,
 ) -> LogCost:
     """Measure logging cost and size; ``feed_hz`` compresses time, chunking stays as at 10 Hz.
 
     ``recorded``: replay the samples of this run log (cycled to ``n_samples``) instead of the
-    synthetic source.
+    synthetic source. ``live``: the logger also feeds a LiveTap, drained by a reader thread
+    standing in for `hydrod live` (what the live view costs the writer thread).
     """
-    from hydrod.logs.mcap_log import JSON_BACKEND
-
     if recorded is not None:
         fields, recorded_rows = rows_from_run(recorded)
         rows = [recorded_rows[k % len(recorded_rows)] for k in range(n_samples)]
@@ -182,12 +201,16 @@ def measure_log_cost(
     baseline_cpu_s = feed(None, scratch)  # same loop, same sleeps, no logging
     with tempfile.TemporaryDirectory() as tmp:
         out_dir = directory or Path(tmp)
+        tap, reader = (_live_pair(Path(tmp) / "live.sock") if live else (None, None))
         logger = RunLogger(
             out_dir,
-            sample_fields=fields,
+            # the daemon's sample channel and logged precision (hydrod.daemon.open_run_logger)
+            **tuple_logger(fields, logged_decimals(fields)),
             metadata={"config": {"json": '{"bench": true}'}},
             flush_interval_s=scaled_flush,
-            decimals=logged_decimals(fields),  # the daemon's logged precision
+            live=tap,
+            # forwarded as often, relative to the samples, as the daemon's 0.05 s at 10 Hz
+            live_period_s=min(0.05 * rate_hz / feed_hz, scaled_flush) if live else 0.05,
         )
         enqueue_ns = np.empty(n_samples, dtype=np.int64)
         logging_cpu_s = feed(logger, enqueue_ns)
@@ -195,9 +218,11 @@ def measure_log_cost(
         growing, once = file_bytes_split(logger.paths)
         run = read_run(logger.paths)
         assert run.n_samples == n_samples, (run.n_samples, n_samples)
-        assert logger.dropped == 0
+        assert logger.lost == 0 and logger.failure is None
         writer_us = logger.writer_cpu_s * 1e6 / n_samples
         enq = enqueue_ns / 1e3
+        if reader is not None:
+            reader.join(timeout=10)
     return LogCost(
         samples=n_samples,
         fields=len(fields),
@@ -211,8 +236,28 @@ def measure_log_cost(
         bytes_per_sample=size / n_samples,
         # One hour-long file: its growing part scaled to 36000 samples, the fixed part once.
         mb_per_hour_10hz=(growing / n_samples * rate_hz * 3600 + once) / 1e6,
-        json_backend=JSON_BACKEND,
+        json_backend="orjson",
     )
+
+
+def _live_pair(path: Path) -> tuple[Any, threading.Thread]:
+    """A LiveTap and a thread that drains its socket as `hydrod live` would."""
+    from hydrod.live import LiveTap
+
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    srv.bind(str(path))
+    srv.listen(1)
+
+    def drain() -> None:
+        conn, _ = srv.accept()
+        while conn.recv(1 << 18):
+            pass
+        conn.close()
+        srv.close()
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    return LiveTap(path), reader
 
 
 def main() -> None:
@@ -224,13 +269,16 @@ def main() -> None:
                     help="real feed rate (10 = true real time: caches cold, as on the rig)")
     ap.add_argument("--from", dest="recorded", type=Path, metavar="RUN.mcap",
                     help="replay the samples of a recorded run instead of synthetic ones")
+    ap.add_argument("--live", action="store_true",
+                    help="also feed a live tap (drained by a thread, as hydrod live would)")
     args = ap.parse_args()
     for fi in args.flush_interval:
         cost = measure_log_cost(args.samples, n_fields=args.fields, flush_interval_s=fi,
-                                recorded=args.recorded, feed_hz=args.feed_hz)
+                                recorded=args.recorded, feed_hz=args.feed_hz, live=args.live)
         what = f"samples of {args.recorded}" if args.recorded else "synthetic samples"
         print(f"--- flush every {fi} s at 10 Hz ({cost.samples_per_chunk:.0f} samples/chunk), "
-              f"{cost.fields} fields, {cost.samples} {what} fed at {args.feed_hz:g} Hz, "
+              + ("live tap fed, " if args.live else "")
+              + f"{cost.fields} fields, {cost.samples} {what} fed at {args.feed_hz:g} Hz, "
               f"JSON via {cost.json_backend}")
         for key, value in asdict(cost).items():
             if isinstance(value, float):

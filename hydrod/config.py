@@ -24,6 +24,7 @@ from pydantic import (
 from pydantic_core import ErrorDetails
 
 from firmware_protocol.scaling import Calibration
+from hydrod.live.config import LiveConfig
 from sim_target.config import SimConfig
 
 
@@ -467,6 +468,11 @@ class HydrodConfig(_Model):
     scheduling: SchedulingConfig = SchedulingConfig()
     sim: SimConfig | None = Field(
         default=None, description="the virtual board's config for `hydrod sim --config` (this file)"
+    )
+    live: LiveConfig = Field(
+        default_factory=LiveConfig,
+        description="the live view: the daemon feeds `hydrod live` (a separate process that "
+        "serves the Foxglove WebSocket protocol) over a Unix socket",
     )
 
     @model_validator(mode="before")

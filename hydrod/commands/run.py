@@ -48,7 +48,8 @@ def main(args: argparse.Namespace) -> int:
         else:  # journald / a pipe: one JSON object per line, as every other line
             print(json.dumps({"event": "config_invalid", "level": "error",
                               "source": exc.source, "errors": exc.errors,
-                              "message": f"hydrod: {exc}"}), file=sys.stderr)
+                              "message": f"hydrod: {exc}"},
+                             ensure_ascii=False), file=sys.stderr)
         return EXIT_CONFIG
     cfg = with_overrides(cfg, duration_s=args.duration, log_dir=args.log_dir)
     outcome = run_daemon(cfg, source=str(args.config))

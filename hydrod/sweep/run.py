@@ -95,6 +95,10 @@ def controller_of(spec: RunSpec, cfg: HydrodConfig) -> Controller:
     return make_controller(params)
 
 
+#: the host session of a run (the in-process board has no other host)
+SESSION = 1
+
+
 class _LockstepRun:
     """The board and the daemon's cycle core of one run (module docstring)."""
 
@@ -108,7 +112,7 @@ class _LockstepRun:
         self.period_us = round(cfg.period_s * 1e6)
         self.core = CycleCore(cfg, controller, reference)
         self.core.relative = relative  # a sweep-only reference kind carries its own
-        for msg in (Hello(PROTOCOL_VERSION, 1), CommandMsg(Command.ARM)):
+        for msg in (Hello(PROTOCOL_VERSION, SESSION), CommandMsg(Command.ARM, SESSION)):
             self.board.handle(msg, 0)
         if self.board.state != BoardState.ARMED:
             raise RuntimeError(f"the virtual board did not arm (fault {self.board.fault.name})")
@@ -117,13 +121,13 @@ class _LockstepRun:
         """Cycle k through the core: its result, and whether the run ends here."""
         now_us = k * self.period_us
         seq = k & 0xFF
-        replies = self.board.handle(Sync(seq), now_us)
+        replies = self.board.handle(Sync(seq, SESSION), now_us)
         sample = next((m for m in replies if isinstance(m, Sample)), None)
         frames = [m for m in replies if isinstance(m, Fault)]
         result = self.core.step(k, now_us * 1000, sample, board_faults=frames)
-        self.board.handle(ValveCmd(seq, result.dac), now_us)
+        self.board.handle(ValveCmd(seq, result.dac, SESSION), now_us)
         if result.new_fault is not None or result.disarm:
-            self.board.handle(CommandMsg(Command.DISARM), now_us)
+            self.board.handle(CommandMsg(Command.DISARM, SESSION), now_us)
         return result, self.core.next_action(False) is Next.STOP
 
 

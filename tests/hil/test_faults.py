@@ -452,7 +452,7 @@ def test_daemon_killed_mid_run_the_board_watchdog_nulls_and_the_log_recovers(
     assert not fixed.truncated
     assert fixed.n_samples == run.n_samples
     assert summary.statistics.message_count == (
-        run.n_samples + len(run.events) + len(run.timing))
+        run.n_samples + len(run.events) + len(run.logs) + len(run.timing))
     assert np.array_equal(fixed.samples["cycle"], run.samples["cycle"])
 
 
@@ -485,7 +485,7 @@ def test_sigterm_stops_cleanly_with_exit_0_and_a_finished_complete_log(rig: Rig)
         assert summary is not None and summary.statistics is not None
         n = sum(1 for _ in reader.iter_messages())
     assert summary.statistics.message_count == n == (
-        run.n_samples + len(run.events) + len(run.timing))
+        run.n_samples + len(run.events) + len(run.logs) + len(run.timing))
 
 
 # ---- link faults: dropped, delayed, corrupted replies ---------------------------------------
@@ -674,8 +674,9 @@ def test_board_reset_hold_policy_holds_null_until_sigusr1_then_resumes(rig: Rig)
                       "10 commands after the re-arm")
         daemon.signal(signal.SIGTERM)
         assert sc.wait_exit() == EXIT_OK, daemon.tail()
-        assert [c for c in sc.bus.commands() if c != Command.DISARM] == [
+        assert [c for c in sc.bus.commands() if c not in (Command.DISARM, Command.RELEASE)] == [
             Command.ARM, Command.RESET_FAULT, Command.ARM]
+        assert sc.bus.commands()[-1] == Command.RELEASE  # the session ends at shutdown
         assert len(sc.bus.of(Hello)) == 2
     run = sc.log()
     code, dac = run.field("fault_code"), run.field("dac_counts")

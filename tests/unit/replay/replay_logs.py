@@ -19,9 +19,9 @@ from mcap.writer import CompressionType, Writer
 
 from hydrod.config import HydrodConfig, parse_config
 from hydrod.cycle import LOG_FORMAT, CycleCore, SampleRecord
-from hydrod.daemon import RecordLogger, build_control, open_run_logger, run_daemon
+from hydrod.daemon import build_control, open_run_logger, run_daemon
 from hydrod.drivers import make_driver
-from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC
+from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC, RunLogger
 from hydrod.logs.read import FileInfo, iter_records
 from hydrod.loop import ControlLoop
 
@@ -57,7 +57,7 @@ class _ResetWhenHeld:
     """A sink that asks the loop for a reset a few cycles into a held fault (what SIGUSR1
     does in the daemon), so the hold -> reset -> re-arm path is exercised without timers."""
 
-    def __init__(self, logger: RecordLogger, after_cycles: int) -> None:
+    def __init__(self, logger: RunLogger, after_cycles: int) -> None:
         self.logger = logger
         self.after_cycles = after_cycles
         self.loop: ControlLoop | None = None
@@ -83,7 +83,7 @@ def held_and_reset_run(cfg: HydrodConfig) -> list[Path]:
     """fault_policy hold: the fault is held for 8 cycles, then a reset re-arms the loop."""
     driver = make_driver(cfg.link)
     driver.start()
-    logger: RecordLogger | None = None
+    logger: RunLogger | None = None
     try:
         driver.connect()
         driver.handshake()
