@@ -1,8 +1,8 @@
 """The PID gains of `hydrod demo --mode pid`: the Fig. 10 bench's tuning, stored as data.
 
-For each demo mass this runs `hydrod.bench_fig10.tune_pid` (Nelder–Mead on the RMS of
+For each demo mass this runs `hydrod.paper.fig10.tune_pid` (Nelder–Mead on the RMS of
 e = x − y over the bench's 40 s tuning run of the Table 1 plant, log-gains, three starts; see
-hydrod/bench_fig10.py) and prints the gains, the tuning run's RMS and the evaluations. With
+hydrod/paper/fig10.py) and prints the gains, the tuning run's RMS and the evaluations. With
 `--write` it stores them in hydrod/data/demo_pid_gains.json, which the demo reads (tuning at
 each demo start would add ~2 s to a 20 s demo); tests/unit/daemon/test_demo.py re-tunes and
 checks the file still holds what the bench finds.
@@ -17,13 +17,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hydrod.bench_fig10 import tune_pid
 from hydrod.commands.demo import DEMO_MASSES, PID_GAINS_PATH, PID_TUNE_DURATION_S
+from hydrod.paper.fig10 import tune_pid
 
 
 def tuned() -> dict[str, Any]:
     out: dict[str, Any] = {
-        "about": "PID gains of `hydrod demo --mode pid`: hydrod.bench_fig10.tune_pid(mass, "
+        "about": "PID gains of `hydrod demo --mode pid`: hydrod.paper.fig10.tune_pid(mass, "
         f"{PID_TUNE_DURATION_S:g}) (the Fig. 10 bench's Nelder-Mead tuning on the "
         "Table 1 plant); regenerate with `python bench/demo_pid_gains.py --write`",
         "tune_duration_s": PID_TUNE_DURATION_S,

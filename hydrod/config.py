@@ -55,7 +55,15 @@ from hydrod.control.params import (
     ControllerParams,
     ControllerSettings,
 )
-from hydrod.control.reference import FromSamples, Ramp, Reference, Sine, Square, Step
+from hydrod.control.reference import (
+    FromSamples,
+    Ramp,
+    Reference,
+    Sine,
+    Square,
+    Step,
+    Trapezoid,
+)
 from hydrod.live.config import LiveConfig
 
 if TYPE_CHECKING:
@@ -367,8 +375,32 @@ class FileReference(_RefCommon):
         return min(values), max(values)
 
 
+class TrapezoidReference(_RefCommon):
+    """Ramp up by amplitude_mm in ramp_s, hold hold_s, ramp back down, hold hold_s; from
+    offset_mm (the first ramp starts at t = 0)."""
+
+    kind: Literal["trapezoid"]
+    """`trapezoid`: ramps and holds"""
+    amplitude_mm: FiniteFloat = 20.0
+    """the height of the ramps (mm)"""
+    ramp_s: PositiveFloat = 2.0
+    """the duration of each ramp (s; a whole number of samples)"""
+    hold_s: PositiveFloat = 8.0
+    """the duration of each hold (s; a whole number of samples)"""
+    offset_mm: FiniteFloat = 0.0
+    """the low level (mm)"""
+
+    def trajectory(self, period_s: float) -> Reference:
+        return Trapezoid(self.amplitude_mm, self.ramp_s, self.hold_s, self.offset_mm, period_s)
+
+    def range_mm(self, period_s: float, duration_s: float | None) -> tuple[float, float]:
+        levels = (self.offset_mm, self.offset_mm + self.amplitude_mm)
+        return min(levels), max(levels)
+
+
 ReferenceConfig = Annotated[
-    SquareReference | StepReference | SineReference | RampReference | FileReference,
+    SquareReference | StepReference | SineReference | RampReference | TrapezoidReference
+    | FileReference,
     Field(discriminator="kind"),
 ]
 

@@ -116,7 +116,7 @@ from firmware_protocol.messages import (
     Sync,
     ValveCmd,
 )
-from sim_target.config import SimConfig
+from sim_target.config import BoardSettings
 from sim_target.faults import BoardReset, Clear, DacFailure, EncoderGlitch, PressureFault
 from sim_target.plants.base import Plant, PlantOutputs
 
@@ -156,7 +156,7 @@ class VirtualBoard:
 
     def __init__(
         self,
-        config: SimConfig,
+        config: BoardSettings,
         plant: Plant[Any],
         rng_seed: int | None = None,
         start_us: int = 0,

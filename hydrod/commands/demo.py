@@ -53,7 +53,7 @@ _PERIOD_S = 0.1
 DEMO_LOG_DIR: Path = LoggingConfig().directory
 
 #: The PID gains of `--mode pid`, per mass: the Fig. 10 bench's Nelder–Mead tuning
-#: (hydrod.bench_fig10.tune_pid over PID_TUNE_DURATION_S), stored by
+#: (hydrod.paper.fig10.tune_pid over PID_TUNE_DURATION_S), stored by
 #: `python bench/demo_pid_gains.py --write`; a test re-tunes and compares.
 PID_GAINS_PATH = Path(__file__).resolve().parent.parent / "data" / "demo_pid_gains.json"
 PID_TUNE_DURATION_S = 40.0

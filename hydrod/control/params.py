@@ -425,6 +425,36 @@ class PidGains:
 
 
 @dataclass(frozen=True, slots=True)
+class PidFeedforward:
+    """`controller.feedforward`: the PID baseline's feedforward, LinuxCNC pid's FF1 / FF2 on the
+    reference model's demanded velocity and acceleration, plus a fixed friction term in the
+    direction of the demand (hydrod.control.feedforward). All zero, the default, is the plain
+    PID, bit for bit."""
+
+    __pydantic_config__ = SECTION_CONFIG
+
+    ff1_v_s_per_mm: float = 0.0
+    """V per mm/s of demanded velocity (FF1)"""
+    ff2_v_s2_per_mm: float = 0.0
+    """V per mm/s² of demanded acceleration (FF2)"""
+    friction_pos_volts: float = 0.0
+    """added while the demand extends (Coulomb friction from `hydrod identify`, V)"""
+    friction_neg_volts: float = 0.0
+    """subtracted while the demand retracts (V)"""
+    direction_threshold_mm_s: float = 0.01
+    """|demanded velocity| above this gives the demand a direction (mm/s)"""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _check_range(self, "feedforward", f.name, ge=0)
+
+    @property
+    def active(self) -> bool:
+        return (self.ff1_v_s_per_mm != 0.0 or self.ff2_v_s2_per_mm != 0.0
+                or self.friction_pos_volts != 0.0 or self.friction_neg_volts != 0.0)
+
+
+@dataclass(frozen=True, slots=True)
 class ControllerSettings:
     """`controller:`, the controller as configured. Defaults: the paper's 15 kg setting
     (derivation §2, §7-8), started at the nominal values."""
@@ -451,6 +481,9 @@ class ControllerSettings:
     """the reference model x the controller tracks (ZOH at period_s)"""
     w_max_volts: float = 10.0
     """controller output saturation (V; the safety clamp safety.max_valve_volts also applies)"""
+    feedforward: PidFeedforward = field(default_factory=PidFeedforward)
+    """the PID's velocity / acceleration / friction feedforward (LinuxCNC pid FF1/FF2 and a
+    fixed friction term; hydrod.control.feedforward); all zero, the default, is the plain PID"""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

@@ -14,6 +14,7 @@ from typing import Any
 import yaml
 
 from hydrod.config import ConfigError, ControllerConfig, HydrodConfig, parse_config
+from hydrod.config_io import merge
 from hydrod.identify.runner import IdentificationResult
 
 
@@ -85,19 +86,9 @@ def fragment_text(result: IdentificationResult, source: str = "") -> str:
     return "\n".join(lines) + "\n" + body
 
 
-def _deep_merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for key, value in over.items():
-        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = _deep_merge(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
 def merged_config(base: Mapping[str, Any], fragment: Mapping[str, Any]) -> HydrodConfig:
     """Merge `fragment` into the raw config mapping `base` and validate the result."""
-    merged = _deep_merge(base, fragment)
+    merged = merge(base, fragment)
     return parse_config(merged, "<config + identify fragment>")
 
 

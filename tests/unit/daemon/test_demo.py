@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 
-from hydrod.bench_fig10 import tune_pid
 from hydrod.cli import main as cli_main
 from hydrod.commands.demo import (
     DEMO_CONFIG,
@@ -30,6 +29,7 @@ from hydrod.control.params import PidGains
 from hydrod.daemon import run_daemon
 from hydrod.logs import RunLogger
 from hydrod.logs.schemas import tuple_logger
+from hydrod.paper.fig10 import tune_pid
 from hydrod.safety import FaultReason
 
 
