@@ -209,14 +209,31 @@ class MracController(Controller):
         self._cur0 = N_LIN
         self._del0 = N_LIN + len(cur)
 
+        b0_init = params.nominal.b0 * (1.0 + params.initial_relative_error)
+        self._init_theta(params, b0_init)
+        self._init_estimator(params, b0_init)
+        self._init_rest_guard(params)
+        self._wmax = params.w_max_volts
+        self._ref = ReferenceModelState(params.reference, 0.0)
+
+        self._initialised = False
+        self._last: tuple[float, ...] = (NAN,) * 15
+        self.reset(0.0)
+        self._initialised = False
+
+    # ------------------------------------------------------------------ set-up
+    def _init_theta(self, params: ControllerParams, b0_init: float) -> None:
+        """θ̂(0) from the nominal model started `initial_relative_error` off (derivation §7:
+        b0, b1 (1 + e) too large, the friction (1 - e) too small), or `initial_theta`; the
+        projection bounds, which are relative to α̂0(0)."""
         nom = params.nominal
         err = params.initial_relative_error
-        b0_init = nom.b0 * (1.0 + err)  # derivation §7: b0, b1 both 1.4x too large
         b1_init = nom.b1 * (1.0 + err)
         beta_init = b1_init / b0_init
-        fr = params.friction.scaled(1.0 - err)  # friction at 0.6x the measured values
-        cur_f, del_f = friction_theta(cur, dl, beta_init, fr.f_s_pos_volts, fr.f_s_neg_volts,
-                                      fr.f_c_pos_volts, fr.f_c_neg_volts)
+        fr = params.friction.scaled(1.0 - err)
+        cur_f, del_f = friction_theta(self.cur_columns, self.del_columns, beta_init,
+                                      fr.f_s_pos_volts, fr.f_s_neg_volts, fr.f_c_pos_volts,
+                                      fr.f_c_neg_volts)
         theta0 = [1.0 / b0_init, nom.a2 / b0_init, -beta_init, *cur_f, *del_f]
         if params.initial_theta is not None:
             if len(params.initial_theta) != self.n_params:
@@ -234,11 +251,14 @@ class MracController(Controller):
         self._alpha1_lo, self._alpha1_hi = a1_bounds[0], a1_bounds[1]
         self._beta_max = ad.beta_max
         self._fmax = ad.friction_max_volts
-
         self.theta = theta0
         self._project(self.theta)
         self.theta_initial = tuple(self.theta)
 
+    def _init_estimator(self, params: ControllerParams, b0_init: float) -> None:
+        """The projection update's Γ, dead zone and gains, and "velocity zero" in counts."""
+        nom = params.nominal
+        ad = params.adaptation
         g_y = (1.0 / (b0_init * b0_init)) if ad.gamma_scaling else 1.0
         self._gamma = [g_y, g_y] + [1.0] * (self.n_params - 2)
         if ad.epsilon0_volts is None:
@@ -256,7 +276,7 @@ class MracController(Controller):
         q_mm = params.encoder_quantum_mm
         zero_counts = params.v_zero_mm_s * params.sample_period_s / q_mm
         # Rest guard (docstring, "Hunting at rest"); only modes with static compensation.
-        self._guard = params.rest_guard.enabled and "s" in cur
+        self._guard = params.rest_guard.enabled and "s" in self.cur_columns
         if self._guard:
             # An increment of exactly the threshold can come from a mass moving just above it;
             # calling that "at rest" puts the valve at a break-away edge while the mass moves
@@ -265,6 +285,10 @@ class MracController(Controller):
         self._zero_counts = math.floor(zero_counts + 1e-9)
         self._q = q_mm
         self._inv_q = 1.0 / q_mm
+
+    def _init_rest_guard(self, params: ControllerParams) -> None:
+        """The rest hold's windows and the break-away hysteresis (docstring, "Hunting")."""
+        q_mm = params.encoder_quantum_mm
         self._hold_on = self._guard and params.rest_guard.hold_counts is not None
         enter, leave = params.rest_guard.hold_counts or (0.0, 0.0)
         # Half a quantum of slack: the windows are compared with whole quanta of y.
@@ -274,13 +298,6 @@ class MracController(Controller):
         hysteresis = params.rest_guard.break_away_hysteresis_volts
         self.break_away_hysteresis_volts = (self.epsilon0_volts if hysteresis is None
                                             else hysteresis)
-        self._wmax = params.w_max_volts
-        self._ref = ReferenceModelState(params.reference, 0.0)
-
-        self._initialised = False
-        self._last: tuple[float, ...] = (NAN,) * 15
-        self.reset(0.0)
-        self._initialised = False
 
     # ------------------------------------------------------------------ hooks (see tests)
     def _columns(self, mode: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -411,29 +428,7 @@ class MracController(Controller):
         q_star = q * s1
 
         # 3. estimator with the shifted regressor φ̄(k-1) and target w(k-1)
-        eps = NAN
-        adapted = 0.0
-        if self._adapt and self._since_reset >= 2:
-            ind1 = self._ind1
-            ind2 = self._ind2
-            phi = [self._estimator_increment(y_mm, x_k), self._y1 - self._y2, self._w2]
-            phi += [ind1[i] for i in self._cur_idx]
-            phi += [ind2[i] for i in self._del_idx]
-            eps = self._w1 - sum(t * p for t, p in zip(th, phi, strict=True))
-            eps0 = self.epsilon0_volts
-            if (eps > eps0 or eps < -eps0) and not (self._hold and s == 1.0):
-                # (a held sample that stayed at rest had w in the band: (F) says nothing)
-                if s == 1.0 and self._rest1 == 1.0:  # standstill: adapt friction terms only
-                    phi[0] = phi[1] = phi[2] = 0.0
-                gamma = self._gamma
-                gphi = [g * p for g, p in zip(gamma, phi, strict=True)]
-                denom = self._c + sum(g * p for g, p in zip(gphi, phi, strict=True))
-                e_dz = eps - eps0 if eps > 0.0 else eps + eps0
-                gain = self._a * e_dz / denom
-                for i, gp in enumerate(gphi):
-                    th[i] += gain * gp
-                self._project(th)
-                adapted = 1.0
+        eps, adapted = self._adapt_step(y_mm, x_k, s)
 
         # 4. control: u from the linear and delayed part, then p, σ, w
         ind1 = self._ind1
@@ -441,21 +436,7 @@ class MracController(Controller):
         d0 = self._del0
         for j, i in enumerate(self._del_idx):
             u += th[d0 + j] * ind1[i]
-        hold = False
-        if s == 1.0 and self._guard:
-            hold = self._rest_hold(r_mm, y_mm, x_next)
-            demand = x_next - y_mm
-            # The break-away direction at rest follows the position demand α̂0·(x(k+1) - y(k))
-            # alone: u's carry-over terms (θ̂2·w(k-1) + θ̂_del·χ(k-1), a model of b1·m(k-1),
-            # which is 0 while the mass is held in the band) depend on p(k-1) and can flip p
-            # every sample (docstring).
-            u_dir = th[0] * demand
-            h = self.break_away_hysteresis_volts
-            # no clear demand (or holding): keep the break-away direction
-            keep = hold or -h <= u_dir <= h
-            p = self._p1 if keep else self._break_away_sign(u_dir, dy)
-        else:
-            p = self._break_away_sign(u, dy)
+        hold, p = self._direction(r_mm, y_mm, x_next, dy, u, s)
         # The indicators actually applied: they are the regressor's χ(k) as well, so the
         # estimator's input error stays ε = α̂0·e exactly (no static column while holding).
         s_applied = 0.0 if hold else s
@@ -481,6 +462,52 @@ class MracController(Controller):
         self._last = (r_abs, x_k + origin, x_k - y_mm, u, sigma, w, eps,
                       s, s1, p, q, p * s, q_star, adapted, 1.0 if hold else 0.0)
         return w
+
+    def _adapt_step(self, y_mm: float, x_k: float, s: float) -> tuple[float, float]:
+        """The projection update of θ̂ on φ̄(k-1) with target w(k-1) (derivation §6):
+        (ε, whether θ̂ moved); ε is NaN when it is not computed (adaptation off, or the first
+        two samples after a reset)."""
+        if not (self._adapt and self._since_reset >= 2):
+            return NAN, 0.0
+        th = self.theta
+        ind1 = self._ind1
+        ind2 = self._ind2
+        phi = [self._estimator_increment(y_mm, x_k), self._y1 - self._y2, self._w2]
+        phi += [ind1[i] for i in self._cur_idx]
+        phi += [ind2[i] for i in self._del_idx]
+        eps = self._w1 - sum(t * p for t, p in zip(th, phi, strict=True))
+        eps0 = self.epsilon0_volts
+        if not (eps > eps0 or eps < -eps0) or (self._hold and s == 1.0):
+            # (a held sample that stayed at rest had w in the band: (F) says nothing)
+            return eps, 0.0
+        if s == 1.0 and self._rest1 == 1.0:  # standstill: adapt friction terms only
+            phi[0] = phi[1] = phi[2] = 0.0
+        gamma = self._gamma
+        gphi = [g * p for g, p in zip(gamma, phi, strict=True)]
+        denom = self._c + sum(g * p for g, p in zip(gphi, phi, strict=True))
+        e_dz = eps - eps0 if eps > 0.0 else eps + eps0
+        gain = self._a * e_dz / denom
+        for i, gp in enumerate(gphi):
+            th[i] += gain * gp
+        self._project(th)
+        return eps, 1.0
+
+    def _direction(self, r_mm: float, y_mm: float, x_next: float, dy: float, u: float,
+                   s: float) -> tuple[bool, float]:
+        """(whether the rest hold withholds static compensation, the break-away direction
+        p(k)) (docstring, "Hunting at rest")."""
+        if not (s == 1.0 and self._guard):
+            return False, self._break_away_sign(u, dy)
+        hold = self._rest_hold(r_mm, y_mm, x_next)
+        # The break-away direction at rest follows the position demand α̂0·(x(k+1) - y(k))
+        # alone: u's carry-over terms (θ̂2·w(k-1) + θ̂_del·χ(k-1), a model of b1·m(k-1), which
+        # is 0 while the mass is held in the band) depend on p(k-1) and can flip p every
+        # sample (docstring).
+        u_dir = self.theta[0] * (x_next - y_mm)
+        h = self.break_away_hysteresis_volts
+        # no clear demand (or holding): keep the break-away direction
+        keep = hold or -h <= u_dir <= h
+        return hold, self._p1 if keep else self._break_away_sign(u_dir, dy)
 
     def friction_estimates(self) -> tuple[float, float, float, float]:
         """(f̂_s+, f̂_s-, f̂_c+, f̂_c-) in V read off θ̂ (derivation §5); NaN where not modelled.

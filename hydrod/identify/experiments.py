@@ -233,53 +233,19 @@ def breakaway(
         raise ValueError(f"direction={direction!r}: must be +1 or -1")
     if not ramp_volts_per_sample > 0:
         raise ValueError(f"ramp_volts_per_sample={ramp_volts_per_sample!r}: must be > 0")
-    q = session.q_mm
-    T = session.period_s
-    w_max = session.limits.max_valve_volts
     start = max(0.0, start_volts)
     n0 = session.samples
     for _retry in range(4):
         settle(session)
-        y0 = session.last.y_mm
-        position = y0
-        w = start
-        commands: list[float] = []
-        held: list[tuple[float, float]] = []  # (command, force) while still at rest
-        first: int | None = None
-        while True:
-            if w > w_max:
-                brake(session, None)
-                raise IdentificationError(
-                    f"no break-away {'extending' if direction > 0 else 'retracting'} at "
-                    f"{position:.1f} mm up to the maximum valve command {w_max:g} V"
-                )
-            m = session.step(direction * w)
-            commands.append(w)
-            moved = abs(m.y_mm - y0)
-            if moved < 0.5 * q:
-                f = session.force_n(m)
-                if f is not None:
-                    held.append((w, direction * f))
-            elif first is None:
-                first = len(commands) - 1
-            if moved >= detect_counts * q - 1e-12:
-                break
-            w += ramp_volts_per_sample
-        assert first is not None
+        position = session.last.y_mm
+        commands, held, first = _ramp_to_motion(session, direction, ramp_volts_per_sample,
+                                                start, detect_counts)
         if first == 0 and start > 0:
             # Moved on the very first command: the start was already beyond break-away.
             brake(session, None)
             start *= 0.5
             continue
-        creep: list[float] = []
-        for _ in range(creep_samples):
-            if abs(session.d_mm) > creep_speed_mm_s * T:
-                break
-            m = session.step(direction * w)
-            d = session.d_mm
-            f = session.force_n(m)
-            if f is not None and 0 < direction * d <= creep_speed_mm_s * T:
-                creep.append(direction * f)
+        creep = _creep(session, direction, commands[-1], creep_samples, creep_speed_mm_s)
         session.step(0.0)
         settle(session)
         force: float | None = None
@@ -300,6 +266,57 @@ def breakaway(
         f"break-away at {session.last.y_mm:.1f} mm: the rod moved on the first command even "
         "from a start of 0 V (it was not at rest)"
     )
+
+
+def _ramp_to_motion(session: Session, direction: int, ramp_volts_per_sample: float,
+                    start: float, detect_counts: int
+                    ) -> tuple[list[float], list[tuple[float, float]], int]:
+    """Ramp from `start` until the encoder moved `detect_counts` counts: (the commands sent,
+    the (command, force) pairs while still at rest, the index of the first that moved it)."""
+    q = session.q_mm
+    w_max = session.limits.max_valve_volts
+    y0 = session.last.y_mm
+    w = start
+    commands: list[float] = []
+    held: list[tuple[float, float]] = []
+    first: int | None = None
+    while True:
+        if w > w_max:
+            brake(session, None)
+            raise IdentificationError(
+                f"no break-away {'extending' if direction > 0 else 'retracting'} at "
+                f"{y0:.1f} mm up to the maximum valve command {w_max:g} V"
+            )
+        m = session.step(direction * w)
+        commands.append(w)
+        moved = abs(m.y_mm - y0)
+        if moved < 0.5 * q:
+            f = session.force_n(m)
+            if f is not None:
+                held.append((w, direction * f))
+        elif first is None:
+            first = len(commands) - 1
+        if moved >= detect_counts * q - 1e-12:
+            assert first is not None
+            return commands, held, first
+        w += ramp_volts_per_sample
+
+
+def _creep(session: Session, direction: int, w: float, creep_samples: int,
+           creep_speed_mm_s: float) -> list[float]:
+    """Hold the break-away command `w`: the piston forces while the rod creeps on below
+    `creep_speed_mm_s` (stops at once if it accelerates away)."""
+    T = session.period_s
+    creep: list[float] = []
+    for _ in range(creep_samples):
+        if abs(session.d_mm) > creep_speed_mm_s * T:
+            break
+        m = session.step(direction * w)
+        d = session.d_mm
+        f = session.force_n(m)
+        if f is not None and 0 < direction * d <= creep_speed_mm_s * T:
+            creep.append(direction * f)
+    return creep
 
 
 def _held_force_at(held: list[tuple[float, float]], w_break: float) -> float:
@@ -470,29 +487,8 @@ def constant_velocity(
     d_ref = direction * speed_mm_s * T
     latest_hold = end_mm - direction * ((min_window_samples + 2) * speed_mm_s * T
                                         + ctl.stopping_distance_mm(d_ref))
-    ds: list[float] = []
-    wv: list[float] = []
-    settled = False
-    for _ in range(max_accel_samples):
-        w = ctl(session.d_mm, d_ref)
-        session.step(w)
-        ds.append(session.d_mm)
-        wv.append(w)
-        if len(ds) >= 10:
-            # Steady: the speed has settled and so has the command; the command jitters by
-            # the encoder quantum through the loop gain, which its tolerance allows for.
-            tail_d = ds[-8:]
-            tail_w = wv[-8:]
-            tol_d = max(2.5 * session.q_mm, 0.005 * abs(d_ref))
-            tol_w = max(0.003 * abs(statistics.fmean(tail_w)), 0.002,
-                        4.0 * session.q_mm * ctl.gain / ctl.model.for_direction(direction).b0)
-            if (max(tail_d) - min(tail_d) <= tol_d and max(tail_w) - min(tail_w) <= tol_w
-                    and abs(statistics.fmean(tail_d) - d_ref) <= 0.05 * abs(d_ref)):
-                settled = True
-                break
-        if direction * (session.last.y_mm - latest_hold) >= 0:
-            break
-    if not settled:
+    wv = _settle_speed(session, ctl, direction, d_ref, latest_hold, max_accel_samples)
+    if wv is None:
         brake(session, ctl)
         raise ShortWindowError(
             f"constant-velocity run at {direction * speed_mm_s:.1f} mm/s: the speed had not "
@@ -501,8 +497,7 @@ def constant_velocity(
         )
     # The window: the command is held constant at the settled loop's mean command.
     w_hold = statistics.fmean(wv[-8:])
-    y_start = session.last.y_mm
-    ys = [y_start]
+    ys = [session.last.y_mm]
     forces: list[float] = []
     stop_at = end_mm - direction * (abs(session.d_mm) + ctl.stopping_distance_mm(session.d_mm))
     for _ in range(max_window_samples):
@@ -521,6 +516,40 @@ def constant_velocity(
             f"constant command before {end_mm:.1f} mm (need {min_window_samples}); lower the "
             "speed or widen the soft limits"
         )
+    return _velocity_point(direction, w_hold, ys, forces, T)
+
+
+def _settle_speed(session: Session, ctl: VelocityController, direction: int, d_ref: float,
+                  latest_hold: float, max_accel_samples: int) -> list[float] | None:
+    """Run the velocity loop until speed and command have settled (the commands sent), or
+    None when `latest_hold` or `max_accel_samples` came first."""
+    ds: list[float] = []
+    wv: list[float] = []
+    for _ in range(max_accel_samples):
+        w = ctl(session.d_mm, d_ref)
+        session.step(w)
+        ds.append(session.d_mm)
+        wv.append(w)
+        if len(ds) >= 10:
+            # Steady: the speed has settled and so has the command; the command jitters by
+            # the encoder quantum through the loop gain, which its tolerance allows for.
+            tail_d = ds[-8:]
+            tail_w = wv[-8:]
+            tol_d = max(2.5 * session.q_mm, 0.005 * abs(d_ref))
+            tol_w = max(0.003 * abs(statistics.fmean(tail_w)), 0.002,
+                        4.0 * session.q_mm * ctl.gain / ctl.model.for_direction(direction).b0)
+            if (max(tail_d) - min(tail_d) <= tol_d and max(tail_w) - min(tail_w) <= tol_w
+                    and abs(statistics.fmean(tail_d) - d_ref) <= 0.05 * abs(d_ref)):
+                return wv
+        if direction * (session.last.y_mm - latest_hold) >= 0:
+            return None
+    return None
+
+
+def _velocity_point(direction: int, w_hold: float, ys: list[float], forces: list[float],
+                    T: float) -> VelocityPoint:
+    """The window's point of the friction-velocity curve, with its drift and ripple."""
+    n = len(ys) - 1
     v = (ys[-1] - ys[0]) / (n * T)
     third = max(n // 3, 1)
     v_first = (ys[third] - ys[0]) / (third * T)

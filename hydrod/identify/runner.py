@@ -183,135 +183,165 @@ def identify(
     as its detail, one `advance` per finished experiment and a `tick` per sample; the caller
     finishes it.
     """
-    opt = options or IdentOptions()
-    session = Session(target, limits, areas)
-    if progress is not None:
-        progress.set_total(planned_experiments(opt))
-        session.on_sample = progress.tick
-
-    def phase(text: str) -> None:
-        if progress is not None:
-            progress.update(detail=text)
-
-    def done() -> None:
-        if progress is not None:
-            progress.advance()
-
-    T = target.period_s
-    q = target.mm_per_count
-    coarse_ramp = opt.coarse_ramp_volts_s * T
-    fine_ramp = opt.fine_ramp_volts_s * T
-    lo = limits.position_min_mm + opt.guard_mm
-    hi = limits.position_max_mm - opt.guard_mm
-    if hi - lo < 4 * opt.end_margin_mm:
-        raise IdentificationError(
-            f"soft limits [{limits.position_min_mm:g}, {limits.position_max_mm:g}] mm leave too "
-            f"little room ({hi - lo:.1f} mm after the {opt.guard_mm:g} mm guards)"
-        )
-    mid = 0.5 * (lo + hi)
+    run = _Run(target, limits, areas, options or IdentOptions(), progress)
     try:
+        return run.all()
+    finally:
+        with contextlib.suppress(Exception):
+            target.command(0.0)
+
+
+class _Run:
+    """One identification, experiment by experiment, in the order of the module docstring."""
+
+    def __init__(self, target: IdentTarget, limits: SafetyLimits, areas: PistonAreas | None,
+                 opt: IdentOptions, progress: ProgressSink | None) -> None:
+        self.opt = opt
+        self.limits = limits
+        self.progress = progress
+        self.session = Session(target, limits, areas)
+        if progress is not None:
+            progress.set_total(planned_experiments(opt))
+            self.session.on_sample = progress.tick
+        self.T = target.period_s
+        self.q = target.mm_per_count
+        self.coarse_ramp = opt.coarse_ramp_volts_s * self.T
+        self.fine_ramp = opt.fine_ramp_volts_s * self.T
+        self.lo = limits.position_min_mm + opt.guard_mm
+        self.hi = limits.position_max_mm - opt.guard_mm
+        if self.hi - self.lo < 4 * opt.end_margin_mm:
+            raise IdentificationError(
+                f"soft limits [{limits.position_min_mm:g}, {limits.position_max_mm:g}] mm "
+                f"leave too little room ({self.hi - self.lo:.1f} mm after the "
+                f"{opt.guard_mm:g} mm guards)"
+            )
+        self.mid = 0.5 * (self.lo + self.hi)
+        self.threshold = opt.moving_threshold_counts * self.q
+        self.v_pos = min(opt.max_speed_mm_s, 30.0)
+
+    def phase(self, text: str) -> None:
+        if self.progress is not None:
+            self.progress.update(detail=text)
+
+    def done(self) -> None:
+        if self.progress is not None:
+            self.progress.advance()
+
+    def all(self) -> IdentificationResult:
+        session = self.session
         session.start()
         settle(session)
         # 1. Coarse break-away where the rod stands: levels for the excitation.
         coarse = []
         for d in (1, -1):
-            phase(f"coarse break-away at {session.last.y_mm:.1f} mm, direction {d:+d}")
-            coarse.append(breakaway(session, d, coarse_ramp, creep_samples=0))
-            done()
-        # 2. Relay + PRBS around mid-stroke, least squares.
-        span = 0.35 * (hi - lo)
-        phase(f"relay + PRBS excitation around {mid:.1f} mm")
-        rec = excite(session, mid, span, coarse[0].volts, coarse[1].volts,
-                     legs=opt.excitation_legs,
-                     target_speed_mm_s=opt.excitation_target_speed_mm_s, seed=opt.seed)
-        done()
-        threshold = opt.moving_threshold_counts * q
-        try:
-            arx = fit_arx_friction(rec.y_mm, rec.w_volts, threshold, rec.in_leg)
-        except FitError as exc:
-            raise IdentificationError(f"least-squares fit: {exc}") from None
+            self.phase(f"coarse break-away at {session.last.y_mm:.1f} mm, direction {d:+d}")
+            coarse.append(breakaway(session, d, self.coarse_ramp, creep_samples=0))
+            self.done()
+        arx = self.excite(coarse)
         model = MotionModel(
             DirModel(arx.pos.a, arx.pos.b0, arx.pos.b1, coarse[0].volts,
                      max(arx.pos.f_c_volts, 0.0)),
             DirModel(arx.neg.a, arx.neg.b0, arx.neg.b1, coarse[1].volts,
                      max(arx.neg.f_c_volts, 0.0)),
         )
-        ctl = VelocityController(model, threshold, limits.max_valve_volts)
-        result = IdentificationResult(period_s=T, arx=arx, coarse=coarse, mid_mm=mid)
-        # 3. Break-away at mid-stroke and near both ends (Fig. 8a).
-        v_pos = min(opt.max_speed_mm_s, 30.0)
-        for pos, dirs in ((mid, (1, -1)),
-                          (limits.position_min_mm + opt.end_margin_mm, (-1, 1)),
-                          (limits.position_max_mm - opt.end_margin_mm, (1, -1))):
-            phase(f"moving to {pos:.1f} mm")
-            move_to(session, ctl, pos, v_pos)
-            done()
-            for d in dirs:
-                phase(f"break-away test at {pos:.1f} mm, direction {d:+d}")
-                result.breakaways.append(fine_breakaway(session, d, coarse_ramp, fine_ramp))
-                done()
+        result = IdentificationResult(period_s=self.T, arx=arx, coarse=coarse, mid_mm=self.mid)
+        self.breakaways(VelocityController(model, self.threshold, self.limits.max_valve_volts),
+                        result)
         # Refine the loop's static friction with the mid-stroke values.
         model = MotionModel(
             dataclasses.replace(model.pos, f_s_volts=result.f_s_pos_volts),
             dataclasses.replace(model.neg, f_s_volts=result.f_s_neg_volts),
         )
-        ctl = VelocityController(model, threshold, limits.max_valve_volts)
-        # 4. Constant-velocity runs in both directions (Fig. 8b).
+        ctl = VelocityController(model, self.threshold, self.limits.max_valve_volts)
+        self.velocity_runs(ctl, model, arx, result)
+        for d in (1, -1):
+            result.velocity_fits[d] = _direction_fit(result.velocity_points, d, self.T, self.q)
+        self.phase(f"moving back to {self.mid:.1f} mm")
+        move_to(session, ctl, self.mid, self.v_pos)
+        self.done()
+        result.samples = session.samples
+        return result
+
+    def excite(self, coarse: list[Breakaway]) -> ArxFit:
+        """2. Relay + PRBS around mid-stroke, least squares."""
+        span = 0.35 * (self.hi - self.lo)
+        self.phase(f"relay + PRBS excitation around {self.mid:.1f} mm")
+        opt = self.opt
+        rec = excite(self.session, self.mid, span, coarse[0].volts, coarse[1].volts,
+                     legs=opt.excitation_legs,
+                     target_speed_mm_s=opt.excitation_target_speed_mm_s, seed=opt.seed)
+        self.done()
+        try:
+            return fit_arx_friction(rec.y_mm, rec.w_volts, self.threshold, rec.in_leg)
+        except FitError as exc:
+            raise IdentificationError(f"least-squares fit: {exc}") from None
+
+    def breakaways(self, ctl: VelocityController, result: IdentificationResult) -> None:
+        """3. Break-away at mid-stroke and near both ends (Fig. 8a)."""
+        opt, limits = self.opt, self.limits
+        for pos, dirs in ((self.mid, (1, -1)),
+                          (limits.position_min_mm + opt.end_margin_mm, (-1, 1)),
+                          (limits.position_max_mm - opt.end_margin_mm, (1, -1))):
+            self.phase(f"moving to {pos:.1f} mm")
+            move_to(self.session, ctl, pos, self.v_pos)
+            self.done()
+            for d in dirs:
+                self.phase(f"break-away test at {pos:.1f} mm, direction {d:+d}")
+                result.breakaways.append(fine_breakaway(self.session, d, self.coarse_ramp,
+                                                        self.fine_ramp))
+                self.done()
+
+    def velocity_runs(self, ctl: VelocityController, model: MotionModel, arx: ArxFit,
+                      result: IdentificationResult) -> None:
+        """4. Constant-velocity runs in both directions (Fig. 8b)."""
+        opt, T = self.opt, self.T
         K = min(arx.pos.k_mm_s_per_volt(T), arx.neg.k_mm_s_per_volt(T))
         if not K > 0:
             K = math.inf  # no integrator gain from the fit: the stroke limits the speed
-        run_len = hi - lo
+        run_len = self.hi - self.lo
         # The fastest run needs the minimum window plus ~10 samples to get up to speed and
         # stop; where a plant takes longer, the top speed comes down run by run (below).
         v_room = run_len / ((opt.velocity_min_window_samples + 10) * T)
         v_top = min(opt.max_speed_mm_s, v_room,
-                    K * (0.8 * limits.max_valve_volts - max(model.pos.f_c_volts,
-                                                             model.neg.f_c_volts)))
+                    K * (0.8 * self.limits.max_valve_volts - max(model.pos.f_c_volts,
+                                                                  model.neg.f_c_volts)))
         if not v_top > 0:
             raise IdentificationError(f"no usable speed for the constant-velocity runs ({v_top})")
         v_lo = opt.min_speed_mm_s if opt.min_speed_mm_s <= 0.6 * v_top else 0.4 * v_top
-        n_v = opt.velocity_steps
         # Per direction, the lowest speed moves up when a run there was not steady (a drive
         # can oscillate just above the Stribeck region), and the top speed down when the
         # stroke left too short a window; the steps spread between the two.
         low = {1: v_lo, -1: v_lo}
         top = {1: v_top, -1: v_top}
-        for i in range(n_v):
+        for i in range(opt.velocity_steps):
             for _rep in range(opt.velocity_repeats):
                 for d in (1, -1):
-                    start, end = (lo, hi) if d > 0 else (hi, lo)
-                    for _attempt in range(8):
-                        v = low[d] + (top[d] - low[d]) * i / (n_v - 1)
-                        phase(f"constant velocity {d * v:+.1f} mm/s")
-                        try:
-                            point = constant_velocity(
-                                session, ctl, d, v, start, end,
-                                min_window_samples=opt.velocity_min_window_samples)
-                        except ShortWindowError:
-                            # At the lowest step the speed would not settle (an oscillating
-                            # drive): go faster; at the others the stroke ran out: go slower.
-                            if i == 0:
-                                low[d] = min(1.15 * low[d], 0.8 * top[d])
-                            else:
-                                top[d] = max(0.85 * top[d], 1.2 * low[d])
-                            continue
-                        break
-                    else:
-                        raise IdentificationError(
-                            f"constant-velocity runs, direction {d:+d}: no speed left a "
-                            f"window of {opt.velocity_min_window_samples} samples"
-                        )
+                    point = self.velocity_point(ctl, d, i, low, top)
                     result.velocity_points.append(point)
-                    done()
-                    if i == 0 and not point.steady(T, q):
+                    self.done()
+                    if i == 0 and not point.steady(T, self.q):
                         low[d] = min(1.15 * low[d], 0.8 * top[d])
-        for d in (1, -1):
-            result.velocity_fits[d] = _direction_fit(result.velocity_points, d, T, q)
-        phase(f"moving back to {mid:.1f} mm")
-        move_to(session, ctl, mid, v_pos)
-        done()
-        result.samples = session.samples
-        return result
-    finally:
-        with contextlib.suppress(Exception):
-            target.command(0.0)
+
+    def velocity_point(self, ctl: VelocityController, d: int, i: int, low: dict[int, float],
+                       top: dict[int, float]) -> VelocityPoint:
+        """One constant-velocity run at step i, retried at another speed when its window
+        came out too short."""
+        opt, n_v = self.opt, self.opt.velocity_steps
+        start, end = (self.lo, self.hi) if d > 0 else (self.hi, self.lo)
+        for _attempt in range(8):
+            v = low[d] + (top[d] - low[d]) * i / (n_v - 1)
+            self.phase(f"constant velocity {d * v:+.1f} mm/s")
+            try:
+                return constant_velocity(self.session, ctl, d, v, start, end,
+                                         min_window_samples=opt.velocity_min_window_samples)
+            except ShortWindowError:
+                # At the lowest step the speed would not settle (an oscillating drive): go
+                # faster; at the others the stroke ran out: go slower.
+                if i == 0:
+                    low[d] = min(1.15 * low[d], 0.8 * top[d])
+                else:
+                    top[d] = max(0.85 * top[d], 1.2 * low[d])
+        raise IdentificationError(
+            f"constant-velocity runs, direction {d:+d}: no speed left a window of "
+            f"{opt.velocity_min_window_samples} samples"
+        )

@@ -205,6 +205,18 @@ def fig_friction(run: RunData, cmp: FrictionComparison) -> Figure:
         sub.append(f"correlation {stats['correlation']:.2f}")
     ax.set_title(_title(run, "Friction force: measured vs estimated"
                         + (f" ({', '.join(sub)})" if sub else "")))
+    notes = _friction_notes(cmp, stats, fitted)
+    if notes:
+        fig.text(0.01, 0.01, "\n".join(notes), fontsize=8.5, color="0.3", va="bottom")
+    ax.set_xlabel(time_axis(run).label)
+    fig.tight_layout(rect=(0, 0.03 + 0.025 * len(notes), 1, 1))
+    return fig
+
+
+def _friction_notes(cmp: FrictionComparison, stats: dict[str, Any],
+                    fitted: float | None) -> list[str]:
+    """Fig. 12's footnotes: the problems, where each plant fact came from, the factors."""
+    facts = cmp.facts
     notes = list(cmp.problems)
     by_source: dict[str, list[str]] = {}
     for key, src in sorted(facts.source.items()):
@@ -218,11 +230,7 @@ def fig_friction(run: RunData, cmp: FrictionComparison) -> Figure:
     if stats["rms_difference_n"] is not None:
         notes.append(f"statistics over {stats['samples']} samples in motion "
                      f"(|v| > {stats['moving_threshold_mm_s']} mm/s)")
-    if notes:
-        fig.text(0.01, 0.01, "\n".join(notes), fontsize=8.5, color="0.3", va="bottom")
-    ax.set_xlabel(time_axis(run).label)
-    fig.tight_layout(rect=(0, 0.03 + 0.025 * len(notes), 1, 1))
-    return fig
+    return notes
 
 
 def fig_timing(run: RunData) -> Figure:
