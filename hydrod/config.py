@@ -485,6 +485,11 @@ class LoggingConfig(_Model):
     """the lowest level of log line written"""
     status_line: bool = True
     """a live one-line status on a tty (<= 2 Hz)"""
+    on_failure: Literal["stop", "continue"] = "stop"
+    """when the run log cannot be written (disk full, EFBIG, an I/O error): stop (a
+    LOG_FAILURE fault: valve null, disarm; a run that cannot be logged must not go on) or
+    continue (keep controlling, unlogged, with a warning every 10 s counting the records
+    lost)"""
 
 
 class SchedulingConfig(_Model):

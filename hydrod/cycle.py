@@ -46,6 +46,9 @@ The decisions, in the order a cycle takes them:
 * The command: the safety clamp and the stuck-encoder / non-finite checks; any fault this
   cycle nulls the command in this very cycle and latches (the first cause stays latched);
   the caller disarms the board (`CycleResult.new_fault`).
+* The run log failed (`log_failed`, between cycles): with `logging.on_failure: stop` (the
+  default) a LOG_FAILURE fault while commanding; with `continue` nothing changes here (the
+  loop warns every 10 s).
 * After the cycle (`next_action`): with `fault_policy: stop` a latched fault ends the run; a
   lost link reconnects (when enabled) or ends it; a silent or reset board with
   `reconnect.auto_rearm` reconnects and re-arms (`rearmed`), restarting the trajectory where
@@ -406,6 +409,14 @@ class CycleCore:
         return new[0] if new else None
 
     # ---- state outside the cycle ---------------------------------------------------------
+
+    def log_failed(self, detail: str) -> Fault | None:
+        """The run log cannot be written any more: the new fault per `logging.on_failure`."""
+        if self.cfg.logging.on_failure != "stop":
+            return None
+        new: list[Fault] = []
+        self._fault(Fault(FaultReason.LOG_FAILURE, detail), new)
+        return new[0] if new else None
 
     def rearmed(self) -> None:
         """The board was re-armed (reset request or reconnect): clear the latched fault and

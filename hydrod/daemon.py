@@ -236,11 +236,12 @@ def _session_taken(driver: BoardDriver) -> dict[str, Any] | None:
 
 def open_run_logger(cfg: HydrodConfig, controller: Controller,
                     metadata: Mapping[str, Mapping[str, str]],
-                    live: LiveConfig | None = None) -> RunLogger:
+                    live: LiveConfig | None = None, **logger_kw: Any) -> RunLogger:
     """The run's MCAP logger as the daemon opens it: the sample channel of the controller's
     record layout (hydrod.cycle.sample_layout: its schema, and its flattening as the encoder,
     run in the writer thread), with cfg.logging's directory, flush interval, rotation and
-    prefix; feeding `hydrod live` if `live.enabled`."""
+    prefix; feeding `hydrod live` if `live.enabled`. `logger_kw`: more RunLogger arguments
+    (a test's `opener`)."""
     layout = sample_layout(controller)
     tap = LiveTap(live.socket) if live is not None and live.enabled else None
     return RunLogger(
@@ -254,6 +255,7 @@ def open_run_logger(cfg: HydrodConfig, controller: Controller,
         prefix=cfg.logging.prefix,
         live=tap,
         live_period_s=live.period_s if live is not None else DEFAULT_LIVE_PERIOD_S,
+        **logger_kw,
     )
 
 

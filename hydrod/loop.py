@@ -65,6 +65,8 @@ STATUS_INTERVAL_NS = 500_000_000
 #: unplugged, or silent): it is still sent, but waiting the handshake timeout for an ack that
 #: will not come only delays the exit (a board that is alive acks within a few ms).
 SILENT_BOARD_ACK_S = 0.2
+#: While the run goes on unlogged (logging.on_failure: continue), a warning this often.
+LOG_FAILURE_WARN_NS = 10_000_000_000
 #: Off a terminal, a `progress` line goes to the log this often (on a tty: the status line).
 PROGRESS_INTERVAL_NS = 10_000_000_000
 #: While reconnecting, the loop wakes this often to stay responsive to a stop and to keep
@@ -77,7 +79,14 @@ _WARNED_EVENTS = frozenset({"bus_anomaly", "foreign_reply", "board_armed_unexpec
 
 
 class SampleSink(Protocol):
-    """What the loop needs of a logger (hydrod.logs.mcap_log.RunLogger). Must not block."""
+    """What the loop needs of a logger (hydrod.logs.mcap_log.RunLogger). Must not block;
+    `failure` is set (not raised) once it cannot write, `lost` counts the records not written."""
+
+    @property
+    def failure(self) -> Any: ...
+
+    @property
+    def lost(self) -> int: ...
 
     def log_sample(self, log_time_ns: int, record: SampleRecord) -> None: ...
 
@@ -428,6 +437,8 @@ class ControlLoop:
         self._errors = ErrorStats()
         self._last_control: Telemetry | None = None
         self._link_errors_seen = 0
+        self._log_failure_seen = False
+        self._log_failure_throttle = Throttle(log, LOG_FAILURE_WARN_NS)
 
     @property
     def clock(self) -> Callable[[], int]:
@@ -567,6 +578,8 @@ class ControlLoop:
                          NAN if rec.compute_us is None else rec.compute_us, rec.sync_to_cmd_us)
         self._window.log_call_us.append((clock() - t_log) / 1e3)
         self._last = rec
+        if self.sink.failure is not None:
+            self._log_failure(t_log)
         if rec.control is not None:
             self._errors.add(rec.control.e_mm)
             self._last_control = rec.control
@@ -582,6 +595,20 @@ class ControlLoop:
 
     # ---- faults, link loss, reset --------------------------------------------------------------
 
+    def _log_failure(self, now_ns: int) -> None:
+        """The run log failed (the writer logged the cause at once): a fault under
+        logging.on_failure stop, else a warning every 10 s with the records lost so far."""
+        failure = self.sink.failure
+        if not self._log_failure_seen:
+            self._log_failure_seen = True
+            fault = self.core.log_failed(f"the run log failed: {failure.describe()}")
+            if fault is not None:
+                self._report_fault(fault)
+                return
+        if self.cfg.logging.on_failure == "continue":
+            self._log_failure_throttle.warn("running_unlogged", now_ns, cycle=self.cycle,
+                                            lost=self.sink.lost, error=failure.describe())
+
     def _report(self, res: CycleResult, now_ns: int) -> None:
         """What the cycle found, out to the board (DISARM) and the logs."""
         if res.missed_warning:
@@ -594,8 +621,11 @@ class ControlLoop:
         fault = res.new_fault
         if res.disarm and fault is None and self.driver.connected:
             self.event("disarm_sent", disarmed=self._disarm())
-        if fault is None:
-            return
+        if fault is not None:
+            self._report_fault(fault)
+
+    def _report_fault(self, fault: Fault) -> None:
+        """A fault the core latched: disarm the board, log it (journal and run log)."""
         latched = self.core.latched or fault
         disarmed = self._disarm() if self.driver.connected else False
         self.log.error("fault", reason=latched.reason.name, code=int(latched.reason),

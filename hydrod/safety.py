@@ -34,6 +34,7 @@ class FaultReason(IntEnum):
     BOARD_RESTARTED = 12  # the board's clock jumped: it restarted, or the SAMPLE is not its own
     FOREIGN_COMMANDER = 13  # a command on the bus for this board that hydrod did not send
     DUPLICATE_SAMPLE = 14  # a second SAMPLE for one SYNC: a second responder on the bus
+    LOG_FAILURE = 15  # the run log cannot be written (logging.on_failure: stop)
 
 
 @dataclass(frozen=True, slots=True)

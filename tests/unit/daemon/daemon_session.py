@@ -69,9 +69,9 @@ class Session:
 
 
 @contextmanager
-def session(cfg: HydrodConfig) -> Iterator[Session]:
+def session(cfg: HydrodConfig, **logger_kw: Any) -> Iterator[Session]:
     """Started, handshaken and armed, like daemon.run_daemon, but the board outlives the loop
-    until the test has looked at it."""
+    until the test has looked at it (`logger_kw`: more RunLogger arguments)."""
     driver = make_driver(cfg.link)
     driver.start()
     logger: RunLogger | None = None
@@ -79,7 +79,8 @@ def session(cfg: HydrodConfig) -> Iterator[Session]:
         driver.connect()
         driver.handshake()
         built = build_control(cfg)
-        logger = open_run_logger(cfg, built.controller, {"config": {"source": "test"}})
+        logger = open_run_logger(cfg, built.controller, {"config": {"source": "test"}},
+                                 **logger_kw)
         loop = ControlLoop(cfg, driver, CycleCore(cfg, built.controller, built.reference),
                            logger, structlog.get_logger("test"))
         driver.arm()

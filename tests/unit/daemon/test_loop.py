@@ -8,6 +8,7 @@ and checks the last VALVE_CMD hydrod sent, the latched reason, and the MCAP log.
 from __future__ import annotations
 
 import math
+from typing import Any
 import threading
 import time
 from pathlib import Path
@@ -527,3 +528,61 @@ def test_off_a_terminal_the_run_logs_its_progress_every_10_s(tmp_path: Path) -> 
     assert progress[0]["eta_s"] == pytest.approx(15.0, abs=0.2)
     assert all(p["missed"] == 0 and p["fault"] is None and p["rms_e_mm"] > 0
                for p in progress)
+
+
+def _filling_opener(room: int) -> Any:
+    """Log files on a disk that fills after `room` bytes (ENOSPC from then on)."""
+    import errno as errno_codes
+    import io
+    import os
+
+    class Filling(io.RawIOBase):
+        def __init__(self, path: Path) -> None:
+            self._f = open(path, "xb", buffering=0)  # noqa: SIM115 - closed by close()
+            self.room = room
+
+        def writable(self) -> bool:
+            return True
+
+        def write(self, b: Any) -> int:
+            if self.room <= 0:
+                raise OSError(errno_codes.ENOSPC, os.strerror(errno_codes.ENOSPC))
+            n = self._f.write(bytes(b)[: self.room]) or 0
+            self.room -= n
+            return n
+
+        def close(self) -> None:
+            self._f.close()
+            super().close()
+
+    return Filling
+
+
+def test_a_run_log_that_fails_is_a_fault_with_the_valve_null(tmp_path: Path) -> None:
+    """Disk full mid-run (logging.on_failure: stop, the default): LOG_FAILURE, the board
+    disarmed with its valve null, exit 1, and the logger counts what it lost."""
+    cfg = sim_config(tmp_path, logging={"directory": str(tmp_path / "runs"),
+                                        "status_line": False, "flush_interval_s": 0.2})
+    with session(cfg, opener=_filling_opener(5_000)) as s:  # the header fits, a chunk not
+        result = s.loop.run(60 * s.cfg.loop_period_s)
+        status = s.board_status()
+        assert result.exit_code == 1 and result.fault is not None, result
+        assert result.fault.reason == FaultReason.LOG_FAILURE
+        assert "No space left" in result.fault.detail
+        assert status["state"] != "ARMED" and status["valve_volts"] == 0.0
+        assert s.logger.lost > 0
+        assert result.cycles < 40  # stopped at the failure (~0.2 s), not at the end
+
+
+def test_with_on_failure_continue_the_run_goes_on_unlogged_and_says_so(tmp_path: Path) -> None:
+    import structlog
+
+    cfg = sim_config(tmp_path, logging={"directory": str(tmp_path / "runs"),
+                                        "status_line": False, "on_failure": "continue",
+                                        "flush_interval_s": 0.2})
+    with session(cfg, opener=_filling_opener(5_000)) as s, \
+            structlog.testing.capture_logs() as logs:
+        result = s.loop.run(40 * s.cfg.loop_period_s)
+    assert result.exit_code == 0 and result.fault is None, result
+    warned = [e for e in logs if e["event"] == "running_unlogged"]
+    assert warned and warned[0]["lost"] > 0
