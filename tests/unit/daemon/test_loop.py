@@ -8,10 +8,10 @@ and checks the last VALVE_CMD hydrod sent, the latched reason, and the MCAP log.
 from __future__ import annotations
 
 import math
-from typing import Any
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
