@@ -78,6 +78,14 @@ class _ResetWhenHeld:
     def log_timing(self, log_time_ns: int, stats: Any) -> None:
         self.logger.log_timing(log_time_ns, stats)
 
+    @property
+    def failure(self) -> Any:
+        return self.logger.failure
+
+    @property
+    def lost(self) -> int:
+        return self.logger.lost
+
 
 def held_and_reset_run(cfg: HydrodConfig) -> list[Path]:
     """fault_policy hold: the fault is held for 8 cycles, then a reset re-arms the loop."""
