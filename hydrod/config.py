@@ -24,6 +24,7 @@ from pydantic import (
 from pydantic_core import ErrorDetails
 
 from firmware_protocol.scaling import Calibration
+from hydrod.service import config as service_config
 from sim_target.config import SimConfig
 
 
@@ -440,6 +441,8 @@ class SchedulingConfig(_Model):
 
 # ---- top level ----------------------------------------------------------------------
 
+service_config.bind_forward_refs(globals())
+
 
 class HydrodConfig(_Model):
     link: LinkConfig
@@ -468,6 +471,9 @@ class HydrodConfig(_Model):
     sim: SimConfig | None = Field(
         default=None, description="the virtual board's config for `hydrod sim --config` (this file)"
     )
+    experiments: dict[service_config.ExperimentName, service_config.ExperimentConfig] = Field(
+        default_factory=dict, description="what `hydrod ctl start NAME` runs (hydrod serve)")
+    service: service_config.ServiceConfig = service_config.ServiceConfig()
 
     @model_validator(mode="before")
     @classmethod

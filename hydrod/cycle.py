@@ -36,11 +36,37 @@ The decisions, in the order a cycle takes them:
   lost link reconnects (when enabled) or ends it; a silent or reset board with
   `reconnect.auto_rearm` reconnects and re-arms (`rearmed`), restarting the trajectory where
   the rod is.
+
+The service (`hydrod serve`, `service=True`) changes what happens around the cycle, never in
+it; its state changes are made between cycles by the hooks below, and take effect at the next
+cycle (the loop logs each as an event with that cycle, and hydrod replay calls the same hook
+there):
+
+* `arm` (IDLE -> HOLDING): at the next sample the controller is reset where the rod is and
+  holds that position (r = y there); its estimates are the ones carried so far.
+* `start` (HOLDING -> RUNNING): an experiment (`Plan`): its controller takes over from the
+  holding one bumplessly (hydrod.control.transfer: the old controller's command for that
+  sample, on the experiment's r, is the new one's), with the estimates carried over, fresh,
+  or given; r = r_hold + reference(k - k0) (relative) from the start cycle k0.
+* `switch_controller` (HOLDING/RUNNING): another mode or gains, bumplessly, at the next
+  sample; `switch_reference` (RUNNING): another reference, keeping the experiment's anchor
+  and phase; the step in r it would make decays with `service.reference_transfer_s` instead
+  (bumpless).
+* `hold` (RUNNING -> HOLDING), and the experiment's end (`tick`: its duration reached, or a
+  fault): hold where the rod is at that sample, the step in r decaying the same way.
+* `disarm` (-> IDLE), `reset_fault` (FAULT -> IDLE), `connected` / `link_down`.
+* Under the service a fault never ends the run (`next_action` continues or reconnects, never
+  re-arms by itself); a lost link while idle is no fault (CONNECTING); a board fault seen
+  while idle latches (IDLE -> FAULT): the operator must see and reset it.
+* `checkpoint` / `resume`: the core's whole state where an experiment starts (logged in the
+  experiment's file, so replay starts from the carried values).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
@@ -48,16 +74,23 @@ from typing import Any
 from firmware_protocol.messages import Fault as FaultFrame
 from firmware_protocol.messages import FaultCode, Sample
 from hydrod.config import HydrodConfig
-from hydrod.control import Controller
+from hydrod.control import Controller, ControllerParams, make_controller, transfer
 from hydrod.control.base import Telemetry
+from hydrod.control.mrac import MracController
 from hydrod.control.reference import Reference
-from hydrod.lifecycle import State
+from hydrod.lifecycle import State, check_transition
 from hydrod.record import Layout, logged, nested
 from hydrod.safety import Fault, FaultReason, SafetyMonitor
 
 #: The version of the sample record's layout and of the event inputs replay needs; logged in
 #: the run metadata (`run.log_format`). hydrod replay refuses other versions by name.
-LOG_FORMAT = 2
+#: 3: the service's state changes as events, experiments started from a checkpoint (2 is
+#: still replayed: a log of format 2 is a format-3 run log without them).
+LOG_FORMAT = 3
+#: The formats this hydrod replays.
+REPLAYED_FORMATS = frozenset({2, 3})
+#: The version of `CycleCore.checkpoint`'s data.
+CHECKPOINT_FORMAT = 1
 
 SAMPLE_SCHEMA_NAME = "hydrod.Sample"
 
@@ -126,6 +159,47 @@ def sample_layout(controller: Controller | None) -> Layout:
     )
 
 
+class AnyControllerLayout:
+    """The sample channel of a log whose controller may change mode (hydrod serve's files):
+    the union of every controller's telemetry fields (θ̂ sized for the largest mode); a
+    field the record's controller does not have is absent (null) in that sample."""
+
+    def __init__(self) -> None:
+        from hydrod.control.mrac import MracTelemetry
+        from hydrod.control.pid import PidTelemetry
+
+        self.title = SAMPLE_SCHEMA_NAME
+        mrac = self._layout(MracTelemetry, MAX_THETA)
+        pid = self._layout(PidTelemetry, 0)
+        names = list(mrac.names)
+        extra = [n for n in pid.names if n not in mrac.by_name]
+        at = names.index("dac_counts")
+        self.names: tuple[str, ...] = tuple(names[:at] + extra + names[at:])
+        by_name = {**pid.by_name, **mrac.by_name}
+        self.fields = tuple(by_name[n] for n in self.names)
+        self.by_name = by_name
+        self._layouts: dict[tuple[type | None, int], Layout] = {}
+
+    @staticmethod
+    def _layout(telemetry: type | None, n_theta: int) -> Layout:
+        return Layout(SampleRecord, title=SAMPLE_SCHEMA_NAME, description="",
+                      nested_types={"control": telemetry},
+                      sizes={"theta": n_theta} if n_theta else {})
+
+    def flatten(self, record: SampleRecord) -> dict[str, int | float]:
+        control = record.control
+        kind = None if control is None else type(control)
+        n = len(getattr(control, "theta", ()))
+        layout = self._layouts.get((kind, n))
+        if layout is None:
+            layout = self._layouts[(kind, n)] = self._layout(kind, n)
+        return layout.flatten(record)
+
+
+#: θ̂'s length in the largest MRAC mode ("both").
+MAX_THETA = 10
+
+
 class Estimator:
     """Counts -> engineering units, and a backward-difference velocity (optionally filtered)."""
 
@@ -189,29 +263,124 @@ class CycleResult:
     events: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
 
 
+@dataclass(slots=True)
+class Trajectory:
+    """r(k) of what the core commands: an experiment's reference, or a hold (no reference:
+    r = r0), anchored at r0 from `start_cycle` on, plus a bumpless-transfer offset that decays
+    by `decay` per cycle from `offset_cycle` (0 when there is none)."""
+
+    reference: Reference | None
+    relative: bool = True
+    r0_mm: float | None = None  # set at the first sample (relative or hold: y there)
+    start_cycle: int = 0
+    offset_mm: float = 0.0
+    offset_cycle: int = 0
+    decay: float = 1.0
+
+    def anchor(self, cycle: int, y_mm: float) -> None:
+        self.r0_mm = y_mm if (self.relative or self.reference is None) else 0.0
+        self.start_cycle = cycle
+
+    def raw(self, cycle: int) -> float:
+        """r(k) without the transfer offset."""
+        assert self.r0_mm is not None
+        if self.reference is None:
+            return self.r0_mm
+        return self.r0_mm + self.reference(cycle - self.start_cycle)
+
+    def __call__(self, cycle: int) -> float:
+        r = self.raw(cycle)
+        if self.offset_mm != 0.0:
+            r += self.offset_mm * self.decay ** (cycle - self.offset_cycle)
+        return r
+
+    def blend_from(self, old_r_mm: float, cycle: int, decay: float) -> None:
+        """Start here from `old_r_mm` (bumpless): the step to r(k) decays by `decay`/cycle."""
+        self.offset_mm = old_r_mm - self.raw(cycle)
+        self.offset_cycle = cycle
+        self.decay = decay
+
+    def as_dict(self) -> dict[str, Any]:
+        if self.reference is not None:
+            raise ValueError("a running experiment's trajectory is not checkpointed")
+        return {"r0_mm": self.r0_mm, "start_cycle": self.start_cycle,
+                "offset_mm": self.offset_mm, "offset_cycle": self.offset_cycle,
+                "decay": self.decay}
+
+    @classmethod
+    def hold_from(cls, data: Mapping[str, Any]) -> Trajectory:
+        r0 = data["r0_mm"]
+        return cls(None, True, None if r0 is None else float(r0), int(data["start_cycle"]),
+                   float(data["offset_mm"]), int(data["offset_cycle"]), float(data["decay"]))
+
+
+@dataclass(frozen=True, slots=True)
+class Plan:
+    """An experiment as the core runs it (hydrod.service.experiments builds it from the
+    config: the same for the live service and for replay)."""
+
+    name: str
+    params: ControllerParams
+    reference: Reference
+    relative: bool = True
+    duration_cycles: int | None = None
+    #: where its estimates start: "carry" (the running ones), "fresh" (its params' own start),
+    #: or explicit values
+    estimates: str | transfer.Estimates = "carry"
+    then: State = State.HOLDING
+
+
+@dataclass(slots=True)
+class _Switch:
+    """A change waiting for the next commanded sample (made bumplessly there)."""
+
+    params: ControllerParams | None = None
+    carried: transfer.Estimates | None = None
+    fresh: bool = False  # the new controller's own start estimates, not `carried`
+    trajectory: Trajectory | None = None
+    blend: bool = True  # decay the step in r (a reference switch, a hold)
+
+
+#: Commanded samples the core remembers for a take-over (a PID's past for an MRAC).
+HISTORY = 3
+
+
 class CycleCore:
     """The per-cycle decisions of the module docstring, for one run's config."""
 
     def __init__(self, cfg: HydrodConfig, controller: Controller | None = None,
-                 reference: Reference | None = None, *, state: State = State.RUNNING) -> None:
+                 reference: Reference | None = None, *, state: State = State.RUNNING,
+                 params: ControllerParams | None = None, service: bool = False) -> None:
         self.cfg = cfg
         self.cal = cfg.calibration.to_calibration()
         self.safety = SafetyMonitor(cfg.safety, self.cal, cfg.period_s)  # plant time
         self.estimator = Estimator(cfg)
         self.controller = controller
-        self.reference = reference
-        self.relative = bool(getattr(cfg.reference, "relative_to_start", True))
+        #: the controller's parameters (needed to switch bumplessly; None: no switching)
+        self.params = params
+        self.trajectory = Trajectory(reference,
+                                     bool(getattr(cfg.reference, "relative_to_start", True)))
         self.hold_on_miss = cfg.safety.missed_sample_command == "hold"
         board = getattr(cfg.link, "board", None)
         self.lockstep = getattr(board, "timing", None) == "lockstep"
+        self.service = service
         self.state = state
         self.samples = 0
         self.missed = 0
         self.resets = 0  # controller resets: the (re)starts of the trajectory
-        self._r0_mm: float | None = None
-        self._start_cycle = 0
+        self.latched_cycle: int | None = None  # the cycle the latched fault came in
+        #: the running experiment (None: none), the cycle it started and its end cycle
+        self.experiment: Plan | None = None
+        self.experiment_cycle = 0
+        self.experiment_end: int | None = None
+        #: the MRAC estimates carried between controllers (None: the config's start)
+        self.estimates: transfer.Estimates | None = None
+        self._switch: _Switch | None = None
+        self._cycle = 0
         self._last_dac = 0
         self._last_count: int | None = None
+        self._hist_y: deque[float] = deque(maxlen=HISTORY)
+        self._hist_w: deque[float] = deque(maxlen=HISTORY)
         self._pending: tuple[SampleRecord, Fault | None, bool, list[Fault],
                              list[tuple[str, dict[str, Any]]], bool] | None = None
 
@@ -223,6 +392,19 @@ class CycleCore:
     def latched(self) -> Fault | None:
         return self.safety.latched
 
+    @property
+    def reference(self) -> Reference | None:
+        """The reference of the running trajectory (None while holding)."""
+        return self.trajectory.reference
+
+    @property
+    def relative(self) -> bool:
+        return self.trajectory.relative
+
+    def _set_state(self, state: State) -> None:
+        check_transition(self.state, state)
+        self.state = state
+
     # ---- one cycle ----------------------------------------------------------------------
 
     def begin(self, cycle: int, t_mono_ns: int, sample: Sample | None, *,
@@ -232,6 +414,7 @@ class CycleCore:
         included; the SYNC seq is it mod 256)."""
         if self._pending is not None:
             raise RuntimeError("begin() twice without finish()")
+        self._cycle = cycle
         nan = math.nan
         rec = SampleRecord(cycle, cycle & 0xFF, t_mono_ns, int(self.state))
         events: list[tuple[str, dict[str, Any]]] = []
@@ -240,13 +423,19 @@ class CycleCore:
         if overrun is not None:
             self._fault(overrun, new)
         if link_lost is not None:
-            # Latched even when not commanding: a held fault's run must not look recoverable.
-            self._fault(Fault(FaultReason.LINK_LOST, link_lost), new, latch_idle=True)
+            if self.service and not self.commanding:
+                # Nothing was commanded: no fault; reconnecting (a held fault stays).
+                if self.state is State.IDLE:
+                    self._set_state(State.CONNECTING)
+            else:
+                # Latched even when not commanding: a held fault's run must not look
+                # recoverable.
+                self._fault(Fault(FaultReason.LINK_LOST, link_lost), new, latch_idle=True)
         for f in board_faults:
-            if self.commanding:
+            if self.commanding or (self.service and self.state is State.IDLE):
                 self._fault(Fault(FaultReason.BOARD_FAULT,
                                   f"board FAULT frame {f.code.name} (info {f.info})", f.code),
-                            new)
+                            new, latch_idle=True)
             elif f.code == FaultCode.BOARD_RESET:
                 events.append(("board_reset", {}))
         fault: Fault | None = None
@@ -271,6 +460,10 @@ class CycleCore:
             fault = self.safety.check_sample(cycle, sample, y, p_a, p_b)
             count_changed = self._last_count is None or sample.encoder_count != self._last_count
             self._last_count = sample.encoder_count
+        if (fault is not None and self.service and self.state is State.IDLE
+                and fault.reason == FaultReason.BOARD_FAULT):
+            self._fault(fault, new, latch_idle=True)  # the board's own latched fault
+            fault = None
         commanding = self.commanding and fault is None and sample is not None
         self._pending = (rec, fault, count_changed, new, events,
                          link_lost is None and sample is None)
@@ -313,17 +506,24 @@ class CycleCore:
                        board_faults=board_faults)
         if not m.commanding or self.controller is None:
             return self.finish(None)
-        if self._r0_mm is None:
-            self._r0_mm = m.y_mm if self.relative else 0.0
-            self._start_cycle = cycle
-            self.controller.reset(m.y_mm)
-            self.resets += 1
+        traj = self.trajectory
+        events: list[tuple[str, dict[str, Any]]] = []
+        if traj.r0_mm is None:
+            self._fresh_start(cycle, m.y_mm)
+            traj = self.trajectory
+        elif self._switch is not None:
+            events.append(self._take_over(cycle, m.y_mm, r_mm))
+            traj = self.trajectory
         if r_mm is None:
-            if self.reference is None:
+            if traj.reference is None and self.state is State.RUNNING:
                 raise RuntimeError("CycleCore.step: no reference configured and no r_mm given")
-            r_mm = self._r0_mm + self.reference(cycle - self._start_cycle)
+            r_mm = traj(cycle)
         w = self.controller.step(r_mm, m.y_mm)
-        return self.finish(w, self.controller.telemetry())
+        self._hist_y.appendleft(m.y_mm)
+        self._hist_w.appendleft(w)
+        res = self.finish(w, self.controller.telemetry())
+        res.events.extend(events)
+        return res
 
     def write_failed(self, result: CycleResult, detail: str) -> Fault | None:
         """The VALVE_CMD of `result` could not be sent (the link died): the record says null,
@@ -338,6 +538,204 @@ class CycleCore:
             result.new_fault = new[0]
         return new[0] if new else None
 
+    # ---- starting and switching within a cycle ---------------------------------------------
+
+    def _fresh_start(self, cycle: int, y_mm: float) -> None:
+        """The first commanded sample of a (re)start: the controller is reset where the rod
+        is (adapted parameters kept) and the trajectory anchored there."""
+        assert self.controller is not None
+        sw, self._switch = self._switch, None
+        if sw is not None:  # nothing ran before: no bump to avoid, take the change as it is
+            if sw.params is not None:
+                self.controller = self._build(sw.params, None if sw.fresh else sw.carried)
+            if sw.trajectory is not None:
+                self.trajectory = sw.trajectory
+        self.trajectory.anchor(cycle, y_mm)
+        self.controller.reset(y_mm)
+        self.resets += 1
+        self._hist_y.clear()
+        self._hist_w.clear()
+
+    def _take_over(self, cycle: int, y_mm: float, r_override: float | None
+                   ) -> tuple[str, dict[str, Any]]:
+        """Apply the waiting switch at this sample, bumplessly (module docstring)."""
+        sw, self._switch = self._switch, None
+        assert sw is not None and self.controller is not None
+        old_traj = self.trajectory
+        r_old = old_traj(cycle) if r_override is None else r_override
+        if sw.trajectory is not None:
+            new_traj = sw.trajectory
+            if new_traj.r0_mm is None:
+                # A hold starts where the rod is; an experiment from the held position.
+                new_traj.anchor(cycle, y_mm if new_traj.reference is None else r_old)
+            if sw.blend:
+                new_traj.blend_from(r_old, cycle, self._decay())
+            self.trajectory = new_traj
+        r_new = self.trajectory(cycle) if r_override is None else r_override
+        fields: dict[str, Any] = {"r_old_mm": r_old, "r_new_mm": r_new}
+        if sw.params is not None and self.params is not None:
+            # The old controller's command for this sample (on the new r): what no switch
+            # would have sent; the new controller is prepared to send it too.
+            w_target = transfer.clone(self.controller, self.params).step(r_new, y_mm)
+            carried = None if sw.fresh else (sw.carried or self._current_estimates())
+            to = transfer.take_over(self.controller, sw.params, r_mm=r_new, y_mm=y_mm,
+                                    w_target=w_target, carried=carried,
+                                    history=transfer.History(tuple(self._hist_y),
+                                                             tuple(self._hist_w)),
+                                    same_theta=sw.carried is None)
+            self._remember_estimates()
+            self.controller, self.params = to.controller, sw.params
+            fields.update(mode=sw.params.mode, w_target_volts=w_target, method=to.method,
+                          absorbed=to.absorbed)
+        return "switched", fields
+
+    def _decay(self) -> float:
+        tau = self.cfg.service.reference_transfer_s
+        return math.exp(-self.cfg.period_s / tau)
+
+    def _build(self, params: ControllerParams, carried: transfer.Estimates | None
+               ) -> Controller:
+        c = make_controller(params)
+        if carried is not None and isinstance(c, MracController):
+            c.theta = transfer.theta_from_estimates(c, carried)
+        self.params = params
+        return c
+
+    def _current_estimates(self) -> transfer.Estimates | None:
+        est = transfer.estimates_of(self.controller) if self.controller is not None else None
+        return transfer.merge_estimates(est, self.estimates)
+
+    def carried_estimates(self) -> transfer.Estimates | None:
+        """The estimates a `carry` experiment would start from now."""
+        return self._current_estimates()
+
+    def _remember_estimates(self) -> None:
+        self.estimates = self._current_estimates()
+
+    # ---- state changes between cycles (the service's hooks) ---------------------------------
+
+    def arm(self, cycle: int) -> None:
+        """IDLE -> HOLDING (the board was armed): hold where the rod is at the next sample,
+        with the current controller parameters and the carried estimates."""
+        if self.params is None:
+            raise RuntimeError("CycleCore.arm: no controller parameters")
+        self._set_state(State.HOLDING)
+        self.controller = self._build(self.params, self.estimates)
+        self.trajectory = Trajectory(None)
+        self._switch = None
+
+    def start(self, cycle: int, plan: Plan) -> None:
+        """HOLDING -> RUNNING: the experiment `plan`, bumplessly from the next sample."""
+        self._set_state(State.RUNNING)
+        if isinstance(plan.estimates, transfer.Estimates):
+            carried, fresh = plan.estimates, False
+        else:
+            carried, fresh = None, plan.estimates == "fresh"
+        self._switch = _Switch(params=plan.params, carried=carried, fresh=fresh,
+                               trajectory=Trajectory(plan.reference, plan.relative),
+                               blend=False)
+        self.experiment = plan
+        self.experiment_cycle = cycle
+        self.experiment_end = (None if plan.duration_cycles is None
+                               else cycle + plan.duration_cycles)
+
+    def switch_controller(self, cycle: int, params: ControllerParams) -> None:
+        """Another mode or gains from the next sample (bumpless, estimates carried); in a
+        state that does not command, the parameters the next `arm` uses."""
+        if not self.commanding:
+            self._remember_estimates()
+            self.params = params
+            return
+        sw = self._switch or _Switch()
+        sw.params = params
+        self._switch = sw
+
+    def switch_reference(self, cycle: int, reference: Reference, relative: bool) -> None:
+        """RUNNING: another reference for the experiment, keeping its anchor and phase; the
+        step in r decays (bumpless)."""
+        if self.state is not State.RUNNING or self.experiment is None:
+            raise RuntimeError("switch_reference: no experiment running")
+        old = self.trajectory
+        new = Trajectory(reference, relative, old.r0_mm, old.start_cycle)
+        if not relative:
+            new.r0_mm = None if old.r0_mm is None else 0.0
+        sw = self._switch or _Switch()
+        sw.trajectory = new
+        sw.blend = True
+        self._switch = sw
+
+    def hold(self, cycle: int) -> None:
+        """RUNNING -> HOLDING: the experiment ends, hold where the rod is (bumpless)."""
+        self._end_experiment(State.HOLDING)
+
+    def disarm(self, cycle: int) -> None:
+        """HOLDING/RUNNING -> IDLE (the board was disarmed): the valve is null from here."""
+        self._remember_estimates()
+        self._set_state(State.IDLE)
+        self.experiment = None
+        self.experiment_end = None
+        self._switch = None
+        self._last_dac = 0
+
+    def reset_fault(self, cycle: int) -> None:
+        """FAULT -> IDLE (the board's fault was reset; it stays disarmed)."""
+        self._set_state(State.IDLE)
+        self.safety.reset()
+        self.latched_cycle = None
+        self._restart_checks()
+
+    def connected(self, cycle: int) -> None:
+        """The board identified (again): CONNECTING -> IDLE; a latched fault stays."""
+        if self.state is State.CONNECTING:
+            self._set_state(State.IDLE)
+        self._restart_checks()
+
+    def reconfigure(self, cfg: HydrodConfig) -> None:
+        """A reloaded config's live part (safety limits, the transfer time) from now on."""
+        self.cfg = cfg
+        self.safety.cfg = cfg.safety
+        self.hold_on_miss = cfg.safety.missed_sample_command == "hold"
+
+    def tick(self, cycle: int) -> list[tuple[str, dict[str, Any]]]:
+        """At the boundary before `cycle`: the transitions that are due (an experiment that
+        reached its duration, or that a fault ended)."""
+        if self.experiment is None:
+            return []
+        name = self.experiment.name
+        if self.state is not State.RUNNING:  # a fault (or a stop) ended it
+            fault = self.safety.latched
+            self.experiment = None
+            self.experiment_end = None
+            why = f"fault {fault.reason.name}" if fault is not None else "stopped"
+            return [("experiment_finished", {"experiment": name, "reason": why})]
+        if self.experiment_end is not None and cycle >= self.experiment_end:
+            then = self.experiment.then
+            self._end_experiment(then)
+            return [("experiment_finished", {"experiment": name, "reason": "duration",
+                                             "then": then.name})]
+        return []
+
+    def _end_experiment(self, then: State) -> None:
+        self._remember_estimates()
+        self.experiment = None
+        self.experiment_end = None
+        if then is State.IDLE:
+            self.disarm(self._cycle)
+            return
+        self._set_state(State.HOLDING)
+        sw = self._switch or _Switch()
+        sw.trajectory = Trajectory(None)
+        sw.blend = True
+        self._switch = sw
+
+    def _restart_checks(self) -> None:
+        """A new session with the board: no history for the estimator and the checks."""
+        self.estimator.reset()
+        self._last_count = None
+        self.safety._last_count = None
+        self.safety.missed_in_row = 0
+        self.safety.overruns_in_row = 0
+
     # ---- state outside the cycle ---------------------------------------------------------
 
     def rearmed(self) -> None:
@@ -345,9 +743,10 @@ class CycleCore:
         the estimator's and safety checks' history; the trajectory restarts at the next
         sample, where the rod is (the reference model restarts: bumpless)."""
         self.safety.reset()
+        self.latched_cycle = None
         self.estimator.reset()
         self._last_count = None
-        self._r0_mm = None
+        self.trajectory.r0_mm = None
         self.state = State.RUNNING
 
     def stopped(self) -> None:
@@ -358,7 +757,10 @@ class CycleCore:
 
     def next_action(self, link_lost: bool) -> Next:
         """After a cycle: carry on, stop the run (a fault under `fault_policy: stop`) or
-        reconnect (a lost link, or a silent or reset board with auto re-arm)."""
+        reconnect (a lost link, or a silent or reset board with auto re-arm). Under the
+        service: reconnect a lost link, else carry on (a fault waits for the operator)."""
+        if self.service:
+            return Next.RECONNECT if link_lost else Next.CONTINUE
         rc = self.cfg.link.reconnect
         stop_policy = self.cfg.safety.fault_policy == "stop"
         if link_lost:
@@ -375,14 +777,80 @@ class CycleCore:
                 return Next.STOP
         return Next.CONTINUE
 
+    # ---- checkpoint ------------------------------------------------------------------------
+
+    def checkpoint(self) -> dict[str, Any]:
+        """The whole state of a holding core (where an experiment starts), as JSON-ready
+        data; `resume` rebuilds it exactly."""
+        if self.state is not State.HOLDING or self._pending is not None:
+            raise RuntimeError(f"checkpoint: only between cycles of a HOLDING core "
+                               f"(is {self.state.name})")
+        if self.params is None or self.controller is None:
+            raise RuntimeError("checkpoint: no controller")
+        sw = self._switch
+        s = self.safety
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "params": transfer.params_to_dict(self.params),
+            "controller": transfer.capture(self.controller),
+            "trajectory": self.trajectory.as_dict(),
+            "estimates": None if self.estimates is None else self.estimates.as_dict(),
+            "switch_params": (None if sw is None or sw.params is None
+                              else transfer.params_to_dict(sw.params)),
+            "switch_hold": sw is not None and sw.trajectory is not None,
+            "estimator": [self.estimator._y_prev, self.estimator._t_prev_us,
+                          self.estimator.v_mm_s],
+            "safety": [s.missed_in_row, s.overruns_in_row, s._last_count, s._last_cycle,
+                       s._stuck_cycles],
+            "core": {"samples": self.samples, "missed": self.missed, "resets": self.resets,
+                     "last_dac": self._last_dac, "last_count": self._last_count,
+                     "history_y": list(self._hist_y), "history_w": list(self._hist_w)},
+        }
+
+    @classmethod
+    def resume(cls, cfg: HydrodConfig, data: Mapping[str, Any]) -> CycleCore:
+        """A HOLDING core from `checkpoint()` data (hydrod replay of an experiment's file)."""
+        if data.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"checkpoint format {data.get('format')!r}: this hydrod reads "
+                             f"{CHECKPOINT_FORMAT}")
+        params = transfer.params_from_dict(data["params"])
+        core = cls(cfg, transfer.restore(params, data["controller"]), None,
+                   state=State.HOLDING, params=params, service=True)
+        core.trajectory = Trajectory.hold_from(data["trajectory"])
+        est = data.get("estimates")
+        core.estimates = None if est is None else transfer.Estimates.from_dict(est)
+        if data.get("switch_params") is not None or data.get("switch_hold"):
+            core._switch = _Switch(
+                params=(None if data.get("switch_params") is None
+                        else transfer.params_from_dict(data["switch_params"])),
+                trajectory=Trajectory(None) if data.get("switch_hold") else None)
+        y_prev, t_prev, v = data["estimator"]
+        core.estimator._y_prev, core.estimator._t_prev_us = y_prev, t_prev
+        core.estimator.v_mm_s = float(v)
+        s = core.safety
+        (s.missed_in_row, s.overruns_in_row, s._last_count, s._last_cycle,
+         s._stuck_cycles) = data["safety"]
+        c = data["core"]
+        core.samples, core.missed, core.resets = c["samples"], c["missed"], c["resets"]
+        core._last_dac, core._last_count = c["last_dac"], c["last_count"]
+        core._hist_y.extend(float(v) for v in c["history_y"])
+        core._hist_w.extend(float(v) for v in c["history_w"])
+        return core
+
     # ---- internals ----------------------------------------------------------------------
 
     def _fault(self, fault: Fault, new: list[Fault], *, latch_idle: bool = False) -> None:
         """A fault while commanding latches (the first cause stays), stops commanding and is
-        new; while not commanding (already faulted, or idle) only a lost link is latched."""
-        if self.commanding:
+        new; while not commanding (already faulted, or idle) only a lost link is latched
+        (and, under the service, the board's own fault while idle)."""
+        if self.commanding or (latch_idle and self.service and self.state is State.IDLE):
+            first = self.safety.latched is None
             self.safety.latch(fault)
-            self.state = State.FAULT
+            if first:
+                self.latched_cycle = self._cycle
+            self._set_state(State.FAULT)
             new.append(fault)
         elif latch_idle:
+            if self.safety.latched is None:
+                self.latched_cycle = self._cycle
             self.safety.latch(fault)

@@ -41,12 +41,14 @@ from hydrod.control import (
     make_controller,
 )
 from hydrod.control.reference import FromSamples, Ramp, Reference, Sine, Square, Step
-from hydrod.cycle import LOG_FORMAT, CycleCore, SampleRecord, sample_layout
+from hydrod.cycle import LOG_FORMAT, CycleCore, Plan, SampleRecord, sample_layout
 from hydrod.drivers import BoardDriver, DriverError, make_driver
+from hydrod.lifecycle import State
 from hydrod.logs.mcap_log import RunLogger
 from hydrod.logs.setup import configure_logging
 from hydrod.loop import ControlLoop, LoopResult, status_stream_for
 from hydrod.runtime import Notifier, RuntimeReport, apply_scheduling, freeze_gc
+from hydrod.service.config import DEFAULT_EXPERIMENT
 
 EXIT_OK = 0
 EXIT_FAULT = 1
@@ -203,7 +205,7 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                   f"the run log: {why}", file=sys.stderr)
             return RunOutcome(EXIT_CONFIG, None, [])
         notifier.ready(f"board {ident.board_id} identified on {driver.describe()}")
-        core = CycleCore(cfg, built.controller, built.reference)
+        core = one_shot_core(cfg, built)
         loop = ControlLoop(cfg, driver, core, logger, log,
                            notifier=notifier,
                            status_stream=status_stream_for(cfg.logging.status_line))
@@ -259,6 +261,19 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                 if rt is not None:
                     rt.release()
                 notifier.close()
+
+
+def one_shot_core(cfg: HydrodConfig, built: Built) -> CycleCore:
+    """`hydrod run`'s policy on the service's cycle core: armed and running the default
+    experiment (the config's reference and controller) from the first cycle, its estimates
+    fresh; the run's duration and its fault policy are the loop's (`fault_policy`)."""
+    params = controller_params(cfg)
+    core = CycleCore(cfg, state=State.IDLE, params=params)
+    core.arm(0)
+    core.start(0, Plan(DEFAULT_EXPERIMENT, params, built.reference,
+                       bool(getattr(cfg.reference, "relative_to_start", True)),
+                       estimates="fresh"))
+    return core
 
 
 class RecordLogger:

@@ -36,11 +36,19 @@ from mcap.records import Channel, Message, Metadata
 
 from firmware_protocol.messages import Fault as FaultFrame
 from firmware_protocol.messages import FaultCode, Sample, Status
-from hydrod.config import ConfigError, HydrodConfig, parse_config
+from hydrod.config import ConfigError, HydrodConfig, SafetyConfig, parse_config, resolved_data
 from hydrod.control import MODES, ControlConfigError, Controller, make_controller
 from hydrod.control.reference import Reference
-from hydrod.cycle import LOG_FORMAT, TIMING_FIELDS, CycleCore, sample_layout
+from hydrod.control.transfer import Estimates, params_from_dict
+from hydrod.cycle import (
+    REPLAYED_FORMATS,
+    TIMING_FIELDS,
+    AnyControllerLayout,
+    CycleCore,
+    sample_layout,
+)
 from hydrod.daemon import controller_params, make_reference
+from hydrod.lifecycle import State
 from hydrod.logs.mcap_log import EVENT_TOPIC, SAMPLE_TOPIC
 from hydrod.logs.read import (
     FileInfo,
@@ -50,7 +58,9 @@ from hydrod.logs.read import (
     expand_paths,
     iter_records,
 )
-from hydrod.record import same_value
+from hydrod.record import Layout, same_value
+from hydrod.service.experiments import plan_of
+from hydrod.service.logs import LAYOUT_ANY
 
 
 class ReplayInputError(ValueError):
@@ -272,12 +282,16 @@ def _int_field(s: Mapping[str, Any], name: str, cycle: int) -> int:
 
 
 class _Replayer:
-    """Feeds a run's logged inputs to a fresh CycleCore; `sample()` returns the first
-    mismatch."""
+    """Feeds a run's logged inputs to a fresh CycleCore (or, for an experiment of hydrod
+    serve, to the core resumed from the experiment's checkpoint); `sample()` returns the
+    first mismatch."""
 
-    def __init__(self, cfg: HydrodConfig, result: ReplayResult) -> None:
+    def __init__(self, cfg: HydrodConfig, result: ReplayResult,
+                 experiment: Mapping[str, str] | None = None, any_layout: bool = False
+                 ) -> None:
         self.cfg = cfg
         self.res = result
+        self.experiment = experiment
         try:
             controller: Controller = make_controller(controller_params(cfg))
         except ControlConfigError as exc:
@@ -292,7 +306,10 @@ class _Replayer:
             result.notes.append(f"reference not rebuilt ({exc}): the logged r_mm is fed to "
                                 "the controller but not re-derived")
         self.core = CycleCore(cfg, controller, reference)
-        self.layout = sample_layout(controller)
+        if experiment is not None and "checkpoint" in experiment:
+            self.core = _resumed(cfg, experiment)
+        self.layout: Layout | AnyControllerLayout = (AnyControllerLayout() if any_layout
+                                                     else sample_layout(controller))
         self.compared = tuple(n for n in self.layout.names if n not in TIMING_FIELDS)
         self.started = False
         self.prev_cycle: int | None = None
@@ -324,6 +341,43 @@ class _Replayer:
             self.core.rearmed()
         elif kind == "safe_stop":
             self.core.stopped()
+        elif kind in _SERVICE_EVENTS and self.experiment is not None:
+            self._service_event(str(kind), ev)
+
+    def _service_event(self, kind: str, ev: Mapping[str, Any]) -> None:
+        """The service's state changes inside an experiment's file, applied at their cycle
+        as the loop applied them (hydrod.service.engine)."""
+        cycle = ev.get("cycle")
+        if not isinstance(cycle, int):
+            raise ReplayInputError(f"event {kind} has cycle {cycle!r}: not an integer")
+        try:
+            if kind == "experiment_started":
+                self.started = True
+                est = ev.get("estimates")
+                estimates = (est if isinstance(est, str)
+                             else Estimates.from_dict(est if isinstance(est, dict) else {}))
+                then = State.IDLE if ev.get("then") == "IDLE" else State.HOLDING
+                plan = plan_of(str(ev.get("experiment")), self.cfg, estimates, then,
+                               ev.get("duration_cycles"))
+                self.core.start(cycle, plan)
+            elif kind in ("mode_switched", "reconfigured"):
+                if kind == "reconfigured":
+                    self.cfg = self.cfg.model_copy(update={
+                        "safety": SafetyConfig.model_validate(ev["safety"]),
+                        "service": self.cfg.service.model_copy(update={
+                            "reference_transfer_s": ev["reference_transfer_s"]})})
+                    self.core.reconfigure(self.cfg)
+                if ev.get("params") is not None:
+                    self.core.switch_controller(cycle, params_from_dict(ev["params"]))
+            elif kind == "reference_switched":
+                data = resolved_data(self.cfg)
+                data["reference"] = ev["reference"]
+                cfg = parse_config(data, f"event reference_switched at cycle {cycle}")
+                self.core.switch_reference(cycle, make_reference(cfg), bool(
+                    getattr(cfg.reference, "relative_to_start", True)))
+        except (KeyError, TypeError, ValueError, ConfigError, ControlConfigError) as exc:
+            raise ReplayInputError(f"event {kind} at cycle {cycle}: cannot be applied: "
+                                   f"{exc}") from None
 
     # -- samples --------------------------------------------------------------------------
 
@@ -368,8 +422,8 @@ class _Replayer:
         logged_r = s.get("r_mm")
         core = self.core
         r_override = None
-        if core.reference is None and isinstance(logged_r, int | float):
-            r_override = float(logged_r)
+        if not self.res.reference_checked and isinstance(logged_r, int | float):
+            r_override = float(logged_r)  # the reference could not be rebuilt here
         res = core.step(cycle, 0, sample, overran=overran, link_lost=lost.get("read"),
                         board_faults=frames, r_mm=r_override)
         if "write" in lost:
@@ -392,6 +446,21 @@ class _Replayer:
                             f"the log has fields this hydrod does not log for mode "
                             f"{self.res.mode!r}: {extra}")
         return None
+
+
+#: The service's events that change what the core does inside an experiment.
+_SERVICE_EVENTS = frozenset({"experiment_started", "mode_switched", "reference_switched",
+                             "reconfigured"})
+
+
+def _resumed(cfg: HydrodConfig, experiment: Mapping[str, str]) -> CycleCore:
+    """The holding core an experiment of hydrod serve started from (its checkpoint)."""
+    try:
+        checkpoint = json.loads(experiment["checkpoint"])
+        return CycleCore.resume(cfg, checkpoint)
+    except (KeyError, TypeError, ValueError, ControlConfigError) as exc:
+        raise ReplayInputError(f"experiment metadata: the checkpoint cannot be read: "
+                               f"{exc}") from None
 
 
 def _board_fault(code: int, cycle: int) -> FaultCode:
@@ -465,14 +534,21 @@ def _start(path: Path, meta: dict[str, dict[str, str]], infos: list[FileInfo]) -
     run = meta.get("run", {})
     version = run.get("hydrod_version", "(unknown version)")
     fmt = run.get("log_format", "1")
-    if fmt != str(LOG_FORMAT):
+    if not fmt.isdigit() or int(fmt) not in REPLAYED_FORMATS:
+        known = ", ".join(str(f) for f in sorted(REPLAYED_FORMATS))
         raise ReplayInputError(
             f"{path}: written by hydrod {version} in log format {fmt}; this hydrod replays "
-            f"log format {LOG_FORMAT} only (its cycle records and input events differ): "
+            f"log formats {known} only (its cycle records and input events differ): "
             f"replay it with hydrod {version}. `hydrod report` still reads it.")
+    if run.get("log_kind") == "service":
+        raise ReplayInputError(
+            f"{path}: a service log (hydrod serve's cycles outside experiments): replay "
+            "works on experiment files and hydrod run logs; `hydrod report` and `hydrod log "
+            "info` read it")
     cfg = config_from_metadata(path, meta)
     result = ReplayResult(files=infos, mode=cfg.controller.mode, logged_version=version)
-    return _Replayer(cfg, result)
+    return _Replayer(cfg, result, meta.get("experiment"),
+                     any_layout=run.get("layout") == LAYOUT_ANY)
 
 
 def _check_same_run(path: Path, meta: Mapping[str, Mapping[str, str]],

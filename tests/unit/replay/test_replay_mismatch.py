@@ -178,7 +178,7 @@ def test_one_ulp_off_a_rounded_value_is_a_mismatch_at_its_stage(
     assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (k, name, stage)
 
 
-@pytest.mark.parametrize("fmt", [None, "1", "3"])
+@pytest.mark.parametrize("fmt", [None, "1", "4"])
 def test_a_log_of_another_format_is_refused_naming_its_version(
         run: list[Path], tmp_path: Path, fmt: str | None,
         capsys: pytest.CaptureFixture[str]) -> None:

@@ -1,0 +1,158 @@
+"""The service's MCAP logs: one file (set) per experiment, the service log for the rest.
+
+Every cycle's record reaches a log, whatever the state (nothing is lost): while an experiment
+runs, its own file (`<logging.directory>/<experiment>-<UTC start>-<index>.mcap`, rotated as
+`logging.rotate_*` say), else the service log (`<service.log_prefix>-...`, the same
+rotation), which holds the CONNECTING / IDLE / HOLDING / FAULT cycles, the operator commands
+and the refusals. An experiment's file is a complete run log: its `config` metadata is the
+experiment's effective config, `run` says `log_kind: experiment`, and `experiment` holds the
+name, the operator's uid, the overrides and the carried estimates with the core's checkpoint
+(hydrod replay starts from it; `hydrod report` reads the file as any run log). Both kinds
+use the sample channel of every controller mode (`hydrod.cycle.AnyControllerLayout`): a
+mode switch changes which fields a sample has, never the channel.
+
+Closing a file (the writer drains its queue and writes the summary) runs in its own thread,
+so that the control loop never waits for the disk.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import structlog
+
+from hydrod.config import HydrodConfig
+from hydrod.cycle import AnyControllerLayout, SampleRecord
+from hydrod.logs.mcap_log import RunLogger, RunLoggerError
+
+NAN = math.nan
+
+#: The `run.layout` metadata of files with every controller's fields (replay reads it).
+LAYOUT_ANY = "any_controller"
+
+
+class _File:
+    """One RunLogger fed with records flattened by the any-controller layout."""
+
+    def __init__(self, logger: RunLogger, layout: AnyControllerLayout) -> None:
+        self.logger = logger
+        self._layout = layout
+        self._names = layout.names
+
+    def log_sample(self, log_time_ns: int, record: SampleRecord) -> None:
+        flat = self._layout.flatten(record)
+        self.logger.log_sample(log_time_ns, [flat.get(n, NAN) for n in self._names])
+
+
+def open_file(
+    cfg: HydrodConfig,
+    prefix: str,
+    metadata: Mapping[str, Mapping[str, str]],
+    layout: AnyControllerLayout,
+) -> _File:
+    decimals = {f.name: f.decimals for f in layout.fields if f.decimals is not None}
+    meta = {k: dict(v) for k, v in metadata.items()}
+    meta.setdefault("run", {})["layout"] = LAYOUT_ANY
+    logger = RunLogger(
+        cfg.logging.directory,
+        sample_fields=list(layout.names),
+        decimals=decimals,
+        metadata=meta,
+        flush_interval_s=cfg.logging.flush_interval_s,
+        rotate_bytes=cfg.logging.rotate_bytes,
+        rotate_s=cfg.logging.rotate_s,
+        prefix=prefix,
+    )
+    return _File(logger, layout)
+
+
+def json_meta(value: Any) -> str:
+    """A metadata value (MCAP metadata are strings): JSON, floats exact (repr)."""
+    return json.dumps(value, allow_nan=False)
+
+
+class ServiceLogs:
+    """The loop's SampleSink under the service: routes to the experiment's file or the
+    service log (module docstring)."""
+
+    def __init__(
+        self, cfg: HydrodConfig, metadata: Callable[[str], dict[str, dict[str, str]]]
+    ) -> None:
+        self.layout = AnyControllerLayout()
+        self._metadata = metadata
+        self._log = structlog.get_logger("hydrod")
+        self.service = open_file(cfg, cfg.service.log_prefix, metadata("service"), self.layout)
+        self.experiment: _File | None = None
+        self._closers: list[threading.Thread] = []
+        self.closed_paths: list[Path] = []
+
+    # -- SampleSink -------------------------------------------------------------------------
+
+    @property
+    def active(self) -> _File:
+        return self.experiment or self.service
+
+    def log_sample(self, log_time_ns: int, record: SampleRecord) -> None:
+        self.active.log_sample(log_time_ns, record)
+
+    def log_event(self, log_time_ns: int, event: Any) -> None:
+        self.active.logger.log_event(log_time_ns, event)
+
+    def log_timing(self, log_time_ns: int, stats: Any) -> None:
+        self.active.logger.log_timing(log_time_ns, stats)
+
+    def log_service_event(self, log_time_ns: int, event: Any) -> None:
+        """To the service log, also while an experiment runs (its start and end)."""
+        self.service.logger.log_event(log_time_ns, event)
+
+    # -- experiments ------------------------------------------------------------------------
+
+    def begin_experiment(
+        self, cfg: HydrodConfig, name: str, metadata: Mapping[str, Mapping[str, str]]
+    ) -> Path:
+        """Open the experiment's file (OSError if it cannot be created: nothing changed)."""
+        if self.experiment is not None:
+            raise RuntimeError("an experiment file is open already")
+        self.experiment = open_file(cfg, name, metadata, self.layout)
+        return self.experiment.logger.paths[-1]
+
+    def end_experiment(self) -> list[Path]:
+        """Close the experiment's file in the background; its paths."""
+        f, self.experiment = self.experiment, None
+        if f is None:
+            return []
+        self._close_later(f.logger)
+        return f.logger.paths
+
+    def _close_later(self, logger: RunLogger) -> None:
+        def close() -> None:
+            try:
+                logger.close()
+            except RunLoggerError as exc:
+                self._log.error("log_close_failed", error=str(exc))
+            self.closed_paths.extend(logger.paths)
+
+        t = threading.Thread(target=close, name="hydrod-log-close", daemon=True)
+        t.start()
+        self._closers = [c for c in self._closers if c.is_alive()] + [t]
+
+    @property
+    def paths(self) -> list[Path]:
+        out = list(self.service.logger.paths)
+        if self.experiment is not None:
+            out += self.experiment.logger.paths
+        return out
+
+    def close(self) -> None:
+        """Close every file and wait for the background closes."""
+        self.end_experiment()
+        try:
+            self.service.logger.close()
+        finally:
+            for t in self._closers:
+                t.join()
