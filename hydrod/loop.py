@@ -25,7 +25,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol, TextIO
+from typing import TYPE_CHECKING, Any, Protocol, TextIO
 
 import numpy as np
 
@@ -35,8 +35,12 @@ from firmware_protocol.messages import Fault as FaultFrame
 from hydrod.config import HydrodConfig
 from hydrod.cycle import CycleCore, CycleResult, Next, SampleRecord
 from hydrod.drivers.base import BoardDriver, DriverError, LinkLostError
-from hydrod.runtime import Notifier, sleep_until_ns
+from hydrod.lifecycle import State
+from hydrod.runtime import Notifier, WatchdogCover, sleep_until_ns
 from hydrod.safety import Fault, FaultReason
+
+if TYPE_CHECKING:
+    from hydrod.service.engine import ServiceEngine
 
 NAN = math.nan
 
@@ -324,8 +328,12 @@ class LoopResult:
 class ControlLoop:
     """Runs `driver` + `core` at cfg.period_s until stopped, faulted or out of time.
 
-    The driver must be connected, handshaken and armed (daemon.py does that); the loop owns
-    the board from then on, including the safe state on every way out.
+    One-shot (`hydrod run`, no `engine`): the driver must be connected, handshaken and armed
+    (daemon.py does that); the loop owns the board from then on, including the safe state on
+    every way out. Service (`hydrod serve`, with a `ServiceEngine`): the loop connects
+    itself (CONNECTING, with backoff, forever), runs its cycles in every state (the valve
+    null unless HOLDING or RUNNING), hands the engine every cycle boundary (the operator's
+    commands, applied there) and runs until stopped; a fault never ends it.
     """
 
     def __init__(
@@ -340,8 +348,10 @@ class ControlLoop:
         status_stream: TextIO | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
         wall_clock: Callable[[], int] = time.time_ns,
+        engine: ServiceEngine | None = None,
     ) -> None:
         self.cfg = cfg
+        self.engine = engine
         self.driver = driver
         self.core = core
         self.sink = sink
@@ -365,6 +375,9 @@ class ControlLoop:
         self._run_stats = RunTimingStats()
         self._timing_every: Every | None = None
         self._watchdog_every: Every | None = None
+        #: feeds the watchdog while the loop waits in a bounded board call (HELLO, an ack)
+        wd = self.notifier.watchdog_s
+        self.cover = WatchdogCover(self.notifier, None if wd is None else wd / 4)
         self._status_every: Every | None = None
         self._last: SampleRecord | None = None
 
@@ -377,6 +390,19 @@ class ControlLoop:
     @clock.setter
     def clock(self, clock: Callable[[], int]) -> None:
         self._clock = self.ticker.clock = self.io.clock = clock
+
+    @property
+    def last_record(self) -> SampleRecord | None:
+        """The last cycle's record (the engine's status)."""
+        return self._last
+
+    def disarm_board(self) -> bool:
+        """DISARM now (the engine's commands; the loop's thread only): acknowledged?"""
+        if not self.driver.connected:
+            return False
+        nulled = self.io.write(self._seq, 0) is None
+        with self.cover(self.cfg.link.handshake_timeout_s + 1.0):
+            return self._disarm() and nulled
 
     # ---- control from outside (signal handlers) -------------------------------------------
 
@@ -405,7 +431,11 @@ class ControlLoop:
             if wd is not None:
                 self._watchdog_every = Every(round(wd * 1e9 / 4), start, slack)
             self.event("started", period_s=self.cfg.period_s, driver=self.driver.describe())
-            while self._stop_reason is None:
+            if self.engine is not None and not self.driver.connected:
+                result = self._reconnect_service(self.cycle)
+                if result is None:
+                    self.ticker.start(self.clock())
+            while self._stop_reason is None and result is None:
                 if end is not None and self.ticker.deadline_ns > end:
                     self._stop_reason = "duration"
                     break
@@ -432,7 +462,12 @@ class ControlLoop:
             self._stop_reason = "SIGINT"
         finally:
             if result is None:
+                if self.engine is not None:
+                    self.engine.stopping(self)
                 self._safe_stop()
+                if self.engine is not None:
+                    self.core.state = State.STOPPING
+                    self.engine.publish(self)
         if result is None:
             reason = self._stop_reason or "stopped"
             # Reaching the duration while a fault is latched (holding, or still reconnecting)
@@ -506,6 +541,8 @@ class ControlLoop:
             self._safe_stop()
             return LoopResult(1, f"fault {fault.reason.name}: {fault.detail}", fault=fault)
         if nxt is Next.RECONNECT:
+            if self.engine is not None:
+                return self._reconnect_service(self.cycle + 1)
             return self._reconnect()
         return None
 
@@ -538,8 +575,9 @@ class ControlLoop:
         while not self._should_stop():
             attempt += 1
             try:
-                self.driver.connect()
-                ident = self.driver.handshake()
+                with self.cover(self.cfg.link.handshake_timeout_s + 1.0):
+                    self.driver.connect()
+                    ident = self.driver.handshake()
                 self._board_silent = False  # it answered HELLO
                 self.event("reconnected", attempt=attempt, board_id=ident.board_id)
                 self.log.info("reconnected", attempt=attempt)
@@ -558,6 +596,45 @@ class ControlLoop:
             while not self._should_stop() and self.clock() < wake:
                 time.sleep(RECONNECT_POLL_S)
                 self._feed_watchdog(self.clock())
+            backoff = min(backoff * 2, rc.max_backoff_s)
+        return None
+
+    def _reconnect_service(self, next_cycle: int) -> LoopResult | None:
+        """The service's (re)connect: with backoff until it works or a stop is requested
+        (never gives up, never re-arms); the watchdog is fed and the engine keeps answering
+        (CONNECTING, or FAULT with the link down) throughout."""
+        assert self.engine is not None
+        engine = self.engine
+        rc = self.cfg.link.reconnect
+        backoff = rc.initial_backoff_s
+        attempt = 0
+        engine.link_down(self)
+        while not self._should_stop():
+            engine.boundary(self, next_cycle)
+            attempt += 1
+            try:
+                with self.cover(self.cfg.link.handshake_timeout_s + 1.0):
+                    self.driver.connect()
+                    ident = self.driver.handshake()
+                self._board_silent = False
+                self.event("reconnected" if attempt > 1 or self.cycle else "connected",
+                           attempt=attempt, board_id=ident.board_id)
+                self.log.info("board_identified", attempt=attempt, board_id=ident.board_id,
+                              driver=self.driver.describe())
+                engine.connected(self, ident, next_cycle)
+                # A new session: no deadlines skipped (the caller advances one period).
+                self.ticker.start(self.clock() - self.period_ns)
+                return None
+            except (DriverError, ProtocolError) as exc:
+                self.driver.close()
+                engine.connect_failed(self, attempt)
+                self.throttle.warn("reconnect_failed", self.clock(), attempt=attempt,
+                                   error=str(exc), retry_in_s=backoff)
+            wake = self.clock() + round(backoff * 1e9)
+            while not self._should_stop() and self.clock() < wake:
+                time.sleep(RECONNECT_POLL_S)
+                self._feed_watchdog(self.clock())
+                engine.boundary(self, next_cycle)
             backoff = min(backoff * 2, rc.max_backoff_s)
         return None
 
@@ -604,6 +681,8 @@ class ControlLoop:
     # ---- periodic housekeeping (outside the timed part of the cycle) --------------------------
 
     def _periodic(self, now: int) -> None:
+        if self.engine is not None:
+            self.engine.boundary(self, self.cycle)
         self.io.heartbeat(now, self.core.state.heartbeat, self.period_ns // 2)
         if self._timing_every is not None and self._timing_every.due(now):
             stats = self._window.summary()

@@ -8,11 +8,13 @@ lands in the run's metadata.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import gc
 import os
 import socket
 import struct
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -205,3 +207,57 @@ class Notifier:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
+
+
+class WatchdogCover:
+    """Feeds systemd's watchdog while the loop's thread is inside a bounded blocking call
+    (a HELLO, an ARM ack: up to `link.handshake_timeout_s`, longer than a WatchdogSec=2s
+    allows between pings), from a helper thread, and only until the bound: a loop stuck past
+    it stops the pings, and systemd's watchdog still catches a hung process."""
+
+    def __init__(self, notifier: Notifier, interval_s: float | None) -> None:
+        self.notifier = notifier
+        self.interval_s = interval_s
+        self._until_ns = 0
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self.pings = 0
+
+    def __call__(self, bound_s: float) -> WatchdogCover:
+        with self._cond:
+            self._until_ns = time.monotonic_ns() + round(bound_s * 1e9)
+            if self.interval_s is not None and self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="hydrod-watchdog",
+                                                daemon=True)
+                self._thread.start()
+            self._cond.notify_all()
+        return self
+
+    def __enter__(self) -> WatchdogCover:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        with self._cond:
+            self._until_ns = 0
+
+    def _run(self) -> None:
+        assert self.interval_s is not None
+        below_the_loop()
+        with self._cond:
+            while True:
+                now = time.monotonic_ns()
+                if now < self._until_ns:
+                    self.notifier.watchdog()
+                    self.pings += 1
+                    self._cond.wait(self.interval_s)
+                else:
+                    self._cond.wait()
+
+
+def below_the_loop() -> None:
+    """For a helper thread (operator interface, watchdog cover): ordinary scheduling, so it
+    never competes with the real-time loop thread it was started from (lowering needs no
+    privilege; a refusal leaves it as it was)."""
+    with contextlib.suppress(OSError, AttributeError):
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
