@@ -19,11 +19,22 @@ SYNC->command p99 <= 1 ms; logging <= 50 us per sample and <= 10 MB per hour.
 
     python bench/loop_timing.py [--seconds-10hz 30] [--seconds-1khz 20] [--rates 10,1000]
                                 [--board-cpu other|daemon]
+
+Service scenario (`--service`, issue 14): `hydrod serve` in this process (the 10 Hz
+scenario's placement and real-time settings), RUNNING an experiment, for `--seconds-service`
+each: once with nobody asking, once with a client process polling `status` at 20 Hz (a
+fresh connection per request, as `hydrod ctl status` makes it), then the bare 10 Hz link of
+bench/platform_floor.py (same placement, PM QoS 0) in the same run. Prints the lateness of
+each (the experiment's samples), the ratio of the p99s with and without the poller (target
+<= 1.2), each p99 over the bare link's, and the poller's round trips (target p99 <= 5 ms).
+
+    python bench/loop_timing.py --service [--seconds-service 60]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import multiprocessing as mp
 import os
@@ -32,7 +43,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from log_cost import file_bytes_split  # bench/ is on sys.path when run as a script
 
 from hydrod.config import HydrodConfig, parse_config
 from hydrod.daemon import run_daemon
@@ -79,6 +89,8 @@ def scenario_config(rate_hz: int, seconds: float, log_dir: Path, daemon_cpu: int
 
 def run_scenario(rate_hz: int, seconds: float, busy: bool, board_cpu: str = "other"
                  ) -> dict[str, float]:
+    from log_cost import file_bytes_split  # bench/ is on sys.path when run as a script
+
     cpus = sorted(os.sched_getaffinity(0))
     daemon_cpu, other_cpu = cpus[-1], cpus[0]
     spinner = None
@@ -137,6 +149,128 @@ def run_scenario(rate_hz: int, seconds: float, busy: bool, board_cpu: str = "oth
     }
 
 
+def service_config(seconds: float, log_dir: Path, daemon_cpu: int, socket_path: Path
+                   ) -> HydrodConfig:
+    """The 10 Hz scenario as a service: the default experiment runs until stopped."""
+    cfg = scenario_config(10, seconds, log_dir, daemon_cpu)
+    service = cfg.service.model_copy(update={"socket": socket_path})
+    return cfg.model_copy(update={"duration_s": None, "service": service})
+
+
+def _operator(socket_path: str, seconds: float, poll_hz: float | None, out: Any) -> None:
+    """The other process: arm, start, then poll status (or not) for `seconds`, then SIGTERM
+    the service; sends the poll round trips (s) back through `out`."""
+    import signal
+    import time as _time
+
+    from hydrod.service.client import CtlError, call
+
+    deadline = _time.monotonic() + 120
+    while True:
+        try:
+            if call(socket_path, {"cmd": "status"})["state"] == "IDLE":
+                break
+        except CtlError:
+            pass
+        if _time.monotonic() > deadline:
+            out.send([])
+            return
+        _time.sleep(0.05)
+    call(socket_path, {"cmd": "arm"})
+    _time.sleep(1.0)
+    call(socket_path, {"cmd": "start", "experiment": "default"})
+    rtts: list[float] = []
+    end = _time.monotonic() + seconds
+    if poll_hz is None:
+        _time.sleep(seconds)
+    else:
+        nxt = _time.monotonic()
+        while _time.monotonic() < end:
+            t0 = _time.perf_counter()
+            answer = call(socket_path, {"cmd": "status"})
+            rtts.append(_time.perf_counter() - t0)
+            assert answer["state"] == "RUNNING", answer
+            nxt += 1.0 / poll_hz
+            _time.sleep(max(0.0, nxt - _time.monotonic()))
+    out.send(rtts)
+    os.kill(os.getppid(), signal.SIGTERM)
+
+
+def run_service_scenario(seconds: float, poll_hz: float | None) -> dict[str, float]:
+    from hydrod.logs.read import read_run as _read
+    from hydrod.service.run import run_service
+
+    cpus = sorted(os.sched_getaffinity(0))
+    daemon_cpu, other_cpu = cpus[-1], cpus[0]
+    with tempfile.TemporaryDirectory(prefix="hydrod-bench-svc-") as tmp:
+        sock = Path(tmp) / "hydrod.sock"
+        ctx = mp.get_context("fork")
+        recv, send = ctx.Pipe(duplex=False)
+        # Forked before the placement below: an ordinary process on any CPU, as a client is.
+        client = ctx.Process(target=_operator, args=(str(sock), seconds, poll_hz, send))
+        client.start()
+        try:
+            os.sched_setaffinity(0, [other_cpu])
+            with contextlib.suppress(PermissionError):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
+            cfg = service_config(seconds, Path(tmp) / "runs", daemon_cpu, sock)
+            code = run_service(cfg, source="bench")
+        finally:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            os.sched_setaffinity(0, cpus)
+            rtts = recv.recv() if recv.poll(30) else []
+            client.join(30)
+        files = sorted((Path(tmp) / "runs").glob("default-*.mcap"))
+        run = _read(files)
+    late, s2c, comp = (run.field(n) for n in ("lateness_us", "sync_to_cmd_us", "compute_us"))
+    assert late is not None and s2c is not None and comp is not None and code == 0
+    out = {"late_med": float(np.median(late)), "late_p99": float(np.percentile(late, 99)),
+           "late_max": float(np.max(late)), "cycles": float(late.size),
+           "s2c_p99": float(np.nanpercentile(s2c, 99)),
+           "compute_med": float(np.nanmedian(comp)),
+           "missed": float(np.nansum(run.field("missed"))),  # type: ignore[arg-type]
+           "polls": float(len(rtts))}
+    if rtts:
+        r = np.asarray(rtts) * 1e3
+        out.update(rtt_med_ms=float(np.median(r)), rtt_p99_ms=float(np.percentile(r, 99)),
+                   rtt_max_ms=float(r.max()))
+    return out
+
+
+def service_main(seconds: float) -> None:
+    from platform_floor import bare_link
+
+    rows = []
+    for poll in (None, 20.0):
+        what = "polled at 20 Hz" if poll else "no client"
+        print(f"running hydrod serve, RUNNING, {what}, for {seconds:g} s ...", flush=True)
+        rows.append(run_service_scenario(seconds, poll))
+    print(f"running the bare 10 Hz link for {seconds:g} s ...", flush=True)
+    bare = bare_link(seconds, 10, qos=True, busy_s=0.0002)
+    print(f"\n{'scenario':<26}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}{'missed':>8}"
+          f"{'p99/bare':>10}{'S->C p99':>10}{'S->C/bare':>11}{'comp med':>10}")
+    for name, r in (("serve, no client", rows[0]), ("serve, status at 20 Hz", rows[1]),
+                    ("bare 10 Hz link", bare)):
+        comp = r.get("compute_med")
+        print(f"{name:<26}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
+              f"{r['late_max']:>9.1f}{r['missed']:>8.0f}"
+              f"{r['late_p99'] / bare['late_p99']:>10.2f}{r['s2c_p99']:>10.1f}"
+              f"{r['s2c_p99'] / bare['s2c_p99']:>11.2f}"
+              f"{'-' if comp is None else format(comp, '.1f'):>10}")
+    print(f"\npolled / not polled: lateness p99 "
+          f"{rows[1]['late_p99'] / rows[0]['late_p99']:.2f} (target <= 1.2), S->C p99 "
+          f"{rows[1]['s2c_p99'] / rows[0]['s2c_p99']:.2f}, compute median "
+          f"{rows[1]['compute_med'] / rows[0]['compute_med']:.2f}")
+    print("(us; late = wake-up lateness, S->C = SYNC->VALVE_CMD, comp = SAMPLE->command; "
+          "the bare link: the board process and SYNC/read/VALVE_CMD only, same placement, "
+          "PM QoS 0 and 200 us final spin)")
+    if "rtt_p99_ms" in rows[1]:
+        r = rows[1]
+        print(f"status round trip (fresh connection each, {r['polls']:.0f} polls while "
+              f"RUNNING): median {r['rtt_med_ms']:.2f} ms, p99 {r['rtt_p99_ms']:.2f} ms, max "
+              f"{r['rtt_max_ms']:.2f} ms (target p99 <= 5 ms)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -147,7 +281,13 @@ def main() -> None:
     ap.add_argument("--board-cpu", choices=("other", "daemon"), default="other",
                     help="where the board process runs: the other CPU, with the busy process "
                          "(default), or the daemon's (at 1 kHz it then takes ~40%% of it)")
+    ap.add_argument("--service", action="store_true",
+                    help="the hydrod serve scenario instead (see the module docstring)")
+    ap.add_argument("--seconds-service", type=float, default=60.0)
     args = ap.parse_args()
+    if args.service:
+        service_main(args.seconds_service)
+        return
     rates = {int(r) for r in args.rates.split(",") if r}
     if not rates or rates - {10, 1000}:
         ap.error(f"--rates: {args.rates!r} must name 10 and/or 1000")

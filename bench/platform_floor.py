@@ -27,7 +27,7 @@ import numpy as np
 from loop_timing import busy_spin, scenario_config  # bench/ is on sys.path as a script
 
 from hydrod.drivers import make_driver
-from hydrod.runtime import hold_cpu_dma_latency
+from hydrod.runtime import hold_cpu_dma_latency, sleep_until_ns
 
 PERIOD_NS = 1_000_000
 STALL_US = 300.0
@@ -85,11 +85,17 @@ def wake_probe(seconds: float, busy: bool, qos: bool) -> dict[str, float]:
             "phase_peak": float(phase.max() / max(stalls.size, 1))}
 
 
-def bare_link(seconds: float) -> dict[str, float]:
-    """SYNC -> SAMPLE -> VALVE_CMD at 1 kHz against the board process, nothing else."""
+def bare_link(seconds: float, rate_hz: int = 1000, qos: bool = False,
+              busy_s: float = 0.0) -> dict[str, float]:
+    """SYNC -> SAMPLE -> VALVE_CMD at `rate_hz` against the board process, nothing else; also
+    its wake-up lateness and SYNC->command time (median / p99 / max, us: the loop_timing
+    service scenario's normaliser, at 10 Hz with `qos`, the PM QoS request, and `busy_s`,
+    the final spin, that the daemon's 10 Hz scenario has)."""
     cpus = sorted(os.sched_getaffinity(0))
+    fd = _hold_qos() if qos else None
+    period_ns = round(1e9 / rate_hz)
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = scenario_config(1000, seconds, Path(tmp), cpus[-1])
+        cfg = scenario_config(rate_hz, seconds, Path(tmp), cpus[-1])
     _realtime(cpus[0], 70)  # the board process inherits CPU 0 and SCHED_FIFO 70
     driver = make_driver(cfg.link)
     try:
@@ -98,32 +104,43 @@ def bare_link(seconds: float) -> dict[str, float]:
         driver.handshake()
         _realtime(cpus[-1], 80)
         driver.arm()
-        n = int(seconds * 1e9 / PERIOD_NS)
+        n = int(seconds * 1e9 / period_ns)
         missed = skipped = 0
+        lateness: list[float] = []
+        s2c: list[float] = []
+        busy_ns = round(busy_s * 1e9)
         deadline = time.monotonic_ns()
         i = 0
         while i < n:
-            deadline += PERIOD_NS
-            time.sleep(max(0, deadline - time.monotonic_ns()) / 1e9)
-            late = time.monotonic_ns() - deadline
-            if late >= PERIOD_NS:  # slept through deadlines: skip them, as the loop does
-                k = late // PERIOD_NS
+            deadline += period_ns
+            late = sleep_until_ns(deadline, busy_ns) - deadline
+            if late >= period_ns:  # slept through deadlines: skip them, as the loop does
+                k = late // period_ns
                 skipped += k
                 i += k
-                deadline += k * PERIOD_NS
+                deadline += k * period_ns
+                late -= k * period_ns
+            lateness.append(late / 1e3)
             seq = i & 0xFF
+            t_sync = time.monotonic_ns()
             driver.sync(seq)
-            if driver.read(seq, 0.0008) is None:
+            if driver.read(seq, 0.8 * period_ns / 1e9) is None:
                 missed += 1
             driver.command(seq, 0)
+            s2c.append((time.monotonic_ns() - t_sync) / 1e3)
             i += 1
         driver.disarm()
     finally:
+        if fd is not None:
+            os.close(fd)
         driver.shutdown()
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         os.sched_setaffinity(0, cpus)
+    late_us = np.asarray(lateness)
     return {"cycles": float(i), "missed": float(missed), "skipped": float(skipped),
-            "pct": 100.0 * (missed + skipped) / max(i, 1)}
+            "pct": 100.0 * (missed + skipped) / max(i, 1),
+            "late_med": float(np.median(late_us)), "late_p99": float(np.percentile(late_us, 99)),
+            "late_max": float(late_us.max()), "s2c_p99": float(np.percentile(s2c, 99))}
 
 
 def main() -> None:

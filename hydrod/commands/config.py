@@ -36,6 +36,13 @@ def check_config(args: argparse.Namespace) -> int:
     except ControlConfigError as exc:
         print(f"{args.file}: invalid config\n  controller: {exc}", file=sys.stderr)
         return 1
+    from hydrod.service.experiments import check_experiments
+
+    problems = check_experiments(cfg)  # each experiment resolved, as hydrod serve runs it
+    if problems:
+        print(f"{args.file}: invalid config\n" + "\n".join(f"  {p}" for p in problems),
+              file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(resolved_data(cfg), indent=2))
     else:

@@ -51,7 +51,10 @@ class CtlClient:
         self.close()
 
     def send(self, request: dict[str, Any]) -> None:
-        self._sock.sendall((json.dumps(request) + "\n").encode())
+        try:
+            self._sock.sendall((json.dumps(request) + "\n").encode())
+        except OSError as exc:
+            raise CtlError(f"{self.path}: {exc.strerror or exc}") from None
 
     def receive(self) -> dict[str, Any]:
         while b"\n" not in self._buf:

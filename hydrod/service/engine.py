@@ -82,7 +82,8 @@ class Snapshot:
     config: str = ""
 
     def as_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        # Shallow: the nested values are plain dicts already, never changed once published.
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
     def line(self) -> str:
         """The one-line status of `hydrod ctl watch` and `status`."""
@@ -118,7 +119,8 @@ class Submitted:
 
     request: Request
     peer: Peer
-    answer: queue.SimpleQueue[dict[str, Any]]
+    #: delivers the loop's answer (called in the loop's thread: must not block)
+    answer: Callable[[dict[str, Any]], None]
     prepared: Any = None
 
 
@@ -212,7 +214,7 @@ class ServiceEngine:
             except queue.Empty:
                 break
             if isinstance(item, Submitted):
-                item.answer.put(
+                item.answer(
                     refusal(
                         State.STOPPING.name,
                         "refused: STOPPING: the service is shutting down",
@@ -330,7 +332,7 @@ class ServiceEngine:
         )
         self._state_changed(loop)
         self.publish(loop)
-        item.answer.put(answer)
+        item.answer(answer)
 
     def _ok(self, loop: ControlLoop, item: Submitted, message: str, **extra: Any) -> dict[str, Any]:
         return success(loop.core.state.name, message, item.request.id, **extra)

@@ -19,6 +19,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import orjson
+
 from hydrod.control.params import MODES
 from hydrod.lifecycle import Command
 
@@ -61,7 +63,7 @@ def _sets(value: Any) -> tuple[str, ...]:
 def parse_request(line: bytes | str) -> Request:
     """One request line -> Request; BadRequestError names what is wrong."""
     try:
-        obj = json.loads(line)
+        obj = orjson.loads(line)
     except ValueError as exc:
         raise BadRequestError(f"not JSON ({exc})") from None
     if not isinstance(obj, dict):
@@ -109,7 +111,10 @@ def parse_request(line: bytes | str) -> Request:
 
 def encode(answer: dict[str, Any]) -> bytes:
     """One answer line (JSON, NaN/inf as null, newline-terminated)."""
-    return (json.dumps(_finite(answer), separators=(",", ":")) + "\n").encode()
+    try:  # orjson writes NaN/inf as null itself, ~10x faster than the stdlib path
+        return orjson.dumps(answer, option=orjson.OPT_APPEND_NEWLINE | orjson.OPT_NON_STR_KEYS)
+    except TypeError:  # something orjson does not know (e.g. an int beyond 64 bits)
+        return (json.dumps(_finite(answer), separators=(",", ":"), default=str) + "\n").encode()
 
 
 def _finite(obj: Any) -> Any:

@@ -26,6 +26,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -44,7 +45,7 @@ from hydrod.daemon import (
     controller_params,
     with_overrides,
 )
-from hydrod.drivers import DriverError, make_driver
+from hydrod.drivers import BoardDriver, DriverError, make_driver
 from hydrod.lifecycle import Command, State
 from hydrod.logs.setup import configure_logging
 from hydrod.loop import ControlLoop, status_stream_for
@@ -87,17 +88,7 @@ def run_service(
     """Serve until stopped (module docstring); returns the exit status."""
     if configure_logs:
         configure_logging(json=cfg.logging.json_logs, level=cfg.logging.level)
-    log = structlog.get_logger("hydrod")
-    problems = check_experiments(cfg)
-    try:
-        build_control(cfg)
-    except ControlConfigError as exc:
-        problems.insert(0, f"controller: {exc}")
-    if problems:
-        print(
-            f"hydrod: {source}: invalid config\n" + "\n".join(f"  {p}" for p in problems),
-            file=sys.stderr,
-        )
+    if _invalid(cfg, source):
         return EXIT_CONFIG
     pin = pinned(socket_path, log_dir)
     cfg = pin(cfg)
@@ -118,84 +109,118 @@ def run_service(
             file=sys.stderr,
         )
         return EXIT_CONFIG
-    notifier = Notifier()
-    engine = ServiceEngine(cfg, source, logs, notifier, metadata)
-    engine.pin = pin
+    parts = _Parts(driver, logs, Notifier())
+    parts.engine = ServiceEngine(cfg, source, logs, parts.notifier, metadata)
+    parts.engine.pin = pin
+    try:
+        return _serve(cfg, parts, rt_meta)
+    finally:
+        parts.close()
+
+
+def _invalid(cfg: HydrodConfig, source: str) -> bool:
+    """The whole config's problems (experiments and controller too), printed; any?"""
+    problems = check_experiments(cfg)
+    try:
+        build_control(cfg)
+    except ControlConfigError as exc:
+        problems.insert(0, f"controller: {exc}")
+    if problems:
+        print(
+            f"hydrod: {source}: invalid config\n" + "\n".join(f"  {p}" for p in problems),
+            file=sys.stderr,
+        )
+    return bool(problems)
+
+
+@dataclass
+class _Parts:
+    """What the service set up, closed in order on every way out."""
+
+    driver: BoardDriver
+    logs: ServiceLogs
+    notifier: Notifier
+    engine: ServiceEngine | None = None
     server: ControlServer | None = None
     rt: RuntimeReport | None = None
-    try:
+
+    def close(self) -> None:
+        # Each clean-up runs even if one before it raises: the board process must stop and
+        # the PM QoS request must not outlive the service.
+        self.notifier.stopping()
         try:
-            server = ControlServer(
-                cfg.service.socket,
-                engine,
-                mode=cfg.service.socket_mode,
-                group=cfg.service.socket_group,
-            )
-        except SocketError as exc:
-            print(f"hydrod: {exc}", file=sys.stderr)
-            return EXIT_CONFIG
-        try:
-            driver.start()
-        except DriverError as exc:
-            print(
-                f"hydrod: the board could not be started ({driver.describe()}): {exc}",
-                file=sys.stderr,
-            )
-            return EXIT_BOARD
-        server.start()
-        rt = apply_scheduling(cfg.scheduling)
-        rt_meta.update(rt.as_metadata())
-        for warning in rt.warnings:
-            log.warning("realtime_degraded", detail=warning)
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
-        core = CycleCore(cfg, state=State.CONNECTING, params=controller_params(cfg), service=True)
-        loop = ControlLoop(
-            cfg,
-            driver,
-            core,
-            logs,
-            log,
-            notifier=notifier,
-            engine=engine,
-            status_stream=status_stream_for(cfg.logging.status_line),
-        )
-        log.info(
-            "serving",
-            socket=str(cfg.service.socket),
-            driver=driver.describe(),
-            log=str(logs.paths[-1]) if logs.paths else None,
-        )
-        if cfg.scheduling.gc_freeze:
-            freeze_gc()
-        previous = _install_signals(loop, engine)
-        try:
-            result = loop.run(None)
-        finally:
-            _restore_signals(previous)
-        if loop.status_stream is not None:
-            loop.status_stream.write("\n")
-        log.info(
-            "finished",
-            reason=result.reason,
-            cycles=result.cycles,
-            samples=result.samples,
-            missed=result.missed,
-            skipped=result.skipped,
-        )
-        return EXIT_OK
-    finally:
-        notifier.stopping()
-        try:
-            if server is not None:
-                server.close()
-            logs.close()
+            if self.server is not None:
+                self.server.close()
+            self.logs.close()
         finally:
             try:
-                driver.shutdown()
+                self.driver.shutdown()
             finally:
-                if rt is not None:
-                    rt.release()
-                notifier.close()
+                if self.rt is not None:
+                    self.rt.release()
+                self.notifier.close()
+
+
+def _serve(cfg: HydrodConfig, parts: _Parts, rt_meta: dict[str, str]) -> int:
+    log = structlog.get_logger("hydrod")
+    engine = parts.engine
+    assert engine is not None
+    try:
+        parts.server = ControlServer(
+            cfg.service.socket, engine, mode=cfg.service.socket_mode, group=cfg.service.socket_group
+        )
+    except SocketError as exc:
+        print(f"hydrod: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    driver = parts.driver
+    try:
+        driver.start()
+    except DriverError as exc:
+        print(
+            f"hydrod: the board could not be started ({driver.describe()}): {exc}", file=sys.stderr
+        )
+        return EXIT_BOARD
+    parts.server.start()  # before the real-time set-up: its threads stay ordinary
+    parts.rt = apply_scheduling(cfg.scheduling)
+    rt_meta.update(parts.rt.as_metadata())
+    for warning in parts.rt.warnings:
+        log.warning("realtime_degraded", detail=warning)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    core = CycleCore(cfg, state=State.CONNECTING, params=controller_params(cfg), service=True)
+    loop = ControlLoop(
+        cfg,
+        driver,
+        core,
+        parts.logs,
+        log,
+        notifier=parts.notifier,
+        engine=engine,
+        status_stream=status_stream_for(cfg.logging.status_line),
+    )
+    log.info(
+        "serving",
+        socket=str(cfg.service.socket),
+        driver=driver.describe(),
+        log=str(parts.logs.paths[-1]) if parts.logs.paths else None,
+    )
+    if cfg.scheduling.gc_freeze:
+        freeze_gc()
+    previous = _install_signals(loop, engine)
+    try:
+        result = loop.run(None)
+    finally:
+        _restore_signals(previous)
+    if loop.status_stream is not None:
+        loop.status_stream.write("\n")
+    log.info(
+        "finished",
+        reason=result.reason,
+        cycles=result.cycles,
+        samples=result.samples,
+        missed=result.missed,
+        skipped=result.skipped,
+    )
+    return EXIT_OK
 
 
 def reload_in_background(engine: ServiceEngine) -> None:
@@ -208,7 +233,7 @@ def reload_in_background(engine: ServiceEngine) -> None:
         answer: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
         prepared = engine.prepare(req)
         engine.requests.put(
-            Submitted(req, Peer(os.getpid(), os.getuid(), os.getgid()), answer, prepared)
+            Submitted(req, Peer(os.getpid(), os.getuid(), os.getgid()), answer.put, prepared)
         )
         with contextlib.suppress(queue.Empty):
             out = answer.get(timeout=engine.cfg.service.answer_timeout_s)

@@ -1,18 +1,22 @@
-"""The operator socket: a Unix stream socket serving the JSON-lines protocol, in threads of its
-own that never touch the driver.
+"""The operator socket: a Unix stream socket serving the JSON-lines protocol, in a thread of
+its own that never touches the driver.
 
-One thread accepts; each connection gets a thread (at most `MAX_CLIENTS`) that reads request
+One thread serves every connection (a selector over the listening socket, the clients and a
+wake-up pipe; at most `MAX_CLIENTS` at a time, no thread per connection): it reads request
 lines, checks the peer's credentials (hydrod.service.access: SO_PEERCRED, never anything the
 client says), answers read-only commands from the status snapshot the loop publishes (no
-lock: the loop replaces one immutable object), validates the rest as far as it can without
-the loop (an experiment and its overrides, a reference, a reloaded config: the slow parts,
-kept out of the loop's thread) and hands it to the loop's queue, then waits for the loop's
-answer (`service.answer_timeout_s`). A refused permission is answered at once and logged by
-the loop as a `permission_denied` event with the uid.
+lock: the loop replaces one immutable object; its encoded answer is cached per snapshot),
+validates the rest as far as it can without the loop (an experiment and its overrides, a
+reference, a reloaded config: the slow parts, kept out of the loop's thread) and hands it to
+the loop's queue. The loop's answer comes back through a queue and one byte on the wake-up
+pipe (one write, never blocking the loop); a connection's later requests wait behind a
+pending one, in order; an answer later than `service.answer_timeout_s` is replaced by a
+refusal that says so. A refused permission is answered at once and logged by the loop as a
+`permission_denied` event with the uid. `watch` streams status answers at its interval.
 
 The socket file is created with `service.socket_mode` (0660) and `service.socket_group`; a
 stale socket of a dead hydrod is replaced, a live one (another hydrod answering) is an error.
-These threads run with ordinary scheduling (never at the loop's real-time priority).
+The thread runs with ordinary scheduling (never at the loop's real-time priority).
 """
 
 from __future__ import annotations
@@ -21,10 +25,12 @@ import contextlib
 import grp
 import os
 import queue
+import selectors
 import socket
 import stat
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,10 +40,12 @@ from hydrod.lifecycle import Command
 from hydrod.runtime import below_the_loop
 from hydrod.service import protocol
 from hydrod.service.access import Peer, Role, authorise, peer_of
-from hydrod.service.engine import Note, ServiceEngine, Submitted
+from hydrod.service.engine import Note, ServiceEngine, Snapshot, Submitted
 from hydrod.service.experiments import ExperimentError, definitions
 
 MAX_CLIENTS = 16
+#: A client that does not take an answer within this is dropped (a stalled `watch`).
+SEND_TIMEOUT_S = 0.5
 #: AF_UNIX paths are at most 107 bytes (sun_path is 108 with the NUL).
 MAX_PATH_BYTES = 107
 
@@ -107,8 +115,21 @@ def bind_socket(path: Path, mode: int, group: str | None) -> socket.socket:
     return sock
 
 
+@dataclass(eq=False)
+class _Client:
+    """One connection's state in the server thread."""
+
+    sock: socket.socket
+    peer: Peer
+    inbuf: bytes = b""
+    #: the token and deadline of the request waiting for the loop's answer
+    waiting: tuple[int, float, Any] | None = None
+    watch: protocol.Request | None = None
+    next_watch: float = 0.0
+
+
 class ControlServer:
-    """The socket's threads (module docstring)."""
+    """The socket's thread (module docstring)."""
 
     def __init__(
         self, path: Path, engine: ServiceEngine, *, mode: int = 0o660, group: str | None = None
@@ -117,170 +138,226 @@ class ControlServer:
         self.engine = engine
         self.log = structlog.get_logger("hydrod")
         self._sock = bind_socket(path, mode, group)
-        self._stop = threading.Event()
-        self._clients: set[socket.socket] = set()
-        self._lock = threading.Lock()
-        self._accept = threading.Thread(
-            target=self._accept_loop, name="hydrod-ctl-accept", daemon=True
-        )
+        self._sock.setblocking(False)
+        self._wake_r, self._wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+        self._outbox: queue.SimpleQueue[tuple[_Client, int, dict[str, Any]]] = queue.SimpleQueue()
+        self._sel = selectors.DefaultSelector()
+        self._sel.register(self._sock, selectors.EVENT_READ, None)
+        self._sel.register(self._wake_r, selectors.EVENT_READ, None)
+        self._clients: dict[int, _Client] = {}
+        self._stop = False
+        self._token = 0
+        self._cached: tuple[Snapshot, dict[str, Any]] | None = None
+        self._thread = threading.Thread(target=self._run, name="hydrod-ctl", daemon=True)
         self.served = 0
 
     def start(self) -> None:
-        self._accept.start()
+        self._thread.start()
 
     def close(self) -> None:
-        """Stop accepting, close every connection, remove the socket file."""
-        self._stop.set()
-        with contextlib.suppress(OSError):
-            self._sock.shutdown(socket.SHUT_RDWR)
+        """Stop serving, close every connection, remove the socket file."""
+        self._stop = True
+        self._wake()
+        self._thread.join(timeout=5)
+        for c in list(self._clients.values()):
+            self._drop(c)
+        self._sel.close()
         self._sock.close()
-        with self._lock:
-            for c in list(self._clients):
-                with contextlib.suppress(OSError):
-                    c.shutdown(socket.SHUT_RDWR)
-        self._accept.join(timeout=5)
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
         with contextlib.suppress(OSError):
             self.path.unlink()
 
-    # -- threads ----------------------------------------------------------------------------
+    def _wake(self) -> None:
+        with contextlib.suppress(OSError):  # a full pipe is awake already
+            os.write(self._wake_w, b"x")
 
-    def _accept_loop(self) -> None:
-        below_the_loop()
-        while not self._stop.is_set():
-            try:
-                conn, _ = self._sock.accept()
-            except OSError:
-                if self._stop.is_set():
-                    return
-                time.sleep(0.05)
-                continue
-            with self._lock:
-                busy = len(self._clients) >= MAX_CLIENTS
-                if not busy:
-                    self._clients.add(conn)
-            if busy:
-                with contextlib.suppress(OSError):
-                    conn.sendall(
-                        protocol.encode(
-                            protocol.refusal(
-                                self.engine.snapshot.state, f"busy: {MAX_CLIENTS} clients connected"
-                            )
-                        )
-                    )
-                conn.close()
-                continue
-            threading.Thread(
-                target=self._serve, args=(conn,), name="hydrod-ctl-client", daemon=True
-            ).start()
+    # -- the thread -------------------------------------------------------------------------
 
-    def _serve(self, conn: socket.socket) -> None:
+    def _run(self) -> None:
         below_the_loop()
+        while not self._stop:
+            events = self._sel.select(self._timeout())
+            for key, _ in events:
+                if key.fileobj is self._sock:
+                    self._accept()
+                elif key.fileobj == self._wake_r:
+                    with contextlib.suppress(OSError):
+                        os.read(self._wake_r, 4096)
+                    self._deliver()
+                else:
+                    self._readable(key.data)
+            self._timers()
+
+    def _timeout(self) -> float:
+        due = [c.next_watch for c in self._clients.values() if c.watch is not None]
+        due += [c.waiting[1] for c in self._clients.values() if c.waiting is not None]
+        if not due:
+            return 1.0
+        return max(0.0, min(due) - time.monotonic())
+
+    def _accept(self) -> None:
+        try:
+            conn, _ = self._sock.accept()
+        except OSError:
+            return
+        if len(self._clients) >= MAX_CLIENTS:
+            with contextlib.suppress(OSError):
+                conn.sendall(self._refuse(f"busy: {MAX_CLIENTS} clients connected"))
+            conn.close()
+            return
         try:
             peer = peer_of(conn)
-            buf = b""
-            while not self._stop.is_set():
-                chunk = conn.recv(4096)
-                if not chunk:
-                    return
-                buf += chunk
-                while b"\n" in buf:
-                    line, buf = buf.split(b"\n", 1)
-                    if line.strip():
-                        self._answer(conn, peer, line)
-                if len(buf) > protocol.MAX_LINE_BYTES:
-                    conn.sendall(
-                        protocol.encode(
-                            protocol.refusal(
-                                self.engine.snapshot.state,
-                                f"bad request: a line longer than {protocol.MAX_LINE_BYTES} bytes",
-                            )
-                        )
-                    )
-                    return
         except OSError:
-            return  # the client went away
-        finally:
-            with self._lock:
-                self._clients.discard(conn)
             conn.close()
+            return
+        conn.settimeout(SEND_TIMEOUT_S)  # sends only: reads happen when readable
+        client = _Client(conn, peer)
+        self._clients[conn.fileno()] = client
+        self._sel.register(conn, selectors.EVENT_READ, client)
+
+    def _drop(self, c: _Client) -> None:
+        self._clients.pop(c.sock.fileno(), None)
+        with contextlib.suppress(KeyError, ValueError, OSError):
+            self._sel.unregister(c.sock)
+        c.sock.close()
+
+    def _send(self, c: _Client, data: bytes) -> bool:
+        try:
+            c.sock.sendall(data)
+        except OSError:  # gone, or not reading (a stalled watch): let it go
+            self._drop(c)
+            return False
+        return True
+
+    def _readable(self, c: _Client) -> None:
+        try:
+            chunk = c.sock.recv(65536)
+        except OSError:
+            chunk = b""
+        if not chunk:
+            self._drop(c)
+            return
+        c.inbuf += chunk
+        if b"\n" not in c.inbuf and len(c.inbuf) > protocol.MAX_LINE_BYTES:
+            self._send(
+                c, self._refuse(f"bad request: a line longer than {protocol.MAX_LINE_BYTES} bytes")
+            )
+            self._drop(c)
+            return
+        self._work(c)
+
+    def _work(self, c: _Client) -> None:
+        """The connection's complete lines, in order, until one waits for the loop."""
+        while c.waiting is None and c.watch is None and b"\n" in c.inbuf:
+            line, c.inbuf = c.inbuf.split(b"\n", 1)
+            if line.strip() and not self._line(c, line):
+                return
+
+    def _deliver(self) -> None:
+        while True:
+            try:
+                c, token, answer = self._outbox.get_nowait()
+            except queue.Empty:
+                return
+            if c.waiting is None or c.waiting[0] != token or c.sock.fileno() < 0:
+                continue  # answered by a timeout already, or gone
+            c.waiting = None
+            if self._send(c, protocol.encode(answer)):
+                self._work(c)
+
+    def _timers(self) -> None:
+        now = time.monotonic()
+        for c in list(self._clients.values()):
+            if c.waiting is not None and now >= c.waiting[1]:
+                timeout = self.engine.cfg.service.answer_timeout_s
+                rid = c.waiting[2]
+                c.waiting = None
+                if self._send(
+                    c,
+                    protocol.encode(
+                        protocol.refusal(
+                            self.engine.snapshot.state,
+                            f"no answer from the control loop within {timeout:g} s (it may still "
+                            "apply the command: check status)",
+                            rid,
+                        )
+                    ),
+                ):
+                    self._work(c)
+            elif c.watch is not None and now >= c.next_watch:
+                c.next_watch = now + c.watch.interval_s
+                self._send(c, self._status(c.watch.id))
 
     # -- one request ------------------------------------------------------------------------
 
-    def _answer(self, conn: socket.socket, peer: Peer, line: bytes) -> None:
+    def _refuse(self, error: str, rid: Any = None) -> bytes:
+        return protocol.encode(protocol.refusal(self.engine.snapshot.state, error, rid))
+
+    def _line(self, c: _Client, line: bytes) -> bool:
+        """Handle one request line; False if the connection is gone."""
         engine = self.engine
         try:
             req = protocol.parse_request(line)
         except protocol.BadRequestError as exc:
-            conn.sendall(
-                protocol.encode(protocol.refusal(engine.snapshot.state, f"bad request: {exc}"))
-            )
-            return
+            return self._send(c, self._refuse(f"bad request: {exc}"))
         svc = engine.cfg.service
         needed = Role.VIEWER if req.command.read_only else Role.OPERATOR
-        denied = authorise(peer, needed, svc.viewers, svc.operators)
+        denied = authorise(c.peer, needed, svc.viewers, svc.operators)
         if denied is not None:
-            engine.requests.put(
-                Note(
-                    "permission_denied",
-                    {"uid": peer.uid, "user": peer.user, "pid": peer.pid, "cmd": req.command.value},
-                )
-            )
-            self.log.warning(
-                "permission_denied",
-                uid=peer.uid,
-                user=peer.user,
-                pid=peer.pid,
-                cmd=req.command.value,
-            )
-            conn.sendall(protocol.encode(protocol.refusal(engine.snapshot.state, denied, req.id)))
-            return
+            peer = c.peer
+            fields = {"uid": peer.uid, "user": peer.user, "pid": peer.pid, "cmd": req.command.value}
+            engine.requests.put(Note("permission_denied", fields))
+            self.log.warning("permission_denied", **fields)
+            return self._send(c, self._refuse(denied, req.id))
         self.served += 1
-        if req.command is Command.WATCH:
-            self._watch(conn, req)
-            return
-        conn.sendall(protocol.encode(self._reply(req, peer)))
-
-    def _reply(self, req: protocol.Request, peer: Peer) -> dict[str, Any]:
-        engine = self.engine
         if req.command is Command.STATUS:
-            snap = engine.snapshot
-            return protocol.success(snap.state, snap.line(), req.id, status=snap.as_dict())
+            return self._send(c, self._status(req.id))
+        if req.command is Command.WATCH:
+            c.watch, c.next_watch = req, time.monotonic()
+            return True
         if req.command is Command.EXPERIMENTS:
-            return protocol.success(
-                engine.snapshot.state, "experiments", req.id, experiments=experiment_list(engine)
+            return self._send(
+                c,
+                protocol.encode(
+                    protocol.success(
+                        engine.snapshot.state,
+                        "experiments",
+                        req.id,
+                        experiments=experiment_list(engine),
+                    )
+                ),
             )
+        return self._submit(c, req)
+
+    def _status(self, rid: Any) -> bytes:
+        snap = self.engine.snapshot
+        cached = self._cached
+        if cached is None or cached[0] is not snap:
+            answer = protocol.success(snap.state, snap.line(), None, status=snap.as_dict())
+            self._cached = cached = (snap, answer)
+        answer = cached[1] if rid is None else {**cached[1], "id": rid}
+        return protocol.encode(answer)
+
+    def _submit(self, c: _Client, req: protocol.Request) -> bool:
+        engine = self.engine
         try:
             prepared = engine.prepare(req)
         except ExperimentError as exc:
             if req.command is Command.RELOAD:
                 engine.notifier.ready()
-            return protocol.refusal(
-                engine.snapshot.state, "refused: " + "; ".join(exc.errors), req.id
-            )
-        answer: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
-        engine.requests.put(Submitted(req, peer, answer, prepared))
-        timeout = engine.cfg.service.answer_timeout_s
-        try:
-            return answer.get(timeout=timeout)
-        except queue.Empty:
-            return protocol.refusal(
-                engine.snapshot.state,
-                f"no answer from the control loop within {timeout:g} s "
-                "(it may still apply the command: check status)",
-                req.id,
-            )
+            return self._send(c, self._refuse("refused: " + "; ".join(exc.errors), req.id))
+        self._token += 1
+        token = self._token
 
-    def _watch(self, conn: socket.socket, req: protocol.Request) -> None:
-        """Status answers every interval until the client closes (or the service stops)."""
-        while not self._stop.is_set():
-            snap = self.engine.snapshot
-            conn.sendall(
-                protocol.encode(
-                    protocol.success(snap.state, snap.line(), req.id, status=snap.as_dict())
-                )
-            )
-            if self._stop.wait(req.interval_s):
-                return
+        def reply(answer: dict[str, Any]) -> None:  # in the loop's thread: never blocks
+            self._outbox.put((c, token, answer))
+            self._wake()
+
+        c.waiting = (token, time.monotonic() + engine.cfg.service.answer_timeout_s, req.id)
+        engine.requests.put(Submitted(req, c.peer, reply, prepared))
+        return True
 
 
 def experiment_list(engine: ServiceEngine) -> dict[str, Any]:
