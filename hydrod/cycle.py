@@ -339,6 +339,8 @@ class _Switch:
     fresh: bool = False  # the new controller's own start estimates, not `carried`
     trajectory: Trajectory | None = None
     blend: bool = True  # decay the step in r (a reference switch, a hold)
+    #: the r the new trajectory continues from (the old one's at the boundary it was asked)
+    r_from_mm: float | None = None
 
 
 #: Commanded samples the core remembers for a take-over (a PID's past for an MRAC).
@@ -376,6 +378,8 @@ class CycleCore:
         #: the MRAC estimates carried between controllers (None: the config's start)
         self.estimates: transfer.Estimates | None = None
         self._switch: _Switch | None = None
+        #: the controller has run since the last (re)start (else the next sample resets it)
+        self._live = False
         self._cycle = 0
         self._last_dac = 0
         self._last_count: int | None = None
@@ -506,19 +510,18 @@ class CycleCore:
                        board_faults=board_faults)
         if not m.commanding or self.controller is None:
             return self.finish(None)
-        traj = self.trajectory
         events: list[tuple[str, dict[str, Any]]] = []
-        if traj.r0_mm is None:
+        if not self._live:
             self._fresh_start(cycle, m.y_mm)
-            traj = self.trajectory
         elif self._switch is not None:
             events.append(self._take_over(cycle, m.y_mm, r_mm))
-            traj = self.trajectory
+        traj = self.trajectory
         if r_mm is None:
             if traj.reference is None and self.state is State.RUNNING:
                 raise RuntimeError("CycleCore.step: no reference configured and no r_mm given")
             r_mm = traj(cycle)
         w = self.controller.step(r_mm, m.y_mm)
+        self._live = True
         self._hist_y.appendleft(m.y_mm)
         self._hist_w.appendleft(w)
         res = self.finish(w, self.controller.telemetry())
@@ -561,8 +564,12 @@ class CycleCore:
         """Apply the waiting switch at this sample, bumplessly (module docstring)."""
         sw, self._switch = self._switch, None
         assert sw is not None and self.controller is not None
-        old_traj = self.trajectory
-        r_old = old_traj(cycle) if r_override is None else r_override
+        if r_override is not None:
+            r_old = r_override
+        elif sw.r_from_mm is not None:
+            r_old = sw.r_from_mm
+        else:
+            r_old = self.trajectory(cycle)
         if sw.trajectory is not None:
             new_traj = sw.trajectory
             if new_traj.r0_mm is None:
@@ -623,6 +630,7 @@ class CycleCore:
         self.controller = self._build(self.params, self.estimates)
         self.trajectory = Trajectory(None)
         self._switch = None
+        self._live = False
 
     def start(self, cycle: int, plan: Plan) -> None:
         """HOLDING -> RUNNING: the experiment `plan`, bumplessly from the next sample."""
@@ -631,9 +639,10 @@ class CycleCore:
             carried, fresh = plan.estimates, False
         else:
             carried, fresh = None, plan.estimates == "fresh"
-        self._switch = _Switch(params=plan.params, carried=carried, fresh=fresh,
-                               trajectory=Trajectory(plan.reference, plan.relative),
-                               blend=False)
+        self._new_trajectory(cycle, Trajectory(plan.reference, plan.relative), blend=False)
+        sw = self._switch
+        assert sw is not None
+        sw.params, sw.carried, sw.fresh = plan.params, carried, fresh
         self.experiment = plan
         self.experiment_cycle = cycle
         self.experiment_end = (None if plan.duration_cycles is None
@@ -659,14 +668,22 @@ class CycleCore:
         new = Trajectory(reference, relative, old.r0_mm, old.start_cycle)
         if not relative:
             new.r0_mm = None if old.r0_mm is None else 0.0
+        self._new_trajectory(cycle, new, blend=True)
+
+    def _new_trajectory(self, cycle: int, new: Trajectory, *, blend: bool) -> None:
+        """From the next sample on, `new` (anchored there when it is not yet): r continues
+        from the current r at this boundary (frozen now: it needs no old trajectory later)."""
         sw = self._switch or _Switch()
+        if sw.r_from_mm is None and self.trajectory.r0_mm is not None:
+            sw.r_from_mm = self.trajectory(cycle)
         sw.trajectory = new
-        sw.blend = True
+        sw.blend = blend
+        self.trajectory = new
         self._switch = sw
 
     def hold(self, cycle: int) -> None:
         """RUNNING -> HOLDING: the experiment ends, hold where the rod is (bumpless)."""
-        self._end_experiment(State.HOLDING)
+        self._end_experiment(State.HOLDING, cycle)
 
     def disarm(self, cycle: int) -> None:
         """HOLDING/RUNNING -> IDLE (the board was disarmed): the valve is null from here."""
@@ -675,6 +692,7 @@ class CycleCore:
         self.experiment = None
         self.experiment_end = None
         self._switch = None
+        self._live = False
         self._last_dac = 0
 
     def reset_fault(self, cycle: int) -> None:
@@ -682,6 +700,7 @@ class CycleCore:
         self._set_state(State.IDLE)
         self.safety.reset()
         self.latched_cycle = None
+        self._live = False
         self._restart_checks()
 
     def connected(self, cycle: int) -> None:
@@ -710,23 +729,20 @@ class CycleCore:
             return [("experiment_finished", {"experiment": name, "reason": why})]
         if self.experiment_end is not None and cycle >= self.experiment_end:
             then = self.experiment.then
-            self._end_experiment(then)
+            self._end_experiment(then, cycle)
             return [("experiment_finished", {"experiment": name, "reason": "duration",
                                              "then": then.name})]
         return []
 
-    def _end_experiment(self, then: State) -> None:
+    def _end_experiment(self, then: State, cycle: int) -> None:
         self._remember_estimates()
         self.experiment = None
         self.experiment_end = None
         if then is State.IDLE:
-            self.disarm(self._cycle)
+            self.disarm(cycle)
             return
         self._set_state(State.HOLDING)
-        sw = self._switch or _Switch()
-        sw.trajectory = Trajectory(None)
-        sw.blend = True
-        self._switch = sw
+        self._new_trajectory(cycle, Trajectory(None), blend=True)
 
     def _restart_checks(self) -> None:
         """A new session with the board: no history for the estimator and the checks."""
@@ -747,6 +763,7 @@ class CycleCore:
         self.estimator.reset()
         self._last_count = None
         self.trajectory.r0_mm = None
+        self._live = False
         self.state = State.RUNNING
 
     def stopped(self) -> None:
@@ -798,6 +815,9 @@ class CycleCore:
             "switch_params": (None if sw is None or sw.params is None
                               else transfer.params_to_dict(sw.params)),
             "switch_hold": sw is not None and sw.trajectory is not None,
+            "switch_r_from_mm": None if sw is None else sw.r_from_mm,
+            "switch_blend": True if sw is None else sw.blend,
+            "live": self._live,
             "estimator": [self.estimator._y_prev, self.estimator._t_prev_us,
                           self.estimator.v_mm_s],
             "safety": [s.missed_in_row, s.overruns_in_row, s._last_count, s._last_cycle,
@@ -823,7 +843,10 @@ class CycleCore:
             core._switch = _Switch(
                 params=(None if data.get("switch_params") is None
                         else transfer.params_from_dict(data["switch_params"])),
-                trajectory=Trajectory(None) if data.get("switch_hold") else None)
+                trajectory=core.trajectory if data.get("switch_hold") else None,
+                blend=bool(data.get("switch_blend", True)),
+                r_from_mm=data.get("switch_r_from_mm"))
+        core._live = bool(data["live"])
         y_prev, t_prev, v = data["estimator"]
         core.estimator._y_prev, core.estimator._t_prev_us = y_prev, t_prev
         core.estimator.v_mm_s = float(v)

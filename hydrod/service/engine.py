@@ -20,6 +20,7 @@ was applied or refused.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import queue
 import threading
@@ -57,6 +58,8 @@ if TYPE_CHECKING:
 
 #: How long a DISARM / ARM ack may take when a command asks for it (s).
 COMMAND_ACK_S = 1.0
+#: While no experiment runs, the cyclic garbage is collected this often (s).
+GC_INTERVAL_S = 60.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,6 +165,8 @@ class ServiceEngine:
         self._ready = False
         self._last_state: State | None = None
         self._reload_lock = threading.Lock()
+        self._collect_due = False
+        self._collect_at = time.monotonic() + GC_INTERVAL_S
         #: what the command line overrode (--socket, --log-dir), applied to a reloaded file too
         self.pin: Callable[[HydrodConfig], HydrodConfig] = lambda c: c
 
@@ -170,9 +175,8 @@ class ServiceEngine:
     def boundary(self, loop: ControlLoop, next_cycle: int) -> None:
         """Between cycles: due transitions, waiting requests, status (module docstring)."""
         core = loop.core
-        for kind, fields in core.tick(next_cycle):
+        for _, fields in core.tick(next_cycle):
             self._experiment_over(loop, next_cycle, fields)
-            del kind
         while True:
             try:
                 item = self.requests.get_nowait()
@@ -184,6 +188,21 @@ class ServiceEngine:
                 self._handle(loop, item, next_cycle)
         self._state_changed(loop)
         self.publish(loop)
+        self._collect(core.state)
+
+    def _collect(self, state: State) -> None:
+        """The cyclic garbage of what ended (an experiment's logger and controllers, a
+        reload): freeze_gc() leaves the oldest generation to be collected next to never, which
+        over 1000 experiments held 3.7 MB of it (bench/service_soak.py). Collected at the
+        boundary after an experiment ended and once a minute while none runs; never during
+        one (its cycles' timing is untouched). Frozen start-up objects are not scanned: a
+        collection with nothing to do takes microseconds."""
+        now = time.monotonic()
+        if state is State.RUNNING or not (self._collect_due or now >= self._collect_at):
+            return
+        self._collect_due = False
+        self._collect_at = now + GC_INTERVAL_S
+        gc.collect()
 
     def connected(self, loop: ControlLoop, ident: Identify, next_cycle: int) -> None:
         """The board answered HELLO (at start or after a reconnect)."""
@@ -592,6 +611,7 @@ class ServiceEngine:
         )
         self.running = None
         self.running_log = None
+        self._collect_due = True
 
     # ---- systemd ------------------------------------------------------------------------
 

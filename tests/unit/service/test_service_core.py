@@ -235,10 +235,12 @@ def test_idle_under_the_service_no_fault_for_a_lost_link_but_the_boards_own_faul
     assert res.new_fault.board_code == FaultCode.WATCHDOG and res.dac == 0
 
 
-def test_a_resumed_checkpoint_continues_bit_for_bit() -> None:
+@pytest.mark.parametrize("held", [0, 7])
+def test_a_resumed_checkpoint_continues_bit_for_bit(held: int) -> None:
     """The checkpoint an experiment's file starts from: a core resumed from it (through
     JSON), fed the same samples and the same start, gives the same records as the live one,
-    adapted estimates and all."""
+    adapted estimates and all; also when the next experiment starts at the very boundary the
+    last one ended at (its hold not yet taken over by a sample: held = 0)."""
     cfg = config()
     core, bench = service_core(cfg), Bench(cfg)
     core.arm(0)
@@ -246,7 +248,7 @@ def test_a_resumed_checkpoint_continues_bit_for_bit() -> None:
     start(core, cfg, "short", bench.cycle)
     run(core, bench, 40)  # adapt a little, then hold
     core.tick(bench.cycle)
-    run(core, bench, 7)
+    run(core, bench, held)
     data = json.loads(json.dumps(core.checkpoint()))
     twin = CycleCore.resume(cfg, data)
     k = bench.cycle
