@@ -28,7 +28,7 @@ bench/platform_floor.py (same placement, PM QoS 0) in the same run. Prints the l
 each (the experiment's samples), the ratio of the p99s with and without the poller (target
 <= 1.2), each p99 over the bare link's, and the poller's round trips (target p99 <= 5 ms).
 
-    python bench/loop_timing.py --service [--seconds-service 60]
+    python bench/loop_timing.py --service [--seconds-service 60] [--repeat 1]
 """
 
 from __future__ import annotations
@@ -237,38 +237,48 @@ def run_service_scenario(seconds: float, poll_hz: float | None) -> dict[str, flo
     return out
 
 
-def service_main(seconds: float) -> None:
+def service_main(seconds: float, repeat: int = 1) -> None:
     from platform_floor import bare_link
 
-    rows = []
-    for poll in (None, 20.0):
-        what = "polled at 20 Hz" if poll else "no client"
-        print(f"running hydrod serve, RUNNING, {what}, for {seconds:g} s ...", flush=True)
-        rows.append(run_service_scenario(seconds, poll))
+    rows: list[tuple[str, dict[str, float]]] = []
+    for i in range(repeat):  # alternating, so a slow phase of the VM hits both alike
+        for poll in (None, 20.0):
+            what = "status at 20 Hz" if poll else "no client"
+            print(f"running hydrod serve, RUNNING, {what}, for {seconds:g} s "
+                  f"({i + 1}/{repeat}) ...", flush=True)
+            rows.append((f"serve, {what}", run_service_scenario(seconds, poll)))
     print(f"running the bare 10 Hz link for {seconds:g} s ...", flush=True)
     bare = bare_link(seconds, 10, qos=True, busy_s=0.0002)
     print(f"\n{'scenario':<26}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}{'missed':>8}"
           f"{'p99/bare':>10}{'S->C p99':>10}{'S->C/bare':>11}{'comp med':>10}")
-    for name, r in (("serve, no client", rows[0]), ("serve, status at 20 Hz", rows[1]),
-                    ("bare 10 Hz link", bare)):
+    for name, r in [*rows, ("bare 10 Hz link", bare)]:
         comp = r.get("compute_med")
         print(f"{name:<26}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
               f"{r['late_max']:>9.1f}{r['missed']:>8.0f}"
               f"{r['late_p99'] / bare['late_p99']:>10.2f}{r['s2c_p99']:>10.1f}"
               f"{r['s2c_p99'] / bare['s2c_p99']:>11.2f}"
               f"{'-' if comp is None else format(comp, '.1f'):>10}")
-    print(f"\npolled / not polled: lateness p99 "
-          f"{rows[1]['late_p99'] / rows[0]['late_p99']:.2f} (target <= 1.2), S->C p99 "
-          f"{rows[1]['s2c_p99'] / rows[0]['s2c_p99']:.2f}, compute median "
-          f"{rows[1]['compute_med'] / rows[0]['compute_med']:.2f}")
+    pairs = [(rows[2 * i][1], rows[2 * i + 1][1]) for i in range(repeat)]
+    late = [p["late_p99"] / q["late_p99"] for q, p in pairs]
+    s2c = [p["s2c_p99"] / q["s2c_p99"] for q, p in pairs]
+    comp = [p["compute_med"] / q["compute_med"] for q, p in pairs]
+    print(f"\npolled / not polled, per pair: lateness p99 {_span(late)} (target <= 1.2), "
+          f"S->C p99 {_span(s2c)}, compute median {_span(comp)}")
     print("(us; late = wake-up lateness, S->C = SYNC->VALVE_CMD, comp = SAMPLE->command; "
           "the bare link: the board process and SYNC/read/VALVE_CMD only, same placement, "
           "PM QoS 0 and 200 us final spin)")
-    if "rtt_p99_ms" in rows[1]:
-        r = rows[1]
-        print(f"status round trip (fresh connection each, {r['polls']:.0f} polls while "
-              f"RUNNING): median {r['rtt_med_ms']:.2f} ms, p99 {r['rtt_p99_ms']:.2f} ms, max "
-              f"{r['rtt_max_ms']:.2f} ms (target p99 <= 5 ms)")
+    polled = [r for _, r in rows[1::2] if "rtt_p99_ms" in r]
+    if polled:
+        print("status round trip (fresh connection each, while RUNNING): median "
+              + _span([r["rtt_med_ms"] for r in polled]) + " ms, p99 "
+              + _span([r["rtt_p99_ms"] for r in polled]) + " ms, max "
+              + _span([r["rtt_max_ms"] for r in polled]) + f" ms over {len(polled)} run(s) of "
+              f"{polled[0]['polls']:.0f} polls (target p99 <= 5 ms)")
+
+
+def _span(values: list[float]) -> str:
+    lo, hi = min(values), max(values)
+    return f"{lo:.2f}" if lo == hi else f"{lo:.2f}-{hi:.2f}"
 
 
 def main() -> None:
@@ -284,9 +294,11 @@ def main() -> None:
     ap.add_argument("--service", action="store_true",
                     help="the hydrod serve scenario instead (see the module docstring)")
     ap.add_argument("--seconds-service", type=float, default=60.0)
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="--service: alternating pairs of runs (without, with the poller)")
     args = ap.parse_args()
     if args.service:
-        service_main(args.seconds_service)
+        service_main(args.seconds_service, args.repeat)
         return
     rates = {int(r) for r in args.rates.split(",") if r}
     if not rates or rates - {10, 1000}:

@@ -48,7 +48,8 @@ safety:
   missed_sample_budget: 3     # 3 missed samples in a row -> fault
   missed_sample_command: "null"  # valve null in a cycle without a SAMPLE (or hold: the last)
   overrun_budget: 5
-  fault_policy: stop          # exit non-zero; systemd restarts (Restart=on-failure)
+  fault_policy: stop          # `hydrod run`: a fault exits 1 (`hydrod serve` latches it
+                              # in FAULT and waits for `hydrod ctl reset-fault` instead)
 
 logging:
   directory: /var/lib/hydrod/runs
@@ -64,3 +65,31 @@ scheduling:                   # needs CAP_SYS_NICE / LimitRTPRIO and LimitMEMLOC
   cpu_dma_latency_us: 0       # PM QoS: keep idle CPUs out of deep C-states while running (the
                               # wake-up from them costs 100 us and more); needs write access to
                               # /dev/cpu_dma_latency (see hydrod.service), else a warning
+
+# `hydrod serve` (the systemd unit): the operator socket and who may use it.
+service:
+  socket: /run/hydrod/hydrod.sock   # systemd's RuntimeDirectory=hydrod
+  socket_group: hydrod-operators    # the socket is 0660 root of trust: only this group connects
+  viewers: ["@hydrod-operators"]    # status, watch, experiments
+  operators: [alice, bob]           # every command (arm, start, stop, mode, reset-fault, ...)
+
+# What `hydrod ctl start NAME` runs; the top level (reference, controller.mode, duration_s)
+# is the experiment `default`. Each one gets its own MCAP file in logging.directory.
+experiments:
+  fig10:
+    description: the paper's square wave, 20 mm, two minutes
+    reference: {kind: square, amplitude_mm: 20.0, period_s: 20.0}
+    mode: both
+    duration_s: 120
+    estimates: carry            # start from the estimates adapted so far (the point of it)
+  pid-baseline:
+    description: the PID baseline on the same wave, for comparison
+    reference: {kind: square, amplitude_mm: 20.0, period_s: 20.0}
+    mode: pid
+    controller: {pid: {kp_v_per_mm: 3.0, ki_v_per_mm_s: 1.0}}
+    duration_s: 120
+  sine-fresh:
+    reference: {kind: sine, amplitude_mm: 5.0, period_s: 8.0}
+    duration_s: 60
+    estimates: fresh            # from controller.nominal / controller.friction again
+    then: idle                  # disarm at the end (default: hold the position)

@@ -255,9 +255,18 @@ class WatchdogCover:
 
 
 def below_the_loop() -> None:
-    """For a helper thread (operator interface, watchdog cover): ordinary scheduling, so it
-    never competes with the real-time loop thread it was started from (lowering needs no
-    privilege; a refusal leaves it as it was)."""
+    """For a helper thread started by the loop's thread (the operator socket, the watchdog
+    cover, a log close): one SCHED_FIFO/RR priority below the loop, on its CPU (inherited),
+    as the MCAP writer thread runs. Such a thread takes the GIL; at an ordinary priority it
+    could be preempted by any process while holding it, and the loop would wait for it
+    (measured: lateness p99 0.1 -> 17 us, max 1.6 ms, with a client polling status at 20 Hz);
+    one below, the loop still preempts it and gets the GIL within the switch interval.
+    Lowering needs no privilege; a refusal leaves the priority as it was."""
     with contextlib.suppress(OSError, AttributeError):
-        if os.sched_getscheduler(0) != os.SCHED_OTHER:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        policy = os.sched_getscheduler(0)  # 0: the calling thread
+        if policy in (os.SCHED_FIFO, os.SCHED_RR):
+            prio = os.sched_getparam(0).sched_priority
+            if prio > 1:
+                os.sched_setscheduler(0, policy, os.sched_param(prio - 1))
+            else:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))

@@ -29,6 +29,7 @@ import structlog
 from hydrod.config import HydrodConfig
 from hydrod.cycle import AnyControllerLayout, SampleRecord
 from hydrod.logs.mcap_log import RunLogger, RunLoggerError
+from hydrod.runtime import below_the_loop
 
 NAN = math.nan
 
@@ -131,6 +132,7 @@ class ServiceLogs:
 
     def _close_later(self, logger: RunLogger) -> None:
         def close() -> None:
+            below_the_loop()
             try:
                 logger.close()
             except RunLoggerError as exc:

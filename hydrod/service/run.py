@@ -49,7 +49,13 @@ from hydrod.drivers import BoardDriver, DriverError, make_driver
 from hydrod.lifecycle import Command, State
 from hydrod.logs.setup import configure_logging
 from hydrod.loop import ControlLoop, status_stream_for
-from hydrod.runtime import Notifier, RuntimeReport, apply_scheduling, freeze_gc
+from hydrod.runtime import (
+    Notifier,
+    RuntimeReport,
+    apply_scheduling,
+    below_the_loop,
+    freeze_gc,
+)
 from hydrod.service.access import Peer
 from hydrod.service.engine import ServiceEngine, Submitted
 from hydrod.service.experiments import check_experiments
@@ -180,11 +186,11 @@ def _serve(cfg: HydrodConfig, parts: _Parts, rt_meta: dict[str, str]) -> int:
             f"hydrod: the board could not be started ({driver.describe()}): {exc}", file=sys.stderr
         )
         return EXIT_BOARD
-    parts.server.start()  # before the real-time set-up: its threads stay ordinary
     parts.rt = apply_scheduling(cfg.scheduling)
     rt_meta.update(parts.rt.as_metadata())
     for warning in parts.rt.warnings:
         log.warning("realtime_degraded", detail=warning)
+    parts.server.start()  # after it: on the loop's CPU, one priority below (below_the_loop)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     core = CycleCore(cfg, state=State.CONNECTING, params=controller_params(cfg), service=True)
     loop = ControlLoop(
@@ -229,6 +235,7 @@ def reload_in_background(engine: ServiceEngine) -> None:
     log = structlog.get_logger("hydrod")
 
     def work() -> None:
+        below_the_loop()
         req = Request(Command.RELOAD)
         answer: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
         prepared = engine.prepare(req)

@@ -16,7 +16,9 @@ refusal that says so. A refused permission is answered at once and logged by the
 
 The socket file is created with `service.socket_mode` (0660) and `service.socket_group`; a
 stale socket of a dead hydrod is replaced, a live one (another hydrod answering) is an error.
-The thread runs with ordinary scheduling (never at the loop's real-time priority).
+The thread runs one real-time priority below the loop, on its CPU (runtime.below_the_loop, as
+the MCAP writer does): it takes the GIL, and at an ordinary priority any process could preempt
+it while it holds it, with the loop waiting.
 """
 
 from __future__ import annotations
