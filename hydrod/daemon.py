@@ -41,12 +41,20 @@ from hydrod.control import (
     make_controller,
 )
 from hydrod.control.reference import FromSamples, Ramp, Reference, Sine, Square, Step
-from hydrod.cycle import LOG_FORMAT, CycleCore, Plan, SampleRecord, sample_layout
+from hydrod.cycle import (
+    LOG_FORMAT,
+    AnyControllerLayout,
+    CycleCore,
+    Plan,
+    SampleRecord,
+    sample_layout,
+)
 from hydrod.drivers import BoardDriver, DriverError, make_driver
 from hydrod.lifecycle import State
 from hydrod.logs.mcap_log import RunLogger
 from hydrod.logs.setup import configure_logging
 from hydrod.loop import ControlLoop, LoopResult, status_stream_for
+from hydrod.record import Layout
 from hydrod.runtime import Notifier, RuntimeReport, apply_scheduling, freeze_gc
 from hydrod.service.config import DEFAULT_EXPERIMENT
 
@@ -277,12 +285,13 @@ def one_shot_core(cfg: HydrodConfig, built: Built) -> CycleCore:
 
 
 class RecordLogger:
-    """The run's RunLogger fed with SampleRecords (hydrod.cycle): flattened by the record's
+    """The run's RunLogger fed with SampleRecords (hydrod.cycle): flattened by a record
     layout (absent fields as NaN in the logger's positional form)."""
 
-    def __init__(self, logger: RunLogger, controller: Controller) -> None:
+    def __init__(self, logger: RunLogger, layout: Controller | Layout | AnyControllerLayout
+                 ) -> None:
         self.logger = logger
-        self._layout = sample_layout(controller)
+        self._layout = sample_layout(layout) if isinstance(layout, Controller) else layout
         self._names = self._layout.names
 
     def log_sample(self, log_time_ns: int, record: SampleRecord) -> None:
@@ -294,12 +303,13 @@ class RecordLogger:
         return getattr(self.logger, name)
 
 
-def open_run_logger(cfg: HydrodConfig, controller: Controller,
-                    metadata: Mapping[str, Mapping[str, str]]) -> RecordLogger:
-    """The run's MCAP logger as the daemon opens it: the sample channel of the controller's
-    record layout (hydrod.cycle.sample_layout), with cfg.logging's directory, flush interval,
-    rotation and prefix."""
-    layout = sample_layout(controller)
+def open_run_logger(cfg: HydrodConfig, controller: Controller | Layout | AnyControllerLayout,
+                    metadata: Mapping[str, Mapping[str, str]], *,
+                    prefix: str | None = None) -> RecordLogger:
+    """The run's MCAP logger as the daemon opens it: the sample channel of the record layout
+    (the controller's, hydrod.cycle.sample_layout, or a given one), with cfg.logging's
+    directory, flush interval, rotation and prefix (or `prefix`)."""
+    layout = sample_layout(controller) if isinstance(controller, Controller) else controller
     decimals = {f.name: f.decimals for f in layout.fields if f.decimals is not None}
     logger = RunLogger(
         cfg.logging.directory,
@@ -309,9 +319,9 @@ def open_run_logger(cfg: HydrodConfig, controller: Controller,
         flush_interval_s=cfg.logging.flush_interval_s,
         rotate_bytes=cfg.logging.rotate_bytes,
         rotate_s=cfg.logging.rotate_s,
-        prefix=cfg.logging.prefix,
+        prefix=cfg.logging.prefix if prefix is None else prefix,
     )
-    return RecordLogger(logger, controller)
+    return RecordLogger(logger, layout)
 
 
 def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,

@@ -8,7 +8,6 @@ lands in the run's metadata.
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import gc
 import os
@@ -20,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from hydrod.config import SchedulingConfig
+from hydrod.priority import below_the_loop
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
@@ -253,20 +253,3 @@ class WatchdogCover:
                 else:
                     self._cond.wait()
 
-
-def below_the_loop() -> None:
-    """For a helper thread started by the loop's thread (the operator socket, the watchdog
-    cover, a log close): one SCHED_FIFO/RR priority below the loop, on its CPU (inherited),
-    as the MCAP writer thread runs. Such a thread takes the GIL; at an ordinary priority it
-    could be preempted by any process while holding it, and the loop would wait for it
-    (measured: lateness p99 0.1 -> 17 us, max 1.6 ms, with a client polling status at 20 Hz);
-    one below, the loop still preempts it and gets the GIL within the switch interval.
-    Lowering needs no privilege; a refusal leaves the priority as it was."""
-    with contextlib.suppress(OSError, AttributeError):
-        policy = os.sched_getscheduler(0)  # 0: the calling thread
-        if policy in (os.SCHED_FIFO, os.SCHED_RR):
-            prio = os.sched_getparam(0).sched_priority
-            if prio > 1:
-                os.sched_setscheduler(0, policy, os.sched_param(prio - 1))
-            else:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))

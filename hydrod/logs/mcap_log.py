@@ -29,7 +29,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import queue
 import re
 import sys
@@ -45,6 +44,7 @@ import numpy as np
 from mcap.writer import CompressionType
 
 from hydrod.logs.mcap_writer import ChunkWriter
+from hydrod.priority import below_the_loop as _below_the_loop
 
 SAMPLE_TOPIC: Final = "/hydrod/sample"
 EVENT_TOPIC: Final = "/hydrod/event"
@@ -353,25 +353,6 @@ class _File:
             self.stream.flush()
         finally:
             self.stream.close()
-
-
-def _below_the_loop() -> None:
-    """Run the writer thread one SCHED_FIFO/RR priority below the thread that created it.
-
-    The thread inherits the control loop's real-time priority and CPU; at equal SCHED_FIFO
-    priority the loop, woken by its deadline or its SAMPLE, would wait until the writer blocks
-    (its chunk: ~0.4 ms at 10 Hz, ~10 ms at 1 kHz). One below, it still runs before every
-    ordinary process, so the flush interval holds. Lowering needs no privilege; any refusal
-    leaves the priority as it was.
-    """
-    with contextlib.suppress(OSError, AttributeError):
-        policy = os.sched_getscheduler(0)  # 0: the calling thread
-        if policy in (os.SCHED_FIFO, os.SCHED_RR):
-            prio = os.sched_getparam(0).sched_priority
-            if prio > 1:
-                os.sched_setscheduler(0, policy, os.sched_param(prio - 1))
-            else:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 class RunLogger:

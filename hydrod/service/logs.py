@@ -18,7 +18,6 @@ so that the control loop never waits for the disk.
 from __future__ import annotations
 
 import json
-import math
 import threading
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -28,26 +27,12 @@ import structlog
 
 from hydrod.config import HydrodConfig
 from hydrod.cycle import AnyControllerLayout, SampleRecord
+from hydrod.daemon import RecordLogger, open_run_logger
 from hydrod.logs.mcap_log import RunLogger, RunLoggerError
-from hydrod.runtime import below_the_loop
-
-NAN = math.nan
+from hydrod.priority import below_the_loop
 
 #: The `run.layout` metadata of files with every controller's fields (replay reads it).
 LAYOUT_ANY = "any_controller"
-
-
-class _File:
-    """One RunLogger fed with records flattened by the any-controller layout."""
-
-    def __init__(self, logger: RunLogger, layout: AnyControllerLayout) -> None:
-        self.logger = logger
-        self._layout = layout
-        self._names = layout.names
-
-    def log_sample(self, log_time_ns: int, record: SampleRecord) -> None:
-        flat = self._layout.flatten(record)
-        self.logger.log_sample(log_time_ns, [flat.get(n, NAN) for n in self._names])
 
 
 def open_file(
@@ -55,21 +40,11 @@ def open_file(
     prefix: str,
     metadata: Mapping[str, Mapping[str, str]],
     layout: AnyControllerLayout,
-) -> _File:
-    decimals = {f.name: f.decimals for f in layout.fields if f.decimals is not None}
+) -> RecordLogger:
+    """One of the service's files: the daemon's run logger, the any-controller layout."""
     meta = {k: dict(v) for k, v in metadata.items()}
     meta.setdefault("run", {})["layout"] = LAYOUT_ANY
-    logger = RunLogger(
-        cfg.logging.directory,
-        sample_fields=list(layout.names),
-        decimals=decimals,
-        metadata=meta,
-        flush_interval_s=cfg.logging.flush_interval_s,
-        rotate_bytes=cfg.logging.rotate_bytes,
-        rotate_s=cfg.logging.rotate_s,
-        prefix=prefix,
-    )
-    return _File(logger, layout)
+    return open_run_logger(cfg, layout, meta, prefix=prefix)
 
 
 def json_meta(value: Any) -> str:
@@ -88,14 +63,14 @@ class ServiceLogs:
         self._metadata = metadata
         self._log = structlog.get_logger("hydrod")
         self.service = open_file(cfg, cfg.service.log_prefix, metadata("service"), self.layout)
-        self.experiment: _File | None = None
+        self.experiment: RecordLogger | None = None
         self._closers: list[threading.Thread] = []
         self.closed_paths: list[Path] = []
 
     # -- SampleSink -------------------------------------------------------------------------
 
     @property
-    def active(self) -> _File:
+    def active(self) -> RecordLogger:
         return self.experiment or self.service
 
     def log_sample(self, log_time_ns: int, record: SampleRecord) -> None:

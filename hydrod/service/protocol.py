@@ -23,6 +23,7 @@ import orjson
 
 from hydrod.control.params import MODES
 from hydrod.lifecycle import Command
+from hydrod.logs.mcap_log import encode_object
 
 #: A request line longer than this is refused (and the connection closed).
 MAX_LINE_BYTES = 64 * 1024
@@ -110,21 +111,8 @@ def parse_request(line: bytes | str) -> Request:
 
 
 def encode(answer: dict[str, Any]) -> bytes:
-    """One answer line (JSON, NaN/inf as null, newline-terminated)."""
-    try:  # orjson writes NaN/inf as null itself, ~10x faster than the stdlib path
-        return orjson.dumps(answer, option=orjson.OPT_APPEND_NEWLINE | orjson.OPT_NON_STR_KEYS)
-    except TypeError:  # something orjson does not know (e.g. an int beyond 64 bits)
-        return (json.dumps(_finite(answer), separators=(",", ":"), default=str) + "\n").encode()
-
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    return obj
+    """One answer line (JSON, NaN/inf as null, newline-terminated): the log's event encoder."""
+    return encode_object(answer) + b"\n"
 
 
 def refusal(state: str, error: str, rid: Any = None) -> dict[str, Any]:

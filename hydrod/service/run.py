@@ -49,11 +49,11 @@ from hydrod.drivers import BoardDriver, DriverError, make_driver
 from hydrod.lifecycle import Command, State
 from hydrod.logs.setup import configure_logging
 from hydrod.loop import ControlLoop, status_stream_for
+from hydrod.priority import below_the_loop
 from hydrod.runtime import (
     Notifier,
     RuntimeReport,
     apply_scheduling,
-    below_the_loop,
     freeze_gc,
 )
 from hydrod.service.access import Peer

@@ -39,7 +39,7 @@ from typing import Any
 import structlog
 
 from hydrod.lifecycle import Command
-from hydrod.runtime import below_the_loop
+from hydrod.priority import below_the_loop
 from hydrod.service import protocol
 from hydrod.service.access import Peer, Role, authorise, peer_of
 from hydrod.service.engine import Note, ServiceEngine, Snapshot, Submitted
