@@ -58,7 +58,9 @@ NAN = math.nan
 #: A trial step within this of the target counts as reaching it (float rounding of u + σ).
 TOLERANCE_VOLTS = 1e-9
 
-# The MRAC's dynamic state (set in reset() and step()), besides θ̂ and the reference model.
+# The MRAC's dynamic state (set in reset() and step()), besides θ̂ and the reference model;
+# an MRAC that works relative to the position it was reset at also has `_origin` (OPTIONAL:
+# handed on and captured when the controller has it), a PID with feed-forward `_x_prev`.
 _MRAC_FIELDS: tuple[str, ...] = (
     "_y1",
     "_y2",
@@ -73,6 +75,7 @@ _MRAC_FIELDS: tuple[str, ...] = (
 _MRAC_FLAGS: tuple[str, ...] = ("_hold", "_initialised")
 _MRAC_TUPLES: tuple[str, ...] = ("_ind1", "_ind2")
 _PID_FIELDS: tuple[str, ...] = ("_e_prev", "_d", "_integral")
+_OPTIONAL: tuple[str, ...] = ("_origin", "_x_prev")
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,6 +161,9 @@ def capture(controller: Controller) -> dict[str, Any]:
         out["_initialised"] = bool(controller._initialised)
     else:
         raise TypeError(f"{type(controller).__name__}: no state capture for this controller")
+    for name in _OPTIONAL:
+        if hasattr(controller, name):
+            out[name] = float(getattr(controller, name))
     return out
 
 
@@ -192,6 +198,9 @@ def load(controller: Controller, state: Mapping[str, Any]) -> None:
         for name in _PID_FIELDS:
             setattr(controller, name, float(state[name]))
         controller._initialised = bool(state["_initialised"])  # type: ignore[attr-defined]
+    for name in _OPTIONAL:
+        if name in state:
+            setattr(controller, name, float(state[name]))
 
 
 def restore(params: ControllerParams, state: Mapping[str, Any]) -> Controller:
@@ -292,68 +301,95 @@ def take_over(
     return _absorb_pid(new, params, r_mm, y_mm, w_target)
 
 
+def _origin(c: Controller) -> float:
+    """Where the controller's positions are measured from (0: absolute)."""
+    return float(getattr(c, "_origin", 0.0))
+
+
 def _hand_on(old: Controller, new: Controller, history: History) -> None:
     """Reference model and histories (step 1 of the module docstring)."""
     ref_old, ref_new = _ref_state(old), _ref_state(new)
-    ref_new.x, ref_new.x_prev, ref_new.r_prev = ref_old.x, ref_old.x_prev, ref_old.r_prev
+    if isinstance(new, MracController) and isinstance(old, MracController):
+        for name in (*_MRAC_FIELDS, *_MRAC_FLAGS, *_MRAC_TUPLES):
+            setattr(new, name, getattr(old, name))
+        if hasattr(old, "_origin"):
+            new._origin = old._origin  # type: ignore[attr-defined]
+        ref_new.x, ref_new.x_prev, ref_new.r_prev = ref_old.x, ref_old.x_prev, ref_old.r_prev
+        if not new._guard:
+            new._hold = False
+        return
+    # Between kinds: through absolute positions (an MRAC may work relative to its origin).
+    o_old = _origin(old)
+    x, x_prev, r_prev = ref_old.x + o_old, ref_old.x_prev + o_old, ref_old.r_prev + o_old
     if isinstance(new, MracController):
-        if isinstance(old, MracController):
-            for name in (*_MRAC_FIELDS, *_MRAC_FLAGS, *_MRAC_TUPLES):
+        _mrac_from_history(new, old, history, (x, x_prev, r_prev))
+        return
+    assert isinstance(new, PidController)
+    ref_new.x, ref_new.x_prev, ref_new.r_prev = x, x_prev, r_prev
+    if isinstance(old, PidController):
+        for name in (*_PID_FIELDS, "_x_prev"):
+            if hasattr(old, name):
                 setattr(new, name, getattr(old, name))
-            if not new._guard:
-                new._hold = False
-        else:
-            _mrac_from_history(new, old, history)
     else:
-        assert isinstance(new, PidController)
-        if isinstance(old, PidController):
-            for name in _PID_FIELDS:
-                setattr(new, name, getattr(old, name))
-        else:
-            assert isinstance(old, MracController)
-            new._e_prev = ref_old.x_prev - old._y1  # e(k-1) = x(k-1) - y(k-1)
-            new._d = 0.0
-            new._integral = 0.0
-        new._initialised = True
+        assert isinstance(old, MracController)
+        new._e_prev = x_prev - (old._y1 + o_old)  # e(k-1) = x(k-1) - y(k-1)
+        new._d = 0.0
+        new._integral = 0.0
+        if hasattr(new, "_x_prev"):
+            new._x_prev = x_prev  # x(k-1), for the acceleration feed-forward
+    new._initialised = True
 
 
-def _mrac_from_history(new: MracController, old: Controller, history: History) -> None:
-    """An MRAC's past from the core's history of a PID's samples (y measured, w applied)."""
+def _mrac_from_history(
+    new: MracController, old: Controller, history: History, ref_abs: tuple[float, float, float]
+) -> None:
+    """An MRAC's past from the core's history of a PID's samples (y measured, w applied),
+    the reference model from the PID's (absolute) one."""
     ys = list(history.y_mm)
     ws = list(history.w_volts)
+    x, x_prev, r_prev = ref_abs
+    y1 = ys[0] if ys else x
+    # An MRAC that works relative to where it was reset: reset it here (where the rod was at
+    # the last sample), all positions then relative to that.
+    new.reset(y1)
+    o = _origin(new)
+    ref = new._ref
+    ref.x, ref.x_prev, ref.r_prev = x - o, x_prev - o, r_prev - o
     if not ys:  # nothing commanded yet: at rest at the model's position
-        new.reset(_ref_state(old).x)
-        _ref_copy(old, new)
         return
-    y1 = ys[0]
     y2 = ys[1] if len(ys) > 1 else y1
     y3 = ys[2] if len(ys) > 2 else y2
     w1 = ws[0] if ws else 0.0
     w2 = ws[1] if len(ws) > 1 else 0.0
-    zero = new._dy_zero
 
     def indicators(dy: float, w: float) -> tuple[float, float, float, float]:
-        s = 1.0 if -zero <= dy <= zero else 0.0
+        s = 1.0 if _at_rest(new, dy) else 0.0
         p = 1.0 if w < 0.0 else 0.0  # the direction of the applied force
         q = 1.0 if dy < 0.0 else 0.0
         return (s, p * s, 1.0 - s, q * (1.0 - s))
 
-    new._y1, new._y2, new._w1, new._w2 = y1, y2, w1, w2
+    new._y1, new._y2, new._w1, new._w2 = y1 - o, y2 - o, w1, w2
     new._ind1 = indicators(y1 - y2, w1)
     new._ind2 = indicators(y2 - y3, w2)
     new._rest1 = new._ind1[0]
     new._p1 = 1.0 if w1 < 0.0 else 0.0
     new._hold = False
-    new._hold_r = y1
+    new._hold_r = y1 - o
     new._hold_out = 0
     # The estimator needs y(k-2), w(k-2) and χ(k-2) from a real past (mrac.py).
     new._since_reset = min(len(ys), len(ws), 3)
     new._initialised = True
 
 
-def _ref_copy(old: Controller, new: Controller) -> None:
-    ref_old, ref_new = _ref_state(old), _ref_state(new)
-    ref_new.x, ref_new.x_prev, ref_new.r_prev = ref_old.x, ref_old.x_prev, ref_old.r_prev
+def _at_rest(c: MracController, dy_mm: float) -> bool:
+    """The MRAC's own "velocity zero" decision on an increment (whole counts where it
+    decides on counts, else the threshold in mm)."""
+    zero_counts = getattr(c, "_zero_counts", None)
+    if zero_counts is not None:
+        n = round(dy_mm / c.params.encoder_quantum_mm)
+        return bool(-zero_counts <= n <= zero_counts)
+    zero_mm = float(getattr(c, "_dy_zero"))  # noqa: B009 - the older MRAC's name
+    return -zero_mm <= dy_mm <= zero_mm
 
 
 def _trial(
@@ -374,8 +410,8 @@ def _shift(c: MracController, shift_mm: float, hold_r: float | None) -> None:
     ref = c._ref
     ref.x += shift_mm
     ref.x_prev += shift_mm
-    if hold_r is not None:  # start in the rest hold, entered on this r
-        c._hold, c._hold_r, c._hold_out = True, hold_r, 0
+    if hold_r is not None:  # start in the rest hold, entered on this r (in its own frame)
+        c._hold, c._hold_r, c._hold_out = True, hold_r - _origin(c), 0
 
 
 def _absorb_mrac(
@@ -461,8 +497,8 @@ def _dc_from_data(cls: type, data: Mapping[str, Any]) -> Any:
     hints = typing.get_type_hints(cls)
     kwargs: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
-        if f.name not in data:
-            continue  # a field this log's hydrod did not have: its default
+        if not f.init or f.name not in data:
+            continue  # derived on construction, or a field this log's hydrod did not have
         kwargs[f.name] = _typed(hints[f.name], data[f.name])
     return cls(**kwargs)
 

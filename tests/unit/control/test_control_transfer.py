@@ -17,10 +17,16 @@ from control_sim import QUANTUM_MM, plant, square
 from hydrod.control import ControllerParams, NominalModel, PidGains, make_controller
 from hydrod.control import transfer as tr
 from hydrod.control.base import Controller
-from hydrod.control.experiments import quantise
 from hydrod.control.mrac import MracController
 
 MODES = ("none", "static", "coulomb", "both", "pid")
+
+
+def quantise(y_mm: float, quantum_mm: float) -> float:
+    """The encoder's reading of y (whole counts)."""
+    return quantum_mm * round(y_mm / quantum_mm)
+
+
 #: issue 14's bound on the command step a switch itself may cause
 STEP_BOUND_VOLTS = 0.05
 
@@ -178,7 +184,6 @@ def test_parameters_round_trip_as_data() -> None:
     p = replace(
         params("static"),
         initial_theta=(1.0, -0.5, 0.02, 0.9, -1.5, 0.01, -0.03),
-        rest_hold_counts=None,
     )
     back = tr.params_from_dict(json.loads(json.dumps(tr.params_to_dict(p))))
     assert back == p
