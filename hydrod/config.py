@@ -47,6 +47,7 @@ from hydrod.config_io import (
     FieldError,
     Issue,
     Layers,
+    file_issue,
     read_layers,
     validate,
 )
@@ -65,6 +66,7 @@ from hydrod.control.reference import (
     Trapezoid,
 )
 from hydrod.live.config import LiveConfig
+from hydrod.service import config as service_config
 
 if TYPE_CHECKING:
     from sim_target.config import BoardSettings, SimConfig
@@ -517,6 +519,8 @@ def _is_period(value: Any) -> bool:
     return (isinstance(value, int | float) and not isinstance(value, bool)
             and math.isfinite(value) and 0 < value <= 10)
 
+service_config.bind_forward_refs(globals())
+
 
 class HydrodConfig(_Model):
     """hydrod's config: the board link, the loop, the controller, the reference, the limits."""
@@ -549,6 +553,12 @@ class HydrodConfig(_Model):
     live: LiveConfig = LiveConfig()
     """the live view: the daemon feeds `hydrod live` (a separate process that serves the
     Foxglove WebSocket protocol) over a Unix socket"""
+    experiments: dict[service_config.ExperimentName, service_config.ExperimentConfig] = Field(
+        default_factory=dict)
+    """what `hydrod ctl start NAME` runs under hydrod serve (the top level is the experiment
+    `default`)"""
+    service: service_config.ServiceConfig = service_config.ServiceConfig()
+    """hydrod serve: its operator socket, who may command it, its service log"""
 
     @model_validator(mode="before")
     @classmethod
@@ -724,6 +734,10 @@ def rig_checks(cfg: HydrodConfig) -> RigChecks:
         make_controller_for(cfg)
     except ControlConfigError as exc:
         out.errors.append(Issue(f"controller.{exc.parameter}", exc.value, exc.reason))
+    # Each experiment resolved as `hydrod serve` runs it (imported here: it uses this module).
+    from hydrod.service.experiments import check_experiments
+
+    out.errors.extend(file_issue(problem) for problem in check_experiments(cfg))
     s = cfg.safety
     lo, hi, stroke = s.position_min_mm, s.position_max_mm, cfg.stroke_mm
     step_mm = s.max_speed_mm_s * cfg.period_s

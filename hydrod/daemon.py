@@ -38,13 +38,23 @@ from hydrod.config import (
 )
 from hydrod.control import ControlConfigError, Controller, make_controller
 from hydrod.control.reference import Reference
-from hydrod.cycle import LOG_FORMAT, CycleCore, sample_layout
+from hydrod.cycle import LOG_FORMAT, AnyControllerLayout, CycleCore, Plan, sample_layout
 from hydrod.drivers import BoardDriver, DriverError, SessionRefusedError, make_driver
+from hydrod.lifecycle import State
 from hydrod.live import LiveConfig, LiveTap
 from hydrod.logs.mcap_log import DEFAULT_LIVE_PERIOD_S, RunLogger
 from hydrod.logs.setup import configure_logging, say_error
 from hydrod.loop import ControlLoop, LoopResult, status_stream_for
-from hydrod.runtime import Notifier, RuntimeReport, apply_scheduling, freeze_gc
+from hydrod.record import Layout
+from hydrod.runtime import (
+    Notifier,
+    RuntimeReport,
+    apply_scheduling,
+    defer_stop,
+    freeze_gc,
+    stop_is_deferred,
+)
+from hydrod.service.config import DEFAULT_EXPERIMENT
 
 _Handler = Any
 
@@ -148,7 +158,7 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                       directory=str(cfg.logging.directory), error=why)
             return RunOutcome(EXIT_CONFIG, None, [])
         notifier.ready(f"board {ident.board_id} identified on {driver.describe()}")
-        core = CycleCore(cfg, built.controller, built.reference)
+        core = one_shot_core(cfg, built)
         loop = ControlLoop(cfg, driver, core, logger, log,
                            notifier=notifier,
                            status_stream=status_stream_for(cfg.logging.status_line))
@@ -234,15 +244,29 @@ def _session_taken(driver: BoardDriver) -> dict[str, Any] | None:
             "session": answer.session}
 
 
-def open_run_logger(cfg: HydrodConfig, controller: Controller,
-                    metadata: Mapping[str, Mapping[str, str]],
-                    live: LiveConfig | None = None, **logger_kw: Any) -> RunLogger:
-    """The run's MCAP logger as the daemon opens it: the sample channel of the controller's
-    record layout (hydrod.cycle.sample_layout: its schema, and its flattening as the encoder,
-    run in the writer thread), with cfg.logging's directory, flush interval, rotation and
-    prefix; feeding `hydrod live` if `live.enabled`. `logger_kw`: more RunLogger arguments
-    (a test's `opener`)."""
-    layout = sample_layout(controller)
+def one_shot_core(cfg: HydrodConfig, built: Built) -> CycleCore:
+    """`hydrod run`'s policy on the service's cycle core: armed and running the default
+    experiment (the config's reference and controller) from the first cycle, its estimates
+    fresh; the run's duration and its fault policy are the loop's (`fault_policy`)."""
+    params = controller_params(cfg)
+    core = CycleCore(cfg, state=State.IDLE, params=params)
+    core.arm(0)
+    core.start(0, Plan(DEFAULT_EXPERIMENT, params, built.reference,
+                       bool(getattr(cfg.reference, "relative_to_start", True)),
+                       estimates="fresh"))
+    return core
+
+
+def open_run_logger(cfg: HydrodConfig, controller: Controller | Layout | AnyControllerLayout,
+                    metadata: Mapping[str, Mapping[str, str]], *,
+                    prefix: str | None = None, live: LiveConfig | None = None,
+                    **logger_kw: Any) -> RunLogger:
+    """The run's MCAP logger as the daemon opens it: the sample channel of the record layout
+    (the controller's, hydrod.cycle.sample_layout, or a given one: its schema, and its
+    flattening as the encoder, run in the writer thread), with cfg.logging's directory, flush
+    interval, rotation and prefix (or `prefix`); feeding `hydrod live` if `live.enabled`.
+    `logger_kw`: more RunLogger arguments (a test's `opener`)."""
+    layout = sample_layout(controller) if isinstance(controller, Controller) else controller
     tap = LiveTap(live.socket) if live is not None and live.enabled else None
     return RunLogger(
         cfg.logging.directory,
@@ -252,7 +276,7 @@ def open_run_logger(cfg: HydrodConfig, controller: Controller,
         flush_interval_s=cfg.logging.flush_interval_s,
         rotate_bytes=cfg.logging.rotate_bytes,
         rotate_s=cfg.logging.rotate_s,
-        prefix=cfg.logging.prefix,
+        prefix=cfg.logging.prefix if prefix is None else prefix,
         live=tap,
         live_period_s=live.period_s if live is not None else DEFAULT_LIVE_PERIOD_S,
         **logger_kw,
@@ -299,6 +323,9 @@ class _StartupInterrupted(Exception):  # noqa: N818 - a stop request, not an err
 
 
 def _interrupt(signum: int, frame: FrameType | None) -> None:
+    if stop_is_deferred():  # creating something the clean-up must find: after that block
+        defer_stop(signum)
+        return
     raise _StartupInterrupted(signal.Signals(signum).name)
 
 

@@ -8,16 +8,19 @@ lands in the run's metadata.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import gc
 import os
 import socket
 import struct
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from hydrod.config import SchedulingConfig
+from hydrod.priority import below_the_loop
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
@@ -205,3 +208,77 @@ class Notifier:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
+
+
+class WatchdogCover:
+    """Feeds systemd's watchdog while the loop's thread is inside a bounded blocking call
+    (a HELLO, an ARM ack: up to `link.handshake_timeout_s`, longer than a WatchdogSec=2s
+    allows between pings), from a helper thread, and only until the bound: a loop stuck past
+    it stops the pings, and systemd's watchdog still catches a hung process."""
+
+    def __init__(self, notifier: Notifier, interval_s: float | None) -> None:
+        self.notifier = notifier
+        self.interval_s = interval_s
+        self._until_ns = 0
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self.pings = 0
+
+    def __call__(self, bound_s: float) -> WatchdogCover:
+        with self._cond:
+            self._until_ns = time.monotonic_ns() + round(bound_s * 1e9)
+            if self.interval_s is not None and self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="hydrod-watchdog",
+                                                daemon=True)
+                self._thread.start()
+            self._cond.notify_all()
+        return self
+
+    def __enter__(self) -> WatchdogCover:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        with self._cond:
+            self._until_ns = 0
+
+    def _run(self) -> None:
+        assert self.interval_s is not None
+        below_the_loop()
+        with self._cond:
+            while True:
+                now = time.monotonic_ns()
+                if now < self._until_ns:
+                    self.notifier.watchdog()
+                    self.pings += 1
+                    self._cond.wait(self.interval_s)
+                else:
+                    self._cond.wait()
+
+
+# ---- stop signals in a critical section ---------------------------------------------------
+
+_deferral = {"depth": 0, "pending": 0}
+
+
+@contextlib.contextmanager
+def stop_deferred() -> Iterator[None]:
+    """A block a stop signal must not interrupt (creating a resource and recording it, so that
+    the clean-up finds it): a handler that checks `stop_is_deferred()` notes the signal
+    (`defer_stop`) instead of acting, and it is delivered again when the block ends."""
+    _deferral["depth"] += 1
+    try:
+        yield
+    finally:
+        _deferral["depth"] -= 1
+        pending = _deferral["pending"]
+        if _deferral["depth"] == 0 and pending:
+            _deferral["pending"] = 0
+            os.kill(os.getpid(), pending)
+
+
+def stop_is_deferred() -> bool:
+    return _deferral["depth"] > 0
+
+
+def defer_stop(signum: int) -> None:
+    _deferral["pending"] = signum

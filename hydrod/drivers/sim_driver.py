@@ -35,6 +35,7 @@ from hydrod.drivers.base import BoardDriver, DriverError, LinkLostError
 from hydrod.drivers.can_driver import CanDriver
 from hydrod.drivers.serial_driver import PtyDriver
 from hydrod.drivers.udp_ports import private_multicast_group, private_udp_port
+from hydrod.runtime import stop_deferred
 
 if TYPE_CHECKING:
     from hydrod.config import SimLinkConfig
@@ -96,14 +97,17 @@ class SimDriver(BoardDriver):
             self._inner = CanDriver(bus)
         board = self.cfg.board.model_dump(mode="json")
         board["transport"] = transport
-        self._tmpdir = tempfile.TemporaryDirectory(prefix="hydrod-sim-")
-        path = Path(self._tmpdir.name) / "board.yaml"
-        path.write_text(yaml.safe_dump({"sim": board}, sort_keys=False), encoding="utf-8")
-        self._proc = subprocess.Popen(
-            [sys.executable, "-m", "sim_target", "--config", str(path)],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-            close_fds=True,
-        )
+        # A stop signal may raise out of start-up (hydrod.daemon): not between creating the
+        # directory or the process and recording it here, or shutdown() could not clean up.
+        with stop_deferred():
+            self._tmpdir = tempfile.TemporaryDirectory(prefix="hydrod-sim-")
+            path = Path(self._tmpdir.name) / "board.yaml"
+            path.write_text(yaml.safe_dump({"sim": board}, sort_keys=False), encoding="utf-8")
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "sim_target", "--config", str(path)],
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                close_fds=True,
+            )
         threading.Thread(target=self._drain, name="sim-stderr", daemon=True).start()
         deadline = time.monotonic() + self.cfg.startup_timeout_s
         while not self._ready.wait(0.05):

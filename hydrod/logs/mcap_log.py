@@ -59,6 +59,7 @@ from hydrod.logs.schemas import (
     round_to_decimals,
     schema_decimals,
 )
+from hydrod.priority import below_the_loop as _below_the_loop
 
 # Re-exported for hydrod.replay, which imported them from here (their home is schemas).
 __all__ = [
@@ -196,25 +197,6 @@ def collect_versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[dist] = "not installed"
     return out
-
-
-def _below_the_loop() -> None:
-    """Run the writer thread one SCHED_FIFO/RR priority below the thread that created it.
-
-    The thread inherits the control loop's real-time priority and CPU; at equal SCHED_FIFO
-    priority the loop, woken by its deadline or its SAMPLE, would wait until the writer blocks
-    (its chunk: ~0.4 ms at 10 Hz, ~10 ms at 1 kHz). One below, it still runs before every
-    ordinary process, so the flush interval holds. Lowering needs no privilege; any refusal
-    leaves the priority as it was.
-    """
-    with contextlib.suppress(OSError, AttributeError):
-        policy = os.sched_getscheduler(0)  # 0: the calling thread
-        if policy in (os.SCHED_FIFO, os.SCHED_RR):
-            prio = os.sched_getparam(0).sched_priority
-            if prio > 1:
-                os.sched_setscheduler(0, policy, os.sched_param(prio - 1))
-            else:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 class _File:

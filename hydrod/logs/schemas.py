@@ -186,31 +186,34 @@ def log_message(log_time_ns: int, event: Mapping[str, Any]) -> dict[str, Any]:
 _OPTIONS: Final = orjson.OPT_SERIALIZE_NUMPY
 
 
-def _clean(value: Any) -> Any:
-    """A JSON value without NaN/inf or None inside (dropped from objects, None in lists)."""
+def _clean(value: Any, keep_null: bool = False) -> Any:
+    """A JSON value without NaN/inf (as None); None dropped from objects unless `keep_null`,
+    None in lists."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, Mapping):
         out = {}
         for k, v in value.items():
-            v = _clean(v)
-            if v is not None:
+            v = _clean(v, keep_null)
+            if v is not None or keep_null:
                 out[str(k)] = v
         return out
     if isinstance(value, list | tuple):
-        return [_clean(v) for v in value]
+        return [_clean(v, keep_null) for v in value]
     item = getattr(value, "item", None)  # numpy scalars
     if callable(item):
-        return _clean(item())
+        return _clean(item(), keep_null)
     if value is None or isinstance(value, bool | int | str):
         return value
     return str(value)
 
 
-def encode_object(obj: Mapping[str, Any]) -> bytes:
+def encode_object(obj: Mapping[str, Any], *, keep_null: bool = False) -> bytes:
     """Compact JSON of an event or timing record: a missing (None) or non-finite value is left
-    out, numpy scalars become numbers, anything else not JSON becomes its str()."""
-    cleaned = _clean(obj)
+    out (the logs' rule; `keep_null`: written as null, for hydrod's operator protocol, whose
+    clients may rely on every key), numpy scalars become numbers, anything else not JSON
+    becomes its str()."""
+    cleaned = _clean(obj, keep_null)
     try:
         return orjson.dumps(cleaned, option=_OPTIONS)
     except TypeError:  # an int beyond 64 bits

@@ -109,7 +109,6 @@ class _LockstepRun:
         self.cal = cfg.calibration.to_calibration()
         self.period_us = round(cfg.period_s * 1e6)
         self.core = CycleCore(cfg, controller, reference)
-        self.core.relative = relative  # a sweep-only reference kind carries its own
         for msg in (Hello(PROTOCOL_VERSION, SESSION), CommandMsg(Command.ARM, SESSION)):
             self.board.handle(msg, 0)
         if self.board.state != BoardState.ARMED:
