@@ -8,7 +8,6 @@ and without the change at that cycle) where the claim is about a change's effect
 from __future__ import annotations
 
 import dataclasses
-
 import itertools
 import json
 import math
