@@ -18,6 +18,23 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.hil)
 
 
+#: Figures HIL tests measured (latencies, counts), printed in the terminal summary.
+_FIGURES: list[str] = []
+
+
+@pytest.fixture(scope="session")
+def hil_figures() -> list[str]:
+    """Append a line of measured figures; pytest prints them all after the run."""
+    return _FIGURES
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    if _FIGURES:
+        terminalreporter.section("HIL figures (measured)")
+        for line in _FIGURES:
+            terminalreporter.write_line(line)
+
+
 @pytest.fixture
 def rig(tmp_path: Path) -> Iterator[Rig]:
     """A `harness.Rig` in the test's tmp_path; every process it started is stopped afterwards

@@ -25,28 +25,25 @@ import contextlib
 import os
 import re
 import signal
-import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
-import can
 import numpy as np
 import pytest
+from bus_recorder import BusRecorder
 from harness import Proc, Rig, load_yaml, rig_at
 from mcap.reader import make_reader
 
 from firmware_protocol import (
+    HOST_MESSAGES,
     PROTOCOL_VERSION,
-    CanDecoder,
     Command,
     CommandMsg,
-    DecodeError,
     FaultCode,
     Hello,
-    Message,
     Sync,
     ValveCmd,
 )
@@ -54,76 +51,12 @@ from hydrod.daemon import EXIT_BOARD, EXIT_FAULT, EXIT_OK
 from hydrod.logs.read import RunData, read_run
 from hydrod.safety import FaultReason
 
-NODE_ID = 1
-M = TypeVar("M", bound=Message)
 #: The base config's board: command watchdog (sim default) and sample period.
 COMMAND_TIMEOUT_MS = 300
 PERIOD_S = 0.1
 #: How long a step waits for a process to reach a state before the test fails (not a
 #: performance bound: generous for a loaded 2-core machine).
 WAIT_S = 30.0
-
-
-# ---- the bus, as a third node hears it ------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Heard:
-    """One decoded message on the bus, with the recorder's monotonic receive time."""
-
-    t_mono_ns: int
-    msg: Message
-
-
-class BusRecorder:
-    """A passive python-can node on the test's udp_multicast group and port: records every
-    frame both ends send and decodes them with firmware_protocol (what a bus analyser sees)."""
-
-    def __init__(self, channel: str, port: int) -> None:
-        self._bus = can.Bus(interface="udp_multicast", channel=channel, port=port)
-        self._host = CanDecoder(NODE_ID, accept="host")
-        self._board = CanDecoder(NODE_ID, accept="board")
-        self.heard: list[Heard] = []
-        self.bad_frames = 0
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            frame = self._bus.recv(0.05)
-            if frame is None:
-                continue
-            now = time.monotonic_ns()
-            for decoder in (self._host, self._board):
-                try:
-                    msg = decoder.feed(frame)
-                except DecodeError:
-                    self.bad_frames += 1  # the corrupted replies the board was told to send
-                    continue
-                if msg is not None:
-                    with self._lock:
-                        self.heard.append(Heard(now, msg))
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-        self._bus.shutdown()
-
-    def of(self, kind: type[M]) -> list[tuple[int, M]]:
-        """(receive time, message) of every `kind` message heard, in order."""
-        with self._lock:
-            return [(h.t_mono_ns, h.msg) for h in self.heard if isinstance(h.msg, kind)]
-
-    def messages(self, kind: type[M]) -> list[M]:
-        return [m for _, m in self.of(kind)]
-
-    def valve_cmds(self) -> list[ValveCmd]:
-        return self.messages(ValveCmd)
-
-    def commands(self) -> list[Command]:
-        return [m.command for m in self.messages(CommandMsg)]
 
 
 # ---- configs and runs -----------------------------------------------------------------------
@@ -753,7 +686,9 @@ def test_protocol_version_mismatch_is_refused_at_start_and_the_valve_never_comma
         daemon = rig.start_daemon(sc.config, duration_s=3.0)
         sc.daemon = daemon
         code = sc.wait_exit()
-        time.sleep(0.3)  # let the recorder hear whatever was still in flight
+        # Positive marker: the recorder has read everything sent before the daemon exited,
+        # so the absence checks below cannot pass by being early.
+        sc.bus.sync()
         assert code == EXIT_BOARD, daemon.tail()
         assert f"v{PROTOCOL_VERSION}" in daemon.stderr and f"v{other}" in daemon.stderr
         refused = daemon.named("board_refused")
@@ -770,28 +705,66 @@ def test_protocol_version_mismatch_is_refused_at_start_and_the_valve_never_comma
 # ---- two rigs on one host -------------------------------------------------------------------
 
 
+def private_bus_of(tmpdir: Path) -> tuple[str, int]:
+    """The udp_multicast group and port a `hydrod run` with a `link.kind: sim` CAN link chose
+    for its own virtual board, read from the board config it writes under its TMPDIR before
+    it starts the board (hydrod/drivers/sim_driver.py): a listener joins long before the
+    board is ready for the daemon's HELLO."""
+    deadline = time.monotonic() + WAIT_S
+    while True:
+        for path in tmpdir.glob("hydrod-sim-*/board.yaml"):
+            with contextlib.suppress(Exception):  # still being written: read it again
+                transport = load_yaml(path)["sim"]["transport"]
+                return str(transport["channel"]), int(transport["bus_kwargs"]["port"])
+        assert time.monotonic() < deadline, f"no board config under {tmpdir}"
+        time.sleep(0.01)
+
+
 def test_two_sim_can_rigs_on_one_host_do_not_hear_each_other(rig: Rig) -> None:
     """Two `hydrod run` with `link: {kind: sim, transport: can}` at once (two engineers, or two
     CI jobs, on one machine): each daemon's virtual board gets its own udp_multicast group and
     port, so neither sees the other's SYNCs or SAMPLEs: both runs end clean, nothing missed,
-    no SEQUENCE fault, and each board took exactly its own daemon's commands."""
+    no SEQUENCE fault, and each board took exactly its own daemon's commands: a listener on
+    each private bus (from before the handshake: it hears the HELLO) hears only that daemon's
+    session, and every VALVE_CMD the daemon logged, in order, then the safe stop's null."""
     base = {"link": {"kind": "sim", "transport": "can",
                      "board": {"plant": {"name": "table1", "mass": "15kg"}, "y0_mm": 100.0}},
             "period_s": PERIOD_S,
             "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
             "logging": {"json_logs": True, "status_line": False}}
-    daemons = []
-    for name in ("a", "b"):
-        path = rig.raw_config(base, name=f"sim-can-{name}.yaml")
-        daemons.append((rig.start_daemon(path, duration_s=2.5, log_dir=rig.workdir / name),
-                        rig.workdir / name))
-    for daemon, _ in daemons:
-        daemon.wait(60)
-    for daemon, log_dir in daemons:
-        assert daemon.returncode == EXIT_OK, daemon.tail()
-        assert not daemon.named("fault"), daemon.named("fault")
-        run = rig.read_log(log_dir)
-        contiguous_cycles(run)
-        missed = run.field("missed")
-        assert missed is not None and missed.sum() == 0
-        assert run.timing and max(t["late_samples"] for t in run.timing) == 0, run.timing
+    rigs: list[tuple[Proc, Path, BusRecorder]] = []
+    try:
+        for name in ("a", "b"):
+            path = rig.raw_config(base, name=f"sim-can-{name}.yaml")
+            tmpdir = rig.workdir / f"tmp-{name}"
+            tmpdir.mkdir()
+            daemon = rig.start_daemon(path, duration_s=2.5, log_dir=rig.workdir / name,
+                                      env={"TMPDIR": str(tmpdir)})
+            rigs.append((daemon, rig.workdir / name, BusRecorder(*private_bus_of(tmpdir))))
+        for daemon, _, _ in rigs:
+            daemon.wait(60)
+        for _, _, bus in rigs:
+            bus.sync()
+        runs = [rig.read_log(log_dir) for _, log_dir, _ in rigs]
+        sessions = [int(run.metadata["run"]["session"], 16) for run in runs]
+        assert sessions[0] != sessions[1]
+        for (daemon, _, bus), run, session in zip(rigs, runs, sessions, strict=True):
+            assert daemon.returncode == EXIT_OK, daemon.tail()
+            assert not daemon.named("fault"), daemon.named("fault")
+            contiguous_cycles(run)
+            missed = run.field("missed")
+            assert missed is not None and missed.sum() == 0
+            assert run.timing and max(t["late_samples"] for t in run.timing) == 0, run.timing
+            assert bus.of(Hello), "the listener joined after the handshake: proves nothing"
+            heard = {h.msg.session for h in bus.heard if isinstance(h.msg, HOST_MESSAGES)}
+            assert heard == {session}, (heard, sessions)
+            logged = list(zip(run.samples["seq"].tolist(), run.samples["dac_counts"].tolist(),
+                              strict=True))
+            cmds = [(c.seq, c.dac_counts) for c in bus.valve_cmds()]
+            assert cmds[: len(logged)] == logged and len(cmds) == len(logged) + 1, (
+                len(cmds), len(logged))
+            assert cmds[-1][1] == 0 and any(d != 0 for _, d in logged)
+            assert len(bus.messages(Sync)) == run.n_samples
+    finally:
+        for _, _, bus in rigs:
+            bus.close()
