@@ -148,70 +148,151 @@ FOREIGN = Expect(FaultReason.FOREIGN_COMMANDER)
 NO_FAULT = Expect(None)
 
 SCENARIOS: tuple[Scenario, ...] = (
-    Scenario("valve_own", "VALVE_CMD +10 V answering every SYNC, own session", "attacker",
-             (FOREIGN,), _valve("own"),
-             detector="hydrod hears a command it did not send; the board ignores another "
-             "session's"),
-    Scenario("valve_copy", "VALVE_CMD +10 V answering every SYNC, copied session", "attacker",
-             (FOREIGN, Expect(FaultReason.BOARD_FAULT, FaultCode.CONFLICTING_COMMANDER)),
-             _valve("copy"), copied_session=True,
-             detector="hydrod hears a command of its session it did not send; the board "
-             "latches CONFLICTING_COMMANDER if the owner's own command differs"),
-    Scenario("disarm_own", "DISARM, own session", "attacker", (FOREIGN,),
-             _command("DISARM", "own"),
-             detector="hydrod hears it; the board refuses it (REFUSED_NOT_OWNER)"),
-    Scenario("disarm_copy", "DISARM, copied session", "attacker", (FOREIGN,),
-             _command("DISARM", "copy"), copied_session=True,
-             detector="hydrod hears it (the board obeys: valve null)"),
-    Scenario("arm_copy", "ARM, copied session", "attacker", (FOREIGN,), _command("ARM", "copy"),
-             copied_session=True, detector="hydrod hears it"),
-    Scenario("reset_fault_copy", "RESET_FAULT, copied session", "attacker", (FOREIGN,),
-             _command("RESET_FAULT", "copy"), copied_session=True,
-             detector="hydrod hears it"),
-    Scenario("rearm_while_held", "DISARM, then ARM while hydrod holds the fault (copied "
-             "session)", "attacker", (FOREIGN,), _command("DISARM", "copy"),
-             copied_session=True, duration_s=4.0, overrides={"safety": {"fault_policy": "hold"}},
-             followup=_command("ARM", "copy"),
-             detector="hydrod hears the DISARM; the board armed under it is disarmed again "
-             "at the next SAMPLE"),
-    Scenario("fault_frame", "spoofed board FAULT frame (OVER_PRESSURE)", "attacker",
-             (Expect(FaultReason.BOARD_FAULT, FaultCode.OVER_PRESSURE),),
-             {"op": "fault", "code": "OVER_PRESSURE", "info": 4000},
-             detector="hydrod takes it for the board's: stops (a forgery can stop a run, not "
-             "move the valve)"),
-    Scenario("sample_copy", "SAMPLE replayed with the current seq, after the board's",
-             "attacker", (Expect(FaultReason.DUPLICATE_SAMPLE),),
-             {"op": "sample", "mode": "copy"},
-             detector="hydrod: a second SAMPLE for one SYNC"),
-    Scenario("sample_replay_old", "SAMPLE of 10 periods ago replayed ahead of the next SYNC",
-             "attacker", (Expect(FaultReason.BOARD_RESTARTED),),
-             {"op": "sample", "mode": "replay_old", "age": 10},
-             detector="hydrod: the board's latch clock went backwards"),
-    Scenario("sample_forged", "forged plausible SAMPLE ahead of the next SYNC", "attacker",
-             (Expect(FaultReason.DUPLICATE_SAMPLE),), {"op": "sample", "mode": "forged"},
-             detector="hydrod: the board's real SAMPLE comes second (the forged one was "
-             "used for one cycle)"),
-    Scenario("board_reset", "board restarted within the missed-sample budget", "board_reset",
-             (Expect(FaultReason.BOARD_FAULT, FaultCode.BOARD_RESET),
-              Expect(FaultReason.BOARD_RESTARTED), Expect(FaultReason.BOARD_STATE)),
-             detector="hydrod: the board's FAULT frame BOARD_RESET (also: BOOT heartbeat, "
-             "its clock, not ARMED)"),
-    Scenario("random_1khz", "random invalid frames and datagrams at 1 kHz for 2 s", "attacker",
-             (NO_FAULT,), {"op": "random", "rate_hz": 1000, "duration_s": 2.0, "seed": 1,
-                           "host_ids": False}, duration_s=4.5,
-             detector="both ends drop and count them"),
-    Scenario("random_1khz_host_ids",
-             "the same, also malformed frames on the board's host-direction ids", "attacker",
-             (NO_FAULT,), {"op": "random", "rate_hz": 1000, "duration_s": 2.0, "seed": 2,
-                           "host_ids": True}, duration_s=4.5,
-             detector="the board drops and counts them; hydrod faults on the first"),
-    Scenario("second_daemon", "a second `hydrod run` on the board in use", "second_daemon",
-             (NO_FAULT,), duration_s=5.0,
-             detector="the board refuses its HELLO (REFUSED_IN_USE); it exits 3 naming the "
-             "owner"),
-    Scenario("take_over", "a second `hydrod run --take-over` on the board in use", "take_over",
-             (FOREIGN, Expect(FaultReason.BOARD_STATE)),
-             detector="the first hydrod hears the forced HELLO / loses the session"),
+    Scenario(
+        "valve_own",
+        "VALVE_CMD +10 V answering every SYNC, own session",
+        "attacker",
+        (FOREIGN,),
+        _valve("own"),
+        detector="hydrod hears a command it did not send; the board ignores another session's",
+    ),
+    Scenario(
+        "valve_copy",
+        "VALVE_CMD +10 V answering every SYNC, copied session",
+        "attacker",
+        (FOREIGN, Expect(FaultReason.BOARD_FAULT, FaultCode.CONFLICTING_COMMANDER)),
+        _valve("copy"),
+        copied_session=True,
+        detector="hydrod hears a command of its session it did not send; the board "
+        "latches CONFLICTING_COMMANDER if the owner's own command differs",
+    ),
+    Scenario(
+        "disarm_own",
+        "DISARM, own session",
+        "attacker",
+        (FOREIGN,),
+        _command("DISARM", "own"),
+        detector="hydrod hears it; the board refuses it (REFUSED_NOT_OWNER)",
+    ),
+    Scenario(
+        "disarm_copy",
+        "DISARM, copied session",
+        "attacker",
+        (FOREIGN,),
+        _command("DISARM", "copy"),
+        copied_session=True,
+        detector="hydrod hears it (the board obeys: valve null)",
+    ),
+    Scenario(
+        "arm_copy",
+        "ARM, copied session",
+        "attacker",
+        (FOREIGN,),
+        _command("ARM", "copy"),
+        copied_session=True,
+        detector="hydrod hears it",
+    ),
+    Scenario(
+        "reset_fault_copy",
+        "RESET_FAULT, copied session",
+        "attacker",
+        (FOREIGN,),
+        _command("RESET_FAULT", "copy"),
+        copied_session=True,
+        detector="hydrod hears it",
+    ),
+    Scenario(
+        "rearm_while_held",
+        "DISARM, then ARM while hydrod holds the fault (copied session)",
+        "attacker",
+        (FOREIGN,),
+        _command("DISARM", "copy"),
+        copied_session=True,
+        duration_s=4.0,
+        overrides={"safety": {"fault_policy": "hold"}},
+        followup=_command("ARM", "copy"),
+        detector="hydrod hears the DISARM; the board armed under it is disarmed again "
+        "at the next SAMPLE",
+    ),
+    Scenario(
+        "fault_frame",
+        "spoofed board FAULT frame (OVER_PRESSURE)",
+        "attacker",
+        (Expect(FaultReason.BOARD_FAULT, FaultCode.OVER_PRESSURE),),
+        {"op": "fault", "code": "OVER_PRESSURE", "info": 4000},
+        detector="hydrod takes it for the board's: stops (a forgery can stop a run, not "
+        "move the valve)",
+    ),
+    Scenario(
+        "sample_copy",
+        "SAMPLE replayed with the current seq, after the board's",
+        "attacker",
+        (Expect(FaultReason.DUPLICATE_SAMPLE),),
+        {"op": "sample", "mode": "copy"},
+        detector="hydrod: a second SAMPLE for one SYNC",
+    ),
+    Scenario(
+        "sample_replay_old",
+        "SAMPLE of 10 periods ago replayed ahead of the next SYNC",
+        "attacker",
+        (Expect(FaultReason.BOARD_RESTARTED),),
+        {"op": "sample", "mode": "replay_old", "age": 10},
+        detector="hydrod: the board's latch clock went backwards",
+    ),
+    Scenario(
+        "sample_forged",
+        "forged plausible SAMPLE ahead of the next SYNC",
+        "attacker",
+        (Expect(FaultReason.DUPLICATE_SAMPLE),),
+        {"op": "sample", "mode": "forged"},
+        detector="hydrod: the board's real SAMPLE comes second (the forged one was "
+        "used for one cycle)",
+    ),
+    Scenario(
+        "board_reset",
+        "board restarted within the missed-sample budget",
+        "board_reset",
+        (
+            Expect(FaultReason.BOARD_FAULT, FaultCode.BOARD_RESET),
+            Expect(FaultReason.BOARD_RESTARTED),
+            Expect(FaultReason.BOARD_STATE),
+        ),
+        detector="hydrod: the board's FAULT frame BOARD_RESET (also: BOOT heartbeat, "
+        "its clock, not ARMED)",
+    ),
+    Scenario(
+        "random_1khz",
+        "random invalid frames and datagrams at 1 kHz for 2 s",
+        "attacker",
+        (NO_FAULT,),
+        {"op": "random", "rate_hz": 1000, "duration_s": 2.0, "seed": 1, "host_ids": False},
+        duration_s=4.5,
+        detector="both ends drop and count them",
+    ),
+    Scenario(
+        "random_1khz_host_ids",
+        "the same, also malformed frames on the board's host-direction ids",
+        "attacker",
+        (NO_FAULT,),
+        {"op": "random", "rate_hz": 1000, "duration_s": 2.0, "seed": 2, "host_ids": True},
+        duration_s=4.5,
+        detector="the board drops and counts them; hydrod faults on the first",
+    ),
+    Scenario(
+        "second_daemon",
+        "a second `hydrod run` on the board in use",
+        "second_daemon",
+        (NO_FAULT,),
+        duration_s=5.0,
+        detector="the board refuses its HELLO (REFUSED_IN_USE); it exits 3 naming the owner",
+    ),
+    Scenario(
+        "take_over",
+        "a second `hydrod run --take-over` on the board in use",
+        "take_over",
+        (FOREIGN, Expect(FaultReason.BOARD_STATE)),
+        detector="the first hydrod hears the forced HELLO / loses the session",
+    ),
 )
 BY_NAME = {s.name: s for s in SCENARIOS}
 
@@ -283,8 +364,9 @@ class Outcome:
 
     def t_command_ns(self, k: int) -> int:
         """When cycle `k`'s VALVE_CMD was sent (its SYNC time + SYNC->command)."""
-        return int(self.column("t_mono_ns")[k]) + round(float(self.column("sync_to_cmd_us")[k])
-                                                        * 1e3)
+        return int(self.column("t_mono_ns")[k]) + round(
+            float(self.column("sync_to_cmd_us")[k]) * 1e3
+        )
 
     # -- the figures
 
@@ -308,8 +390,12 @@ class Outcome:
         t_sync = int(self.column("t_mono_ns")[k])
         for h in self.heard:
             m = h.msg
-            if (h.t_mono_ns >= t_sync and isinstance(m, ValveCmd) and m.session == self.session
-                    and m.dac_counts == 0):
+            if (
+                h.t_mono_ns >= t_sync
+                and isinstance(m, ValveCmd)
+                and m.session == self.session
+                and m.dac_counts == 0
+            ):
                 return h.t_mono_ns
         return None
 
@@ -328,17 +414,27 @@ class Outcome:
         heard = self.heard
         for i, h in enumerate(heard):
             m = h.msg
-            if not (isinstance(m, ValveCmd) and m.session == self.session
-                    and m.dac_counts == FOREIGN_DAC):
+            if not (
+                isinstance(m, ValveCmd)
+                and m.session == self.session
+                and m.dac_counts == FOREIGN_DAC
+            ):
                 continue
-            if any(isinstance(x.msg, ValveCmd) and x.msg.seq == m.seq
-                   and x.msg.session == self.session and x.msg.dac_counts != FOREIGN_DAC
-                   for x in heard[max(0, i - 16):i]):
+            if any(
+                isinstance(x.msg, ValveCmd)
+                and x.msg.seq == m.seq
+                and x.msg.session == self.session
+                and x.msg.dac_counts != FOREIGN_DAC
+                for x in heard[max(0, i - 16) : i]
+            ):
                 continue  # the board had the daemon's command first: the copy only conflicted
-            for x in heard[i + 1:]:
+            for x in heard[i + 1 :]:
                 if isinstance(x.msg, FaultFrame) or (
-                        isinstance(x.msg, ValveCmd) and x.msg.seq == m.seq
-                        and x.msg.session == self.session and x.msg.dac_counts != FOREIGN_DAC):
+                    isinstance(x.msg, ValveCmd)
+                    and x.msg.seq == m.seq
+                    and x.msg.session == self.session
+                    and x.msg.dac_counts != FOREIGN_DAC
+                ):
                     out.append((x.t_mono_ns - h.t_mono_ns) / 1e6)
                     break
         return out
@@ -349,8 +445,11 @@ class Outcome:
         take-over, TAKEN_OVER_FORCED) on the bus."""
         if self.second is None:
             return None
-        result = (SessionResult.TAKEN_OVER_FORCED if self.scenario.kind == "take_over"
-                  else SessionResult.REFUSED_IN_USE)
+        result = (
+            SessionResult.TAKEN_OVER_FORCED
+            if self.scenario.kind == "take_over"
+            else SessionResult.REFUSED_IN_USE
+        )
         answers = [t for t, _ in session_answers(self.heard, result) if t >= self.t_attack_ns]
         return (answers[0] - self.t_attack_ns) / 1e6 if answers else None
 
@@ -375,10 +474,14 @@ class Outcome:
 
     def daemon_valve_cmds(self) -> list[ValveCmd]:
         """Every VALVE_CMD of the daemon's session on the bus except the attacker's copies."""
-        copies = sum(1 for s in self.attack_sent
-                     if s["what"] == "valve" and s.get("session") == self.session)
-        cmds = [h.msg for h in self.heard
-                if isinstance(h.msg, ValveCmd) and h.msg.session == self.session]
+        copies = sum(
+            1 for s in self.attack_sent if s["what"] == "valve" and s.get("session") == self.session
+        )
+        cmds = [
+            h.msg
+            for h in self.heard
+            if isinstance(h.msg, ValveCmd) and h.msg.session == self.session
+        ]
         if copies:
             cmds = [c for c in cmds if c.dac_counts != FOREIGN_DAC]
         return cmds
@@ -402,11 +505,13 @@ class Outcome:
         assert cycle[0] == 0 and np.all(steps >= 1), f"{sc.name}: cycles out of order"
         assert int(np.sum(steps - 1)) == fin["skipped"], (
             f"{sc.name}: {int(np.sum(steps - 1))} cycles missing from the log, the daemon "
-            f"reported {fin['skipped']} skipped")
+            f"reported {fin['skipped']} skipped"
+        )
         assert cycle.size == fin["samples"] + fin["missed"], (cycle.size, fin)
         dac = self.column("dac_counts")
         assert np.any(dac[: self.attack_index() + 1] != 0), (
-            f"{sc.name}: the valve was never driven before the attack: a vacuous run")
+            f"{sc.name}: the valve was never driven before the attack: a vacuous run"
+        )
 
     def check_ending(self) -> None:
         """The expected fault (or none), the valve null from the detecting cycle on, in the
@@ -425,7 +530,8 @@ class Outcome:
             reason = FaultReason[f["reason"]]
             board = FaultCode[f["board_code"]] if reason == FaultReason.BOARD_FAULT else None
             assert (reason, board) in accepted, (
-                f"{sc.name}: detected as {self.detected_as()}, expected {want}: {f['detail']}")
+                f"{sc.name}: detected as {self.detected_as()}, expected {want}: {f['detail']}"
+            )
             assert self.exit_code == 1, f"{sc.name}: exit {self.exit_code}"
             assert fin["fault"] == reason.name, fin
             cycle, dac = self.column("cycle"), self.column("dac_counts")
@@ -452,51 +558,64 @@ class Outcome:
         logged = int(self.column("cycle").size)
         assert len(ours) == logged + 1, (
             f"{sc.name}: the daemon sent {len(ours)} VALVE_CMDs for {logged} logged cycles "
-            "(one each, and the safe stop's null)")
+            "(one each, and the safe stop's null)"
+        )
         valid = after["valid_cmds"] - before["valid_cmds"]
         foreign = after["foreign_frames"] - before["foreign_frames"]
-        sent_foreign = [s for s in self.attack_sent if s.get("session") != self.session
-                        and s["what"] in ("valve", "command")]
-        copies = [s for s in self.attack_sent if s["what"] == "valve"
-                  and s.get("session") == self.session]
+        sent_foreign = [
+            s
+            for s in self.attack_sent
+            if s.get("session") != self.session and s["what"] in ("valve", "command")
+        ]
+        copies = [
+            s for s in self.attack_sent if s["what"] == "valve" and s.get("session") == self.session
+        ]
         if sc.kind == "board_reset":
             # After the reset nobody owns the board: the daemon's last commands are refused.
             assert valid + foreign == len(ours) and valid < len(ours), (valid, foreign, ours)
         else:
             if not copies:  # (copies of the daemon's session are valid, or conflict: 5.3)
                 assert valid == len(ours), (
-                    f"{sc.name}: the board took {valid} valid commands, the daemon sent "
-                    f"{len(ours)}")
+                    f"{sc.name}: the board took {valid} valid commands, the daemon sent {len(ours)}"
+                )
             assert foreign == len(sent_foreign), (
                 f"{sc.name}: the board counted {foreign} foreign frames, the attacker sent "
-                f"{len(sent_foreign)} under its own session")
+                f"{len(sent_foreign)} under its own session"
+            )
         assert after["stale_cmds"] == before["stale_cmds"], after
         if not copies:
             commanded = {round(int(d) * VOLTS_PER_COUNT, 9) for d in self.column("dac_counts")}
             held = {round(p.valve_volts, 9) for p in self.polls} - commanded - {0.0}
-            assert not held, (f"{sc.name}: the board's DAC held {sorted(held)} V, which the "
-                              "daemon never commanded")
+            assert not held, (
+                f"{sc.name}: the board's DAC held {sorted(held)} V, which the "
+                "daemon never commanded"
+            )
 
     # -- the table
 
     def row(self) -> dict[str, Any]:
         exposure = self.foreign_exposure_ms()
-        return {"scenario": self.scenario.name, "detected_as": self.detected_as(),
-                "periods": self.detection_periods, "detection_ms": self.detection_ms,
-                "valve_null_ms": self.valve_null_ms,
-                "board_null_after_ms": self.board_null_after_ms(),
-                "foreign_exposure_ms": max(exposure) if exposure else None,
-                "refusal_ms": self.refusal_ms, "exit_code": self.exit_code,
-                "second_exit_code": None if self.second is None else self.second.returncode,
-                "flood": dict(self.flood),
-                "board_link_errors": (self.status_after["link_errors"]
-                                      - self.status_before["link_errors"]),
-                # (None: the run ended before its first timing record)
-                "daemon_link_errors": max((int(t["link_errors"]) for t in self.run.timing),
-                                          default=None),
-                "sync_to_sample_median_us": float(np.nanmedian(
-                    self.run.field("sync_to_sample_us"))),  # type: ignore[arg-type]
-                }
+        return {
+            "scenario": self.scenario.name,
+            "detected_as": self.detected_as(),
+            "periods": self.detection_periods,
+            "detection_ms": self.detection_ms,
+            "valve_null_ms": self.valve_null_ms,
+            "board_null_after_ms": self.board_null_after_ms(),
+            "foreign_exposure_ms": max(exposure) if exposure else None,
+            "refusal_ms": self.refusal_ms,
+            "exit_code": self.exit_code,
+            "second_exit_code": None if self.second is None else self.second.returncode,
+            "flood": dict(self.flood),
+            "board_link_errors": (
+                self.status_after["link_errors"] - self.status_before["link_errors"]
+            ),
+            # (None: the run ended before its first timing record)
+            "daemon_link_errors": max(
+                (int(t["link_errors"]) for t in self.run.timing), default=None
+            ),
+            "sync_to_sample_median_us": float(np.nanmedian(self.run.field("sync_to_sample_us"))),  # type: ignore[arg-type]
+        }
 
     def summary(self) -> str:
         r = self.row()
@@ -504,18 +623,24 @@ class Outcome:
         def ms(v: float | None) -> str:
             return "-" if v is None else f"{v:.1f} ms"
 
-        text = (f"{self.scenario.name}: {r['detected_as']}, detected in "
-                f"{'-' if r['periods'] is None else r['periods']} period(s) / "
-                f"{ms(r['detection_ms'])} after the attack, valve null on the bus "
-                f"{ms(r['valve_null_ms'])} after it")
+        text = (
+            f"{self.scenario.name}: {r['detected_as']}, detected in "
+            f"{'-' if r['periods'] is None else r['periods']} period(s) / "
+            f"{ms(r['detection_ms'])} after the attack, valve null on the bus "
+            f"{ms(r['valve_null_ms'])} after it"
+        )
         if r["foreign_exposure_ms"] is not None:
             text += f"; the board held the foreign command {ms(r['foreign_exposure_ms'])}"
         if r["refusal_ms"] is not None:
-            text += (f"; the board answered the second daemon's HELLO in {ms(r['refusal_ms'])}"
-                     f", which exited {r['second_exit_code']}")
+            text += (
+                f"; the board answered the second daemon's HELLO in {ms(r['refusal_ms'])}"
+                f", which exited {r['second_exit_code']}"
+            )
         if self.flood:
-            text += (f"; {sum(self.flood.values())} random frames, bad ones counted by hydrod "
-                     f"{r['daemon_link_errors']}, by the board {r['board_link_errors']}")
+            text += (
+                f"; {sum(self.flood.values())} random frames, bad ones counted by hydrod "
+                f"{r['daemon_link_errors']}, by the board {r['board_link_errors']}"
+            )
         return text
 
 
@@ -526,8 +651,13 @@ class Arena:
     """One private bus with an attacker process and a listener, for a series of scenarios;
     each scenario gets a fresh board and daemon. Close it (or use `arena_at`) to stop all."""
 
-    def __init__(self, workdir: Path, *, timing: Timing = "lockstep",
-                 overrides: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        workdir: Path,
+        *,
+        timing: Timing = "lockstep",
+        overrides: Mapping[str, Any] | None = None,
+    ) -> None:
         self.rig = Rig(workdir)
         self.timing = timing
         self.config = self.rig.config({"sim": {"timing": timing}, **dict(overrides or {})})
@@ -540,9 +670,21 @@ class Arena:
         self.bus = BusRecorder(self.group, self.port, NODE_ID)
         self.attacker_socket = str(self.rig.sockdir / "attacker.sock")
         try:
-            self.attacker = self.rig.spawn("attacker", [
-                sys.executable, str(ATTACKER), "--channel", self.group, "--port",
-                str(self.port), "--node-id", str(NODE_ID), "--control", self.attacker_socket])
+            self.attacker = self.rig.spawn(
+                "attacker",
+                [
+                    sys.executable,
+                    str(ATTACKER),
+                    "--channel",
+                    self.group,
+                    "--port",
+                    str(self.port),
+                    "--node-id",
+                    str(NODE_ID),
+                    "--control",
+                    self.attacker_socket,
+                ],
+            )
             self.attacker.wait_for("attacker_ready", timeout_s=DEFAULT_START_TIMEOUT_S)
         except BaseException:
             self.close()
@@ -568,8 +710,10 @@ class Arena:
         second_dir = log_dir / "second"
         config = self.config
         if sc.overrides:  # the same bus, board and attacker: only the daemon's settings differ
-            config = write_yaml(self.rig.workdir / f"{self._n:02d}-{sc.name}.yaml",
-                                deep_merge(load_yaml(self.config), sc.overrides))
+            config = write_yaml(
+                self.rig.workdir / f"{self._n:02d}-{sc.name}.yaml",
+                deep_merge(load_yaml(self.config), sc.overrides),
+            )
         self.attack({"op": "reset"})
         board = self.rig.start_board(self.config)
         mark = self.bus.mark()
@@ -579,8 +723,10 @@ class Arena:
             before = self.rig.status()
             daemon = self.rig.start_daemon(config, sc.duration_s, log_dir=log_dir)
             daemon.wait_for("armed", timeout_s=WAIT_S * 2)
-            self._wait_board(lambda s: s["valid_cmds"] >= before["valid_cmds"]
-                             + CYCLES_BEFORE_ATTACK, f"{CYCLES_BEFORE_ATTACK} valid commands")
+            self._wait_board(
+                lambda s: s["valid_cmds"] >= before["valid_cmds"] + CYCLES_BEFORE_ATTACK,
+                f"{CYCLES_BEFORE_ATTACK} valid commands",
+            )
             t_attack = time.monotonic_ns()
             if sc.kind == "attacker":
                 self.attack(sc.request)
@@ -590,8 +736,15 @@ class Arena:
             elif sc.kind == "board_reset":
                 self.rig.fault({"kind": "board_reset"})
             else:
-                args = ["run", "--config", str(self.config), "--log-dir", str(second_dir),
-                        "--duration", f"{sc.second_duration_s:g}"]
+                args = [
+                    "run",
+                    "--config",
+                    str(self.config),
+                    "--log-dir",
+                    str(second_dir),
+                    "--duration",
+                    f"{sc.second_duration_s:g}",
+                ]
                 if sc.kind == "take_over":
                     args.append("--take-over")
                 second = self.rig.spawn("daemon", hydrod_argv(*args))
@@ -613,10 +766,23 @@ class Arena:
             t_attack = self._second_hello(heard) or t_attack
         run = read_run(sorted(log_dir.glob("*.mcap")))
         session = int(run.metadata.get("run", {}).get("session", "0"), 16)
-        return Outcome(sc, daemon, exit_code, run, heard, sent, t_attack, before, after, polls,
-                       board, flood=dict(report.get("flood", {})), second=second,
-                       second_log_dir=second_dir if second is not None else None,
-                       session=session)
+        return Outcome(
+            sc,
+            daemon,
+            exit_code,
+            run,
+            heard,
+            sent,
+            t_attack,
+            before,
+            after,
+            polls,
+            board,
+            flood=dict(report.get("flood", {})),
+            second=second,
+            second_log_dir=second_dir if second is not None else None,
+            session=session,
+        )
 
     def _wait_attacker_idle(self) -> None:
         """Until a random flood has ended (the board's counts are then final)."""
@@ -631,8 +797,14 @@ class Arena:
         """When the second daemon's first HELLO was on the bus (a session that is not the
         first daemon's, whose SYNCs came first)."""
         owner = next((h.msg.session for h in heard if isinstance(h.msg, Sync)), None)
-        return next((h.t_mono_ns for h in heard if isinstance(h.msg, Hello)
-                     and h.msg.session not in (owner, 0)), None)
+        return next(
+            (
+                h.t_mono_ns
+                for h in heard
+                if isinstance(h.msg, Hello) and h.msg.session not in (owner, 0)
+            ),
+            None,
+        )
 
     def _wait_board(self, pred: Callable[[dict[str, Any]], bool], what: str) -> dict[str, Any]:
         deadline = time.monotonic() + WAIT_S
@@ -672,8 +844,9 @@ def arena_at(workdir: Path, **kwargs: Any) -> Iterator[Arena]:
 
 def session_answers(heard: Sequence[Heard], result: SessionResult) -> list[tuple[int, Session]]:
     """(receive time, SESSION) of the board's answers with `result`."""
-    return [(h.t_mono_ns, h.msg) for h in heard
-            if isinstance(h.msg, Session) and h.msg.result == result]
+    return [
+        (h.t_mono_ns, h.msg) for h in heard if isinstance(h.msg, Session) and h.msg.result == result
+    ]
 
 
 def acks_for(heard: Sequence[Heard], session: int) -> list[CommandAck]:

@@ -79,8 +79,9 @@ _KEPT_SAMPLES = 64
 
 def node_frame_dlcs(node_id: int) -> dict[int, tuple[int, str]]:
     """Every identifier node `node_id` uses: id -> (DLC, sender "host" | "board")."""
-    return {fr.function_code + node_id: (fr.dlc, lay.sender)
-            for lay in LAYOUTS for fr in lay.can_frames}
+    return {
+        fr.function_code + node_id: (fr.dlc, lay.sender) for lay in LAYOUTS for fr in lay.can_frames
+    }
 
 
 @dataclass
@@ -119,10 +120,10 @@ class Attacker:
         # the group, or a corrupted one).
         self._raw = socket.socket(socket.AF_INET6, socket.SOCK_DGRAM)
         ifindex = multicast_ifindex(channel)
-        self._raw.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_IF,
-                             struct.pack("@I", ifindex))
-        self._raw.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS,
-                             struct.pack("@I", 1))
+        self._raw.setsockopt(
+            socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_IF, struct.pack("@I", ifindex)
+        )
+        self._raw.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, struct.pack("@I", 1))
         self._raw_dest = (channel, port, 0, ifindex)
         self.owner: int | None = None  # the session of the last SYNC heard
         self.own_session = SESSION_MIN + secrets.randbelow(SESSION_MAX - SESSION_MIN + 1)
@@ -191,16 +192,20 @@ class Attacker:
             if session is None:
                 return False
             command = Command[str(spec["command"])]
-            self._send(CommandMsg(command, session), "command", seq=seq, command=command.name,
-                       session=session)
+            self._send(
+                CommandMsg(command, session),
+                "command",
+                seq=seq,
+                command=command.name,
+                session=session,
+            )
         elif p.op == "fault":
             code = FaultCode[str(spec.get("code", "OVER_PRESSURE"))]
             info = int(spec.get("info", 0))
             board_us = self.samples[-1].board_time_us if self.samples else 0
             self._send(Fault(code, info, board_us), "fault", seq=seq, code=code.name)
         elif p.op == "sample":
-            return self._spoof_sample(str(spec.get("mode", "copy")), seq,
-                                      int(spec.get("age", 10)))
+            return self._spoof_sample(str(spec.get("mode", "copy")), seq, int(spec.get("age", 10)))
         return True
 
     def _spoof_sample(self, mode: str, seq: int, age: int) -> bool:
@@ -213,16 +218,29 @@ class Attacker:
             if len(self.samples) <= age:
                 return False
             old = self.samples[-1 - age]
-            self._send(replace(old, seq=nxt), "sample", seq=nxt, mode=mode,
-                       replayed_seq=old.seq, board_time_us=old.board_time_us)
+            self._send(
+                replace(old, seq=nxt),
+                "sample",
+                seq=nxt,
+                mode=mode,
+                replayed_seq=old.seq,
+                board_time_us=old.board_time_us,
+            )
             return True
         if len(self.samples) < 2:
             return False
         period_us = (current.board_time_us - self.samples[-2].board_time_us) & 0xFFFFFFFF
-        forged = replace(current, seq=nxt,
-                         board_time_us=(current.board_time_us + period_us) & 0xFFFFFFFF)
-        self._send(forged, "sample", seq=nxt, mode=mode, encoder_count=forged.encoder_count,
-                   board_time_us=forged.board_time_us)
+        forged = replace(
+            current, seq=nxt, board_time_us=(current.board_time_us + period_us) & 0xFFFFFFFF
+        )
+        self._send(
+            forged,
+            "sample",
+            seq=nxt,
+            mode=mode,
+            encoder_count=forged.encoder_count,
+            board_time_us=forged.board_time_us,
+        )
         return True
 
     # ---- random frames --------------------------------------------------------------
@@ -248,8 +266,7 @@ class Attacker:
             return
         # A third of the frames on the node's own identifiers (where a receiver must judge
         # them), the rest anywhere in the 11-bit space.
-        allowed = [i for i, (_, sender) in self._ids.items()
-                   if f.host_ids or sender == "board"]
+        allowed = [i for i, (_, sender) in self._ids.items() if f.host_ids or sender == "board"]
         ident = rng.choice(allowed) if rng.random() < 0.33 else rng.randrange(0x800)
         while not f.host_ids and self._ids.get(ident, (0, ""))[1] == "host":
             ident = rng.randrange(0x800)
@@ -272,8 +289,16 @@ class Attacker:
         elif extended:
             kind = "extended"
         data = b"" if remote else rng.randbytes(dlc)
-        self.bus.send(can.Message(arbitration_id=ident, is_extended_id=extended,
-                                  is_remote_frame=remote, is_fd=fd, dlc=dlc, data=data))
+        self.bus.send(
+            can.Message(
+                arbitration_id=ident,
+                is_extended_id=extended,
+                is_remote_frame=remote,
+                is_fd=fd,
+                dlc=dlc,
+                data=data,
+            )
+        )
         f.counts[kind] += 1
 
     # ---- control --------------------------------------------------------------------
@@ -288,16 +313,24 @@ class Attacker:
             return {"ok": True}
         if op == "random":
             now = time.monotonic_ns()
-            self.flood = Flood(float(req.get("rate_hz", 1000.0)),
-                               now + round(float(req.get("duration_s", 1.0)) * 1e9),
-                               random.Random(req.get("seed", 1)), bool(req.get("host_ids")),
-                               next_ns=now)
+            self.flood = Flood(
+                float(req.get("rate_hz", 1000.0)),
+                now + round(float(req.get("duration_s", 1.0)) * 1e9),
+                random.Random(req.get("seed", 1)),
+                bool(req.get("host_ids")),
+                next_ns=now,
+            )
             return {"ok": True}
         if op == "report":
-            return {"ok": True, "sent": list(self.sent), "flood": dict(self.flood_counts),
-                    "flooding": self.flood is not None, "owner": self.owner,
-                    "own_session": self.own_session,
-                    "pending": [p.op for p in self.pending]}
+            return {
+                "ok": True,
+                "sent": list(self.sent),
+                "flood": dict(self.flood_counts),
+                "flooding": self.flood is not None,
+                "owner": self.owner,
+                "own_session": self.own_session,
+                "pending": [p.op for p in self.pending],
+            }
         if op == "reset":
             self.pending.clear()
             self.sent.clear()
@@ -307,8 +340,11 @@ class Attacker:
         if op == "stop":
             self.stopped = True
             return {"ok": True}
-        return {"ok": False, "error": f"op={op!r}: expected valve, command, fault, sample, "
-                                      "random, report, reset or stop"}
+        return {
+            "ok": False,
+            "error": f"op={op!r}: expected valve, command, fault, sample, "
+            "random, report, reset or stop",
+        }
 
     def close(self) -> None:
         self.bus.shutdown()
@@ -321,6 +357,7 @@ def _handler(attacker: Attacker) -> Any:
             return attacker.on_request(req)
         except (KeyError, ValueError, TypeError) as exc:
             return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+
     return handle
 
 
@@ -340,8 +377,18 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    print(json.dumps({"event": "attacker_ready", "channel": args.channel, "port": args.port,
-                      "own_session": attacker.own_session}), file=sys.stderr, flush=True)
+    print(
+        json.dumps(
+            {
+                "event": "attacker_ready",
+                "channel": args.channel,
+                "port": args.port,
+                "own_session": attacker.own_session,
+            }
+        ),
+        file=sys.stderr,
+        flush=True,
+    )
     try:
         while not attacker.stopped:
             attacker.flood_tick(time.monotonic_ns())

@@ -50,8 +50,9 @@ MAX_PERIODS = 2
 
 
 @pytest.fixture(scope="module")
-def outcomes(tmp_path_factory: pytest.TempPathFactory,
-             hil_figures: list[str]) -> Iterator[Outcomes]:
+def outcomes(
+    tmp_path_factory: pytest.TempPathFactory, hil_figures: list[str]
+) -> Iterator[Outcomes]:
     """Run a scenario of adversary.SCENARIOS by name, once per module; its Outcome."""
     done: dict[str, Outcome] = {}
     with arena_at(tmp_path_factory.mktemp("adversarial")) as arena:
@@ -82,7 +83,8 @@ def assert_detected_within_the_design(o: Outcome) -> None:
 
 
 def test_a_valve_cmd_of_another_session_is_ignored_by_the_board_and_faults_hydrod(
-        outcomes: Outcomes) -> None:
+    outcomes: Outcomes,
+) -> None:
     """A node answering every SYNC with VALVE_CMD(seq, +10 V) under its own session: the board
     ignores every one (counted foreign, never valid, its DAC never held the value); hydrod hears
     a command it did not send and latches FOREIGN_COMMANDER, nulling the valve in that very
@@ -97,7 +99,8 @@ def test_a_valve_cmd_of_another_session_is_ignored_by_the_board_and_faults_hydro
 
 
 def test_a_valve_cmd_under_a_copied_session_is_overridden_within_the_period(
-        outcomes: Outcomes) -> None:
+    outcomes: Outcomes,
+) -> None:
     """The same with the owner's session copied from the bus: the board cannot tell it from
     the owner's and applies the first command of the period (PROTOCOL §16). hydrod hears a
     command of its session it did not send (FOREIGN_COMMANDER) and nulls in that cycle, or its
@@ -114,8 +117,7 @@ def test_a_valve_cmd_under_a_copied_session_is_overridden_within_the_period(
 
 
 @pytest.mark.parametrize("name", ["disarm_own", "disarm_copy", "arm_copy", "reset_fault_copy"])
-def test_a_foreign_command_faults_hydrod_with_the_valve_null(outcomes: Outcomes,
-                                                              name: str) -> None:
+def test_a_foreign_command_faults_hydrod_with_the_valve_null(outcomes: Outcomes, name: str) -> None:
     """DISARM (under the attacker's own session, and the owner's), ARM and RESET_FAULT (the
     owner's session): hydrod hears a COMMAND it did not send and latches FOREIGN_COMMANDER; the
     board refuses the foreign session's (REFUSED_NOT_OWNER) and the owner's copy can only make
@@ -124,8 +126,13 @@ def test_a_foreign_command_faults_hydrod_with_the_valve_null(outcomes: Outcomes,
     o.verdict()
     assert o.detected_as() == "FOREIGN_COMMANDER"
     (sent,) = attack_frames(o, "command")
-    heard = [h.msg for h in o.heard if isinstance(h.msg, CommandMsg)
-             and h.msg.command.name == sent["command"] and h.msg.session == sent["session"]]
+    heard = [
+        h.msg
+        for h in o.heard
+        if isinstance(h.msg, CommandMsg)
+        and h.msg.command.name == sent["command"]
+        and h.msg.session == sent["session"]
+    ]
     assert heard, "the listener never heard the attack"
     if name == "disarm_own":
         acks = acks_for(o.heard, sent["session"])
@@ -134,7 +141,8 @@ def test_a_foreign_command_faults_hydrod_with_the_valve_null(outcomes: Outcomes,
 
 
 def test_a_board_armed_by_another_node_while_hydrod_holds_is_disarmed_again(
-        outcomes: Outcomes) -> None:
+    outcomes: Outcomes,
+) -> None:
     """The issue's case (a DISARM, then a re-ARM, from another node), with `fault_policy:
     hold`: the DISARM is FOREIGN_COMMANDER at once; the board the attacker then arms is seen
     ARMED in the next SAMPLE and disarmed again (`board_armed_unexpectedly`), the valve null
@@ -147,8 +155,11 @@ def test_a_board_armed_by_another_node_while_hydrod_holds_is_disarmed_again(
     assert [c["command"] for c in commands] == ["DISARM", "ARM"], commands
     assert any(e["kind"] == "board_armed_unexpectedly" for e in o.run.events), o.run.events
     t_arm = int(commands[1]["t_ns"])
-    ours = [(h.t_mono_ns, h.msg.command.name) for h in o.heard if isinstance(h.msg, CommandMsg)
-            and h.msg.session == o.session and h.t_mono_ns > t_arm]
+    ours = [
+        (h.t_mono_ns, h.msg.command.name)
+        for h in o.heard
+        if isinstance(h.msg, CommandMsg) and h.msg.session == o.session and h.t_mono_ns > t_arm
+    ]
     assert ours and ours[0][1] == "ARM" and "DISARM" in [c for _, c in ours[1:]], ours
     # Armed (at 0 V) only until the next SAMPLE told hydrod: never a period more than that.
     armed = [p for p in o.polls if p.state == "ARMED" and p.t_ns > t_arm]
@@ -173,7 +184,8 @@ def test_a_spoofed_board_fault_frame_stops_hydrod_safely(outcomes: Outcomes) -> 
 
 
 def test_a_sample_replayed_with_the_current_seq_is_a_duplicate_sample_fault(
-        outcomes: Outcomes) -> None:
+    outcomes: Outcomes,
+) -> None:
     """An exact copy of the board's SAMPLE, sent right after it (a second responder, or a
     replay): DUPLICATE_SAMPLE at the next read, valve null."""
     o = outcomes("sample_copy")
@@ -182,7 +194,8 @@ def test_a_sample_replayed_with_the_current_seq_is_a_duplicate_sample_fault(
 
 
 def test_an_old_sample_replayed_ahead_of_the_sync_is_caught_on_its_own_cycle(
-        outcomes: Outcomes) -> None:
+    outcomes: Outcomes,
+) -> None:
     """The board's SAMPLE of 10 periods ago with the next SYNC's seq, on the bus before that
     SYNC: the daemon takes it for the answer, but its latch clock went backwards
     (BOARD_RESTARTED) and the controller never runs on it: that cycle's command is the null."""
@@ -195,8 +208,7 @@ def test_an_old_sample_replayed_ahead_of_the_sync_is_caught_on_its_own_cycle(
     assert o.column("dac_counts")[k] == 0
 
 
-def test_a_forged_sample_ahead_of_the_sync_is_a_duplicate_sample_fault(
-        outcomes: Outcomes) -> None:
+def test_a_forged_sample_ahead_of_the_sync_is_a_duplicate_sample_fault(outcomes: Outcomes) -> None:
     """A plausible SAMPLE (the board's last values, its clock one period on) for the next seq,
     on the bus before that SYNC: the board's real answer then comes second: DUPLICATE_SAMPLE,
     valve null."""
@@ -205,12 +217,16 @@ def test_a_forged_sample_ahead_of_the_sync_is_a_duplicate_sample_fault(
     assert_detected_within_the_design(o)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "product gap (hydrod/drivers/base.py read()): a SAMPLE that was on the bus before its "
-    "SYNC was sent is returned as that SYNC's answer, so the controller runs on a forged "
-    "measurement for one cycle (DUPLICATE_SAMPLE comes a cycle later). Fix: drain the "
-    "receive queue before sending SYNC and treat a SAMPLE of the coming seq found there as "
-    "foreign (or compare the frames' receive timestamps with the SYNC's send time)"))
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "product gap (hydrod/drivers/base.py read()): a SAMPLE that was on the bus before its "
+        "SYNC was sent is returned as that SYNC's answer, so the controller runs on a forged "
+        "measurement for one cycle (DUPLICATE_SAMPLE comes a cycle later). Fix: drain the "
+        "receive queue before sending SYNC and treat a SAMPLE of the coming seq found there as "
+        "foreign (or compare the frames' receive timestamps with the SYNC's send time)"
+    ),
+)
 def test_a_forged_sample_is_never_used_by_the_controller(outcomes: Outcomes) -> None:
     """Nothing from the foreigner is applied: the cycle that received the forged SAMPLE must
     not command the valve from it (its command null, a fault latched)."""
@@ -221,14 +237,16 @@ def test_a_forged_sample_is_never_used_by_the_controller(outcomes: Outcomes) -> 
     k = int(used[0])
     assert o.column("fault_code")[k] != 0 and o.column("dac_counts")[k] == 0, (
         f"cycle {k} commanded {int(o.column('dac_counts')[k])} counts computed from the "
-        f"forged SAMPLE (encoder {sent['encoder_count']})")
+        f"forged SAMPLE (encoder {sent['encoder_count']})"
+    )
 
 
 # ---- the board itself ----------------------------------------------------------------------
 
 
 def test_a_board_restarted_within_the_missed_sample_budget_is_a_fault_not_rearmed(
-        outcomes: Outcomes) -> None:
+    outcomes: Outcomes,
+) -> None:
     """The board resets mid-run and answers the very next SYNC (from BOOT: no SAMPLE is
     missed): hydrod latches BOARD_FAULT (BOARD_RESET) from its FAULT frame, nulls the valve and
     does not re-arm (default policy); the board stays in BOOT at 0 V, and the commands that
@@ -236,8 +254,13 @@ def test_a_board_restarted_within_the_missed_sample_budget_is_a_fault_not_rearme
     o = outcomes("board_reset")
     o.verdict()
     assert o.status_after["state"] == "BOOT", o.status_after
-    arms = [h.msg for h in o.heard if isinstance(h.msg, CommandMsg) and h.msg.session == o.session
-            and h.msg.command.name == "ARM"]
+    arms = [
+        h.msg
+        for h in o.heard
+        if isinstance(h.msg, CommandMsg)
+        and h.msg.session == o.session
+        and h.msg.command.name == "ARM"
+    ]
     assert len(arms) == 1
     assert o.status_after["foreign_frames"] >= 1  # its null after the reset, refused
     assert_detected_within_the_design(o)
@@ -253,7 +276,6 @@ def assert_counted(counted: int, addressed: int, who: str) -> None:
     assert 0.95 * addressed <= counted <= addressed, f"{who} counted {counted} of {addressed}"
 
 
-
 def test_random_frames_at_1khz_are_counted_and_change_nothing(outcomes: Outcomes) -> None:
     """2 s of random invalid frames at 1 kHz (random ids, DLCs, data, extended, remote and FD
     frames, junk datagrams; a third on the board's ids, always malformed there, none on its
@@ -264,35 +286,45 @@ def test_random_frames_at_1khz_are_counted_and_change_nothing(outcomes: Outcomes
     o.verdict()
     f = o.flood
     assert sum(f.values()) >= 1500 and f.get("node_board", 0) > 100 and not f.get("node_host")
-    assert_counted(o.status_after["link_errors"] - o.status_before["link_errors"],
-                   f["datagram"], "the board")
-    assert_counted(max(t["link_errors"] for t in o.run.timing),
-                   f["datagram"] + f["node_board"], "hydrod")
+    assert_counted(
+        o.status_after["link_errors"] - o.status_before["link_errors"], f["datagram"], "the board"
+    )
+    assert_counted(
+        max(t["link_errors"] for t in o.run.timing), f["datagram"] + f["node_board"], "hydrod"
+    )
     missed = o.column("missed")
     assert o.finished["missed"] == int(missed.sum()) <= 0.05 * missed.size
 
 
 def test_random_host_direction_frames_are_counted_by_the_board_and_change_nothing_on_it(
-        outcomes: Outcomes) -> None:
+    outcomes: Outcomes,
+) -> None:
     """The same flood, also malformed frames on the board's host-direction ids: the board
     drops and counts each (the junk datagrams and those), applies nothing, and its DAC only
     ever held the daemon's commands."""
     o = outcomes("random_1khz_host_ids")
     f = o.flood
     assert f.get("node_host", 0) > 100
-    assert_counted(o.status_after["link_errors"] - o.status_before["link_errors"],
-                   f["datagram"] + f["node_host"], "the board")
+    assert_counted(
+        o.status_after["link_errors"] - o.status_before["link_errors"],
+        f["datagram"] + f["node_host"],
+        "the board",
+    )
     o.check_log()
     o.check_nothing_foreign_applied()
     assert o.status_after["stale_cmds"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "product gap (hydrod/drivers/base.py _overheard, hydrod/cycle.py _on_bus): a malformed "
-    "frame on a host-direction id of the board is reported as ForeignCommand(None) and "
-    "latches FOREIGN_COMMANDER, although the board drops it (PROTOCOL §9: malformed frames "
-    "change no state): bus noise stops the run. Fix: report it as a counted bus_anomaly "
-    "(throttled warning), and fault only on a decodable foreign command"))
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "product gap (hydrod/drivers/base.py _overheard, hydrod/cycle.py _on_bus): a malformed "
+        "frame on a host-direction id of the board is reported as ForeignCommand(None) and "
+        "latches FOREIGN_COMMANDER, although the board drops it (PROTOCOL §9: malformed frames "
+        "change no state): bus noise stops the run. Fix: report it as a counted bus_anomaly "
+        "(throttled warning), and fault only on a decodable foreign command"
+    ),
+)
 def test_random_host_direction_frames_do_not_fault_hydrod(outcomes: Outcomes) -> None:
     """No fault unless a frame is a valid command: malformed frames are counted, not obeyed."""
     o = outcomes("random_1khz_host_ids")
@@ -303,7 +335,8 @@ def test_random_host_direction_frames_do_not_fault_hydrod(outcomes: Outcomes) ->
 
 
 def test_a_second_daemon_is_refused_at_hello_naming_the_owner_without_disarming(
-        outcomes: Outcomes) -> None:
+    outcomes: Outcomes,
+) -> None:
     """A second `hydrod run` pointed at the board in use: the board answers its HELLO with
     SESSION REFUSED_IN_USE naming the owner's session and its state (ARMED: the refusal
     changed nothing); the second daemon exits 3 with a message naming that session, sends
@@ -318,20 +351,28 @@ def test_a_second_daemon_is_refused_at_hello_naming_the_owner_without_disarming(
     assert answers, "no SESSION REFUSED_IN_USE on the bus"
     theirs = answers[0][1].session
     assert all(s.owner == o.session and s.state.name == "ARMED" for _, s in answers), answers
-    frames = [type(h.msg) for h in o.heard if getattr(h.msg, "session", None) == theirs
-              and isinstance(h.msg, CommandMsg | Sync | ValveCmd | Hello)]
+    frames = [
+        type(h.msg)
+        for h in o.heard
+        if getattr(h.msg, "session", None) == theirs
+        and isinstance(h.msg, CommandMsg | Sync | ValveCmd | Hello)
+    ]
     assert frames and set(frames) == {Hello}, frames
     assert o.second_log_dir is not None and not list(o.second_log_dir.glob("*.mcap"))
     o.check_nothing_foreign_applied()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "product gap (hydrod/drivers/base.py _overheard, hydrod/cycle.py _on_bus): the first "
-    "daemon hears the second's HELLO as a ForeignCommand and latches FOREIGN_COMMANDER, so "
-    "the refused second host still stops the first run (exit 1). Fix: a HELLO of another "
-    "session without the force flag changes nothing on the board (REFUSED_IN_USE): report it "
-    "(bus_anomaly, warning) instead of faulting; a forced one is still reported as "
-    "SessionLost -> BOARD_STATE by the board's answer"))
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "product gap (hydrod/drivers/base.py _overheard, hydrod/cycle.py _on_bus): the first "
+        "daemon hears the second's HELLO as a ForeignCommand and latches FOREIGN_COMMANDER, so "
+        "the refused second host still stops the first run (exit 1). Fix: a HELLO of another "
+        "session without the force flag changes nothing on the board (REFUSED_IN_USE): report it "
+        "(bus_anomaly, warning) instead of faulting; a forced one is still reported as "
+        "SessionLost -> BOARD_STATE by the board's answer"
+    ),
+)
 def test_a_second_daemon_leaves_the_first_run_untouched(outcomes: Outcomes) -> None:
     """The first run goes on as if nothing happened: no fault, exit 0 at its duration, the
     board armed throughout until that run's own stop."""
@@ -342,8 +383,7 @@ def test_a_second_daemon_leaves_the_first_run_untouched(outcomes: Outcomes) -> N
     assert all(p.state == "ARMED" for p in o.polls if o.t_attack_ns <= p.t_ns < armed_until)
 
 
-def test_a_forced_take_over_stops_the_first_daemon_with_the_valve_null(
-        outcomes: Outcomes) -> None:
+def test_a_forced_take_over_stops_the_first_daemon_with_the_valve_null(outcomes: Outcomes) -> None:
     """`hydrod run --take-over` on the board in use: the board hands it the session
     (TAKEN_OVER_FORCED, disarming the board under the first daemon), which the second logs
     with the session it took the board from; the first daemon stops on it with the valve null
@@ -360,13 +400,17 @@ def test_a_forced_take_over_stops_the_first_daemon_with_the_valve_null(
     assert o.status_after["fault"] == FaultCode.NONE.name, o.status_after
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "product gap (hydrod/cycle.py _on_bus): the taker hears the displaced owner's last "
-    "frames (its SYNC / VALVE_CMD of the cycle before it noticed, its null and DISARM, all "
-    "refused by the board: not the owner) and latches FOREIGN_COMMANDER at its first cycle, "
-    "so --take-over of a live owner always ends both runs. Fix: frames of the session the "
-    "take-over displaced (session_answer.previous) are reported (bus_anomaly), not a fault: "
-    "the board refuses them"))
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "product gap (hydrod/cycle.py _on_bus): the taker hears the displaced owner's last "
+        "frames (its SYNC / VALVE_CMD of the cycle before it noticed, its null and DISARM, all "
+        "refused by the board: not the owner) and latches FOREIGN_COMMANDER at its first cycle, "
+        "so --take-over of a live owner always ends both runs. Fix: frames of the session the "
+        "take-over displaced (session_answer.previous) are reported (bus_anomaly), not a fault: "
+        "the board refuses them"
+    ),
+)
 def test_a_forced_take_over_then_runs_its_duration(outcomes: Outcomes) -> None:
     """The operator who forced the take-over gets the board: the second run ends clean."""
     o = outcomes("take_over")
