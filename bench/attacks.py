@@ -59,9 +59,11 @@ def run_all(scenarios: list[Scenario], runs: int, timing: str) -> dict[str, list
                     row["verdict"] = str(exc).splitlines()[0][:300]
                 row["wall_s"] = round(time.monotonic() - t0, 1)
                 results[sc.name].append(row)
-                print(f"run {i + 1}/{runs} {o.summary()} "
-                      f"[{'ok' if row['verdict'] is None else 'FAILED: ' + row['verdict']}]",
-                      flush=True)
+                print(
+                    f"run {i + 1}/{runs} {o.summary()} "
+                    f"[{'ok' if row['verdict'] is None else 'FAILED: ' + row['verdict']}]",
+                    flush=True,
+                )
     return results
 
 
@@ -76,8 +78,9 @@ def table(scenarios: list[Scenario], results: dict[str, list[dict[str, Any]]]) -
         rows = results[sc.name]
         n = len(rows)
         seen = Counter(r["detected_as"] for r in rows)
-        detected = ", ".join(f"{k} ({v}/{n})" if len(seen) > 1 or v != n else k
-                             for k, v in seen.most_common())
+        detected = ", ".join(
+            f"{k} ({v}/{n})" if len(seen) > 1 or v != n else k for k, v in seen.most_common()
+        )
         periods = _fmt(median_max([r["periods"] for r in rows]), "")
         ms = _fmt(median_max([r["detection_ms"] for r in rows]), "", 1)
         null = _fmt(median_max([r["valve_null_ms"] for r in rows]), "", 1)
@@ -90,8 +93,9 @@ def table(scenarios: list[Scenario], results: dict[str, list[dict[str, Any]]]) -
             extra.append(f"the board answered the second HELLO in {_fmt(refusal, ' ms', 1)}")
         codes = Counter(r["second_exit_code"] for r in rows if r["second_exit_code"] is not None)
         if codes:
-            extra.append("second hydrod exit " + ", ".join(f"{c} ({k}/{n})"
-                                                          for c, k in codes.items()))
+            extra.append(
+                "second hydrod exit " + ", ".join(f"{c} ({k}/{n})" for c, k in codes.items())
+            )
         floods = [r["flood"] for r in rows if r["flood"]]
         if floods:
             total = median_max([sum(f.values()) for f in floods])
@@ -99,42 +103,56 @@ def table(scenarios: list[Scenario], results: dict[str, list[dict[str, Any]]]) -
         if extra:
             null = f"{null} ({'; '.join(extra)})"
         ok = sum(1 for r in rows if r["verdict"] is None)
-        verdict = f"{ok}/{n} pass" + ("" if ok == n else
-                                     f": {next(r['verdict'] for r in rows if r['verdict'])}")
-        lines.append(f"| {sc.label} | {sc.detector} | {detected} | {periods} | {ms} | {null} "
-                     f"| {verdict} |")
+        verdict = f"{ok}/{n} pass" + (
+            "" if ok == n else f": {next(r['verdict'] for r in rows if r['verdict'])}"
+        )
+        lines.append(
+            f"| {sc.label} | {sc.detector} | {detected} | {periods} | {ms} | {null} | {verdict} |"
+        )
     return "\n".join(lines)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5, help="runs per scenario (default 5)")
-    ap.add_argument("--timing", choices=("realtime", "lockstep"), default="realtime",
-                    help="the virtual board's timing (default realtime: the rig's)")
+    ap.add_argument(
+        "--timing",
+        choices=("realtime", "lockstep"),
+        default="realtime",
+        help="the virtual board's timing (default realtime: the rig's)",
+    )
     ap.add_argument("--only", default="", help="comma-separated scenario names")
     ap.add_argument("--json", type=Path, help="write the per-run rows here")
     args = ap.parse_args()
     names = [n for n in args.only.split(",") if n]
     unknown = sorted(set(names) - {s.name for s in SCENARIOS})
     if unknown:
-        ap.error(f"--only: unknown scenario(s) {', '.join(unknown)}; known: "
-                 f"{', '.join(s.name for s in SCENARIOS)}")
+        ap.error(
+            f"--only: unknown scenario(s) {', '.join(unknown)}; known: "
+            f"{', '.join(s.name for s in SCENARIOS)}"
+        )
     scenarios = [s for s in SCENARIOS if not names or s.name in names]
     started = time.strftime("%Y-%m-%d %H:%M")
     t0 = time.monotonic()
     results = run_all(scenarios, args.runs, args.timing)
     rtt = median_max([r["sync_to_sample_median_us"] for rows in results.values() for r in rows])
     print()
-    print(f"{started}, {platform.node()} ({os.cpu_count()} CPUs, {platform.platform()}), "
-          f"python {platform.python_version()}; {args.runs} runs per scenario, {args.timing} "
-          f"board at 10 Hz; link RTT (SYNC -> SAMPLE, median of the runs' medians / max) "
-          f"{_fmt(rtt, ' us')}; {time.monotonic() - t0:.0f} s")
+    print(
+        f"{started}, {platform.node()} ({os.cpu_count()} CPUs, {platform.platform()}), "
+        f"python {platform.python_version()}; {args.runs} runs per scenario, {args.timing} "
+        f"board at 10 Hz; link RTT (SYNC -> SAMPLE, median of the runs' medians / max) "
+        f"{_fmt(rtt, ' us')}; {time.monotonic() - t0:.0f} s"
+    )
     print()
     print(table(scenarios, results))
     if args.json is not None:
-        args.json.write_text(json.dumps({"started": started, "runs": args.runs,
-                                         "timing": args.timing, "results": results},
-                                        indent=1), encoding="utf-8")
+        args.json.write_text(
+            json.dumps(
+                {"started": started, "runs": args.runs, "timing": args.timing, "results": results},
+                indent=1,
+            ),
+            encoding="utf-8",
+        )
 
 
 if __name__ == "__main__":
