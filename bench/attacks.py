@@ -99,7 +99,12 @@ def table(scenarios: list[Scenario], results: dict[str, list[dict[str, Any]]]) -
         floods = [r["flood"] for r in rows if r["flood"]]
         if floods:
             total = median_max([sum(f.values()) for f in floods])
-            extra.append(f"{_fmt(total, ' frames')} sent")
+            host = median_max([r["daemon_link_errors"] for r in rows])
+            board = median_max([r["board_link_errors"] for r in rows])
+            extra.append(
+                f"{_fmt(total, '')} frames sent; bad ones counted by hydrod "
+                f"{_fmt(host, '')}, by the board {_fmt(board, '')}"
+            )
         if extra:
             null = f"{null} ({'; '.join(extra)})"
         ok = sum(1 for r in rows if r["verdict"] is None)

@@ -280,8 +280,9 @@ def test_random_frames_at_1khz_are_counted_and_change_nothing(outcomes: Outcomes
     """2 s of random invalid frames at 1 kHz (random ids, DLCs, data, extended, remote and FD
     frames, junk datagrams; a third on the board's ids, always malformed there, none on its
     host-direction ids) during a run: no crash, no fault, nothing missed beyond the budget;
-    each receiver counts exactly the frames addressed to it (the board: the junk datagrams;
-    hydrod: those and the malformed board-direction frames), and the run ends clean."""
+    each receiver counts the bad frames addressed to it and nothing else (the board: the junk
+    datagrams; hydrod: those and the malformed board-direction frames), and the run ends
+    clean."""
     o = outcomes("random_1khz")
     o.verdict()
     f = o.flood
