@@ -1,7 +1,7 @@
 """Direct one-step-ahead MRAC with adaptive static/Coulomb friction compensation.
 
-Lee & Park's controller (Ohkawa-type compensation) as corrected in
-../shared/design/mrac-derivation.md, in the recommended *increment form* (§5):
+Lee & Park's controller (Ohkawa-type compensation) as derived and corrected in
+docs/mrac-derivation.md ("derivation §n" below), in its *increment form* (§5):
 
     control regressor   φ(k)   = [x(k+1) - y(k), y(k) - y(k-1), w(k-1), χ(k), χ(k-1)]
     θ*                         = [1/b0, a2/b0, -b1/b0, friction terms]

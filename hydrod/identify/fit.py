@@ -1,7 +1,7 @@
 """Least-squares fits of the identification (pure numpy, no I/O).
 
 The plant model is the paper's eq. 2 with its friction referred to the valve input
-(../shared/design/mrac-derivation.md §1, §3). While moving, with D(k) = y(k) − y(k−1):
+(docs/mrac-derivation.md §1, §3). While moving, with D(k) = y(k) − y(k−1):
 
     D(k+1) = a D(k) + b0 [w(k) − f(k)] + b1 [w(k−1) − f(k−1)],    a1 = 1 + a, a2 = −a
     f(j)   = f_c+ σ+(j) − f_c− σ−(j),   σ±(j) = [D(j) ≷ 0]

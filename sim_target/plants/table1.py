@@ -1,6 +1,6 @@
 """`table1`: the paper's own discrete plant (Lee & Park, Table 1) with valve-referred friction.
 
-This is the model of ../shared/design/mrac-derivation.md §9, the setting in which the paper's
+This is the model of docs/mrac-derivation.md §9, the setting in which the paper's
 Fig. 10 is reproduced. Everything is in valve-voltage units: the friction constants are the
 valve voltages needed to overcome the friction forces.
 
