@@ -8,7 +8,7 @@ import pytest
 
 
 def vcan0_available() -> bool:
-    """True where a SocketCAN vcan0 exists (a rig PC, or inside ../shared/vcan-vm)."""
+    """True where a SocketCAN vcan0 exists (a rig PC, or CI's VM: docs/vcan.md)."""
     af_can = getattr(socket, "AF_CAN", None)
     if af_can is None:
         return False
@@ -24,8 +24,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if vcan0_available():
         return
     skip = pytest.mark.skip(
-        reason="needs SocketCAN vcan0 (this kernel has none: run `../shared/vcan-vm/run-in-vm.sh "
-        ".venv/bin/python -m pytest -m vcan tests/hil`, as .ci/run does)"
+        reason="needs SocketCAN vcan0 (this kernel has none; docs/vcan.md says how to create "
+        "one and run `.venv/bin/python -m pytest -m vcan tests/hil`)"
     )
     for item in items:
         if "vcan" in item.keywords:

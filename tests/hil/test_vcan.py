@@ -1,7 +1,7 @@
 """SocketCAN: the board and the daemon on vcan0, as on a rig PC with `can0`.
 
 Marked `vcan`: tests/conftest.py skips these where vcan0 is missing; .ci/run runs them inside
-../shared/vcan-vm, where Python is 15-40x slower than here. So: the table1 plant (cheap), a
+CI's VM (docs/vcan.md), where Python is 15-40x slower than here. So: the table1 plant (cheap), a
 short real-time run (3 s of 10 Hz), start-up timeouts of minutes, and one board/daemon pair
 per test. While they run, this test process is a third node on the bus (python-can socketcan,
 like `candump`) and checks the traffic against the MCAP log.
