@@ -1,6 +1,6 @@
 # hydrod on the real rig: the DSP/DAQ board on SocketCAN can0 (bring it up first:
 #   ip link set can0 type can bitrate 500000 && ip link set can0 up).
-# Check it with `hydrod check-config configs/rig.yaml`; every key is documented in README.md.
+# Check it with `hydrod check-config configs/rig.yaml`; every key is documented in docs/configuration.md.
 link:
   kind: can
   interface: socketcan        # any python-can interface name (pcan, kvaser, ...)
