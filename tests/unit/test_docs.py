@@ -257,3 +257,15 @@ def test_every_config_key_is_in_the_configuration_reference() -> None:
     documented = code_words(CONFIGURATION_DOC.read_text(encoding="utf-8"))
     missing = [p for p in paths if p.rsplit(".", 1)[-1] not in documented]
     assert missing == []
+
+
+def test_the_readme_lists_every_shipped_config() -> None:
+    """Each file in configs/ (board configs, units and the Foxglove layout too) is named in the
+    README's table of shipped configs, relative to configs/."""
+    readme = README.read_text(encoding="utf-8")
+    configs = ROOT / "configs"
+    shipped = [
+        p.relative_to(configs).as_posix() for p in tracked_files() if p.is_relative_to(configs)
+    ]
+    assert "rig.yaml" in shipped and "boards/udp.yaml" in shipped
+    assert [name for name in shipped if f"`{name}`" not in readme] == []

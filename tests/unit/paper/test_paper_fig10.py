@@ -43,8 +43,8 @@ def test_fixed_pid_gains_skip_tuning_and_bad_gains_are_refused(
 
 def test_headline_mrac_both_beats_the_tuned_pid_by_the_readme_ratio(
         capsys: pytest.CaptureFixture[str]) -> None:
-    """README "The controller": the paper's Fig. 10 run as the bench does it (120 s, 40 % off,
-    the PID tuned per mass). 15 kg: MRAC-both's second-half RMS is 0.086x the tuned PID's
+    """README "How good is the control?": the paper's Fig. 10 run as the bench does it (120 s,
+    40 % off, the PID tuned per mass). 15 kg: MRAC-both's second-half RMS is 0.086x the tuned PID's
     (0.0209 vs 0.242 mm; the bench is deterministic, the band is rounding of the README's
     figure) and the best of all modes. 1.5 kg: MRAC-both 0.0021 vs the PID's 0.0231 mm
     (0.092x); the other MRAC modes beat the PID there too, but by 1.06-1.44x only."""
