@@ -29,15 +29,28 @@ each (the experiment's samples), the ratio of the p99s with and without the poll
 <= 1.2), each p99 over the bare link's, and the poller's round trips (target p99 <= 5 ms).
 
     python bench/loop_timing.py --service [--seconds-service 60] [--repeat 1]
+
+Live-view scenario (`--live`, issue 13): the 10 Hz scenario, alternating runs with the live
+view off and with it on (`live.enabled`, a `hydrod live` process, and a Foxglove WebSocket
+client that is not ours, tests/js/live-client.mjs, subscribed to the sample channel; needs
+node and `npm ci` in tests/js), then the bare 10 Hz link in the same run. Prints lateness and
+SYNC->command p99 of each, the ratios on / off per pair (target: the live view costs the loop
+nothing measurable), each over the bare link, and what the client received.
+
+    python bench/loop_timing.py --live [--seconds-10hz 30] [--repeat 1]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import math
 import multiprocessing as mp
 import os
+import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -56,8 +69,8 @@ def busy_spin(cpu: int) -> None:
         pass
 
 
-def scenario_config(rate_hz: int, seconds: float, log_dir: Path, daemon_cpu: int
-                    ) -> HydrodConfig:
+def scenario_config(rate_hz: int, seconds: float, log_dir: Path, daemon_cpu: int,
+                    live_socket: Path | None = None) -> HydrodConfig:
     period = 1.0 / rate_hz
     plant: dict[str, Any] = {"name": "table1", "mass": "15kg"}
     if rate_hz != 10:
@@ -84,11 +97,13 @@ def scenario_config(rate_hz: int, seconds: float, log_dir: Path, daemon_cpu: int
         "scheduling": {"fifo_priority": 80, "cpu_affinity": [daemon_cpu], "mlockall": True,
                        "cpu_dma_latency_us": 0 if rate_hz == 10 else None,
                        "busy_wait_s": min(0.0002, period / 10)},
+        "live": ({"enabled": True, "socket": str(live_socket)} if live_socket is not None
+                 else {"enabled": False}),
     }, f"bench {rate_hz} Hz")
 
 
-def run_scenario(rate_hz: int, seconds: float, busy: bool, board_cpu: str = "other"
-                 ) -> dict[str, float]:
+def run_scenario(rate_hz: int, seconds: float, busy: bool, board_cpu: str = "other",
+                 live_socket: Path | None = None) -> dict[str, float]:
     from log_cost import file_bytes_split  # bench/ is on sys.path when run as a script
 
     cpus = sorted(os.sched_getaffinity(0))
@@ -108,7 +123,7 @@ def run_scenario(rate_hz: int, seconds: float, busy: bool, board_cpu: str = "oth
         except PermissionError:
             print("  (not permitted: the board process runs SCHED_OTHER)")
         with tempfile.TemporaryDirectory(prefix="hydrod-bench-") as tmp:
-            cfg = scenario_config(rate_hz, seconds, Path(tmp), daemon_cpu)
+            cfg = scenario_config(rate_hz, seconds, Path(tmp), daemon_cpu, live_socket)
             outcome = run_daemon(cfg, source="bench")
             run = read_run(outcome.log_paths)
             growing, once = file_bytes_split(outcome.log_paths)
@@ -276,9 +291,80 @@ def service_main(seconds: float, repeat: int = 1) -> None:
               f"{polled[0]['polls']:.0f} polls (target p99 <= 5 ms)")
 
 
+JS_DIR = Path(__file__).resolve().parents[1] / "tests" / "js"
+
+
+def _start_live_view(tmp: Path) -> tuple[subprocess.Popen[str], subprocess.Popen[str], Path]:
+    """`hydrod live` on a free port and the npm FoxgloveClient waiting for /hydrod/sample."""
+    sock = tmp / "live.sock"
+    server = subprocess.Popen([sys.executable, "-m", "hydrod", "live", "--socket", str(sock),
+                               "--port", "0"], stderr=subprocess.PIPE, text=True)
+    assert server.stderr is not None
+    line = server.stderr.readline()
+    if "serving ws://" not in line:
+        server.kill()
+        raise SystemExit(f"hydrod live did not start: {line.strip()}")
+    url = line.split("serving ", 1)[1].split()[0]
+    # It subscribes when the daemon's channels are advertised, i.e. in the run's first cycles.
+    client = subprocess.Popen(["node", str(JS_DIR / "live-client.mjs"), url, "/hydrod/sample",
+                               "3"], stdout=subprocess.PIPE, text=True, cwd=JS_DIR)
+    return server, client, sock
+
+
+def live_main(seconds: float, repeat: int = 1) -> None:
+    from platform_floor import bare_link
+
+    if shutil.which("node") is None or not (JS_DIR / "node_modules" / "@foxglove").is_dir():
+        raise SystemExit("--live needs node and `npm ci` in tests/js")
+    rows: list[tuple[str, dict[str, float]]] = []
+    received: list[dict[str, Any]] = []
+    for i in range(repeat):  # alternating, so a slow phase of the VM hits both alike
+        print(f"running 10 Hz, live view off, for {seconds:g} s ({i + 1}/{repeat}) ...",
+              flush=True)
+        rows.append(("10 Hz, live off", run_scenario(10, seconds, False)))
+        print(f"running 10 Hz, live view on + a client, for {seconds:g} s ({i + 1}/{repeat}) ...",
+              flush=True)
+        with tempfile.TemporaryDirectory(prefix="hydrod-bench-live-") as tmp:
+            server, client, sock = _start_live_view(Path(tmp))
+            try:
+                rows.append(("10 Hz, live + client", run_scenario(10, seconds, False,
+                                                                  live_socket=sock)))
+                out, _ = client.communicate(timeout=60)
+                lines = out.strip().splitlines()
+                if not lines or lines[0] != "subscribed":
+                    raise SystemExit(f"the live client never subscribed: {out.strip()!r}")
+                received.append(json.loads(lines[-1]))
+            finally:
+                for proc in (client, server):
+                    if proc.poll() is None:
+                        proc.terminate()
+                        proc.wait(timeout=30)
+    print(f"running the bare 10 Hz link for {seconds:g} s ...", flush=True)
+    bare = bare_link(seconds, 10, qos=True, busy_s=0.0002)
+    print(f"\n{'scenario':<22}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}{'missed':>8}"
+          f"{'p99/bare':>10}{'S->C p99':>10}{'S->C/bare':>11}")
+    for name, r in [*rows, ("bare 10 Hz link", bare)]:
+        print(f"{name:<22}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
+              f"{r['late_max']:>9.1f}{r['missed']:>8.0f}"
+              f"{r['late_p99'] / bare['late_p99']:>10.2f}{r['s2c_p99']:>10.1f}"
+              f"{r['s2c_p99'] / bare['s2c_p99']:>11.2f}")
+    pairs = [(rows[2 * i][1], rows[2 * i + 1][1]) for i in range(repeat)]
+    late = [on["late_p99"] / off["late_p99"] for off, on in pairs]
+    s2c = [on["s2c_p99"] / off["s2c_p99"] for off, on in pairs]
+    print(f"\nlive on + client / live off, per pair: lateness p99 {_span(late)}, "
+          f"S->C p99 {_span(s2c)}")
+    for (_, on), got in zip(pairs, received, strict=True):
+        print(f"client received {got['messages']} of {on['cycles']:.0f} samples "
+              f"({got['distinct_cycles']} distinct cycles); latency ms p50 "
+              f"{got['latency_ms']['p50']:.1f}, p99 {got['latency_ms']['p99']:.1f}, max "
+              f"{got['latency_ms']['max']:.1f}")
+    print("(us; late = wake-up lateness, S->C = SYNC->VALVE_CMD; the bare link: the board "
+          "process and SYNC/read/VALVE_CMD only, same placement, PM QoS 0, 200 us final spin)")
+
+
 def _span(values: list[float]) -> str:
     lo, hi = min(values), max(values)
-    return f"{lo:.2f}" if lo == hi else f"{lo:.2f}-{hi:.2f}"
+    return f"{lo:.3g}" if lo == hi else f"{lo:.3g}-{hi:.3g}"
 
 
 def main() -> None:
@@ -295,8 +381,13 @@ def main() -> None:
                     help="the hydrod serve scenario instead (see the module docstring)")
     ap.add_argument("--seconds-service", type=float, default=60.0)
     ap.add_argument("--repeat", type=int, default=1,
-                    help="--service: alternating pairs of runs (without, with the poller)")
+                    help="--service / --live: alternating pairs of runs (without, with)")
+    ap.add_argument("--live", action="store_true",
+                    help="the live-view scenario instead (see the module docstring)")
     args = ap.parse_args()
+    if args.live:
+        live_main(args.seconds_10hz, args.repeat)
+        return
     if args.service:
         service_main(args.seconds_service, args.repeat)
         return
