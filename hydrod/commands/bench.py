@@ -3,7 +3,20 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from typing import Any
+
+
+def _with_logging(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Progress records and warnings go to stderr (JSON off a tty), never into --json's stdout."""
+
+    def wrapped(args: argparse.Namespace) -> int:
+        from hydrod.logs.setup import configure_logging
+
+        configure_logging()
+        return run(args)
+
+    return wrapped
 
 
 def register(subparsers: Any) -> None:
@@ -14,13 +27,13 @@ def register(subparsers: Any) -> None:
     from hydrod.paper import fig10 as fig10_bench
 
     fig10_bench.add_arguments(fig10)
-    fig10.set_defaults(func=fig10_bench.run)
+    fig10.set_defaults(func=_with_logging(fig10_bench.run))
     ident = benches.add_parser(
         "identify", help="hydrod identify's accuracy against the plant's truth, over noise seeds")
     from hydrod.paper import identify_accuracy
 
     identify_accuracy.add_arguments(ident)
-    ident.set_defaults(func=identify_accuracy.run)
+    ident.set_defaults(func=_with_logging(identify_accuracy.run))
 
     def no_bench(args: argparse.Namespace) -> int:
         parser.print_help()

@@ -44,6 +44,7 @@ from hydrod.paper.experiments import (
     square_wave_metrics,
 )
 from hydrod.paper.tuning import nelder_mead
+from hydrod.progress import Progress
 from sim_target.plants.table1 import Table1Plant
 
 MASSES = ("15kg", "1.5kg")
@@ -317,9 +318,15 @@ def run(args: argparse.Namespace) -> int:
     tuning: dict[str, Any] = {}
     plot_mass = "15kg" if "15kg" in masses else masses[0]
     plot_traces: dict[str, Trace] = {}
+    # Tuning counts as one unit per mass: it is a few MODES' worth of runs, and the ETA
+    # corrects itself after the first mass.
+    progress = Progress(len(masses) * (len(MODES) + (fixed_pid is None)),
+                        label="hydrod bench fig10", unit="runs")
     for mass in masses:
         if fixed_pid is None:
+            progress.update(detail=f"tuning the PID, {mass}")
             pid, cost, evals = tune_pid(mass, args.tune_duration)
+            progress.advance()
             tuning[mass] = {"method": "Nelder-Mead on RMS e, log-gains, 3 starts",
                             "tune_duration_s": args.tune_duration, "rms_mm": cost,
                             "evaluations": evals}
@@ -328,10 +335,13 @@ def run(args: argparse.Namespace) -> int:
             tuning[mass] = {"method": "given by --pid-gains"}
         results[mass] = {}
         for mode in MODES:
+            progress.update(detail=f"{mass} {mode}")
             metrics, trace = evaluate(mass, mode, n, long_n, pid if mode == "pid" else None)
+            progress.advance()
             results[mass][mode] = metrics
             if mass == plot_mass:
                 plot_traces[mode] = trace
+    progress.finish(detail="done")
     checks = targets(results)
     if not args.no_plot:
         plot(plot_traces, plot_mass, args.out)

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from firmware_protocol.scaling import Calibration
 from hydrod.identify import PlantTarget, SafetyLimits, areas_from_plant, identify
 from hydrod.identify.target import TransducerNoise
+from hydrod.progress import Progress
 from sim_target.plants.hydraulic import HydraulicPlant
 from sim_target.plants.linearise import friction_in_volts, linearise
 from sim_target.plants.table1 import TABLE1_COEFFICIENTS, Table1Plant
@@ -35,7 +36,9 @@ def sweep(plant_name: str, mass: str, seeds: int, noise_bar: float
     """The report's lines, and the worst relative error of each quantity over the seeds."""
     lines = []
     worst: dict[str, float] = {}
+    progress = Progress(seeds, label="hydrod bench identify", unit="seeds")
     for seed in range(seeds):
+        progress.update(detail=f"seed {seed}")
         plant: Table1Plant | HydraulicPlant
         if plant_name == "table1":
             plant = Table1Plant.from_config({"mass": mass})
@@ -44,6 +47,7 @@ def sweep(plant_name: str, mass: str, seeds: int, noise_bar: float
         target = PlantTarget(plant, Calibration(), 0.1, 100.0,
                              TransducerNoise(noise_bar, noise_bar, 0.0, 0.0, seed))
         r = identify(target, LIMITS, areas_from_plant(plant))
+        progress.advance()
         arx = r.arx
         rows: list[tuple[str, float | None, float]] = []
         if isinstance(plant, Table1Plant):
@@ -87,6 +91,7 @@ def sweep(plant_name: str, mass: str, seeds: int, noise_bar: float
             if x is not None:
                 key = name.split(" ")[0] if "mm" in name else name
                 worst[key] = max(worst.get(key, 0.0), abs(x - t) / abs(t))
+    progress.finish(detail="done")
     lines.append("worst |error|: " + "  ".join(f"{k} {100 * v:.2f}%" for k, v in worst.items()))
     return lines, worst
 

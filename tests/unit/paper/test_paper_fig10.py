@@ -21,7 +21,12 @@ def test_json_is_keyed_by_mass_and_mode_with_all_figures(
     code = main(["bench", "fig10", "--duration", "20", "--long", "30", "--tune-duration", "4",
                  "--mass", "15kg", "--json", "--out", str(out)])
     assert code == 0
-    doc = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out)  # only the document: progress goes to stderr
+    done = [json.loads(line) for line in captured.err.splitlines()
+            if '"progress_done"' in line]
+    # off a tty, progress is a structlog record (issue 16.9): tuning + five modes
+    assert [(d["done"], d["total"], d["unit"]) for d in done] == [(6.0, 6.0, "runs")]
     assert set(doc["15kg"]) == {"none", "static", "coulomb", "both", "pid"}
     for mode, figures in doc["15kg"].items():
         assert set(figures) >= KEYS, mode

@@ -23,7 +23,10 @@ def test_table1_sweep_reports_every_quantity_and_its_worst_error() -> None:
 
 def test_cli_prints_the_sweep_and_refuses_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "identify", "--plant", "table1", "--seeds", "1"]) == 0
-    out = capsys.readouterr().out
-    assert "pole" in out and "worst |error|:" in out
+    captured = capsys.readouterr()
+    assert "pole" in captured.out and "worst |error|:" in captured.out
+    # progress with its total, on stderr (a JSON record off a tty)
+    assert '"progress_done"' in captured.err and '"total": 1.0' in captured.err
+    assert '"unit": "seeds"' in captured.err
     assert main(["bench", "identify", "--seeds", "0"]) == 2
     assert "--seeds 0" in capsys.readouterr().err
