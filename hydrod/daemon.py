@@ -27,7 +27,7 @@ from typing import Any
 import structlog
 
 from firmware_protocol.errors import VersionMismatchError
-from firmware_protocol.messages import SessionResult
+from firmware_protocol.messages import Identify, SessionResult
 from hydrod import __version__
 from hydrod.config import (
     HydrodConfig,
@@ -96,6 +96,14 @@ class RunOutcome:
     log_writer_steady_s: float | None = None
 
 
+@dataclass
+class _Held:
+    """What run_daemon must release however it ends (filled in as start-up gets that far)."""
+
+    logger: RunLogger | None = None
+    rt: RuntimeReport | None = None
+
+
 def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
                configure_logs: bool = True, take_over: bool = False) -> RunOutcome:
     """Run one session to its end; never raises for board, link or config problems.
@@ -115,123 +123,146 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
     original = _install_signals(_interrupt)  # until the loop owns the stop: see _StartupInterrupted
     notifier = Notifier()
     driver = make_driver(cfg.link)
-    logger: RunLogger | None = None
-    rt: RuntimeReport | None = None
+    held = _Held()
     try:
-        try:
-            driver.start()
-            driver.connect()
-            ident = driver.handshake(force=take_over)
-        except VersionMismatchError as exc:
-            say_error(log, "board_refused", f"hydrod: {exc}", reason="protocol_version",
-                      error=str(exc), local=exc.local, remote=exc.remote)
-            return RunOutcome(EXIT_BOARD, None, [])
-        except SessionRefusedError as exc:
-            say_error(log, "board_in_use", f"hydrod: {exc}", owner_session=exc.owner_session,
-                      board_state=exc.state.name)
-            return RunOutcome(EXIT_BOARD, None, [])
-        except DriverError as exc:
-            say_error(log, "board_unreachable",
-                      f"hydrod: board unreachable ({driver.describe()}): {exc}",
-                      driver=driver.describe(), error=str(exc))
-            return RunOutcome(EXIT_BOARD, None, [])
-        taken = _session_taken(driver)
-        if taken is not None:
-            log.warning("session_taken_over", **taken)
-        log.info("board_identified", driver=driver.describe(), board_id=ident.board_id,
-                 firmware=f"{ident.fw_major}.{ident.fw_minor}.{ident.fw_patch}",
-                 protocol_version=ident.protocol_version,
-                 command_timeout_ms=ident.command_timeout_ms)
-        rt = apply_scheduling(cfg.scheduling)
-        for warning in rt.warnings:
-            log.warning("realtime_degraded", detail=warning)
-        try:
-            logger = open_run_logger(cfg, built.controller,
-                                     _metadata(cfg, source, driver, rt.as_metadata()),
-                                     live=cfg.live)
-        except OSError as exc:
-            # Before ARM: nothing was commanded, and a run that cannot be logged must not start.
-            why = exc.strerror or str(exc)
-            say_error(log, "log_unwritable",
-                      f"hydrod: {source}: logging.directory {cfg.logging.directory}: cannot "
-                      f"create the run log: {why}",
-                      directory=str(cfg.logging.directory), error=why)
-            return RunOutcome(EXIT_CONFIG, None, [])
-        notifier.ready(f"board {ident.board_id} identified on {driver.describe()}")
-        core = one_shot_core(cfg, built)
-        loop = ControlLoop(cfg, driver, core, logger, log,
-                           notifier=notifier,
-                           status_stream=status_stream_for(cfg.logging.status_line))
-        _install_signals(_stopper(loop))
-        try:
-            # Collect before arming, not after: between ARM and the first VALVE_CMD the board's
-            # command watchdog is running, and on a loaded 2-core PC this first full collection
-            # took 0.46 s (demo faulted WATCHDOG at cycle 0 with a 300 ms board timeout).
-            if cfg.scheduling.gc_freeze:
-                freeze_gc()
-            try:
-                driver.arm()
-            except DriverError as exc:
-                # What was lost may be the ack, not the ARM: the board could be armed. Disarm
-                # (best effort) rather than leave it to the board's command watchdog.
-                disarmed = driver.disarm()
-                say_error(log, "arm_refused", f"hydrod: the board refused to arm: {exc}",
-                          error=str(exc), disarmed=disarmed)
-                loop.event("arm_refused", reason=str(exc), disarmed=disarmed)
-                return RunOutcome(EXIT_BOARD, None, logger.paths)
-            if taken is not None:
-                loop.event("session_taken_over", **taken)
-            loop.event("armed", board_id=ident.board_id, session=driver.session)
-            log.info("armed", period_s=cfg.period_s, loop_period_s=cfg.loop_period_s,
-                     log=str(logger.paths[-1]) if logger.paths else None)
-            wall_s = None if cfg.duration_s is None else cfg.duration_s / cfg.time_scale
-            result = loop.run(wall_s)
-        finally:
-            _install_signals(_ignore)  # stopping anyway: a second SIGTERM must not cut clean-up
-        if loop.status_stream is not None:
-            loop.status_stream.write("\n")
-        # A clean stop while a fault is held is not an error, but must not look like no fault.
-        level = (log.error if result.exit_code != 0
-                 else log.warning if result.fault is not None else log.info)
-        level("finished", exit_code=result.exit_code, reason=result.reason,
-              cycles=result.cycles, samples=result.samples, missed=result.missed,
-              skipped=result.skipped,
-              fault=result.fault.reason.name if result.fault else None,
-              fault_code=int(result.fault.reason) if result.fault else 0,
-              fault_detail=result.fault.detail if result.fault else None)
-        exit_code = result.exit_code
-        failure = logger.close()
-        if failure is not None:
-            # The logger never raises into the loop: a run whose log failed is not clean.
-            say_error(log, "log_failure",
-                      f"hydrod: {failure.describe()}; {logger.lost} log records lost",
-                      error=failure.describe(), lost=logger.lost)
-            exit_code = exit_code or EXIT_FAULT
-        return RunOutcome(exit_code, result, logger.paths, logger.writer_cpu_s,
-                          logger.writer_cpu_steady_per_sample_s)
+        return _session(cfg, source, driver, built, notifier, held, log, take_over)
     except _StartupInterrupted as stop:
         # SIGTERM/SIGINT before the loop ran: nothing was armed by this run (ARM comes last,
         # after the loop owns the stop); a stop is a clean stop.
         _install_signals(_ignore)
         log.info("finished", exit_code=EXIT_OK, reason=stop.signame, cycles=0, samples=0,
                  missed=0, skipped=0, fault=None, fault_code=0, fault_detail=None)
-        return RunOutcome(EXIT_OK, None, logger.paths if logger is not None else [])
+        return RunOutcome(EXIT_OK, None, held.logger.paths if held.logger is not None else [])
     finally:
         _install_signals(_ignore)
         notifier.stopping()
         # Each clean-up runs even if one before it raises: the board process must stop and
         # the PM QoS request must not outlive us.
         try:
-            if logger is not None:
-                logger.close()
+            if held.logger is not None:
+                held.logger.close()
         finally:
             try:
                 driver.shutdown()
             finally:
-                if rt is not None:
-                    rt.release()
+                if held.rt is not None:
+                    held.rt.release()
                 notifier.close()
                 _restore_signals(original)
+
+
+def _handshake(driver: BoardDriver, take_over: bool, log: Any) -> Identify | RunOutcome:
+    """Connect and HELLO; a refusal or an unreachable board is exit 3, said once."""
+    try:
+        driver.start()
+        driver.connect()
+        return driver.handshake(force=take_over)
+    except VersionMismatchError as exc:
+        say_error(log, "board_refused", f"hydrod: {exc}", reason="protocol_version",
+                  error=str(exc), local=exc.local, remote=exc.remote)
+    except SessionRefusedError as exc:
+        say_error(log, "board_in_use", f"hydrod: {exc}", owner_session=exc.owner_session,
+                  board_state=exc.state.name)
+    except DriverError as exc:
+        say_error(log, "board_unreachable",
+                  f"hydrod: board unreachable ({driver.describe()}): {exc}",
+                  driver=driver.describe(), error=str(exc))
+    return RunOutcome(EXIT_BOARD, None, [])
+
+
+def _session(cfg: HydrodConfig, source: str, driver: BoardDriver, built: Built,
+             notifier: Notifier, held: _Held, log: Any, take_over: bool) -> RunOutcome:
+    """Start-up in its safe order (handshake, scheduling, log, READY), then arm and run."""
+    ident = _handshake(driver, take_over, log)
+    if isinstance(ident, RunOutcome):
+        return ident
+    taken = _session_taken(driver)
+    if taken is not None:
+        log.warning("session_taken_over", **taken)
+    log.info("board_identified", driver=driver.describe(), board_id=ident.board_id,
+             firmware=f"{ident.fw_major}.{ident.fw_minor}.{ident.fw_patch}",
+             protocol_version=ident.protocol_version,
+             command_timeout_ms=ident.command_timeout_ms)
+    held.rt = rt = apply_scheduling(cfg.scheduling)
+    for warning in rt.warnings:
+        log.warning("realtime_degraded", detail=warning)
+    try:
+        held.logger = logger = open_run_logger(
+            cfg, built.controller, _metadata(cfg, source, driver, rt.as_metadata()),
+            live=cfg.live)
+    except OSError as exc:
+        # Before ARM: nothing was commanded, and a run that cannot be logged must not start.
+        why = exc.strerror or str(exc)
+        say_error(log, "log_unwritable",
+                  f"hydrod: {source}: logging.directory {cfg.logging.directory}: cannot "
+                  f"create the run log: {why}",
+                  directory=str(cfg.logging.directory), error=why)
+        return RunOutcome(EXIT_CONFIG, None, [])
+    notifier.ready(f"board {ident.board_id} identified on {driver.describe()}")
+    loop = ControlLoop(cfg, driver, one_shot_core(cfg, built), logger, log,
+                       notifier=notifier,
+                       status_stream=status_stream_for(cfg.logging.status_line))
+    _install_signals(_stopper(loop))
+    try:
+        result = _arm_and_run(cfg, driver, loop, logger, ident, taken, log)
+    finally:
+        _install_signals(_ignore)  # stopping anyway: a second SIGTERM must not cut clean-up
+    if result is None:
+        return RunOutcome(EXIT_BOARD, None, logger.paths)
+    return _finish(loop, logger, result, log)
+
+
+def _arm_and_run(cfg: HydrodConfig, driver: BoardDriver, loop: ControlLoop, logger: RunLogger,
+                 ident: Identify, taken: dict[str, Any] | None, log: Any
+                 ) -> LoopResult | None:
+    """ARM, then the loop to its end; None if the board refused to arm (it is disarmed)."""
+    # Collect before arming, not after: between ARM and the first VALVE_CMD the board's
+    # command watchdog is running, and on a loaded 2-core PC this first full collection
+    # took 0.46 s (demo faulted WATCHDOG at cycle 0 with a 300 ms board timeout).
+    if cfg.scheduling.gc_freeze:
+        freeze_gc()
+    try:
+        driver.arm()
+    except DriverError as exc:
+        # What was lost may be the ack, not the ARM: the board could be armed. Disarm
+        # (best effort) rather than leave it to the board's command watchdog.
+        disarmed = driver.disarm()
+        say_error(log, "arm_refused", f"hydrod: the board refused to arm: {exc}",
+                  error=str(exc), disarmed=disarmed)
+        loop.event("arm_refused", reason=str(exc), disarmed=disarmed)
+        return None
+    if taken is not None:
+        loop.event("session_taken_over", **taken)
+    loop.event("armed", board_id=ident.board_id, session=driver.session)
+    log.info("armed", period_s=cfg.period_s, loop_period_s=cfg.loop_period_s,
+             log=str(logger.paths[-1]) if logger.paths else None)
+    wall_s = None if cfg.duration_s is None else cfg.duration_s / cfg.time_scale
+    return loop.run(wall_s)
+
+
+def _finish(loop: ControlLoop, logger: RunLogger, result: LoopResult, log: Any) -> RunOutcome:
+    """The `finished` line, the log closed; a run whose log failed is not clean."""
+    if loop.status_stream is not None:
+        loop.status_stream.write("\n")
+    # A clean stop while a fault is held is not an error, but must not look like no fault.
+    level = (log.error if result.exit_code != 0
+             else log.warning if result.fault is not None else log.info)
+    level("finished", exit_code=result.exit_code, reason=result.reason,
+          cycles=result.cycles, samples=result.samples, missed=result.missed,
+          skipped=result.skipped,
+          fault=result.fault.reason.name if result.fault else None,
+          fault_code=int(result.fault.reason) if result.fault else 0,
+          fault_detail=result.fault.detail if result.fault else None)
+    exit_code = result.exit_code
+    failure = logger.close()
+    if failure is not None:
+        # The logger never raises into the loop.
+        say_error(log, "log_failure",
+                  f"hydrod: {failure.describe()}; {logger.lost} log records lost",
+                  error=failure.describe(), lost=logger.lost)
+        exit_code = exit_code or EXIT_FAULT
+    return RunOutcome(exit_code, result, logger.paths, logger.writer_cpu_s,
+                      logger.writer_cpu_steady_per_sample_s)
 
 
 def _session_taken(driver: BoardDriver) -> dict[str, Any] | None:
