@@ -252,6 +252,20 @@ def run_service_scenario(seconds: float, poll_hz: float | None) -> dict[str, flo
     return out
 
 
+def print_pairs_table(rows: list[tuple[str, dict[str, float]]], bare: dict[str, float],
+                      width: int) -> None:
+    """The --service / --live table: each run and the bare link, p99s also over the bare's."""
+    print(f"\n{'scenario':<{width}}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}"
+          f"{'missed':>8}{'p99/bare':>10}{'S->C p99':>10}{'S->C/bare':>11}{'comp med':>10}")
+    for name, r in [*rows, ("bare 10 Hz link", bare)]:
+        comp = r.get("compute_med")
+        print(f"{name:<{width}}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
+              f"{r['late_max']:>9.1f}{r['missed']:>8.0f}"
+              f"{r['late_p99'] / bare['late_p99']:>10.2f}{r['s2c_p99']:>10.1f}"
+              f"{r['s2c_p99'] / bare['s2c_p99']:>11.2f}"
+              f"{'-' if comp is None else format(comp, '.1f'):>10}")
+
+
 def service_main(seconds: float, repeat: int = 1) -> None:
     from platform_floor import bare_link
 
@@ -264,15 +278,7 @@ def service_main(seconds: float, repeat: int = 1) -> None:
             rows.append((f"serve, {what}", run_service_scenario(seconds, poll)))
     print(f"running the bare 10 Hz link for {seconds:g} s ...", flush=True)
     bare = bare_link(seconds, 10, qos=True, busy_s=0.0002)
-    print(f"\n{'scenario':<26}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}{'missed':>8}"
-          f"{'p99/bare':>10}{'S->C p99':>10}{'S->C/bare':>11}{'comp med':>10}")
-    for name, r in [*rows, ("bare 10 Hz link", bare)]:
-        comp = r.get("compute_med")
-        print(f"{name:<26}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
-              f"{r['late_max']:>9.1f}{r['missed']:>8.0f}"
-              f"{r['late_p99'] / bare['late_p99']:>10.2f}{r['s2c_p99']:>10.1f}"
-              f"{r['s2c_p99'] / bare['s2c_p99']:>11.2f}"
-              f"{'-' if comp is None else format(comp, '.1f'):>10}")
+    print_pairs_table(rows, bare, width=26)
     pairs = [(rows[2 * i][1], rows[2 * i + 1][1]) for i in range(repeat)]
     late = [p["late_p99"] / q["late_p99"] for q, p in pairs]
     s2c = [p["s2c_p99"] / q["s2c_p99"] for q, p in pairs]
@@ -341,13 +347,7 @@ def live_main(seconds: float, repeat: int = 1) -> None:
                         proc.wait(timeout=30)
     print(f"running the bare 10 Hz link for {seconds:g} s ...", flush=True)
     bare = bare_link(seconds, 10, qos=True, busy_s=0.0002)
-    print(f"\n{'scenario':<22}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}{'missed':>8}"
-          f"{'p99/bare':>10}{'S->C p99':>10}{'S->C/bare':>11}")
-    for name, r in [*rows, ("bare 10 Hz link", bare)]:
-        print(f"{name:<22}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
-              f"{r['late_max']:>9.1f}{r['missed']:>8.0f}"
-              f"{r['late_p99'] / bare['late_p99']:>10.2f}{r['s2c_p99']:>10.1f}"
-              f"{r['s2c_p99'] / bare['s2c_p99']:>11.2f}")
+    print_pairs_table(rows, bare, width=22)
     pairs = [(rows[2 * i][1], rows[2 * i + 1][1]) for i in range(repeat)]
     late = [on["late_p99"] / off["late_p99"] for off, on in pairs]
     s2c = [on["s2c_p99"] / off["s2c_p99"] for off, on in pairs]
