@@ -738,28 +738,43 @@ def rig_checks(cfg: HydrodConfig) -> RigChecks:
     from hydrod.service.experiments import check_experiments
 
     out.errors.extend(file_issue(problem) for problem in check_experiments(cfg))
+    out.errors.extend(_margin_issues(cfg))
+    _check_reference(cfg, out)
+    return out
+
+
+def _margin_issues(cfg: HydrodConfig) -> list[Issue]:
+    """Soft limits inside the stroke, each at least one period at top speed from its stop."""
     s = cfg.safety
     lo, hi, stroke = s.position_min_mm, s.position_max_mm, cfg.stroke_mm
     step_mm = s.max_speed_mm_s * cfg.period_s
     why = (f"less than the {step_mm:g} mm a rod at safety.max_speed_mm_s ({s.max_speed_mm_s:g} "
            f"mm/s) travels in one period ({cfg.period_s:g} s): the end stop could be hit "
            "between two samples")
+    issues = []
     if hi > stroke:
-        out.errors.append(Issue("safety.position_max_mm", hi,
-                                f"beyond the end stop at the stroke ({stroke:g} mm)"))
+        issues.append(Issue("safety.position_max_mm", hi,
+                            f"beyond the end stop at the stroke ({stroke:g} mm)"))
     elif stroke - hi < step_mm:
-        out.errors.append(Issue("safety.position_max_mm", hi,
-                                f"{stroke - hi:g} mm from the end stop at {stroke:g} mm: {why}"))
+        issues.append(Issue("safety.position_max_mm", hi,
+                            f"{stroke - hi:g} mm from the end stop at {stroke:g} mm: {why}"))
     if lo < step_mm:
-        out.errors.append(Issue("safety.position_min_mm", lo,
-                                f"{lo:g} mm from the end stop at 0 mm: {why}"))
+        issues.append(Issue("safety.position_min_mm", lo,
+                            f"{lo:g} mm from the end stop at 0 mm: {why}"))
+    return issues
+
+
+def _check_reference(cfg: HydrodConfig, out: RigChecks) -> None:
+    """The reference builds and stays inside the soft limits (relative: from the board's
+    start when the file knows it, else a warning naming the start positions that fail)."""
+    lo, hi = cfg.safety.position_min_mm, cfg.safety.position_max_mm
     try:
         make_reference(cfg)
         rmin, rmax = cfg.reference.range_mm(cfg.period_s, cfg.duration_s)
     except ControlConfigError as exc:
         out.errors.append(Issue(f"reference.{exc.field or exc.parameter}", exc.value,
                                 exc.reason))
-        return out
+        return
     span = f"r from {rmin:g} to {rmax:g} mm"
     limits = f"the soft limits [{lo:g}, {hi:g}] mm"
     board = cfg.board
@@ -787,7 +802,6 @@ def rig_checks(cfg: HydrodConfig) -> RigChecks:
             f"reference: relative to the start position, {span}: it stays inside {limits} "
             f"only if the rod starts between {lo - rmin:g} and {hi - rmax:g} mm; from a start "
             f"below {lo - rmin:g} mm or above {hi - rmax:g} mm it leaves them (SOFT_LIMIT)")
-    return out
 
 
 def checked(layers: Layers) -> tuple[HydrodConfig, list[str]]:

@@ -396,8 +396,9 @@ class _Replayer:
 
     # -- samples --------------------------------------------------------------------------
 
-    def sample(self, s: Mapping[str, Any]) -> Mismatch | None:
-        cycle = s.get("cycle")
+    def _advance(self, cycle: Any) -> tuple[int, bool]:
+        """Book-keeping of the cycle count: the cycle, and whether the loop skipped deadlines
+        before it."""
         if not isinstance(cycle, int) or isinstance(cycle, bool):
             raise ReplayInputError(f"a sample has cycle {cycle!r}: not an integer")
         overran = False
@@ -418,6 +419,10 @@ class _Replayer:
         self.prev_cycle = cycle
         self.res.cycles += 1
         self.res.last_cycle = cycle
+        return cycle, overran
+
+    def sample(self, s: Mapping[str, Any]) -> Mismatch | None:
+        cycle, overran = self._advance(s.get("cycle"))
 
         missed = s.get("missed") == 1
         sample: Sample | None = None

@@ -139,58 +139,63 @@ def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
         return np.where(den > 0, num / np.maximum(den, 1), np.nan)
 
 
+def _draw_estimate(ax: Any, cmp: FrictionComparison, fitted: float | None) -> float | None:
+    """σ in newtons, and the N/V factor it was drawn with (None: not drawn in newtons).
+
+    The documented factor when it is explicit (config or plant). A factor derived from the
+    nominal model can be far off (Table 1's b0 for 15 kg is suspect, see the derivation): then
+    σ is drawn on its own volt axis, aligned with the least-squares factor the data imply."""
+    t, facts, est_n = cmp.t_s, cmp.facts, cmp.estimated_n
+    if est_n is not None and cmp.factor_is_explicit:
+        assert facts.n_per_volt is not None
+        ax.plot(t, est_n, color="tab:red", lw=1.6,
+                label=f"adaptive estimate σ × {facts.n_per_volt:.4g} N/V "
+                      f"({facts.source['n_per_volt']})")
+        return facts.n_per_volt
+    if cmp.estimated_volts is not None and cmp.measured_n is not None and fitted:
+        ax.plot(t, cmp.estimated_volts * fitted, color="tab:red", lw=1.6,
+                label=f"adaptive estimate σ, right axis [V] (aligned by LS fit {fitted:.4g} N/V)")
+        return fitted
+    if est_n is not None:
+        assert facts.n_per_volt is not None
+        ax.plot(t, est_n, color="tab:red", lw=1.6,
+                label=f"adaptive estimate σ × {facts.n_per_volt:.4g} N/V")
+        return facts.n_per_volt
+    return None
+
+
+def _newton_axes(ax: Any, k_plot: float | None) -> None:
+    """Labels of a figure drawn in newtons; σ's volt scale on the right when a factor is known."""
+    ax.set_ylabel("friction force [N]")
+    ax.axhline(0.0, color="0.3", lw=0.8)
+    if k_plot:
+        k = k_plot
+
+        def to_volts(n: Any) -> Any:
+            return n / k
+
+        def to_newtons(v: Any) -> Any:
+            return v * k
+
+        sec = ax.secondary_yaxis("right", functions=(to_volts, to_newtons))
+        sec.set_ylabel("valve-referred σ [V]")
+    ax.legend(loc="upper right")
+
+
 def fig_friction(run: RunData, cmp: FrictionComparison) -> Figure:
     """Fig. 12: friction from the pressures vs the adaptation's estimate, in newtons."""
     t = cmp.t_s
     fig, ax = plt.subplots(figsize=(11, 5.5))
-    facts = cmp.facts
-    est_n = cmp.estimated_n
-    drew = False
     if cmp.measured_n is not None:
         ax.plot(t, cmp.measured_n, color="0.7", lw=0.8,
                 label="from pressures: p_A·A_A − p_B·A_B − m·a")
         smooth = _moving_average(cmp.measured_n, SMOOTH_SAMPLES)
         ax.plot(t, smooth, color="0.15", lw=1.6,
                 label=f"from pressures, {SMOOTH_SAMPLES}-sample moving average")
-        drew = True
-    # The curve of σ is drawn in newtons with the documented factor when it is explicit (config
-    # or plant). A factor derived from the nominal model can be far off (Table 1's b0 for 15 kg
-    # is suspect, see the derivation): then σ is drawn on its own volt axis, aligned with the
-    # least-squares factor the data imply, and both factors are printed.
     fitted = cmp.fitted_n_per_volt()
-    k_plot: float | None = None
-    if est_n is not None and cmp.factor_is_explicit:
-        assert facts.n_per_volt is not None
-        k_plot = facts.n_per_volt
-        ax.plot(t, est_n, color="tab:red", lw=1.6,
-                label=f"adaptive estimate σ × {k_plot:.4g} N/V ({facts.source['n_per_volt']})")
-        drew = True
-    elif cmp.estimated_volts is not None and cmp.measured_n is not None and fitted:
-        k_plot = fitted
-        ax.plot(t, cmp.estimated_volts * fitted, color="tab:red", lw=1.6,
-                label=f"adaptive estimate σ, right axis [V] (aligned by LS fit {fitted:.4g} N/V)")
-        drew = True
-    elif est_n is not None:
-        assert facts.n_per_volt is not None
-        k_plot = facts.n_per_volt
-        ax.plot(t, est_n, color="tab:red", lw=1.6,
-                label=f"adaptive estimate σ × {k_plot:.4g} N/V")
-        drew = True
-    if drew:
-        ax.set_ylabel("friction force [N]")
-        ax.axhline(0.0, color="0.3", lw=0.8)
-        if k_plot:
-            k = k_plot
-
-            def to_volts(n: Any) -> Any:
-                return n / k
-
-            def to_newtons(v: Any) -> Any:
-                return v * k
-
-            sec = ax.secondary_yaxis("right", functions=(to_volts, to_newtons))
-            sec.set_ylabel("valve-referred σ [V]")
-        ax.legend(loc="upper right")
+    k_plot = _draw_estimate(ax, cmp, fitted)
+    if cmp.measured_n is not None or k_plot is not None:
+        _newton_axes(ax, k_plot)
     elif cmp.estimated_volts is not None:
         ax.plot(t, cmp.estimated_volts, color="tab:red", label="adaptive estimate σ")
         ax.set_ylabel("friction compensation σ [V]")
