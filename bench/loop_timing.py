@@ -354,6 +354,9 @@ def live_main(seconds: float, repeat: int = 1) -> None:
     print(f"\nlive on + client / live off, per pair: lateness p99 {_span(late)}, "
           f"S->C p99 {_span(s2c)}")
     for (_, on), got in zip(pairs, received, strict=True):
+        if not got["messages"]:
+            print(f"client received nothing of {on['cycles']:.0f} samples ({got['reason']})")
+            continue
         print(f"client received {got['messages']} of {on['cycles']:.0f} samples "
               f"({got['distinct_cycles']} distinct cycles); latency ms p50 "
               f"{got['latency_ms']['p50']:.1f}, p99 {got['latency_ms']['p99']:.1f}, max "
