@@ -94,6 +94,14 @@ class Link(ABC):
         monitoring CanLink hears any: see CanLink), decoded or, if malformed, the error."""
         return []
 
+    def pending(self) -> bool:
+        """Whether received data is waiting to be read (False when the transport cannot tell).
+
+        `recv(0)` returns None for a frame that completes no peer message (a bad, overheard,
+        filtered or own frame) even when more are queued behind it: a caller that must read
+        everything already received loops while this is True."""
+        return False
+
     @abstractmethod
     def close(self) -> None:
         """Release the transport; idempotent."""
@@ -143,6 +151,7 @@ class CanLink(Link):
         self._overheard: deque[Message | DecodeError] = deque(maxlen=MAX_KEPT_ERRORS)
         self.node_id = node_id
         self._bus = bus
+        self._fd: int | None = None  # the bus's descriptor for pending() (-1: none)
         if hasattr(bus, "on_bad_datagram"):
             bus.on_bad_datagram = self._bad_datagram
 
@@ -190,6 +199,20 @@ class CanLink(Link):
         out = list(self._overheard)
         self._overheard.clear()
         return out
+
+    def pending(self) -> bool:
+        if self._fd is None:
+            try:
+                self._fd = int(self._bus.fileno())
+            except (NotImplementedError, *_TRANSPORT_ERRORS):
+                self._fd = -1  # this interface has no descriptor: it cannot tell
+        if self._fd < 0:
+            return False
+        try:
+            ready, _, _ = select.select([self._fd], [], [], 0)
+        except (OSError, ValueError):  # closed under us: the next recv reports it
+            return False
+        return bool(ready)
 
     def close(self) -> None:
         if not self._closed:
@@ -298,6 +321,18 @@ class SerialLink(Link):
             if self._ready:
                 return self._ready.popleft()
         return None
+
+    def pending(self) -> bool:
+        if self._ready:
+            return True
+        try:
+            fd = self._fileno()
+            if fd is not None:
+                ready, _, _ = select.select([fd], [], [], 0)
+                return bool(ready)
+            return int(getattr(self._port, "in_waiting", 0)) > 0
+        except (*_TRANSPORT_ERRORS, ValueError):  # the next recv reports a dead port
+            return False
 
     def _collect_errors(self) -> None:
         new = self._decoder.error_count - self._seen_errors

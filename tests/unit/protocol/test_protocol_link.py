@@ -218,3 +218,48 @@ def test_role_must_be_host_or_board() -> None:
     with pytest.raises(ValueError, match="role"):
         SerialLink(PtyMasterPort(master_fd), role="pc")  # type: ignore[arg-type]
     os.close(master_fd)
+
+
+def _wait_pending(link: Link, timeout_s: float = 2.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not link.pending():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.002)
+    return True
+
+
+def test_can_pending_sees_a_message_queued_behind_a_frame_that_completes_nothing(
+    can_pair: tuple[CanLink, CanLink, can.BusABC],
+) -> None:
+    """recv(0) gives None for another node's frame even with a SAMPLE behind it: a caller that
+    must read everything already received (hydrod's driver before a SYNC) loops on pending()."""
+    host, board, raw = can_pair
+    assert not host.pending()
+    raw.send(can.Message(arbitration_id=0x184, data=b"\x01\x02", is_extended_id=False))  # node 4
+    board.send(sample(5))
+    assert _wait_pending(host)
+    time.sleep(0.05)  # both datagrams in the socket
+    got = []
+    for _ in range(10):
+        msg = host.recv(0.0)
+        if msg is not None:
+            got.append(msg)
+        elif not host.pending():
+            break
+    assert got == [sample(5)]
+    assert not host.pending()
+
+
+def test_serial_pending_is_true_while_a_frame_waits(
+    serial_pair: tuple[SerialLink, SerialLink, PtyMasterPort],
+) -> None:
+    host, board, _ = serial_pair
+    assert not host.pending()
+    board.send(sample(1))
+    board.send(sample(2))
+    assert _wait_pending(host)
+    assert host.recv(2.0) == sample(1)
+    assert host.pending()  # the second frame: read with the first, or still in the port
+    assert host.recv(2.0) == sample(2)
+    assert not host.pending()
