@@ -37,8 +37,14 @@ The decisions, in the order a cycle takes them:
   for one SYNC is DUPLICATE_SAMPLE, a board heartbeat in another state than ARMED or a lost
   session is BOARD_STATE, a board that lost its state (BOOT heartbeat, counter jump) is
   BOARD_RESTARTED. Not commanding, each is reported (`bus_anomaly`) and changes nothing; a
-  reply to another host's session is only reported (`foreign_reply`). What the core acted on
-  comes back in `CycleResult.bus` (the loop logs it as input events for replay).
+  reply to another host's session is only reported (`foreign_reply`). Host frames the board
+  changes nothing for are reported (`bus_anomaly`), commanding or not, never a fault
+  (`_BUS_REPORTED`): a malformed frame (`foreign_malformed`: the board drops it, PROTOCOL.md
+  §9), another host's HELLO without the force flag or a version query (`foreign_hello`: the
+  board refuses it while hydrod's session lives; if it took the board anyway, the board's
+  answer and heartbeat are session_lost), and the frames of the session hydrod's take-over
+  displaced (`foreign_displaced`: the board refuses them, not the owner's). What the core
+  acted on comes back in `CycleResult.bus` (the loop logs it as input events for replay).
 * Control (`step`, or the caller's own command between `begin` and `finish`): only while
   commanding and with no fault this cycle. The reference starts at the first sample of a
   (re)start: r(k) = r0 + reference(k - k0), r0 = y there when `relative_to_start`, and the
@@ -293,8 +299,9 @@ class Next(Enum):
 @dataclass(frozen=True, slots=True)
 class BusInput:
     """One thing the bus told the host outside the SAMPLE (hydrod.drivers' bus events reduced
-    to what the core decides on). `kind`: foreign_command | foreign_reply | duplicate_sample |
-    board_heartbeat | board_rebooted | session_lost; `board_state` for a heartbeat."""
+    to what the core decides on). `kind`: foreign_command | foreign_malformed | foreign_hello |
+    foreign_displaced | foreign_reply | duplicate_sample | board_heartbeat | board_rebooted |
+    session_lost; `board_state` for a heartbeat."""
 
     kind: str
     detail: str
@@ -309,6 +316,10 @@ _BUS_FAULTS: dict[str, FaultReason] = {
     "session_lost": FaultReason.BOARD_STATE,
     "board_rebooted": FaultReason.BOARD_RESTARTED,
 }
+#: Bus inputs that are reported (bus_anomaly) and never a fault: host frames the board changes
+#: nothing for (module docstring), so a fault on them would let any node stop the run.
+_BUS_REPORTED: frozenset[str] = frozenset({"foreign_malformed", "foreign_hello",
+                                           "foreign_displaced"})
 
 
 @dataclass(slots=True)
@@ -956,6 +967,9 @@ class CycleCore:
         """Act on one bus input (module docstring); whether it had an effect."""
         if b.kind == "foreign_reply":
             events.append(("foreign_reply", {"detail": b.detail}))
+            return True
+        if b.kind in _BUS_REPORTED:
+            events.append(("bus_anomaly", {"anomaly": b.kind, "detail": b.detail}))
             return True
         reason = _BUS_FAULTS.get(b.kind)
         if reason is None or (b.kind == "board_heartbeat" and b.board_state == "ARMED"):

@@ -170,12 +170,19 @@ class Exchange:
     bus: list[BusInput]
 
 
+#: The driver's ForeignCommand kinds as the cycle core's bus input kinds.
+_FOREIGN_KINDS: dict[str, str] = {"command": "foreign_command", "malformed": "foreign_malformed",
+                                  "hello": "foreign_hello", "displaced": "foreign_displaced"}
+
+
 def bus_input(ev: BusEvent) -> BusInput:
     """A driver's bus event as the cycle core takes it."""
     if isinstance(ev, BoardHeartbeatSeen):
         return BusInput("board_heartbeat", f"owner session {ev.owner_session:#06x}",
                         ev.state.name)
-    kind = {ForeignCommand: "foreign_command", ForeignReply: "foreign_reply",
+    if isinstance(ev, ForeignCommand):
+        return BusInput(_FOREIGN_KINDS[ev.kind], ev.detail)
+    kind = {ForeignReply: "foreign_reply",
             DuplicateSample: "duplicate_sample", BoardRebooted: "board_rebooted",
             SessionLost: "session_lost"}[type(ev)]
     return BusInput(kind, ev.detail)

@@ -20,20 +20,28 @@ Detection (the daemon's cycle core decides what each report means; the driver on
 While the driver receives (in `read`, and in every other wait for the board), it classifies
 what it hears and queues `BusEvent`s; `take_bus_events()` returns them oldest first:
 
-* `ForeignCommand(message, detail)`: a host frame for this board that this driver did not send
-  (CAN only: a CanLink in monitor mode hears the host-direction identifiers of its node; the
-  transport never delivers this driver's own frames, see firmware_protocol.udp_multicast):
-  another session's VALVE_CMD / SYNC / COMMAND / HELLO / HOST_HEARTBEAT, or one with this
-  driver's session that it did not send (the detail says whether it differs from what was
-  sent for that seq, or is an exact copy: a replay). `message` is None for a malformed one
-  (e.g. a protocol version 1 host). A HELLO with session 0 is a version query and changes
-  nothing on the board (the detail says so).
+* `ForeignCommand(message, detail, kind, count)`: a host frame for this board that this
+  driver did not send (CAN only: a CanLink in monitor mode hears the host-direction
+  identifiers of its node; the transport never delivers this driver's own frames, see
+  firmware_protocol.udp_multicast): another session's VALVE_CMD / SYNC / COMMAND / HELLO /
+  HOST_HEARTBEAT, or one with this driver's session that it did not send (the detail says
+  whether it differs from what was sent for that seq, or is an exact copy: a replay). `kind`
+  says what the board does with it (PROTOCOL.md §9, §9.1), for the daemon's policy:
+  "malformed" (`message` None, e.g. a protocol version 1 host: the board drops it; `count`
+  consecutive ones are one report, the link counts each among its DecodeErrors), "hello" (a
+  HELLO of another session without the force flag, which the board refuses while this
+  session lives, or with session 0, a version query: neither changes anything on the board),
+  "displaced" (a frame of the session this driver's take-over displaced,
+  `session_answer.previous`: the board refuses it, not the owner's; also those heard during
+  the handshake, before the board's answer named that session), else "command".
 * `ForeignReply(message, detail)`: a COMMAND_ACK or SESSION answering another session (its
   COMMAND or HELLO); on a serial line it is the only trace of a second host.
 * `DuplicateSample(seq, detail)`: a second SAMPLE for a SYNC whose SAMPLE was already
-  returned by `read` (a second responder: another board with this node id, or a replay). It is
-  not counted as late. Seen while waiting for a later frame, so at the latest in the next
-  cycle's `read`.
+  returned by `read` (a second responder: another board with this node id, or a replay), or a
+  SAMPLE for SYNC `seq` that was already waiting when that SYNC was about to be sent (`sync`
+  reads everything received before it sends: the board answers only a SYNC it received, so
+  that one is another node's). It is not counted as late. A second SAMPLE is seen while
+  waiting for a later frame, at the latest in the next cycle's `sync`.
 * `BoardHeartbeatSeen(state, status, counter, owner_session)`: every BOARD_HEARTBEAT
   (`last_heartbeat` keeps the latest).
 * `BoardRebooted(reason, detail)`: once per loss of the board's state while the session was
@@ -93,6 +101,9 @@ RELEASE_ACK_TIMEOUT_S: Final = 0.2
 MAX_BUS_EVENTS: Final = 256
 #: How many recent VALVE_CMDs / SYNCs / returned SAMPLE seqs the detection remembers.
 _RECENT: Final = 8
+#: At most this many frames are read before a SYNC (a flood must not hold the cycle back; what
+#: is left is read by `read`, as before).
+DRAIN_MAX_FRAMES: Final = 512
 #: What to try without a board (README's quickstart config).
 SIM_HINT: Final = (
     "To try hydrod without hardware, run it against the virtual board: "
@@ -124,12 +135,18 @@ class SessionRefusedError(HandshakeError):
 # ---- what the driver reports (take_bus_events) -------------------------------------------
 
 
+#: What the board does with a foreign host frame (see the module docstring).
+ForeignKind = Literal["command", "malformed", "hello", "displaced"]
+
+
 @dataclass(frozen=True, slots=True)
 class ForeignCommand:
     """A host frame for this board that this driver did not send (None: a malformed one)."""
 
     message: HostMessage | None
     detail: str
+    kind: ForeignKind = "command"
+    count: int = 1  # consecutive malformed frames reported as one
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,6 +236,10 @@ class BoardDriver(ABC):
         self._returned: deque[int] = deque(maxlen=_RECENT)  # seqs whose SAMPLE read() returned
         self._sent_syncs: deque[int] = deque(maxlen=_RECENT)
         self._sent_dac: dict[int, int] = {}  # seq -> the last dac_counts sent for it
+        #: the session this driver's take-over displaced (0: none): its frames are refused
+        self._displaced = 0
+        #: the first SAMPLE for the coming SYNC that was waiting before it was sent (foreign)
+        self._early: Sample | None = None
         self._error_counts_closed: Counter[str] = Counter()  # of links closed before
 
     # ---- what a transport provides -----------------------------------------------
@@ -309,6 +330,8 @@ class BoardDriver(ABC):
             raise LinkLostError(str(exc)) from exc
         for heard in link.take_overheard():
             self._overheard(heard)
+        if msg is None:
+            return None
         if isinstance(msg, Sample):
             if msg.seq in self._returned:
                 self._event(DuplicateSample(msg.seq, (
@@ -386,22 +409,49 @@ class BoardDriver(ABC):
 
     def _overheard(self, heard: Message | DecodeError) -> None:
         if isinstance(heard, DecodeError):
-            self._event(ForeignCommand(None, (
-                f"a malformed host frame for this board, not sent by us: {heard} (a host of "
-                "another protocol version?)")))
+            last = self._events[-1] if self._events else None
+            n = last.count + 1 if isinstance(last, ForeignCommand) and last.kind == "malformed" \
+                else 1
+            report = ForeignCommand(None, (
+                f"{n} malformed host frame{'s' if n > 1 else ''} for this board, not sent by "
+                f"us (the board drops them), the last: {heard} (bus noise, or a host of "
+                "another protocol version?)"), "malformed", n)
+            if n > 1:  # one report per run of them: a flood must not crowd out the rest
+                self._events[-1] = report
+            else:
+                self._event(report)
             return
         if not isinstance(heard, HostMessage):  # pragma: no cover - the link hears host frames
             return
         name = type(heard).__name__
         if heard.session != self.session:
-            query = isinstance(heard, Hello) and heard.session == 0
-            what = ("a version query (HELLO with session 0), which changes nothing on the board"
-                    if query else f"from {session_text(heard.session)}, not ours "
-                    f"({session_text(self.session)}): another host is commanding this board")
-            self._event(ForeignCommand(heard, f"{name} {what}"))
+            self._event(self._foreign_session(heard, name))
             return
         self._event(ForeignCommand(heard, f"{name} with our {session_text(self.session)} that "
                                           f"we did not send: {self._compare(heard)}"))
+
+    def _foreign_session(self, heard: HostMessage, name: str) -> ForeignCommand:
+        """A frame of another session, by what the board does with it (PROTOCOL.md §9.1)."""
+        theirs = session_text(heard.session)
+        if isinstance(heard, Hello) and heard.session == 0:
+            return ForeignCommand(heard, f"{name} a version query (HELLO with session 0), which "
+                                         "changes nothing on the board", "hello")
+        if isinstance(heard, Hello) and heard.force:
+            return ForeignCommand(heard, (
+                f"{name} with the force flag from {theirs}: another host is taking the board "
+                f"over from ours ({session_text(self.session)})"))
+        if self._displaced and heard.session == self._displaced:
+            return ForeignCommand(heard, (
+                f"{name} from {theirs}, the session our take-over displaced: the board refuses "
+                "it (not the owner); that host has not noticed yet"), "displaced")
+        if isinstance(heard, Hello):
+            return ForeignCommand(heard, (
+                f"{name} without the force flag from {theirs}: another host asks for the board; "
+                f"the board refuses it while our {session_text(self.session)} lives, and "
+                "changes nothing"), "hello")
+        return ForeignCommand(heard, (
+            f"{name} from {theirs}, not ours ({session_text(self.session)}): another host is "
+            "commanding this board"))
 
     def _compare(self, heard: HostMessage) -> str:
         if isinstance(heard, ValveCmd):
@@ -435,6 +485,7 @@ class BoardDriver(ABC):
         ident: Identify | None = None
         sent = 0
         self._returned.clear()  # a new session: seqs may repeat
+        self._displaced = 0  # until this handshake's answer names one
         while (now := time.monotonic()) < deadline or sent == 0:
             self._send(hello)
             sent += 1
@@ -468,6 +519,20 @@ class BoardDriver(ABC):
         forgot_us = self._was_established and answer.result == SessionResult.ACCEPTED
         self.identify = ident
         self.session_answer = answer
+        took = answer.result in (SessionResult.TAKEN_OVER_FORCED, SessionResult.TAKEN_OVER_TIMEOUT)
+        self._displaced = answer.previous if took and answer.previous != self.session else 0
+        if self._displaced:
+            # What that session sent while we waited for the answer was the owner's then, and
+            # is refused from now on: the same report as what it sends later.
+            queued = list(self._events)
+            self._events.clear()
+            self._events.extend(
+                ForeignCommand(e.message, e.detail + " (before the board's answer: the session "
+                               "our take-over displaced)", "displaced")
+                if isinstance(e, ForeignCommand) and e.message is not None
+                and e.message.session == self._displaced and e.kind == "command"
+                and not (isinstance(e.message, Hello) and e.message.force) else e
+                for e in queued)
         self._established = self._was_established = True
         if forgot_us:
             self._event(BoardRebooted("session", (
@@ -533,8 +598,36 @@ class BoardDriver(ABC):
     # ---- the cycle ------------------------------------------------------------------
 
     def sync(self, seq: int) -> None:
+        """SYNC `seq`, after reading what was already received (`_read_before_sync`)."""
+        self._read_before_sync(seq)
         self._send(Sync(seq=seq, session=self.session))
         self._sent_syncs.append(seq)
+
+    def _read_before_sync(self, seq: int) -> None:
+        """Read everything received before SYNC `seq` is sent, classified as always. A SAMPLE
+        for `seq` among it cannot be the board's answer (the board answers only a SYNC it
+        received): it is reported (DuplicateSample) and kept for `read`, which returns it as
+        the cycle's measurement, so the cycle's record shows what was received and the daemon
+        faults on the report in that very cycle, before any control. A SAMPLE behind `seq` is
+        late (or a duplicate), as in `read`."""
+        self._early = None
+        link = self.link
+        for _ in range(DRAIN_MAX_FRAMES):
+            msg = self._recv(0.0)
+            if isinstance(msg, Sample):
+                if msg.seq == seq:
+                    self._event(DuplicateSample(seq, (
+                        f"a SAMPLE for SYNC seq {seq} was on the bus before that SYNC was sent: "
+                        f"not the board's answer (a forgery or another responder): encoder "
+                        f"{msg.encoder_count}, board time {msg.board_time_us} us")))
+                    if self._early is None:
+                        self._early = msg
+                elif 0 < (seq - msg.seq) % SEQ_MODULO < SEQ_MODULO // 2:
+                    self.late_samples += 1
+                elif self._early is None:
+                    self._early = msg  # ahead of a SYNC never sent: read's sequence error
+            elif msg is None and not link.pending():
+                return
 
     def read(self, seq: int, timeout_s: float) -> Sample | None:
         """The SAMPLE answering SYNC `seq`, or None after `timeout_s`.
@@ -542,8 +635,14 @@ class BoardDriver(ABC):
         A late SAMPLE of an earlier SYNC (up to half the 8-bit sequence space behind) whose
         cycle went without one is counted (`late_samples`) and dropped; a second SAMPLE for a
         SYNC already answered is reported (DuplicateSample); a SAMPLE ahead of `seq` is
-        returned, so the caller sees the sequence error.
+        returned, so the caller sees the sequence error. A SAMPLE that `sync` found waiting
+        (reported) is returned at once.
         """
+        early, self._early = self._early, None
+        if early is not None:
+            if early.seq == seq:
+                self._returned.append(seq)
+            return early
         deadline = time.monotonic() + timeout_s
         while True:
             left = deadline - time.monotonic()

@@ -235,9 +235,11 @@ SCENARIOS: tuple[Scenario, ...] = (
         "sample_replay_old",
         "SAMPLE of 10 periods ago replayed ahead of the next SYNC",
         "attacker",
-        (Expect(FaultReason.BOARD_RESTARTED),),
+        # Read before its SYNC is sent (DUPLICATE_SAMPLE, issue 17) in the same cycle as its
+        # latch clock going backwards (BOARD_RESTARTED): the first one found is latched.
+        (Expect(FaultReason.DUPLICATE_SAMPLE), Expect(FaultReason.BOARD_RESTARTED)),
         {"op": "sample", "mode": "replay_old", "age": 10},
-        detector="hydrod: the board's latch clock went backwards",
+        detector="hydrod: read before its SYNC is sent (and its latch clock went backwards)",
     ),
     Scenario(
         "sample_forged",
@@ -245,8 +247,8 @@ SCENARIOS: tuple[Scenario, ...] = (
         "attacker",
         (Expect(FaultReason.DUPLICATE_SAMPLE),),
         {"op": "sample", "mode": "forged"},
-        detector="hydrod: the board's real SAMPLE comes second (the forged one was "
-        "used for one cycle)",
+        detector="hydrod: read before its SYNC is sent, in that very cycle (never used "
+        "by the controller)",
     ),
     Scenario(
         "board_reset",
@@ -276,7 +278,7 @@ SCENARIOS: tuple[Scenario, ...] = (
         (NO_FAULT,),
         {"op": "random", "rate_hz": 1000, "duration_s": 2.0, "seed": 2, "host_ids": True},
         duration_s=4.5,
-        detector="the board drops and counts them; hydrod faults on the first",
+        detector="the board drops and counts them; hydrod counts them (bus_anomaly)",
     ),
     Scenario(
         "second_daemon",

@@ -11,8 +11,8 @@ shared by the tests that judge it. The measured figures are printed in pytest's 
 summary ("HIL figures"); bench/attacks.py runs the same scenarios N times for the table in
 README's safety section.
 
-Two tests are marked xfail (strict: they fail the suite once the product is fixed, so the
-marker comes off): they specify behaviour the daemon does not have yet, found by this suite.
+The four gaps this suite found (issue 17; docs/safety.md "Gaps found") are fixed: their
+tests, once strict xfail, now assert the fixed behaviour.
 """
 
 from __future__ import annotations
@@ -197,8 +197,9 @@ def test_an_old_sample_replayed_ahead_of_the_sync_is_caught_on_its_own_cycle(
     outcomes: Outcomes,
 ) -> None:
     """The board's SAMPLE of 10 periods ago with the next SYNC's seq, on the bus before that
-    SYNC: the daemon takes it for the answer, but its latch clock went backwards
-    (BOARD_RESTARTED) and the controller never runs on it: that cycle's command is the null."""
+    SYNC: the daemon reads it before it sends that SYNC (DUPLICATE_SAMPLE), and its latch clock
+    went backwards (BOARD_RESTARTED): that cycle's record holds it, the controller never runs
+    on it, that cycle's command is the null."""
     o = outcomes("sample_replay_old")
     o.verdict()
     (sent,) = attack_frames(o, "sample")
@@ -210,23 +211,13 @@ def test_an_old_sample_replayed_ahead_of_the_sync_is_caught_on_its_own_cycle(
 
 def test_a_forged_sample_ahead_of_the_sync_is_a_duplicate_sample_fault(outcomes: Outcomes) -> None:
     """A plausible SAMPLE (the board's last values, its clock one period on) for the next seq,
-    on the bus before that SYNC: the board's real answer then comes second: DUPLICATE_SAMPLE,
-    valve null."""
+    on the bus before that SYNC: hydrod reads what is waiting before it sends a SYNC, so it is
+    DUPLICATE_SAMPLE in that very cycle, valve null."""
     o = outcomes("sample_forged")
     o.verdict()
     assert_detected_within_the_design(o)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "product gap (hydrod/drivers/base.py read()): a SAMPLE that was on the bus before its "
-        "SYNC was sent is returned as that SYNC's answer, so the controller runs on a forged "
-        "measurement for one cycle (DUPLICATE_SAMPLE comes a cycle later). Fix: drain the "
-        "receive queue before sending SYNC and treat a SAMPLE of the coming seq found there as "
-        "foreign (or compare the frames' receive timestamps with the SYNC's send time)"
-    ),
-)
 def test_a_forged_sample_is_never_used_by_the_controller(outcomes: Outcomes) -> None:
     """Nothing from the foreigner is applied: the cycle that received the forged SAMPLE must
     not command the valve from it (its command null, a fault latched)."""
@@ -316,16 +307,6 @@ def test_random_host_direction_frames_are_counted_by_the_board_and_change_nothin
     assert o.status_after["stale_cmds"] == 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "product gap (hydrod/drivers/base.py _overheard, hydrod/cycle.py _on_bus): a malformed "
-        "frame on a host-direction id of the board is reported as ForeignCommand(None) and "
-        "latches FOREIGN_COMMANDER, although the board drops it (PROTOCOL §9: malformed frames "
-        "change no state): bus noise stops the run. Fix: report it as a counted bus_anomaly "
-        "(throttled warning), and fault only on a decodable foreign command"
-    ),
-)
 def test_random_host_direction_frames_do_not_fault_hydrod(outcomes: Outcomes) -> None:
     """No fault unless a frame is a valid command: malformed frames are counted, not obeyed."""
     o = outcomes("random_1khz_host_ids")
@@ -363,17 +344,6 @@ def test_a_second_daemon_is_refused_at_hello_naming_the_owner_without_disarming(
     o.check_nothing_foreign_applied()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "product gap (hydrod/drivers/base.py _overheard, hydrod/cycle.py _on_bus): the first "
-        "daemon hears the second's HELLO as a ForeignCommand and latches FOREIGN_COMMANDER, so "
-        "the refused second host still stops the first run (exit 1). Fix: a HELLO of another "
-        "session without the force flag changes nothing on the board (REFUSED_IN_USE): report it "
-        "(bus_anomaly, warning) instead of faulting; a forced one is still reported as "
-        "SessionLost -> BOARD_STATE by the board's answer"
-    ),
-)
 def test_a_second_daemon_leaves_the_first_run_untouched(outcomes: Outcomes) -> None:
     """The first run goes on as if nothing happened: no fault, exit 0 at its duration, the
     board armed throughout until that run's own stop."""
@@ -401,17 +371,6 @@ def test_a_forced_take_over_stops_the_first_daemon_with_the_valve_null(outcomes:
     assert o.status_after["fault"] == FaultCode.NONE.name, o.status_after
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "product gap (hydrod/cycle.py _on_bus): the taker hears the displaced owner's last "
-        "frames (its SYNC / VALVE_CMD of the cycle before it noticed, its null and DISARM, all "
-        "refused by the board: not the owner) and latches FOREIGN_COMMANDER at its first cycle, "
-        "so --take-over of a live owner always ends both runs. Fix: frames of the session the "
-        "take-over displaced (session_answer.previous) are reported (bus_anomaly), not a fault: "
-        "the board refuses them"
-    ),
-)
 def test_a_forced_take_over_then_runs_its_duration(outcomes: Outcomes) -> None:
     """The operator who forced the take-over gets the board: the second run ends clean."""
     o = outcomes("take_over")

@@ -265,3 +265,34 @@ def test_not_commanding_the_bus_anomalies_are_reported_and_change_nothing() -> N
     assert res.new_fault is None and res.record.fault_code == FaultReason.MISSED_SAMPLES
     assert [k for k, _ in res.events] == ["bus_anomaly", "foreign_reply"]
     assert [b.kind for b in res.bus] == ["foreign_command", "foreign_reply"]
+
+
+@pytest.mark.parametrize("bus", [
+    BusInput("foreign_malformed", "3 malformed host frames for this board"),
+    BusInput("foreign_hello", "HELLO without the force flag from session 0x0123"),
+    BusInput("foreign_displaced", "VALVE_CMD from session 0x0042, the session we displaced"),
+])
+def test_host_frames_the_board_changes_nothing_for_are_reported_never_a_fault(
+        bus: BusInput) -> None:
+    """Issue 17's gaps 2-4: a malformed frame, a refused HELLO and the displaced session's
+    last frames are bus_anomaly while commanding; the controller runs and commands as usual."""
+    c = core()
+    c.step(0, 0, sample(0))
+    clean = core()
+    clean.step(0, 0, sample(0))
+    res = c.step(1, 0, sample(1), bus=[bus])
+    ref = clean.step(1, 0, sample(1))
+    assert res.new_fault is None and c.latched is None and c.commanding
+    assert res.dac == ref.dac and res.record.control is not None
+    assert res.events == [("bus_anomaly", {"anomaly": bus.kind, "detail": bus.detail})]
+    assert res.bus == [bus]  # logged for replay
+
+
+def test_a_decodable_foreign_command_beside_reported_frames_still_faults() -> None:
+    c = core()
+    c.step(0, 0, sample(0))
+    res = c.step(1, 0, sample(1), bus=[
+        BusInput("foreign_malformed", "1 malformed host frame"),
+        BusInput("foreign_command", "VALVE_CMD from session 0x0123")])
+    assert res.new_fault is not None and res.new_fault.reason == FaultReason.FOREIGN_COMMANDER
+    assert res.dac == 0 and res.record.control is None

@@ -586,3 +586,18 @@ def test_with_on_failure_continue_the_run_goes_on_unlogged_and_says_so(tmp_path:
     assert result.exit_code == 0 and result.fault is None, result
     warned = [e for e in logs if e["event"] == "running_unlogged"]
     assert warned and warned[0]["lost"] > 0
+
+
+def test_the_drivers_foreign_frames_reach_the_core_by_what_the_board_does_with_them() -> None:
+    """Issue 17: the core faults on foreign_command and only reports the other three."""
+    from firmware_protocol import Hello, Sync
+    from hydrod.cycle import BusInput
+    from hydrod.drivers import ForeignCommand
+    from hydrod.loop import bus_input
+
+    assert bus_input(ForeignCommand(Sync(1, 7), "s")) == BusInput("foreign_command", "s")
+    assert bus_input(ForeignCommand(None, "m", "malformed", 3)) == BusInput("foreign_malformed",
+                                                                           "m")
+    assert bus_input(ForeignCommand(Hello(2, 7), "h", "hello")) == BusInput("foreign_hello", "h")
+    assert bus_input(ForeignCommand(Sync(1, 7), "d", "displaced")) == BusInput(
+        "foreign_displaced", "d")

@@ -279,3 +279,145 @@ def test_a_version_query_is_reported_as_harmless() -> None:
             assert "version query" in event.detail
         finally:
             driver.shutdown()
+
+
+def _settle(wait_s: float = 0.05) -> None:
+    """Let frames a third node sent reach the driver's socket (not read: that is the test)."""
+    time.sleep(wait_s)
+
+
+def test_a_sample_waiting_before_its_sync_is_reported_and_is_the_cycles_foreign_sample() -> None:
+    """Issue 17, gap 1: a SAMPLE for the coming seq on the bus before its SYNC is not the
+    board's answer. `sync` reads it first, even behind frames that complete nothing (another
+    node's, our own loop-back): DuplicateSample in this very cycle, and `read` returns that
+    SAMPLE (the record shows what was received; the daemon faults on the report before any
+    control). The board's real answer is a second SAMPLE, reported at the next cycle."""
+    import can
+
+    with bus() as (group, port, _, third):
+        driver = host_driver(group, port)
+        try:
+            driver.handshake()
+            (real,) = run_cycles(driver, 0, 1)
+            forged = Sample(1, real.encoder_count + 777, 1, 2, real.board_time_us + 100_000,
+                            Status.NONE, real.fault)
+            for i in range(5):  # frames of other nodes ahead of it: recv(0) gives None for them
+                third.send(can.Message(arbitration_id=0x184 + i, data=b"\x00",
+                                       is_extended_id=False))
+            send_raw(third, forged)
+            _settle()
+            driver.sync(1)
+            got = driver.read(1, 0.5)
+            assert got == forged
+            dups = [e for e in driver.take_bus_events() if isinstance(e, DuplicateSample)]
+            assert len(dups) == 1 and dups[0].seq == 1
+            assert "before that SYNC was sent" in dups[0].detail
+            driver.command(1, 0)
+            driver.sync(2)
+            assert driver.read(2, 0.5) is not None
+            later = [e for e in driver.take_bus_events() if isinstance(e, DuplicateSample)]
+            assert [e.seq for e in later] == [1]  # the board's own answer to SYNC 1
+            assert driver.late_samples == 0
+        finally:
+            driver.shutdown()
+
+
+def test_without_a_foreign_sample_the_read_before_sync_reports_nothing() -> None:
+    with bus() as (group, port, _, _third):
+        driver = host_driver(group, port)
+        try:
+            driver.handshake()
+            driver.arm()
+            run_cycles(driver, 0, 30, dac=20)
+            assert not any(isinstance(e, DuplicateSample) for e in driver.take_bus_events())
+            assert driver.late_samples == 0
+        finally:
+            driver.shutdown()
+
+
+def test_malformed_host_frames_in_a_row_are_one_counted_report() -> None:
+    """Issue 17, gap 2: each is counted among the link's DecodeErrors (the journal's throttled
+    link_errors warning, the timing channel's link_errors); a run of them is one report of
+    kind "malformed" with their count, so a flood does not crowd the event queue."""
+    import can
+
+    with bus() as (group, port, _, third):
+        driver = host_driver(group, port)
+        try:
+            driver.handshake()
+            before = driver.error_counts["DecodeError"]
+            for _ in range(20):
+                third.send(can.Message(arbitration_id=0x201, data=b"\x01\xff\x07",
+                                       is_extended_id=False))
+            _settle()
+            events = [e for e in without_heartbeats(listen(driver))
+                      if isinstance(e, ForeignCommand)]
+            assert events and all(e.kind == "malformed" and e.message is None for e in events)
+            assert len(events) <= 2  # one, or two around a board heartbeat
+            assert sum(e.count for e in events) == 20
+            assert "20 malformed host frames" in events[-1].detail or len(events) == 2
+            assert driver.error_counts["DecodeError"] - before == 20
+        finally:
+            driver.shutdown()
+
+
+def test_another_hosts_hello_is_kind_hello_unless_forced() -> None:
+    """Issue 17, gap 3: a HELLO of another session without the force flag (the board refuses
+    it while we live) and a version query change nothing on the board; a forced HELLO and any
+    other frame of another session stay "command"."""
+    with bus() as (group, port, board, third):
+        driver = host_driver(group, port)
+        try:
+            driver.handshake()
+            driver.arm()
+            run_cycles(driver, 0, 2, dac=30)
+            send_raw(third, Hello(2, OTHER))
+            send_raw(third, Hello(2, 0))
+            send_raw(third, Sync(3, OTHER))
+            events = [e for e in without_heartbeats(listen(driver))
+                      if isinstance(e, ForeignCommand)]
+            assert [e.kind for e in events] == ["hello", "hello", "command"], events
+            assert "session 0x1234" in events[0].detail and "refuses" in events[0].detail
+            assert board.core.board.state == BoardState.ARMED  # the refusal changed nothing
+            send_raw(third, Hello(2, OTHER, force=True))
+            forced = [e for e in without_heartbeats(listen(driver))
+                      if isinstance(e, ForeignCommand)]
+            assert [e.kind for e in forced] == ["command"] and "force" in forced[0].detail
+        finally:
+            driver.shutdown()
+
+
+def test_the_taker_reports_the_displaced_sessions_frames_as_displaced() -> None:
+    """Issue 17, gap 4: after a forced take-over the displaced owner's frames (heard while the
+    taker waited for the board's answer, and after it) are refused by the board: kind
+    "displaced" for the taker; a third session's frames are still "command"."""
+    with bus() as (group, port, board, third):
+        owner = host_driver(group, port)
+        taker = host_driver(group, port)
+        try:
+            owner.handshake()
+            owner.arm()
+            run_cycles(owner, 0, 3, dac=40)  # heard by the taker before its HELLO
+            taker.handshake(force=True)
+            assert taker.session_answer is not None
+            assert taker.session_answer.previous == owner.session
+            taker.arm()
+            owner.sync(3)
+            owner.command(3, 40)
+            owner.disarm(0.2)  # refused: not the owner
+            send_raw(third, ValveCmd(4, 5, OTHER))
+            events = [e for e in without_heartbeats(listen(taker))
+                      if isinstance(e, ForeignCommand)]
+            ours = [e for e in events if e.message is not None
+                    and e.message.session == owner.session]
+            # its HELLO (heard as the taker connected) was a refused-or-accepted ask: "hello"
+            assert ours and all(e.kind == ("hello" if isinstance(e.message, Hello)
+                                           else "displaced") for e in ours), ours
+            assert any("before the board's answer" in e.detail for e in ours)
+            assert any(isinstance(e.message, Sync) and e.message.seq == 3 for e in ours)
+            assert [e.kind for e in events if e not in ours] == ["command"]
+            assert board.core.board.state == BoardState.ARMED  # the taker's, untouched
+            assert board.core.board.valve_volts == 0.0  # nothing the displaced one sent applied
+        finally:
+            taker.shutdown()
+            owner.shutdown()
