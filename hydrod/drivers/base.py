@@ -17,8 +17,9 @@ naming the owner's session and the board's state; the board is not disarmed);
 sends RELEASE, so the next host need not wait for this session to time out.
 
 Detection (the daemon's cycle core decides what each report means; the driver only reports).
-While the driver receives (in `read`, and in every other wait for the board), it classifies
-what it hears and queues `BusEvent`s; `take_bus_events()` returns them oldest first:
+While the driver receives (in `sync`, which first reads everything already received, in `read`,
+and in every other wait for the board), it classifies what it hears and queues `BusEvent`s;
+`take_bus_events()` returns them oldest first:
 
 * `ForeignCommand(message, detail, kind, count)`: a host frame for this board that this
   driver did not send (CAN only: a CanLink in monitor mode hears the host-direction

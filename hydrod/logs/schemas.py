@@ -123,6 +123,10 @@ EVENT_LEVELS: Final[Mapping[str, int]] = {
     "log_failure": ERROR,
     "foreign_command": ERROR,
     "board_reset": WARNING,
+    # What the bus told the daemon that it reports and runs on (the journal warns too).
+    "bus_anomaly": WARNING,
+    "foreign_reply": WARNING,
+    "board_armed_unexpectedly": WARNING,
     "reset_refused": WARNING,
     "realtime_degraded": WARNING,
     "armed": INFO,

@@ -296,3 +296,11 @@ def test_a_decodable_foreign_command_beside_reported_frames_still_faults() -> No
         BusInput("foreign_command", "VALVE_CMD from session 0x0123")])
     assert res.new_fault is not None and res.new_fault.reason == FaultReason.FOREIGN_COMMANDER
     assert res.dac == 0 and res.record.control is None
+
+
+def test_what_the_core_only_reports_is_a_warning_in_the_run_log() -> None:
+    """Reported, not a fault: the run log's level says so (Foxglove shows WARNING)."""
+    from hydrod.logs.schemas import WARNING, event_level
+
+    for kind in ("bus_anomaly", "foreign_reply", "board_armed_unexpectedly"):
+        assert event_level({"kind": kind}) == WARNING, kind
