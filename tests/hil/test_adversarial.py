@@ -199,14 +199,20 @@ def test_an_old_sample_replayed_ahead_of_the_sync_is_caught_on_its_own_cycle(
     """The board's SAMPLE of 10 periods ago with the next SYNC's seq, on the bus before that
     SYNC: the daemon reads it before it sends that SYNC (DUPLICATE_SAMPLE), and its latch clock
     went backwards (BOARD_RESTARTED): that cycle's record holds it, the controller never runs
-    on it, that cycle's command is the null."""
+    on it, that cycle's command is the null. Landing before the board's answer to the current
+    SYNC, it is a SAMPLE for a SYNC not sent: SEQUENCE in the current cycle, valve null."""
     o = outcomes("sample_replay_old")
     o.verdict()
     (sent,) = attack_frames(o, "sample")
     k = o.fault_index
-    assert k is not None and int(o.column("t_board_us")[k]) == sent["board_time_us"]
-    assert o.detection_periods == 1
-    assert o.column("dac_counts")[k] == 0
+    assert k is not None and o.column("dac_counts")[k] == 0
+    f = o.fault
+    assert f is not None
+    if f["reason"] == "SEQUENCE":
+        assert o.detection_periods == 0
+    else:
+        assert int(o.column("t_board_us")[k]) == sent["board_time_us"]
+        assert o.detection_periods == 1
 
 
 def test_a_forged_sample_ahead_of_the_sync_is_a_duplicate_sample_fault(outcomes: Outcomes) -> None:
