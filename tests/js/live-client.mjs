@@ -40,7 +40,7 @@ function finish(reason) {
   const sorted = [...latencies].sort((a, b) => a - b);
   const q = (p) => (sorted.length ? sorted[Math.min(sorted.length - 1, Math.floor(sorted.length * p))] : null);
   console.log(JSON.stringify({
-    reason, messages: latencies.length, distinct_cycles: cycles.size,
+    reason, messages: latencies.length, distinct_cycles: cycles.size, advertised,
     latency_ms: { p50: q(0.5), p99: q(0.99), max: sorted.length ? sorted[sorted.length - 1] : null },
   }));
   client.close();
@@ -56,13 +56,27 @@ client.on("error", (err) => {
   console.error(`live-client: ${err?.message ?? err}`);
   process.exit(1);
 });
+// By topic, as Foxglove and Lichtblick subscribe: a channel advertised again under a new id
+// (the daemon reconnected with another schema) is subscribed to again.
+let advertised = 0;
 client.on("advertise", (channels) => {
   for (const channel of channels) {
-    if (channel.topic === topic && subscription === undefined) {
-      subscription = client.subscribe(channel.id);
+    if (channel.topic !== topic) continue;
+    advertised += 1;
+    if (subscription !== undefined) {
+      if (subscription.channelId === channel.id) continue;
+      if (subscription.channelId !== undefined) client.unsubscribe(subscription.id);
+    }
+    subscription = { id: client.subscribe(channel.id), channelId: channel.id };
+    if (advertised === 1) {
       console.log("subscribed");
       idleTimer = setTimeout(() => finish("nothing arrived"), 60000);
     }
+  }
+});
+client.on("unadvertise", (channelIds) => {
+  if (subscription !== undefined && channelIds.includes(subscription.channelId)) {
+    subscription = { id: subscription.id, channelId: undefined }; // gone: nothing to unsubscribe
   }
 });
 client.on("message", ({ timestamp, data }) => {
