@@ -36,12 +36,44 @@ from hydrod.logs import RunLogger, read_run
 from hydrod.logs.schemas import tuple_logger
 
 BASE_FIELDS = [
-    "cycle", "seq", "t_mono_ns", "t_board_us", "encoder_count", "p_a_raw", "p_b_raw", "status",
-    "y_mm", "v_mm_s", "p_a_bar", "p_b_bar", "r_mm", "x_mm", "e_mm", "u_volts", "sigma_volts",
-    "w_volts", "epsilon_volts", *[f"theta_{i}" for i in range(8)], "f_s_pos_volts",
-    "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts", "ind_s", "ind_s1", "ind_p", "ind_q",
-    "ind_p_star", "ind_q_star", "adapted", "dac_counts", "lateness_us", "sync_to_sample_us",
-    "compute_us", "sync_to_cmd_us", "fault_code", "missed",
+    "cycle",
+    "seq",
+    "t_mono_ns",
+    "t_board_us",
+    "encoder_count",
+    "p_a_raw",
+    "p_b_raw",
+    "status",
+    "y_mm",
+    "v_mm_s",
+    "p_a_bar",
+    "p_b_bar",
+    "r_mm",
+    "x_mm",
+    "e_mm",
+    "u_volts",
+    "sigma_volts",
+    "w_volts",
+    "epsilon_volts",
+    *[f"theta_{i}" for i in range(8)],
+    "f_s_pos_volts",
+    "f_s_neg_volts",
+    "f_c_pos_volts",
+    "f_c_neg_volts",
+    "ind_s",
+    "ind_s1",
+    "ind_p",
+    "ind_q",
+    "ind_p_star",
+    "ind_q_star",
+    "adapted",
+    "dac_counts",
+    "lateness_us",
+    "sync_to_sample_us",
+    "compute_us",
+    "sync_to_cmd_us",
+    "fault_code",
+    "missed",
 ]
 
 
@@ -137,8 +169,7 @@ def file_bytes_split(paths: list[Path]) -> tuple[int, int]:
         for ci in summary.chunk_indexes:
             builder = RecordBuilder()
             ci.write(builder)
-            growing += (ci.chunk_length + ci.message_index_length
-                        + len(builder.end()))  # type: ignore[no-untyped-call]
+            growing += ci.chunk_length + ci.message_index_length + len(builder.end())  # type: ignore[no-untyped-call]
     return growing, total - growing
 
 
@@ -201,7 +232,7 @@ def measure_log_cost(
     baseline_cpu_s = feed(None, scratch)  # same loop, same sleeps, no logging
     with tempfile.TemporaryDirectory() as tmp:
         out_dir = directory or Path(tmp)
-        tap, reader = (_live_pair(Path(tmp) / "live.sock") if live else (None, None))
+        tap, reader = _live_pair(Path(tmp) / "live.sock") if live else (None, None)
         logger = RunLogger(
             out_dir,
             # the daemon's sample channel and logged precision (hydrod.daemon.open_run_logger)
@@ -265,28 +296,50 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=3000)
     ap.add_argument("--fields", type=int, default=60)
     ap.add_argument("--flush-interval", type=float, nargs="*", default=[0.5, 1.0])
-    ap.add_argument("--feed-hz", type=float, default=400.0,
-                    help="real feed rate (10 = true real time: caches cold, as on the rig)")
-    ap.add_argument("--from", dest="recorded", type=Path, metavar="RUN.mcap",
-                    help="replay the samples of a recorded run instead of synthetic ones")
-    ap.add_argument("--live", action="store_true",
-                    help="also feed a live tap (drained by a thread, as hydrod live would)")
+    ap.add_argument(
+        "--feed-hz",
+        type=float,
+        default=400.0,
+        help="real feed rate (10 = true real time: caches cold, as on the rig)",
+    )
+    ap.add_argument(
+        "--from",
+        dest="recorded",
+        type=Path,
+        metavar="RUN.mcap",
+        help="replay the samples of a recorded run instead of synthetic ones",
+    )
+    ap.add_argument(
+        "--live",
+        action="store_true",
+        help="also feed a live tap (drained by a thread, as hydrod live would)",
+    )
     args = ap.parse_args()
     for fi in args.flush_interval:
-        cost = measure_log_cost(args.samples, n_fields=args.fields, flush_interval_s=fi,
-                                recorded=args.recorded, feed_hz=args.feed_hz, live=args.live)
+        cost = measure_log_cost(
+            args.samples,
+            n_fields=args.fields,
+            flush_interval_s=fi,
+            recorded=args.recorded,
+            feed_hz=args.feed_hz,
+            live=args.live,
+        )
         what = f"samples of {args.recorded}" if args.recorded else "synthetic samples"
-        print(f"--- flush every {fi} s at 10 Hz ({cost.samples_per_chunk:.0f} samples/chunk), "
-              + ("live tap fed, " if args.live else "")
-              + f"{cost.fields} fields, {cost.samples} {what} fed at {args.feed_hz:g} Hz, "
-              f"JSON via {cost.json_backend}")
+        print(
+            f"--- flush every {fi} s at 10 Hz ({cost.samples_per_chunk:.0f} samples/chunk), "
+            + ("live tap fed, " if args.live else "")
+            + f"{cost.fields} fields, {cost.samples} {what} fed at {args.feed_hz:g} Hz, "
+            f"JSON via {cost.json_backend}"
+        )
         for key, value in asdict(cost).items():
             if isinstance(value, float):
                 print(f"  {key:26s} {value:12.2f}")
         ok_cost = cost.total_per_sample_us <= 50
         ok_size = cost.mb_per_hour_10hz <= 10
-        print(f"  target <= 50 µs/sample: {'met' if ok_cost else 'NOT met'}; "
-              f"<= 10 MB/h: {'met' if ok_size else 'NOT met'}")
+        print(
+            f"  target <= 50 µs/sample: {'met' if ok_cost else 'NOT met'}; "
+            f"<= 10 MB/h: {'met' if ok_size else 'NOT met'}"
+        )
 
 
 if __name__ == "__main__":

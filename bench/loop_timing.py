@@ -69,41 +69,73 @@ def busy_spin(cpu: int) -> None:
         pass
 
 
-def scenario_config(rate_hz: int, seconds: float, log_dir: Path, daemon_cpu: int,
-                    live_socket: Path | None = None) -> HydrodConfig:
+def scenario_config(
+    rate_hz: int, seconds: float, log_dir: Path, daemon_cpu: int, live_socket: Path | None = None
+) -> HydrodConfig:
     period = 1.0 / rate_hz
     plant: dict[str, Any] = {"name": "table1", "mass": "15kg"}
     if rate_hz != 10:
         plant["sample_period_s"] = period  # a timing bench: the same plant, sampled faster
-    return parse_config({
-        "link": {"kind": "sim", "transport": "serial",
-                 "board": {"timing": "lockstep", "plant": plant, "y0_mm": 100.0,
-                           "transducers": {"a": {"noise_bar": 0.2}, "b": {"noise_bar": 0.2}}},
-                 # The board's own reply time dominates at 1 kHz: wait up to 80 % of a period.
-                 "sample_timeout_s": min(period * 0.8, 0.02)},
-        "period_s": period,
-        "duration_s": seconds,
-        "controller": {"mode": "both"},
-        "reference": {"kind": "square", "amplitude_mm": 5.0, "period_s": 4.0},
-        # A timing bench: count misses instead of stopping at the first few, and the table1
-        # plant sampled at 1 kHz moves 100x more per second than a real one (no glitch check).
-        "safety": {"missed_sample_budget": 1000, "overrun_budget": 1000,
-                   "max_speed_mm_s": 1e6, "position_min_mm": 1.0, "position_max_mm": 199.0},
-        "logging": {"directory": str(log_dir), "status_line": False, "json_logs": True,
-                    "level": "error"},
-        # PM QoS 0 at 10 Hz: an idle CPU's wake-up (~100-300 us here) is the lateness p99.
-        # Not at 1 kHz: the polling idle CPUs make the VM look fully busy to its host, which
-        # then throttles it for 1-7 ms of every 100 ms (bench/platform_floor.py shows it).
-        "scheduling": {"fifo_priority": 80, "cpu_affinity": [daemon_cpu], "mlockall": True,
-                       "cpu_dma_latency_us": 0 if rate_hz == 10 else None,
-                       "busy_wait_s": min(0.0002, period / 10)},
-        "live": ({"enabled": True, "socket": str(live_socket)} if live_socket is not None
-                 else {"enabled": False}),
-    }, f"bench {rate_hz} Hz")
+    return parse_config(
+        {
+            "link": {
+                "kind": "sim",
+                "transport": "serial",
+                "board": {
+                    "timing": "lockstep",
+                    "plant": plant,
+                    "y0_mm": 100.0,
+                    "transducers": {"a": {"noise_bar": 0.2}, "b": {"noise_bar": 0.2}},
+                },
+                # The board's own reply time dominates at 1 kHz: wait up to 80 % of a period.
+                "sample_timeout_s": min(period * 0.8, 0.02),
+            },
+            "period_s": period,
+            "duration_s": seconds,
+            "controller": {"mode": "both"},
+            "reference": {"kind": "square", "amplitude_mm": 5.0, "period_s": 4.0},
+            # A timing bench: count misses instead of stopping at the first few, and the table1
+            # plant sampled at 1 kHz moves 100x more per second than a real one (no glitch check).
+            "safety": {
+                "missed_sample_budget": 1000,
+                "overrun_budget": 1000,
+                "max_speed_mm_s": 1e6,
+                "position_min_mm": 1.0,
+                "position_max_mm": 199.0,
+            },
+            "logging": {
+                "directory": str(log_dir),
+                "status_line": False,
+                "json_logs": True,
+                "level": "error",
+            },
+            # PM QoS 0 at 10 Hz: an idle CPU's wake-up (~100-300 us here) is the lateness p99.
+            # Not at 1 kHz: the polling idle CPUs make the VM look fully busy to its host, which
+            # then throttles it for 1-7 ms of every 100 ms (bench/platform_floor.py shows it).
+            "scheduling": {
+                "fifo_priority": 80,
+                "cpu_affinity": [daemon_cpu],
+                "mlockall": True,
+                "cpu_dma_latency_us": 0 if rate_hz == 10 else None,
+                "busy_wait_s": min(0.0002, period / 10),
+            },
+            "live": (
+                {"enabled": True, "socket": str(live_socket)}
+                if live_socket is not None
+                else {"enabled": False}
+            ),
+        },
+        f"bench {rate_hz} Hz",
+    )
 
 
-def run_scenario(rate_hz: int, seconds: float, busy: bool, board_cpu: str = "other",
-                 live_socket: Path | None = None) -> dict[str, float]:
+def run_scenario(
+    rate_hz: int,
+    seconds: float,
+    busy: bool,
+    board_cpu: str = "other",
+    live_socket: Path | None = None,
+) -> dict[str, float]:
     from log_cost import file_bytes_split  # bench/ is on sys.path when run as a script
 
     cpus = sorted(os.sched_getaffinity(0))
@@ -144,15 +176,20 @@ def run_scenario(rate_hz: int, seconds: float, busy: bool, board_cpu: str = "oth
     planned = res.cycles  # every deadline, including skipped ones
     missed = res.missed + res.skipped
     return {
-        "rate_hz": rate_hz, "busy": float(busy), "cycles": float(planned),
+        "rate_hz": rate_hz,
+        "busy": float(busy),
+        "cycles": float(planned),
         "exit": float(outcome.exit_code),
-        "late_med": float(np.median(late)), "late_p99": float(np.percentile(late, 99)),
-        "late_max": float(np.max(late)), "s2c_p99": float(np.nanpercentile(s2c, 99)),
+        "late_med": float(np.median(late)),
+        "late_p99": float(np.percentile(late, 99)),
+        "late_max": float(np.max(late)),
+        "s2c_p99": float(np.nanpercentile(s2c, 99)),
         "s2s_p99": float(np.nanpercentile(s2s, 99)),
         "host_p99": float(np.nanpercentile(s2c - s2s, 99)),
         # sample -> controller output: shows how much slower than warm the cycle's code runs
         "compute_med": float(np.nanmedian(comp)),
-        "missed": float(res.missed), "skipped": float(res.skipped),
+        "missed": float(res.missed),
+        "skipped": float(res.skipped),
         "missed_pct": 100.0 * missed / planned if planned else math.nan,
         "writer_us": (outcome.log_writer_cpu_s or math.nan) / max(run.n_samples, 1) * 1e6,
         # per sample in a long run: between the first and last flush (no file set-up/close)
@@ -164,8 +201,9 @@ def run_scenario(rate_hz: int, seconds: float, busy: bool, board_cpu: str = "oth
     }
 
 
-def service_config(seconds: float, log_dir: Path, daemon_cpu: int, socket_path: Path
-                   ) -> HydrodConfig:
+def service_config(
+    seconds: float, log_dir: Path, daemon_cpu: int, socket_path: Path
+) -> HydrodConfig:
     """The 10 Hz scenario as a service: the default experiment runs until stopped."""
     cfg = scenario_config(10, seconds, log_dir, daemon_cpu)
     service = cfg.service.model_copy(update={"socket": socket_path})
@@ -239,31 +277,43 @@ def run_service_scenario(seconds: float, poll_hz: float | None) -> dict[str, flo
         run = _read(files)
     late, s2c, comp = (run.field(n) for n in ("lateness_us", "sync_to_cmd_us", "compute_us"))
     assert late is not None and s2c is not None and comp is not None and code == 0
-    out = {"late_med": float(np.median(late)), "late_p99": float(np.percentile(late, 99)),
-           "late_max": float(np.max(late)), "cycles": float(late.size),
-           "s2c_p99": float(np.nanpercentile(s2c, 99)),
-           "compute_med": float(np.nanmedian(comp)),
-           "missed": float(np.nansum(run.field("missed"))),  # type: ignore[arg-type]
-           "polls": float(len(rtts))}
+    out = {
+        "late_med": float(np.median(late)),
+        "late_p99": float(np.percentile(late, 99)),
+        "late_max": float(np.max(late)),
+        "cycles": float(late.size),
+        "s2c_p99": float(np.nanpercentile(s2c, 99)),
+        "compute_med": float(np.nanmedian(comp)),
+        "missed": float(np.nansum(run.field("missed"))),  # type: ignore[arg-type]
+        "polls": float(len(rtts)),
+    }
     if rtts:
         r = np.asarray(rtts) * 1e3
-        out.update(rtt_med_ms=float(np.median(r)), rtt_p99_ms=float(np.percentile(r, 99)),
-                   rtt_max_ms=float(r.max()))
+        out.update(
+            rtt_med_ms=float(np.median(r)),
+            rtt_p99_ms=float(np.percentile(r, 99)),
+            rtt_max_ms=float(r.max()),
+        )
     return out
 
 
-def print_pairs_table(rows: list[tuple[str, dict[str, float]]], bare: dict[str, float],
-                      width: int) -> None:
+def print_pairs_table(
+    rows: list[tuple[str, dict[str, float]]], bare: dict[str, float], width: int
+) -> None:
     """The --service / --live table: each run and the bare link, p99s also over the bare's."""
-    print(f"\n{'scenario':<{width}}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}"
-          f"{'missed':>8}{'p99/bare':>10}{'S->C p99':>10}{'S->C/bare':>11}{'comp med':>10}")
+    print(
+        f"\n{'scenario':<{width}}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}"
+        f"{'missed':>8}{'p99/bare':>10}{'S->C p99':>10}{'S->C/bare':>11}{'comp med':>10}"
+    )
     for name, r in [*rows, ("bare 10 Hz link", bare)]:
         comp = r.get("compute_med")
-        print(f"{name:<{width}}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
-              f"{r['late_max']:>9.1f}{r['missed']:>8.0f}"
-              f"{r['late_p99'] / bare['late_p99']:>10.2f}{r['s2c_p99']:>10.1f}"
-              f"{r['s2c_p99'] / bare['s2c_p99']:>11.2f}"
-              f"{'-' if comp is None else format(comp, '.1f'):>10}")
+        print(
+            f"{name:<{width}}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
+            f"{r['late_max']:>9.1f}{r['missed']:>8.0f}"
+            f"{r['late_p99'] / bare['late_p99']:>10.2f}{r['s2c_p99']:>10.1f}"
+            f"{r['s2c_p99'] / bare['s2c_p99']:>11.2f}"
+            f"{'-' if comp is None else format(comp, '.1f'):>10}"
+        )
 
 
 def service_main(seconds: float, repeat: int = 1) -> None:
@@ -273,8 +323,10 @@ def service_main(seconds: float, repeat: int = 1) -> None:
     for i in range(repeat):  # alternating, so a slow phase of the VM hits both alike
         for poll in (None, 20.0):
             what = "status at 20 Hz" if poll else "no client"
-            print(f"running hydrod serve, RUNNING, {what}, for {seconds:g} s "
-                  f"({i + 1}/{repeat}) ...", flush=True)
+            print(
+                f"running hydrod serve, RUNNING, {what}, for {seconds:g} s ({i + 1}/{repeat}) ...",
+                flush=True,
+            )
             rows.append((f"serve, {what}", run_service_scenario(seconds, poll)))
     print(f"running the bare 10 Hz link for {seconds:g} s ...", flush=True)
     bare = bare_link(seconds, 10, qos=True, busy_s=0.0002)
@@ -283,18 +335,27 @@ def service_main(seconds: float, repeat: int = 1) -> None:
     late = [p["late_p99"] / q["late_p99"] for q, p in pairs]
     s2c = [p["s2c_p99"] / q["s2c_p99"] for q, p in pairs]
     comp = [p["compute_med"] / q["compute_med"] for q, p in pairs]
-    print(f"\npolled / not polled, per pair: lateness p99 {_span(late)} (target <= 1.2), "
-          f"S->C p99 {_span(s2c)}, compute median {_span(comp)}")
-    print("(us; late = wake-up lateness, S->C = SYNC->VALVE_CMD, comp = SAMPLE->command; "
-          "the bare link: the board process and SYNC/read/VALVE_CMD only, same placement, "
-          "PM QoS 0 and 200 us final spin)")
+    print(
+        f"\npolled / not polled, per pair: lateness p99 {_span(late)} (target <= 1.2), "
+        f"S->C p99 {_span(s2c)}, compute median {_span(comp)}"
+    )
+    print(
+        "(us; late = wake-up lateness, S->C = SYNC->VALVE_CMD, comp = SAMPLE->command; "
+        "the bare link: the board process and SYNC/read/VALVE_CMD only, same placement, "
+        "PM QoS 0 and 200 us final spin)"
+    )
     polled = [r for _, r in rows[1::2] if "rtt_p99_ms" in r]
     if polled:
-        print("status round trip (fresh connection each, while RUNNING): median "
-              + _span([r["rtt_med_ms"] for r in polled]) + " ms, p99 "
-              + _span([r["rtt_p99_ms"] for r in polled]) + " ms, max "
-              + _span([r["rtt_max_ms"] for r in polled]) + f" ms over {len(polled)} run(s) of "
-              f"{polled[0]['polls']:.0f} polls (target p99 <= 5 ms)")
+        print(
+            "status round trip (fresh connection each, while RUNNING): median "
+            + _span([r["rtt_med_ms"] for r in polled])
+            + " ms, p99 "
+            + _span([r["rtt_p99_ms"] for r in polled])
+            + " ms, max "
+            + _span([r["rtt_max_ms"] for r in polled])
+            + f" ms over {len(polled)} run(s) of "
+            f"{polled[0]['polls']:.0f} polls (target p99 <= 5 ms)"
+        )
 
 
 JS_DIR = Path(__file__).resolve().parents[1] / "tests" / "js"
@@ -303,8 +364,11 @@ JS_DIR = Path(__file__).resolve().parents[1] / "tests" / "js"
 def _start_live_view(tmp: Path) -> tuple[subprocess.Popen[str], subprocess.Popen[str], Path]:
     """`hydrod live` on a free port and the npm FoxgloveClient waiting for /hydrod/sample."""
     sock = tmp / "live.sock"
-    server = subprocess.Popen([sys.executable, "-m", "hydrod", "live", "--socket", str(sock),
-                               "--port", "0"], stderr=subprocess.PIPE, text=True)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "hydrod", "live", "--socket", str(sock), "--port", "0"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert server.stderr is not None
     line = server.stderr.readline()
     if "serving ws://" not in line:
@@ -312,8 +376,12 @@ def _start_live_view(tmp: Path) -> tuple[subprocess.Popen[str], subprocess.Popen
         raise SystemExit(f"hydrod live did not start: {line.strip()}")
     url = line.split("serving ", 1)[1].split()[0]
     # It subscribes when the daemon's channels are advertised, i.e. in the run's first cycles.
-    client = subprocess.Popen(["node", str(JS_DIR / "live-client.mjs"), url, "/hydrod/sample",
-                               "3"], stdout=subprocess.PIPE, text=True, cwd=JS_DIR)
+    client = subprocess.Popen(
+        ["node", str(JS_DIR / "live-client.mjs"), url, "/hydrod/sample", "3"],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=JS_DIR,
+    )
     return server, client, sock
 
 
@@ -325,16 +393,18 @@ def live_main(seconds: float, repeat: int = 1) -> None:
     rows: list[tuple[str, dict[str, float]]] = []
     received: list[dict[str, Any]] = []
     for i in range(repeat):  # alternating, so a slow phase of the VM hits both alike
-        print(f"running 10 Hz, live view off, for {seconds:g} s ({i + 1}/{repeat}) ...",
-              flush=True)
+        print(f"running 10 Hz, live view off, for {seconds:g} s ({i + 1}/{repeat}) ...", flush=True)
         rows.append(("10 Hz, live off", run_scenario(10, seconds, False)))
-        print(f"running 10 Hz, live view on + a client, for {seconds:g} s ({i + 1}/{repeat}) ...",
-              flush=True)
+        print(
+            f"running 10 Hz, live view on + a client, for {seconds:g} s ({i + 1}/{repeat}) ...",
+            flush=True,
+        )
         with tempfile.TemporaryDirectory(prefix="hydrod-bench-live-") as tmp:
             server, client, sock = _start_live_view(Path(tmp))
             try:
-                rows.append(("10 Hz, live + client", run_scenario(10, seconds, False,
-                                                                  live_socket=sock)))
+                rows.append(
+                    ("10 Hz, live + client", run_scenario(10, seconds, False, live_socket=sock))
+                )
                 out, _ = client.communicate(timeout=60)
                 lines = out.strip().splitlines()
                 if not lines or lines[0] != "subscribed":
@@ -351,18 +421,27 @@ def live_main(seconds: float, repeat: int = 1) -> None:
     pairs = [(rows[2 * i][1], rows[2 * i + 1][1]) for i in range(repeat)]
     late = [on["late_p99"] / off["late_p99"] for off, on in pairs]
     s2c = [on["s2c_p99"] / off["s2c_p99"] for off, on in pairs]
-    print(f"\nlive on + client / live off, per pair: lateness p99 {_span(late)}, "
-          f"S->C p99 {_span(s2c)}")
+    print(
+        f"\nlive on + client / live off, per pair: lateness p99 {_span(late)}, "
+        f"S->C p99 {_span(s2c)}"
+    )
     for (_, on), got in zip(pairs, received, strict=True):
         if not got["messages"]:
-            print(f"client received nothing of {on['cycles']:.0f} samples ({got['reason']})")
+            print(
+                f"client received nothing of {on['cycles']:.0f} samples ({got['reason']}, "
+                f"the topic advertised {got.get('advertised')} time(s))"
+            )
             continue
-        print(f"client received {got['messages']} of {on['cycles']:.0f} samples "
-              f"({got['distinct_cycles']} distinct cycles); latency ms p50 "
-              f"{got['latency_ms']['p50']:.1f}, p99 {got['latency_ms']['p99']:.1f}, max "
-              f"{got['latency_ms']['max']:.1f}")
-    print("(us; late = wake-up lateness, S->C = SYNC->VALVE_CMD; the bare link: the board "
-          "process and SYNC/read/VALVE_CMD only, same placement, PM QoS 0, 200 us final spin)")
+        print(
+            f"client received {got['messages']} of {on['cycles']:.0f} samples "
+            f"({got['distinct_cycles']} distinct cycles); latency ms p50 "
+            f"{got['latency_ms']['p50']:.1f}, p99 {got['latency_ms']['p99']:.1f}, max "
+            f"{got['latency_ms']['max']:.1f}"
+        )
+    print(
+        "(us; late = wake-up lateness, S->C = SYNC->VALVE_CMD; the bare link: the board "
+        "process and SYNC/read/VALVE_CMD only, same placement, PM QoS 0, 200 us final spin)"
+    )
 
 
 def _span(values: list[float]) -> str:
@@ -371,22 +450,40 @@ def _span(values: list[float]) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--seconds-10hz", type=float, default=30.0)
     ap.add_argument("--seconds-1khz", type=float, default=20.0)
-    ap.add_argument("--rates", default="10,1000",
-                    help="comma-separated loop rates to run, of 10 and 1000 (default: both)")
-    ap.add_argument("--board-cpu", choices=("other", "daemon"), default="other",
-                    help="where the board process runs: the other CPU, with the busy process "
-                         "(default), or the daemon's (at 1 kHz it then takes ~40%% of it)")
-    ap.add_argument("--service", action="store_true",
-                    help="the hydrod serve scenario instead (see the module docstring)")
+    ap.add_argument(
+        "--rates",
+        default="10,1000",
+        help="comma-separated loop rates to run, of 10 and 1000 (default: both)",
+    )
+    ap.add_argument(
+        "--board-cpu",
+        choices=("other", "daemon"),
+        default="other",
+        help="where the board process runs: the other CPU, with the busy process "
+        "(default), or the daemon's (at 1 kHz it then takes ~40%% of it)",
+    )
+    ap.add_argument(
+        "--service",
+        action="store_true",
+        help="the hydrod serve scenario instead (see the module docstring)",
+    )
     ap.add_argument("--seconds-service", type=float, default=60.0)
-    ap.add_argument("--repeat", type=int, default=1,
-                    help="--service / --live: alternating pairs of runs (without, with)")
-    ap.add_argument("--live", action="store_true",
-                    help="the live-view scenario instead (see the module docstring)")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="--service / --live: alternating pairs of runs (without, with)",
+    )
+    ap.add_argument(
+        "--live",
+        action="store_true",
+        help="the live-view scenario instead (see the module docstring)",
+    )
     args = ap.parse_args()
     if args.live:
         live_main(args.seconds_10hz, args.repeat)
@@ -402,33 +499,48 @@ def main() -> None:
         if rate not in rates:
             continue
         for busy in (False, True):
-            print(f"running {rate} Hz{' + busy core' if busy else ''} for {seconds:g} s "
-                  f"(board on the {args.board_cpu} CPU) ...", flush=True)
+            print(
+                f"running {rate} Hz{' + busy core' if busy else ''} for {seconds:g} s "
+                f"(board on the {args.board_cpu} CPU) ...",
+                flush=True,
+            )
             rows.append(run_scenario(rate, seconds, busy, args.board_cpu))
-    hdr = (f"{'scenario':<14}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}"
-           f"{'S->C p99':>10}{'S->S p99':>10}{'host p99':>10}{'comp med':>9}"
-           f"{'missed':>8}{'skipped':>8}{'miss %':>8}{'log call':>9}{'writer':>8}{'steady':>8}"
-           f"{'total':>7}{'MB/h':>7}")
+    hdr = (
+        f"{'scenario':<14}{'cycles':>8}{'late med':>10}{'p99':>9}{'max':>9}"
+        f"{'S->C p99':>10}{'S->S p99':>10}{'host p99':>10}{'comp med':>9}"
+        f"{'missed':>8}{'skipped':>8}{'miss %':>8}{'log call':>9}{'writer':>8}{'steady':>8}"
+        f"{'total':>7}{'MB/h':>7}"
+    )
     print()
     print(hdr)
-    print(f"{'':<14}{'':>8}{'us':>10}{'us':>9}{'us':>9}{'us':>10}{'us':>10}{'us':>10}{'us':>9}"
-          f"{'':>8}{'':>8}{'':>8}{'us/smp':>9}{'us/smp':>8}{'us/smp':>8}{'us/smp':>7}{'':>7}")
+    print(
+        f"{'':<14}{'':>8}{'us':>10}{'us':>9}{'us':>9}{'us':>10}{'us':>10}{'us':>10}{'us':>9}"
+        f"{'':>8}{'':>8}{'':>8}{'us/smp':>9}{'us/smp':>8}{'us/smp':>8}{'us/smp':>7}{'':>7}"
+    )
     for r in rows:
         name = f"{int(r['rate_hz'])} Hz{' busy' if r['busy'] else ''}"
-        print(f"{name:<14}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
-              f"{r['late_max']:>9.1f}{r['s2c_p99']:>10.1f}{r['s2s_p99']:>10.1f}"
-              f"{r['host_p99']:>10.1f}{r['compute_med']:>9.1f}{r['missed']:>8.0f}"
-              f"{r['skipped']:>8.0f}{r['missed_pct']:>8.3f}{r['log_call_us']:>9.1f}"
-              f"{r['writer_us']:>8.1f}{r['writer_steady_us']:>8.1f}"
-              f"{r['log_call_us'] + r['writer_steady_us']:>7.1f}"
-              f"{r['mb_per_h']:>7.2f}")
-    print("\nlog call = the loop's log_sample call as the loop timed it (mean); writer = the "
-          "writer thread's CPU per sample over the run, steady = between its first and last "
-          "flush (a long run: no file set-up or close); total = log call + steady")
-    print("S->C = SYNC->command, S->S = SYNC->sample (the board's reply), host = sample->command,"
-          " comp = sample->controller output (estimate, reference, MRAC step, safety)")
-    print("targets: 10 Hz p99 <= 100 us, max <= 2000 us; 1 kHz missed <= 0.1 %; "
-          "S->C p99 <= 1000 us; logging <= 50 us/sample, <= 10 MB/h")
+        print(
+            f"{name:<14}{r['cycles']:>8.0f}{r['late_med']:>10.1f}{r['late_p99']:>9.1f}"
+            f"{r['late_max']:>9.1f}{r['s2c_p99']:>10.1f}{r['s2s_p99']:>10.1f}"
+            f"{r['host_p99']:>10.1f}{r['compute_med']:>9.1f}{r['missed']:>8.0f}"
+            f"{r['skipped']:>8.0f}{r['missed_pct']:>8.3f}{r['log_call_us']:>9.1f}"
+            f"{r['writer_us']:>8.1f}{r['writer_steady_us']:>8.1f}"
+            f"{r['log_call_us'] + r['writer_steady_us']:>7.1f}"
+            f"{r['mb_per_h']:>7.2f}"
+        )
+    print(
+        "\nlog call = the loop's log_sample call as the loop timed it (mean); writer = the "
+        "writer thread's CPU per sample over the run, steady = between its first and last "
+        "flush (a long run: no file set-up or close); total = log call + steady"
+    )
+    print(
+        "S->C = SYNC->command, S->S = SYNC->sample (the board's reply), host = sample->command,"
+        " comp = sample->controller output (estimate, reference, MRAC step, safety)"
+    )
+    print(
+        "targets: 10 Hz p99 <= 100 us, max <= 2000 us; 1 kHz missed <= 0.1 %; "
+        "S->C p99 <= 1000 us; logging <= 50 us/sample, <= 10 MB/h"
+    )
 
 
 if __name__ == "__main__":

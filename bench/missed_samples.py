@@ -28,8 +28,9 @@ CASES = ((0.0, 1), (0.01, 1), (0.05, 1), (0.02, 2))
 SEEDS = (1, 2, 3)
 
 
-def run(cfg: HydrodConfig, plant: Any, n: int, p_miss: float, burst: int, command: str,
-        seed: int) -> tuple[float, float]:
+def run(
+    cfg: HydrodConfig, plant: Any, n: int, p_miss: float, burst: int, command: str, seed: int
+) -> tuple[float, float]:
     board = cfg.link.board  # type: ignore[union-attr]
     built = build_control(cfg)
     controller, reference = built.controller, built.reference
@@ -53,7 +54,7 @@ def run(cfg: HydrodConfig, plant: Any, n: int, p_miss: float, burst: int, comman
         y = round(plant.outputs(state).y_mm / quantum_mm) * quantum_mm
         w = controller.step(y0 + reference(k), y)
         errors.append(controller.telemetry()[e_index])
-    second = errors[len(errors) // 2:]
+    second = errors[len(errors) // 2 :]
     return math.sqrt(math.fsum(e * e for e in second) / len(second)), max(map(abs, errors))
 
 
@@ -67,8 +68,10 @@ def main() -> None:
         raise SystemExit(f"{args.config}: link.kind is {cfg.link.kind!r}; this needs a sim config")
     plant = cfg.link.board.plant.build()  # type: ignore[union-attr]
     n = round(args.seconds / cfg.period_s)
-    print(f"{args.config} ({cfg.link.board.plant.name} plant, "  # type: ignore[union-attr]
-          f"mode {cfg.controller.mode}), {n} cycles of {cfg.period_s} s, seeds {SEEDS}")
+    print(
+        f"{args.config} ({cfg.link.board.plant.name} plant, "  # type: ignore[union-attr]
+        f"mode {cfg.controller.mode}), {n} cycles of {cfg.period_s} s, seeds {SEEDS}"
+    )
     print("misses                   command   RMS e 2nd half (mm)        max |e| (mm)")
     for p_miss, burst in CASES:
         label = f"p {p_miss:.2f}, bursts of {burst}"

@@ -79,14 +79,19 @@ def wake_probe(seconds: float, busy: bool, qos: bool) -> dict[str, float]:
             spinner.join()
     stalls = late[late > STALL_US]
     phase = np.histogram(ends, bins=10, range=(0, 100))[0] if ends else np.zeros(10, int)
-    return {"median": float(np.median(late)), "p99": float(np.percentile(late, 99)),
-            "max": float(late.max()), "stalls": float(stalls.size),
-            "stall_ms": float(stalls.sum() / 1e3),
-            "phase_peak": float(phase.max() / max(stalls.size, 1))}
+    return {
+        "median": float(np.median(late)),
+        "p99": float(np.percentile(late, 99)),
+        "max": float(late.max()),
+        "stalls": float(stalls.size),
+        "stall_ms": float(stalls.sum() / 1e3),
+        "phase_peak": float(phase.max() / max(stalls.size, 1)),
+    }
 
 
-def bare_link(seconds: float, rate_hz: int = 1000, qos: bool = False,
-              busy_s: float = 0.0) -> dict[str, float]:
+def bare_link(
+    seconds: float, rate_hz: int = 1000, qos: bool = False, busy_s: float = 0.0
+) -> dict[str, float]:
     """SYNC -> SAMPLE -> VALVE_CMD at `rate_hz` against the board process, nothing else; also
     its wake-up lateness and SYNC->command time (median / p99 / max, us: the loop_timing
     service scenario's normaliser, at 10 Hz with `qos`, the PM QoS request, and `busy_s`,
@@ -137,33 +142,49 @@ def bare_link(seconds: float, rate_hz: int = 1000, qos: bool = False,
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         os.sched_setaffinity(0, cpus)
     late_us = np.asarray(lateness)
-    return {"cycles": float(i), "missed": float(missed), "skipped": float(skipped),
-            "pct": 100.0 * (missed + skipped) / max(i, 1),
-            "late_med": float(np.median(late_us)), "late_p99": float(np.percentile(late_us, 99)),
-            "late_max": float(late_us.max()), "s2c_p99": float(np.percentile(s2c, 99))}
+    return {
+        "cycles": float(i),
+        "missed": float(missed),
+        "skipped": float(skipped),
+        "pct": 100.0 * (missed + skipped) / max(i, 1),
+        "late_med": float(np.median(late_us)),
+        "late_p99": float(np.percentile(late_us, 99)),
+        "late_max": float(late_us.max()),
+        "s2c_p99": float(np.percentile(s2c, 99)),
+    }
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--seconds", type=float, default=10.0)
     args = ap.parse_args()
-    print(f"1. wake-up probe, 1 kHz, {args.seconds:g} s each (us; stalls: lateness > "
-          f"{STALL_US:g} us; phase peak: share of the stalls ending in the same tenth of a "
-          "100 ms period)")
-    print(f"{'other CPU':<10}{'PM QoS 0':<10}{'median':>8}{'p99':>8}{'max':>9}{'stalls':>8}"
-          f"{'total ms':>10}{'phase peak':>12}")
+    print(
+        f"1. wake-up probe, 1 kHz, {args.seconds:g} s each (us; stalls: lateness > "
+        f"{STALL_US:g} us; phase peak: share of the stalls ending in the same tenth of a "
+        "100 ms period)"
+    )
+    print(
+        f"{'other CPU':<10}{'PM QoS 0':<10}{'median':>8}{'p99':>8}{'max':>9}{'stalls':>8}"
+        f"{'total ms':>10}{'phase peak':>12}"
+    )
     for busy in (False, True):
         for qos in (False, True):
             r = wake_probe(args.seconds, busy, qos)
-            print(f"{'busy' if busy else 'idle':<10}{'yes' if qos else 'no':<10}"
-                  f"{r['median']:>8.1f}{r['p99']:>8.1f}{r['max']:>9.0f}{r['stalls']:>8.0f}"
-                  f"{r['stall_ms']:>10.1f}{r['phase_peak']:>12.2f}")
-    print(f"\n2. bare link at 1 kHz for {args.seconds:g} s (board process + SYNC/read/command "
-          "only)")
+            print(
+                f"{'busy' if busy else 'idle':<10}{'yes' if qos else 'no':<10}"
+                f"{r['median']:>8.1f}{r['p99']:>8.1f}{r['max']:>9.0f}{r['stalls']:>8.0f}"
+                f"{r['stall_ms']:>10.1f}{r['phase_peak']:>12.2f}"
+            )
+    print(
+        f"\n2. bare link at 1 kHz for {args.seconds:g} s (board process + SYNC/read/command only)"
+    )
     r = bare_link(args.seconds)
-    print(f"cycles {r['cycles']:.0f}, missed {r['missed']:.0f}, skipped {r['skipped']:.0f}: "
-          f"{r['pct']:.3f} % (the daemon's 1 kHz target: <= 0.1 %)")
+    print(
+        f"cycles {r['cycles']:.0f}, missed {r['missed']:.0f}, skipped {r['skipped']:.0f}: "
+        f"{r['pct']:.3f} % (the daemon's 1 kHz target: <= 0.1 %)"
+    )
 
 
 if __name__ == "__main__":

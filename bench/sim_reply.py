@@ -75,20 +75,30 @@ def run_one(transport: str, plant: str, cycles: int, period_s: float) -> dict[st
         # A distinct port, not only a group: python-can binds the wildcard address, so on
         # Linux every socket on a port hears every joined group's traffic.
         group, port = private_multicast_group(), private_udp_port()
-        tcfg: dict[str, Any] = {"kind": "can", "interface": "udp_multicast", "channel": group,
-                                "bus_kwargs": {"port": port}}
+        tcfg: dict[str, Any] = {
+            "kind": "can",
+            "interface": "udp_multicast",
+            "channel": group,
+            "bus_kwargs": {"port": port},
+        }
     else:
         master, slave = os.openpty()
         tty.setraw(slave)
         tcfg = {"kind": "serial", "port": os.ttyname(slave), "baud": 115200}
-    cfg = {"transport": tcfg, "plant": {"name": plant, "mass": "15kg"}, "y0_mm": 50.0,
-           "control_socket": ctl}
+    cfg = {
+        "transport": tcfg,
+        "plant": {"name": plant, "mass": "15kg"},
+        "y0_mm": 50.0,
+        "control_socket": ctl,
+    }
     (tmp / "sim.yaml").write_text(yaml.safe_dump(cfg))
     prof = os.environ.get("SIM_REPLY_PROFILE")
     pre = ["-m", "cProfile", "-o", f"{prof}-{transport}-{plant}.prof"] if prof else []
-    proc = subprocess.Popen([sys.executable, *pre, "-m", "sim_target", "--config",
-                             str(tmp / "sim.yaml")],
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, *pre, "-m", "sim_target", "--config", str(tmp / "sim.yaml")],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         _wait_ready(proc)
         link: Link
@@ -129,13 +139,17 @@ def run_one(transport: str, plant: str, cycles: int, period_s: float) -> dict[st
             os.close(slave)
     rtt_us.sort()
     return {
-        "transport": transport, "plant": plant, "cycles": cycles,
+        "transport": transport,
+        "plant": plant,
+        "cycles": cycles,
         "rtt_median_us": statistics.median(rtt_us),
-        "rtt_p99_us": rtt_us[int(0.99 * (len(rtt_us) - 1))], "rtt_max_us": rtt_us[-1],
+        "rtt_p99_us": rtt_us[int(0.99 * (len(rtt_us) - 1))],
+        "rtt_max_us": rtt_us[-1],
         "board_reply_mean_us": status["sync_reply_us_mean"],
         "board_reply_median_us": status["sync_reply_us_median"],
         "board_reply_max_us": status["sync_reply_us_max"],
-        "state": status["state"], "fault": status["fault"],
+        "state": status["state"],
+        "fault": status["fault"],
     }
 
 
@@ -145,21 +159,30 @@ def main() -> int:
     parser.add_argument("--period-s", type=float, default=0.1)
     parser.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
     args = parser.parse_args()
-    rows = [run_one(t, p, args.cycles, args.period_s)
-            for t in ("udp_multicast", "pty") for p in ("table1", "hydraulic")]
+    rows = [
+        run_one(t, p, args.cycles, args.period_s)
+        for t in ("udp_multicast", "pty")
+        for p in ("table1", "hydraulic")
+    ]
     if args.json:
         for row in rows:
             print(json.dumps(row))
         return 0
-    print(f"SYNC reply, {args.cycles} cycles at {1 / args.period_s:g} Hz "
-          f"(limit SYNC_REPLY_MAX_US = {SYNC_REPLY_MAX_US} us)")
-    print(f"{'transport':<14}{'plant':<10}{'rtt med':>10}{'rtt p99':>10}{'rtt max':>10}"
-          f"{'board med':>11}{'board mean':>12}{'board max':>11}  state")
+    print(
+        f"SYNC reply, {args.cycles} cycles at {1 / args.period_s:g} Hz "
+        f"(limit SYNC_REPLY_MAX_US = {SYNC_REPLY_MAX_US} us)"
+    )
+    print(
+        f"{'transport':<14}{'plant':<10}{'rtt med':>10}{'rtt p99':>10}{'rtt max':>10}"
+        f"{'board med':>11}{'board mean':>12}{'board max':>11}  state"
+    )
     for r in rows:
-        print(f"{r['transport']:<14}{r['plant']:<10}{r['rtt_median_us']:>8.0f}us"
-              f"{r['rtt_p99_us']:>8.0f}us{r['rtt_max_us']:>8.0f}us"
-              f"{r['board_reply_median_us']:>9.0f}us{r['board_reply_mean_us']:>10.0f}us"
-              f"{r['board_reply_max_us']:>9d}us  {r['state']} {r['fault']}")
+        print(
+            f"{r['transport']:<14}{r['plant']:<10}{r['rtt_median_us']:>8.0f}us"
+            f"{r['rtt_p99_us']:>8.0f}us{r['rtt_max_us']:>8.0f}us"
+            f"{r['board_reply_median_us']:>9.0f}us{r['board_reply_mean_us']:>10.0f}us"
+            f"{r['board_reply_max_us']:>9d}us  {r['state']} {r['fault']}"
+        )
     return 0
 
 

@@ -24,10 +24,7 @@ _NODE_NAME = {"host": "HOST", "board": "BOARD"}
 def _signal(f: Field | Bits, start_bit: int, length: int, signed: bool, receiver: str) -> str:
     sign = "-" if signed else "+"
     unit = getattr(f, "unit", "")
-    return (
-        f" SG_ {f.name} : {start_bit}|{length}@1{sign} (1,0) [{f.lo}|{f.hi}] "
-        f'"{unit}" {receiver}'
-    )
+    return f' SG_ {f.name} : {start_bit}|{length}@1{sign} (1,0) [{f.lo}|{f.hi}] "{unit}" {receiver}'
 
 
 def _status_comment() -> str:

@@ -33,8 +33,10 @@ class Calibration:
     """
 
     # Read by pydantic when a config validates this class as its section (no import here).
-    __pydantic_config__: ClassVar[dict[str, object]] = {"extra": "forbid",
-                                                        "use_attribute_docstrings": True}
+    __pydantic_config__: ClassVar[dict[str, object]] = {
+        "extra": "forbid",
+        "use_attribute_docstrings": True,
+    }
 
     encoder_mm_per_count: float = 0.001
     """encoder resolution, mm per count (default 1 µm)"""
@@ -52,12 +54,18 @@ class Calibration:
     def __post_init__(self) -> None:
         for name in ("encoder_mm_per_count", "pressure_full_scale_bar", "dac_full_scale_volts"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) \
-                    or not math.isfinite(value) or not value > 0:
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not math.isfinite(value)
+                or not value > 0
+            ):
                 raise CalibrationError(name, value, "must be a finite number > 0")
-        for name, lo, hi, why in (("encoder_zero_count", *_I32, "a 32-bit count"),
-                                  ("adc_bits", 8, 16, "u16 on the wire"),
-                                  ("dac_bits", 8, 16, "i16 on the wire")):
+        for name, lo, hi, why in (
+            ("encoder_zero_count", *_I32, "a 32-bit count"),
+            ("adc_bits", 8, 16, "u16 on the wire"),
+            ("dac_bits", 8, 16, "i16 on the wire"),
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
                 raise CalibrationError(name, value, "must be a whole number")

@@ -10,14 +10,17 @@ from collections.abc import Sequence
 
 from hydrod import __version__, commands
 
-CONFIG_HELP = ("YAML config; repeat to layer files (later ones override earlier ones key by "
-               "key, e.g. --config rig.yaml --config identified.yaml)")
+CONFIG_HELP = (
+    "YAML config; repeat to layer files (later ones override earlier ones key by "
+    "key, e.g. --config rig.yaml --config identified.yaml)"
+)
 
 
 def add_config_argument(parser: argparse.ArgumentParser, *, required: bool = True) -> None:
     """`--config FILE`, repeatable: every command that reads a config takes layered files."""
-    parser.add_argument("--config", action="append", required=required, metavar="FILE",
-                        help=CONFIG_HELP)
+    parser.add_argument(
+        "--config", action="append", required=required, metavar="FILE", help=CONFIG_HELP
+    )
 
 
 def config_source(paths: Sequence[str]) -> str:

@@ -75,8 +75,9 @@ __all__ = ["ConfigError", "HydrodConfig", "load_config", "parse_config"]
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True,
-                              use_attribute_docstrings=True)
+    model_config = ConfigDict(
+        extra="forbid", frozen=True, validate_default=True, use_attribute_docstrings=True
+    )
 
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -99,8 +100,9 @@ class _Lazy:
         cls: type[BaseModel] = getattr(importlib.import_module("sim_target.config"), self.name)
         return cls
 
-    def __get_pydantic_core_schema__(self, source: Any,
-                                     handler: GetCoreSchemaHandler) -> CoreSchema:
+    def __get_pydantic_core_schema__(
+        self, source: Any, handler: GetCoreSchemaHandler
+    ) -> CoreSchema:
         def validate(value: Any) -> Any:
             if value is None and self.optional:
                 return None
@@ -109,8 +111,9 @@ class _Lazy:
 
         return core_schema.no_info_plain_validator_function(validate)
 
-    def __get_pydantic_json_schema__(self, schema: CoreSchema,
-                                     handler: GetJsonSchemaHandler) -> JsonSchemaValue:
+    def __get_pydantic_json_schema__(
+        self, schema: CoreSchema, handler: GetJsonSchemaHandler
+    ) -> JsonSchemaValue:
         inner = handler(self.target_type().__pydantic_core_schema__)
         return {"anyOf": [inner, {"type": "null"}]} if self.optional else inner
 
@@ -155,8 +158,11 @@ class ReconnectConfig(_Model):
     @model_validator(mode="after")
     def _backoff_order(self) -> ReconnectConfig:
         if self.max_backoff_s < self.initial_backoff_s:
-            raise FieldError("max_backoff_s", self.max_backoff_s,
-                             f"must be >= initial_backoff_s ({self.initial_backoff_s})")
+            raise FieldError(
+                "max_backoff_s",
+                self.max_backoff_s,
+                f"must be >= initial_backoff_s ({self.initial_backoff_s})",
+            )
         return self
 
 
@@ -218,8 +224,11 @@ class SimLinkConfig(_LinkCommon):
     @classmethod
     def _no_transport(cls, v: Any) -> Any:
         if isinstance(v, Mapping) and "transport" in v:
-            raise FieldError("transport", v["transport"],
-                             "leave `transport` out: hydrod run picks it (link.transport)")
+            raise FieldError(
+                "transport",
+                v["transport"],
+                "leave `transport` out: hydrod run picks it (link.transport)",
+            )
         return v
 
 
@@ -266,8 +275,7 @@ class SquareReference(_RefCommon):
     """start with the high level (a step at t = 0)"""
 
     def trajectory(self, period_s: float) -> Reference:
-        return Square(self.amplitude_mm, self.period_s, self.offset_mm, self.start_high,
-                      period_s)
+        return Square(self.amplitude_mm, self.period_s, self.offset_mm, self.start_high, period_s)
 
     def range_mm(self, period_s: float, duration_s: float | None) -> tuple[float, float]:
         levels = (self.offset_mm, self.offset_mm + self.amplitude_mm)
@@ -355,8 +363,9 @@ class FileReference(_RefCommon):
             lines = self.path.read_text(encoding="utf-8").splitlines()
         except (OSError, UnicodeDecodeError) as exc:
             why = getattr(exc, "strerror", None) or str(exc)
-            raise ControlConfigError("reference.path", str(self.path),
-                                     f"cannot read: {why}", "path") from None
+            raise ControlConfigError(
+                "reference.path", str(self.path), f"cannot read: {why}", "path"
+            ) from None
         values = []
         for i, line in enumerate(lines, 1):
             text = line.split("#", 1)[0].strip()
@@ -365,8 +374,9 @@ class FileReference(_RefCommon):
             try:
                 values.append(float(text.split(",")[-1]))
             except ValueError:
-                raise ControlConfigError("reference.path", f"{self.path}:{i}",
-                                         f"not a number: {text!r}", "path") from None
+                raise ControlConfigError(
+                    "reference.path", f"{self.path}:{i}", f"not a number: {text!r}", "path"
+                ) from None
         return values
 
     def trajectory(self, period_s: float) -> Reference:
@@ -401,7 +411,11 @@ class TrapezoidReference(_RefCommon):
 
 
 ReferenceConfig = Annotated[
-    SquareReference | StepReference | SineReference | RampReference | TrapezoidReference
+    SquareReference
+    | StepReference
+    | SineReference
+    | RampReference
+    | TrapezoidReference
     | FileReference,
     Field(discriminator="kind"),
 ]
@@ -431,7 +445,8 @@ class SafetyConfig(_Model):
     missed_sample_budget: int = Field(default=3, ge=1)
     """this many consecutive missed samples is a fault"""
     missed_sample_command: Literal["null", "hold"] = Field(
-        default="null", json_schema_extra=_also_null)
+        default="null", json_schema_extra=_also_null
+    )
     """hydrod run's valve command for a cycle without a SAMPLE: null (no fresh measurement, no
     drive) or hold (the previous command, a ZOH)"""
     overrun_budget: int = Field(default=10, ge=1)
@@ -455,8 +470,11 @@ class SafetyConfig(_Model):
     @model_validator(mode="after")
     def _limits_order(self) -> SafetyConfig:
         if not self.position_min_mm < self.position_max_mm:
-            raise FieldError("position_min_mm", self.position_min_mm,
-                             f"must be < position_max_mm ({self.position_max_mm})")
+            raise FieldError(
+                "position_min_mm",
+                self.position_min_mm,
+                f"must be < position_max_mm ({self.position_max_mm})",
+            )
         return self
 
 
@@ -516,8 +534,13 @@ class SchedulingConfig(_Model):
 
 
 def _is_period(value: Any) -> bool:
-    return (isinstance(value, int | float) and not isinstance(value, bool)
-            and math.isfinite(value) and 0 < value <= 10)
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and 0 < value <= 10
+    )
+
 
 service_config.bind_forward_refs(globals())
 
@@ -554,7 +577,8 @@ class HydrodConfig(_Model):
     """the live view: the daemon feeds `hydrod live` (a separate process that serves the
     Foxglove WebSocket protocol) over a Unix socket"""
     experiments: dict[service_config.ExperimentName, service_config.ExperimentConfig] = Field(
-        default_factory=dict)
+        default_factory=dict
+    )
     """what `hydrod ctl start NAME` runs under hydrod serve (the top level is the experiment
     `default`)"""
     service: service_config.ServiceConfig = service_config.ServiceConfig()
@@ -605,27 +629,42 @@ class HydrodConfig(_Model):
     def _cross_checks(self) -> HydrodConfig:
         t = self.link.sample_timeout_s
         if t is not None and t >= self.loop_period_s:
-            raise FieldError("link.sample_timeout_s", t,
-                             f"must be < the loop period ({self.loop_period_s:g} s): a sample "
-                             "may not be awaited into the next cycle")
+            raise FieldError(
+                "link.sample_timeout_s",
+                t,
+                f"must be < the loop period ({self.loop_period_s:g} s): a sample "
+                "may not be awaited into the next cycle",
+            )
         if isinstance(self.link, SimLinkConfig):
             board_period = self.link.board.sample_period_s
             if abs(board_period - self.period_s) > 1e-12:
-                raise FieldError("link.board.sample_period_s", board_period,
-                                 f"must equal period_s ({self.period_s})")
+                raise FieldError(
+                    "link.board.sample_period_s",
+                    board_period,
+                    f"must equal period_s ({self.period_s})",
+                )
         if self.time_scale != 1.0 and not (
             isinstance(self.link, SimLinkConfig) and self.link.board.timing == "lockstep"
         ):
-            raise FieldError("time_scale", self.time_scale,
-                             "!= 1 needs link.kind 'sim' with link.board.timing 'lockstep' (a "
-                             "real-time plant cannot be sped up)")
+            raise FieldError(
+                "time_scale",
+                self.time_scale,
+                "!= 1 needs link.kind 'sim' with link.board.timing 'lockstep' (a "
+                "real-time plant cannot be sped up)",
+            )
         if self.scheduling.busy_wait_s >= self.loop_period_s:
-            raise FieldError("scheduling.busy_wait_s", self.scheduling.busy_wait_s,
-                             f"must be < the loop period ({self.loop_period_s:g} s)")
+            raise FieldError(
+                "scheduling.busy_wait_s",
+                self.scheduling.busy_wait_s,
+                f"must be < the loop period ({self.loop_period_s:g} s)",
+            )
         if self.safety.max_valve_volts > self.calibration.dac_full_scale_volts:
-            raise FieldError("safety.max_valve_volts", self.safety.max_valve_volts,
-                             "exceeds the DAC full scale calibration.dac_full_scale_volts "
-                             f"({self.calibration.dac_full_scale_volts:g})")
+            raise FieldError(
+                "safety.max_valve_volts",
+                self.safety.max_valve_volts,
+                "exceeds the DAC full scale calibration.dac_full_scale_volts "
+                f"({self.calibration.dac_full_scale_volts:g})",
+            )
         if not isinstance(self.reference, FileReference):  # a file is read when the run starts
             try:
                 self.reference.trajectory(self.period_s)
@@ -634,17 +673,19 @@ class HydrodConfig(_Model):
         board = self.board
         stroke = self.safety.stroke_mm
         if board is not None and stroke is not None and abs(stroke - board.stroke_mm) > 1e-9:
-            raise FieldError("safety.stroke_mm", stroke,
-                             f"must equal the virtual board plant's stroke ({board.stroke_mm:g} "
-                             "mm), or be left out")
+            raise FieldError(
+                "safety.stroke_mm",
+                stroke,
+                f"must equal the virtual board plant's stroke ({board.stroke_mm:g} "
+                "mm), or be left out",
+            )
         return self
 
 
 # ---- loading ---------------------------------------------------------------------------------
 
 
-def parse_config(data: Any, source: str = "<config>", layers: Layers | None = None
-                 ) -> HydrodConfig:
+def parse_config(data: Any, source: str = "<config>", layers: Layers | None = None) -> HydrodConfig:
     """Validate an already-parsed mapping; raises ConfigError with one issue per problem."""
     config: HydrodConfig = validate(HydrodConfig, data, source, layers)
     return config
@@ -688,9 +729,12 @@ def effective_data(cfg: HydrodConfig) -> dict[str, Any]:
 
 def controller_params(cfg: HydrodConfig) -> ControllerParams:
     """The controller section bound to this loop: period, encoder quantum, valve clamp."""
-    return ControllerParams.bind(cfg.controller, sample_period_s=cfg.period_s,
-                                 encoder_quantum_mm=cfg.calibration.encoder_mm_per_count,
-                                 max_valve_volts=cfg.safety.max_valve_volts)
+    return ControllerParams.bind(
+        cfg.controller,
+        sample_period_s=cfg.period_s,
+        encoder_quantum_mm=cfg.calibration.encoder_mm_per_count,
+        max_valve_volts=cfg.safety.max_valve_volts,
+    )
 
 
 def make_controller_for(cfg: HydrodConfig) -> Any:
@@ -748,19 +792,30 @@ def _margin_issues(cfg: HydrodConfig) -> list[Issue]:
     s = cfg.safety
     lo, hi, stroke = s.position_min_mm, s.position_max_mm, cfg.stroke_mm
     step_mm = s.max_speed_mm_s * cfg.period_s
-    why = (f"less than the {step_mm:g} mm a rod at safety.max_speed_mm_s ({s.max_speed_mm_s:g} "
-           f"mm/s) travels in one period ({cfg.period_s:g} s): the end stop could be hit "
-           "between two samples")
+    why = (
+        f"less than the {step_mm:g} mm a rod at safety.max_speed_mm_s ({s.max_speed_mm_s:g} "
+        f"mm/s) travels in one period ({cfg.period_s:g} s): the end stop could be hit "
+        "between two samples"
+    )
     issues = []
     if hi > stroke:
-        issues.append(Issue("safety.position_max_mm", hi,
-                            f"beyond the end stop at the stroke ({stroke:g} mm)"))
+        issues.append(
+            Issue(
+                "safety.position_max_mm", hi, f"beyond the end stop at the stroke ({stroke:g} mm)"
+            )
+        )
     elif stroke - hi < step_mm:
-        issues.append(Issue("safety.position_max_mm", hi,
-                            f"{stroke - hi:g} mm from the end stop at {stroke:g} mm: {why}"))
+        issues.append(
+            Issue(
+                "safety.position_max_mm",
+                hi,
+                f"{stroke - hi:g} mm from the end stop at {stroke:g} mm: {why}",
+            )
+        )
     if lo < step_mm:
-        issues.append(Issue("safety.position_min_mm", lo,
-                            f"{lo:g} mm from the end stop at 0 mm: {why}"))
+        issues.append(
+            Issue("safety.position_min_mm", lo, f"{lo:g} mm from the end stop at 0 mm: {why}")
+        )
     return issues
 
 
@@ -772,36 +827,47 @@ def _check_reference(cfg: HydrodConfig, out: RigChecks) -> None:
         make_reference(cfg)
         rmin, rmax = cfg.reference.range_mm(cfg.period_s, cfg.duration_s)
     except ControlConfigError as exc:
-        out.errors.append(Issue(f"reference.{exc.field or exc.parameter}", exc.value,
-                                exc.reason))
+        out.errors.append(Issue(f"reference.{exc.field or exc.parameter}", exc.value, exc.reason))
         return
     span = f"r from {rmin:g} to {rmax:g} mm"
     limits = f"the soft limits [{lo:g}, {hi:g}] mm"
     board = cfg.board
     where = "link.board" if isinstance(cfg.link, SimLinkConfig) else "sim"
     if board is not None and not lo <= board.y0_mm <= hi:
-        out.errors.append(Issue(f"{where}.y0_mm", board.y0_mm,
-                                f"the virtual board starts outside {limits}"))
+        out.errors.append(
+            Issue(f"{where}.y0_mm", board.y0_mm, f"the virtual board starts outside {limits}")
+        )
     if not cfg.reference.relative_to_start:
         if rmin < lo or rmax > hi:
             out.errors.append(Issue("reference", _Range(rmin, rmax), f"{span}: outside {limits}"))
     elif rmax - rmin > hi - lo:
-        out.errors.append(Issue("reference", _Range(rmin, rmax),
-                                f"{span} spans {rmax - rmin:g} mm, more than the "
-                                f"{hi - lo:g} mm between {limits}: no start position keeps it "
-                                "inside them"))
+        out.errors.append(
+            Issue(
+                "reference",
+                _Range(rmin, rmax),
+                f"{span} spans {rmax - rmin:g} mm, more than the "
+                f"{hi - lo:g} mm between {limits}: no start position keeps it "
+                "inside them",
+            )
+        )
     elif board is not None and lo <= board.y0_mm <= hi:
         y0 = board.y0_mm
         if y0 + rmin < lo or y0 + rmax > hi:
-            out.errors.append(Issue("reference", _Range(rmin, rmax),
-                                    f"relative to the start at {where}.y0_mm = {y0:g} mm it "
-                                    f"reaches {y0 + rmin:g} to {y0 + rmax:g} mm, outside "
-                                    f"{limits}"))
+            out.errors.append(
+                Issue(
+                    "reference",
+                    _Range(rmin, rmax),
+                    f"relative to the start at {where}.y0_mm = {y0:g} mm it "
+                    f"reaches {y0 + rmin:g} to {y0 + rmax:g} mm, outside "
+                    f"{limits}",
+                )
+            )
     elif board is None:
         out.warnings.append(
             f"reference: relative to the start position, {span}: it stays inside {limits} "
             f"only if the rod starts between {lo - rmin:g} and {hi - rmax:g} mm; from a start "
-            f"below {lo - rmin:g} mm or above {hi - rmax:g} mm it leaves them (SOFT_LIMIT)")
+            f"below {lo - rmin:g} mm or above {hi - rmax:g} mm it leaves them (SOFT_LIMIT)"
+        )
 
 
 def checked(layers: Layers) -> tuple[HydrodConfig, list[str]]:

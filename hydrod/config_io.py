@@ -103,8 +103,9 @@ class Issue:
 _NO_VALUE: Any = object()
 
 
-def file_issue(message: str, source: str | None = None, line: int | None = None,
-               column: int | None = None) -> Issue:
+def file_issue(
+    message: str, source: str | None = None, line: int | None = None, column: int | None = None
+) -> Issue:
     """An issue about the file itself, not one of its fields."""
     return Issue("", _NO_VALUE, message, source, line, column)
 
@@ -121,8 +122,7 @@ class ConfigError(ValueError):
 
     def as_json(self) -> dict[str, Any]:
         """The JSON error document of `check-config --json`."""
-        return {"valid": False, "source": self.source,
-                "errors": [i.as_json() for i in self.issues]}
+        return {"valid": False, "source": self.source, "errors": [i.as_json() for i in self.issues]}
 
 
 class FieldError(ValueError):
@@ -194,16 +194,16 @@ class _Loader(yaml.SafeLoader):
         event = self.peek_event()  # type: ignore[no-untyped-call]
         self._depth += 1
         if self._depth > MAX_DEPTH:
-            raise _Refused(f"nesting deeper than {MAX_DEPTH} levels (a config has 5)",
-                           event.start_mark)
+            raise _Refused(
+                f"nesting deeper than {MAX_DEPTH} levels (a config has 5)", event.start_mark
+            )
         try:
             node: yaml.Node = super().compose_node(parent, index)  # type: ignore[misc,assignment]
         finally:
             self._depth -= 1
         if isinstance(event, yaml.AliasEvent):
             if id(node) not in self._sizes:  # its anchor's node is still being composed
-                raise _Refused("a recursive alias (a node that contains itself)",
-                               event.start_mark)
+                raise _Refused("a recursive alias (a node that contains itself)", event.start_mark)
         else:
             self._count(node)
         return node
@@ -223,12 +223,18 @@ class _Loader(yaml.SafeLoader):
         for child in children:
             size += self._sizes[id(child)]  # composed (and counted) before their parent
         if size > MAX_NODES:
-            raise _Refused(f"the document expands to more than {MAX_NODES} values (aliases "
-                           "counted at every use)", node.start_mark)
+            raise _Refused(
+                f"the document expands to more than {MAX_NODES} values (aliases "
+                "counted at every use)",
+                node.start_mark,
+            )
         self._sizes[key] = size
 
-    def construct_mapping(self, node: yaml.MappingNode,  # type: ignore[override]
-                          deep: bool = False) -> dict[Any, Any]:
+    def construct_mapping(
+        self,
+        node: yaml.MappingNode,  # type: ignore[override]
+        deep: bool = False,
+    ) -> dict[Any, Any]:
         seen: dict[Any, yaml.Mark] = {}
         for key_node, _ in node.value:
             if key_node.tag == "tag:yaml.org,2002:merge":
@@ -239,9 +245,11 @@ class _Loader(yaml.SafeLoader):
             except TypeError:
                 continue  # an unhashable key: the constructor reports it
             if first is not None:
-                raise _Refused(f"duplicate key {key!r} at line {key_node.start_mark.line + 1} "
-                               f"(first at line {first.line + 1}): give each key once",
-                               key_node.start_mark)
+                raise _Refused(
+                    f"duplicate key {key!r} at line {key_node.start_mark.line + 1} "
+                    f"(first at line {first.line + 1}): give each key once",
+                    key_node.start_mark,
+                )
             seen[key] = key_node.start_mark
         return super().construct_mapping(node, deep=deep)  # type: ignore[no-untyped-call]
 
@@ -266,22 +274,36 @@ def _read_text(path: Path) -> str:
         with path.open("rb") as f:
             raw = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
-        raise ConfigError(str(path), [file_issue(f"cannot read the file: "
-                                                 f"{exc.strerror or exc}")]) from None
+        raise ConfigError(
+            str(path), [file_issue(f"cannot read the file: {exc.strerror or exc}")]
+        ) from None
     if len(raw) > MAX_FILE_BYTES:
-        raise ConfigError(str(path), [file_issue(
-            f"larger than {MAX_FILE_BYTES // 1024} KiB: not a config file")])
+        raise ConfigError(
+            str(path), [file_issue(f"larger than {MAX_FILE_BYTES // 1024} KiB: not a config file")]
+        )
     nul = raw.find(b"\0")
     if nul >= 0:
-        raise ConfigError(str(path), [file_issue(
-            f"binary data (a NUL byte at offset {nul}): not a YAML text file",
-            line=raw.count(b"\n", 0, nul) + 1)])
+        raise ConfigError(
+            str(path),
+            [
+                file_issue(
+                    f"binary data (a NUL byte at offset {nul}): not a YAML text file",
+                    line=raw.count(b"\n", 0, nul) + 1,
+                )
+            ],
+        )
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise ConfigError(str(path), [file_issue(
-            f"not UTF-8 text: byte 0x{raw[exc.start]:02x} at offset {exc.start}",
-            line=raw.count(b"\n", 0, exc.start) + 1)]) from None
+        raise ConfigError(
+            str(path),
+            [
+                file_issue(
+                    f"not UTF-8 text: byte 0x{raw[exc.start]:02x} at offset {exc.start}",
+                    line=raw.count(b"\n", 0, exc.start) + 1,
+                )
+            ],
+        ) from None
 
 
 def read_yaml(path: str | Path) -> tuple[Any, dict[Loc, int]]:
@@ -293,9 +315,17 @@ def read_yaml(path: str | Path) -> tuple[Any, dict[Loc, int]]:
         loader = _Loader(text)
     except yaml.reader.ReaderError as exc:  # a character YAML does not allow in a document
         line = text.count("\n", 0, exc.position) + 1
-        raise ConfigError(str(p), [file_issue(
-            f"YAML syntax error: character #x{exc.character:04x} at offset {exc.position} is "
-            "not allowed in YAML (a control character)", line=line)]) from None
+        raise ConfigError(
+            str(p),
+            [
+                file_issue(
+                    f"YAML syntax error: character #x{exc.character:04x} at offset {exc.position} "
+                    "is "
+                    "not allowed in YAML (a control character)",
+                    line=line,
+                )
+            ],
+        ) from None
     try:
         node = loader.get_single_node()
         lines: dict[Loc, int] = {}
@@ -307,8 +337,11 @@ def read_yaml(path: str | Path) -> tuple[Any, dict[Loc, int]]:
         mark = getattr(exc, "problem_mark", None)
         problem = getattr(exc, "problem", None) or str(exc)
         kind = "refused" if isinstance(exc, _Refused) else "YAML syntax error"
-        issue = file_issue(f"{kind}: {problem}", line=mark.line + 1 if mark else None,
-                           column=mark.column + 1 if mark else None)
+        issue = file_issue(
+            f"{kind}: {problem}",
+            line=mark.line + 1 if mark else None,
+            column=mark.column + 1 if mark else None,
+        )
         raise ConfigError(str(p), [issue]) from None
     finally:
         loader.dispose()
@@ -358,8 +391,18 @@ def read_layers(paths: str | Path | Sequence[str | Path]) -> Layers:
         if data is None:
             data = {}
         if not isinstance(data, Mapping):
-            raise ConfigError(str(p), [Issue("(top level)", _type_name(data),
-                                             "must be a mapping of config keys", str(p), 1)])
+            raise ConfigError(
+                str(p),
+                [
+                    Issue(
+                        "(top level)",
+                        _type_name(data),
+                        "must be a mapping of config keys",
+                        str(p),
+                        1,
+                    )
+                ],
+            )
         for loc in [loc for loc in layers.origin if loc and loc[0] in data]:
             del layers.origin[loc]  # replaced wholesale unless both are mappings: re-added below
         for loc, line in lines.items():
@@ -369,8 +412,13 @@ def read_layers(paths: str | Path | Sequence[str | Path]) -> Layers:
 
 
 def _type_name(value: Any) -> str:
-    return {list: "a list", str: "a string", int: "a number", float: "a number",
-            bool: "a boolean"}.get(type(value), type(value).__name__)
+    return {
+        list: "a list",
+        str: "a string",
+        int: "a number",
+        float: "a number",
+        bool: "a boolean",
+    }.get(type(value), type(value).__name__)
 
 
 # ---- pydantic errors -> issues ---------------------------------------------------------------
@@ -430,8 +478,7 @@ class _Walk:
             # A discriminated union: pydantic puts the member's tag into the location.
             members = [m for m in typing.get_args(tp) if _tag_of(_unwrap(m))]
             chosen = next((m for m in members if item in _tag_of(_unwrap(m))), None)
-            if chosen is not None and not (isinstance(self.node, Mapping)
-                                           and item in self.node):
+            if chosen is not None and not (isinstance(self.node, Mapping) and item in self.node):
                 self.tp = chosen
                 return
         self.parts.append(item)
@@ -448,8 +495,11 @@ class _Walk:
             self.tp = None
         if isinstance(self.node, Mapping):
             self.node = self.node.get(item)
-        elif isinstance(self.node, list | tuple) and isinstance(item, int) \
-                and -len(self.node) <= item < len(self.node):
+        elif (
+            isinstance(self.node, list | tuple)
+            and isinstance(item, int)
+            and -len(self.node) <= item < len(self.node)
+        ):
             self.node = self.node[item]
         else:
             self.node = None
@@ -466,8 +516,7 @@ class _Walk:
         return sorted(fields_) if fields_ is not None else []
 
 
-_OPS = {"less_than_equal": "<=", "less_than": "<", "greater_than": ">",
-        "greater_than_equal": ">="}
+_OPS = {"less_than_equal": "<=", "less_than": "<", "greater_than": ">", "greater_than_equal": ">="}
 
 
 def _bound(value: Any) -> str:
@@ -507,8 +556,9 @@ def _did_you_mean(key: str, known: list[str]) -> str | None:
     return extended[0] if len(extended) == 1 else None
 
 
-def issues_from(exc: ValidationError, data: Any, root: Any,
-                layers: Layers | None = None, prefix: Loc = ()) -> list[Issue]:
+def issues_from(
+    exc: ValidationError, data: Any, root: Any, layers: Layers | None = None, prefix: Loc = ()
+) -> list[Issue]:
     """One `Issue` per pydantic error of validating `data` as `root` (a model type).
 
     `prefix` is where `data` sits in the file (`('sim',)` for a board section); `layers` gives
@@ -531,7 +581,8 @@ def issues_from(exc: ValidationError, data: Any, root: Any,
                 parent.step(item)
             close = _did_you_mean(key, parent.known_keys())
             message = "unknown key (not a field of this section)" + (
-                f"; did you mean '{close}'?" if close else "")
+                f"; did you mean '{close}'?" if close else ""
+            )
         elif kind in ("union_tag_invalid", "union_tag_not_found"):
             key = str((err.get("ctx") or {}).get("discriminator", "kind")).strip("'")
             path = key if path == "(top level)" else f"{path}.{key}"
@@ -577,13 +628,20 @@ class _Shown:
         return self.text
 
 
-def validate(model: type[Any], data: Any, source: str, layers: Layers | None = None,
-             prefix: Loc = (), error: type[ConfigError] = ConfigError) -> Any:
+def validate(
+    model: type[Any],
+    data: Any,
+    source: str,
+    layers: Layers | None = None,
+    prefix: Loc = (),
+    error: type[ConfigError] = ConfigError,
+) -> Any:
     """`model.model_validate(data)`, with every error as an `Issue` in one `error`."""
     if not isinstance(data, Mapping):
         where = ".".join(str(p) for p in prefix) or "(top level)"
-        raise error(source, [Issue(where, _Shown(_type_name(data)),
-                                   "must be a mapping of config keys")])
+        raise error(
+            source, [Issue(where, _Shown(_type_name(data)), "must be a mapping of config keys")]
+        )
     try:
         return model.model_validate(data)
     except ValidationError as exc:

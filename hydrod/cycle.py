@@ -126,51 +126,74 @@ class SampleRecord:
     """One control cycle as logged on /hydrod/sample (hydrod/logs/SCHEMA.md is generated from
     this class: add a field here, set it where the record is produced, and it is logged)."""
 
-    cycle: int = logged("integer", "", "cycle index since the loop started (skipped deadlines "
-                        "counted)")
+    cycle: int = logged(
+        "integer", "", "cycle index since the loop started (skipped deadlines counted)"
+    )
     seq: int = logged("integer", "", "SYNC sequence number (cycle mod 256)")
     t_mono_ns: int = logged("integer", "ns", "host monotonic time of the SYNC")
-    host_state: int = logged("integer", "", "the host's lifecycle state after this cycle",
-                             enum=State)
-    t_board_us: int | None = logged("integer", "us", "board latch time (wraps at 2^32)",
-                                    optional=True)
-    encoder_count: int | None = logged("integer", "counts", "raw encoder count",
-                                       optional=True)
+    host_state: int = logged(
+        "integer", "", "the host's lifecycle state after this cycle", enum=State
+    )
+    t_board_us: int | None = logged(
+        "integer", "us", "board latch time (wraps at 2^32)", optional=True
+    )
+    encoder_count: int | None = logged("integer", "counts", "raw encoder count", optional=True)
     p_a_raw: int | None = logged("integer", "counts", "raw ADC of port A", optional=True)
     p_b_raw: int | None = logged("integer", "counts", "raw ADC of port B", optional=True)
-    status: int | None = logged("integer", "", "SAMPLE status bits (PROTOCOL.md)",
-                                optional=True)
-    board_fault: int | None = logged("integer", "", "the SAMPLE's fault code",
-                                     enum=FaultCode, optional=True)
-    sample_seq: int | None = logged("integer", "", "the SAMPLE's own seq (differs from seq "
-                                    "only on a SEQUENCE fault)", optional=True)
-    y_mm: float | None = logged("number", "mm", "position from encoder_count (the "
-                                "controller's input)", optional=True)
-    v_mm_s: float | None = logged("number", "mm/s", "velocity estimate (display)",
-                                  decimals=4, optional=True)
-    p_a_bar: float | None = logged("number", "bar", "port A pressure (display)", decimals=4,
-                                   optional=True)
-    p_b_bar: float | None = logged("number", "bar", "port B pressure (display)", decimals=4,
-                                   optional=True)
-    control: Telemetry | None = nested("the controller's telemetry (absent when it did not "
-                                       "run)")
+    status: int | None = logged("integer", "", "SAMPLE status bits (PROTOCOL.md)", optional=True)
+    board_fault: int | None = logged(
+        "integer", "", "the SAMPLE's fault code", enum=FaultCode, optional=True
+    )
+    sample_seq: int | None = logged(
+        "integer",
+        "",
+        "the SAMPLE's own seq (differs from seq only on a SEQUENCE fault)",
+        optional=True,
+    )
+    y_mm: float | None = logged(
+        "number", "mm", "position from encoder_count (the controller's input)", optional=True
+    )
+    v_mm_s: float | None = logged(
+        "number", "mm/s", "velocity estimate (display)", decimals=4, optional=True
+    )
+    p_a_bar: float | None = logged(
+        "number", "bar", "port A pressure (display)", decimals=4, optional=True
+    )
+    p_b_bar: float | None = logged(
+        "number", "bar", "port B pressure (display)", decimals=4, optional=True
+    )
+    control: Telemetry | None = nested("the controller's telemetry (absent when it did not run)")
     dac_counts: int = logged("integer", "counts", "the VALVE_CMD sent (0 = null)", default=0)
-    lateness_us: float = logged("number", "us", "wake-up lateness of this cycle", decimals=1,
-                                default=0.0)
-    sync_to_sample_us: float | None = logged("number", "us", "SYNC to SAMPLE received",
-                                             decimals=1, optional=True)
-    compute_us: float | None = logged("number", "us", "SAMPLE received to command ready",
-                                      decimals=1, optional=True)
-    sync_to_cmd_us: float = logged("number", "us", "SYNC to VALVE_CMD sent", decimals=1,
-                                   default=0.0)
-    fault_code: int = logged("integer", "", "latched fault reason after this cycle (0 = none)",
-                             enum=FaultReason, default=0)
+    lateness_us: float = logged(
+        "number", "us", "wake-up lateness of this cycle", decimals=1, default=0.0
+    )
+    sync_to_sample_us: float | None = logged(
+        "number", "us", "SYNC to SAMPLE received", decimals=1, optional=True
+    )
+    compute_us: float | None = logged(
+        "number", "us", "SAMPLE received to command ready", decimals=1, optional=True
+    )
+    sync_to_cmd_us: float = logged(
+        "number", "us", "SYNC to VALVE_CMD sent", decimals=1, default=0.0
+    )
+    fault_code: int = logged(
+        "integer",
+        "",
+        "latched fault reason after this cycle (0 = none)",
+        enum=FaultReason,
+        default=0,
+    )
     missed: int = logged("integer", "", "no SAMPLE this cycle (0/1)", default=0)
 
 
 #: Fields of the record that replay does not reproduce: they measure the host, not the control.
-TIMING_FIELDS: tuple[str, ...] = ("t_mono_ns", "lateness_us", "sync_to_sample_us", "compute_us",
-                                  "sync_to_cmd_us")
+TIMING_FIELDS: tuple[str, ...] = (
+    "t_mono_ns",
+    "lateness_us",
+    "sync_to_sample_us",
+    "compute_us",
+    "sync_to_cmd_us",
+)
 
 
 def sample_layout(controller: Controller | None) -> Layout:
@@ -196,12 +219,15 @@ def sample_fields_markdown() -> str:
     pid_only = [f.name for f in pid.fields if f.name not in both.by_name]
     mrac_only = [f.name for f in both.fields if f.name not in pid.by_name]
     rows = [r for r in pid.markdown_table().splitlines()[2:] if r.split("`")[1] in pid_only]
-    return (both.markdown_table()
-            + "\nThe MRAC's θ̂ has 3 entries in mode none, 7 in static and coulomb, 10 in both "
-            "(`theta_0` .. `theta_9`). In mode `pid` these fields are absent: "
-            + ", ".join(f"`{n}`" for n in mrac_only if not n.startswith("theta_"))
-            + " and the θ̂ entries; the PID logs instead:\n\n"
-            + "\n".join(pid.markdown_table().splitlines()[:2] + rows) + "\n")
+    return (
+        both.markdown_table()
+        + "\nThe MRAC's θ̂ has 3 entries in mode none, 7 in static and coulomb, 10 in both "
+        "(`theta_0` .. `theta_9`). In mode `pid` these fields are absent: "
+        + ", ".join(f"`{n}`" for n in mrac_only if not n.startswith("theta_"))
+        + " and the θ̂ entries; the PID logs instead:\n\n"
+        + "\n".join(pid.markdown_table().splitlines()[:2] + rows)
+        + "\n"
+    )
 
 
 class AnyControllerLayout:
@@ -227,9 +253,13 @@ class AnyControllerLayout:
 
     @staticmethod
     def _layout(telemetry: type | None, n_theta: int) -> Layout:
-        return Layout(SampleRecord, title=SAMPLE_SCHEMA_NAME, description="",
-                      nested_types={"control": telemetry},
-                      sizes={"theta": n_theta} if n_theta else {})
+        return Layout(
+            SampleRecord,
+            title=SAMPLE_SCHEMA_NAME,
+            description="",
+            nested_types={"control": telemetry},
+            sizes={"theta": n_theta} if n_theta else {},
+        )
 
     def json_schema(self) -> dict[str, Any]:
         """The channel's JSON schema: every controller's fields, none of them required."""
@@ -239,8 +269,11 @@ class AnyControllerLayout:
         mrac = self._layout(MracTelemetry, MAX_THETA).json_schema()
         pid = self._layout(PidTelemetry, 0).json_schema()
         props = {**pid["properties"], **mrac["properties"]}
-        return {**mrac, "properties": {n: props[n] for n in self.names},
-                "required": [n for n in mrac["required"] if n in props]}
+        return {
+            **mrac,
+            "properties": {n: props[n] for n in self.names},
+            "required": [n for n in mrac["required"] if n in props],
+        }
 
     def flatten(self, record: SampleRecord) -> dict[str, int | float]:
         control = record.control
@@ -318,8 +351,9 @@ _BUS_FAULTS: dict[str, FaultReason] = {
 }
 #: Bus inputs that are reported (bus_anomaly) and never a fault: host frames the board changes
 #: nothing for (module docstring), so a fault on them would let any node stop the run.
-_BUS_REPORTED: frozenset[str] = frozenset({"foreign_malformed", "foreign_hello",
-                                           "foreign_displaced"})
+_BUS_REPORTED: frozenset[str] = frozenset(
+    {"foreign_malformed", "foreign_hello", "foreign_displaced"}
+)
 
 
 @dataclass(slots=True)
@@ -387,15 +421,26 @@ class Trajectory:
     def as_dict(self) -> dict[str, Any]:
         if self.reference is not None:
             raise ValueError("a running experiment's trajectory is not checkpointed")
-        return {"r0_mm": self.r0_mm, "start_cycle": self.start_cycle,
-                "offset_mm": self.offset_mm, "offset_cycle": self.offset_cycle,
-                "decay": self.decay}
+        return {
+            "r0_mm": self.r0_mm,
+            "start_cycle": self.start_cycle,
+            "offset_mm": self.offset_mm,
+            "offset_cycle": self.offset_cycle,
+            "decay": self.decay,
+        }
 
     @classmethod
     def hold_from(cls, data: Mapping[str, Any]) -> Trajectory:
         r0 = data["r0_mm"]
-        return cls(None, True, None if r0 is None else float(r0), int(data["start_cycle"]),
-                   float(data["offset_mm"]), int(data["offset_cycle"]), float(data["decay"]))
+        return cls(
+            None,
+            True,
+            None if r0 is None else float(r0),
+            int(data["start_cycle"]),
+            float(data["offset_mm"]),
+            int(data["offset_cycle"]),
+            float(data["decay"]),
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -434,9 +479,16 @@ HISTORY = 3
 class CycleCore:
     """The per-cycle decisions of the module docstring, for one run's config."""
 
-    def __init__(self, cfg: HydrodConfig, controller: Controller | None = None,
-                 reference: Reference | None = None, *, state: State = State.RUNNING,
-                 params: ControllerParams | None = None, service: bool = False) -> None:
+    def __init__(
+        self,
+        cfg: HydrodConfig,
+        controller: Controller | None = None,
+        reference: Reference | None = None,
+        *,
+        state: State = State.RUNNING,
+        params: ControllerParams | None = None,
+        service: bool = False,
+    ) -> None:
         self.cfg = cfg
         self.cal = cfg.calibration.to_calibration()
         self.safety = SafetyMonitor(cfg.safety, self.cal, cfg.period_s)  # plant time
@@ -444,8 +496,9 @@ class CycleCore:
         self.controller = controller
         #: the controller's parameters (needed to switch bumplessly; None: no switching)
         self.params = params
-        self.trajectory = Trajectory(reference,
-                                     bool(getattr(cfg.reference, "relative_to_start", True)))
+        self.trajectory = Trajectory(
+            reference, bool(getattr(cfg.reference, "relative_to_start", True))
+        )
         self.hold_on_miss = cfg.safety.missed_sample_command == "hold"
         board = getattr(cfg.link, "board", None)
         self.lockstep = getattr(board, "timing", None) == "lockstep"
@@ -470,9 +523,19 @@ class CycleCore:
         self._armed_unexpected = -1  # cycles the board has reported ARMED uncommanded (-1: no)
         self._hist_y: deque[float] = deque(maxlen=HISTORY)
         self._hist_w: deque[float] = deque(maxlen=HISTORY)
-        self._pending: tuple[SampleRecord, Fault | None, bool, list[Fault],
-                             list[tuple[str, dict[str, Any]]], bool, bool,
-                             list[BusInput]] | None = None
+        self._pending: (
+            tuple[
+                SampleRecord,
+                Fault | None,
+                bool,
+                list[Fault],
+                list[tuple[str, dict[str, Any]]],
+                bool,
+                bool,
+                list[BusInput],
+            ]
+            | None
+        ) = None
 
     @property
     def commanding(self) -> bool:
@@ -497,10 +560,17 @@ class CycleCore:
 
     # ---- one cycle ----------------------------------------------------------------------
 
-    def begin(self, cycle: int, t_mono_ns: int, sample: Sample | None, *,
-              overran: bool = False, link_lost: str | None = None,
-              board_faults: tuple[FaultFrame, ...] | list[FaultFrame] = (),
-              bus: tuple[BusInput, ...] | list[BusInput] = ()) -> Measured:
+    def begin(
+        self,
+        cycle: int,
+        t_mono_ns: int,
+        sample: Sample | None,
+        *,
+        overran: bool = False,
+        link_lost: str | None = None,
+        board_faults: tuple[FaultFrame, ...] | list[FaultFrame] = (),
+        bus: tuple[BusInput, ...] | list[BusInput] = (),
+    ) -> Measured:
         """The measurement half of cycle `cycle` (the loop's count, skipped deadlines
         included; the SYNC seq is it mod 256)."""
         if self._pending is not None:
@@ -525,9 +595,15 @@ class CycleCore:
                 self._fault(Fault(FaultReason.LINK_LOST, link_lost), new, latch_idle=True)
         for f in board_faults:
             if self.commanding or (self.service and self.state is State.IDLE):
-                self._fault(Fault(FaultReason.BOARD_FAULT,
-                                  f"board FAULT frame {f.code.name} (info {f.info})", f.code),
-                            new, latch_idle=True)
+                self._fault(
+                    Fault(
+                        FaultReason.BOARD_FAULT,
+                        f"board FAULT frame {f.code.name} (info {f.info})",
+                        f.code,
+                    ),
+                    new,
+                    latch_idle=True,
+                )
             elif f.code == FaultCode.BOARD_RESET:
                 events.append(("board_reset", {}))
         acted = [b for b in bus if self._on_bus(b, new, events)]
@@ -555,17 +631,28 @@ class CycleCore:
             count_changed = self._last_count is None or sample.encoder_count != self._last_count
             self._last_count = sample.encoder_count
             disarm = self._armed_while_not_commanding(was_commanding, sample, events)
-        if (fault is not None and self.service and self.state is State.IDLE
-                and fault.reason == FaultReason.BOARD_FAULT):
+        if (
+            fault is not None
+            and self.service
+            and self.state is State.IDLE
+            and fault.reason == FaultReason.BOARD_FAULT
+        ):
             self._fault(fault, new, latch_idle=True)  # the board's own latched fault
             fault = None
         commanding = self.commanding and fault is None and sample is not None
-        self._pending = (rec, fault, count_changed, new, events,
-                         link_lost is None and sample is None, disarm, acted)
+        self._pending = (
+            rec,
+            fault,
+            count_changed,
+            new,
+            events,
+            link_lost is None and sample is None,
+            disarm,
+            acted,
+        )
         return Measured(y, v, p_a, p_b, commanding)
 
-    def finish(self, w_raw_volts: float | None, telemetry: Telemetry | None = None
-               ) -> CycleResult:
+    def finish(self, w_raw_volts: float | None, telemetry: Telemetry | None = None) -> CycleResult:
         """The command half: `w_raw_volts` is the controller's output (None: no command was
         computed this cycle); `telemetry` the controller's record of it."""
         if self._pending is None:
@@ -591,15 +678,29 @@ class CycleCore:
         rec.host_state = int(self.state)
         return CycleResult(dac, rec, new[0] if new else None, missed_live, disarm, events, bus)
 
-    def step(self, cycle: int, t_mono_ns: int, sample: Sample | None, *,
-             overran: bool = False, link_lost: str | None = None,
-             board_faults: tuple[FaultFrame, ...] | list[FaultFrame] = (),
-             bus: tuple[BusInput, ...] | list[BusInput] = (),
-             r_mm: float | None = None) -> CycleResult:
+    def step(
+        self,
+        cycle: int,
+        t_mono_ns: int,
+        sample: Sample | None,
+        *,
+        overran: bool = False,
+        link_lost: str | None = None,
+        board_faults: tuple[FaultFrame, ...] | list[FaultFrame] = (),
+        bus: tuple[BusInput, ...] | list[BusInput] = (),
+        r_mm: float | None = None,
+    ) -> CycleResult:
         """One whole cycle with the configured controller; r(k) from the configured reference,
         or `r_mm` when given (hydrod replay, where a file reference cannot be re-read)."""
-        m = self.begin(cycle, t_mono_ns, sample, overran=overran, link_lost=link_lost,
-                       board_faults=board_faults, bus=bus)
+        m = self.begin(
+            cycle,
+            t_mono_ns,
+            sample,
+            overran=overran,
+            link_lost=link_lost,
+            board_faults=board_faults,
+            bus=bus,
+        )
         if not m.commanding or self.controller is None:
             return self.finish(None)
         events: list[tuple[str, dict[str, Any]]] = []
@@ -651,8 +752,9 @@ class CycleCore:
         self._hist_y.clear()
         self._hist_w.clear()
 
-    def _take_over(self, cycle: int, y_mm: float, r_override: float | None
-                   ) -> tuple[str, dict[str, Any]]:
+    def _take_over(
+        self, cycle: int, y_mm: float, r_override: float | None
+    ) -> tuple[str, dict[str, Any]]:
         """Apply the waiting switch at this sample, bumplessly (module docstring)."""
         sw, self._switch = self._switch, None
         assert sw is not None and self.controller is not None
@@ -677,23 +779,28 @@ class CycleCore:
             # would have sent; the new controller is prepared to send it too.
             w_target = transfer.clone(self.controller, self.params).step(r_new, y_mm)
             carried = None if sw.fresh else (sw.carried or self._current_estimates())
-            to = transfer.take_over(self.controller, sw.params, r_mm=r_new, y_mm=y_mm,
-                                    w_target=w_target, carried=carried,
-                                    history=transfer.History(tuple(self._hist_y),
-                                                             tuple(self._hist_w)),
-                                    same_theta=sw.carried is None)
+            to = transfer.take_over(
+                self.controller,
+                sw.params,
+                r_mm=r_new,
+                y_mm=y_mm,
+                w_target=w_target,
+                carried=carried,
+                history=transfer.History(tuple(self._hist_y), tuple(self._hist_w)),
+                same_theta=sw.carried is None,
+            )
             self._remember_estimates()
             self.controller, self.params = to.controller, sw.params
-            fields.update(mode=sw.params.mode, w_target_volts=w_target, method=to.method,
-                          absorbed=to.absorbed)
+            fields.update(
+                mode=sw.params.mode, w_target_volts=w_target, method=to.method, absorbed=to.absorbed
+            )
         return "switched", fields
 
     def _decay(self) -> float:
         tau = self.cfg.service.reference_transfer_s
         return math.exp(-self.cfg.period_s / tau)
 
-    def _build(self, params: ControllerParams, carried: transfer.Estimates | None
-               ) -> Controller:
+    def _build(self, params: ControllerParams, carried: transfer.Estimates | None) -> Controller:
         c = make_controller(params)
         if carried is not None and isinstance(c, MracController):
             c.theta = transfer.theta_from_estimates(c, carried)
@@ -737,8 +844,7 @@ class CycleCore:
         sw.params, sw.carried, sw.fresh = plan.params, carried, fresh
         self.experiment = plan
         self.experiment_cycle = cycle
-        self.experiment_end = (None if plan.duration_cycles is None
-                               else cycle + plan.duration_cycles)
+        self.experiment_end = None if plan.duration_cycles is None else cycle + plan.duration_cycles
 
     def switch_controller(self, cycle: int, params: ControllerParams) -> None:
         """Another mode or gains from the next sample (bumpless, estimates carried); in a
@@ -822,8 +928,12 @@ class CycleCore:
         if self.experiment_end is not None and cycle >= self.experiment_end:
             then = self.experiment.then
             self._end_experiment(then, cycle)
-            return [("experiment_finished", {"experiment": name, "reason": "duration",
-                                             "then": then.name})]
+            return [
+                (
+                    "experiment_finished",
+                    {"experiment": name, "reason": "duration", "then": then.name},
+                )
+            ]
         return []
 
     def _end_experiment(self, then: State, cycle: int) -> None:
@@ -886,9 +996,14 @@ class CycleCore:
             return Next.RECONNECT
         latched = self.safety.latched
         if latched is not None and not self.commanding:
-            if rc.enabled and rc.auto_rearm and (
+            if (
+                rc.enabled
+                and rc.auto_rearm
+                and (
                     latched.reason in (FaultReason.MISSED_SAMPLES, FaultReason.BOARD_RESTARTED)
-                    or latched.board_code == FaultCode.BOARD_RESET):
+                    or latched.board_code == FaultCode.BOARD_RESET
+                )
+            ):
                 return Next.RECONNECT
             if stop_policy:
                 return Next.STOP
@@ -900,8 +1015,9 @@ class CycleCore:
         """The whole state of a holding core (where an experiment starts), as JSON-ready
         data; `resume` rebuilds it exactly."""
         if self.state is not State.HOLDING or self._pending is not None:
-            raise RuntimeError(f"checkpoint: only between cycles of a HOLDING core "
-                               f"(is {self.state.name})")
+            raise RuntimeError(
+                f"checkpoint: only between cycles of a HOLDING core (is {self.state.name})"
+            )
         if self.params is None or self.controller is None:
             raise RuntimeError("checkpoint: no controller")
         sw = self._switch
@@ -912,47 +1028,70 @@ class CycleCore:
             "controller": transfer.capture(self.controller),
             "trajectory": self.trajectory.as_dict(),
             "estimates": None if self.estimates is None else self.estimates.as_dict(),
-            "switch_params": (None if sw is None or sw.params is None
-                              else transfer.params_to_dict(sw.params)),
+            "switch_params": (
+                None if sw is None or sw.params is None else transfer.params_to_dict(sw.params)
+            ),
             "switch_hold": sw is not None and sw.trajectory is not None,
             "switch_r_from_mm": None if sw is None else sw.r_from_mm,
             "switch_blend": True if sw is None else sw.blend,
             "live": self._live,
-            "estimator": [self.estimator._y_prev, self.estimator._t_prev_us,
-                          self.estimator.v_mm_s],
-            "safety": [s.missed_in_row, s.overruns_in_row, s._last_count, s._last_cycle,
-                       s._stuck_cycles],
-            "core": {"samples": self.samples, "missed": self.missed, "resets": self.resets,
-                     "last_dac": self._last_dac, "last_count": self._last_count,
-                     "history_y": list(self._hist_y), "history_w": list(self._hist_w)},
+            "estimator": [self.estimator._y_prev, self.estimator._t_prev_us, self.estimator.v_mm_s],
+            "safety": [
+                s.missed_in_row,
+                s.overruns_in_row,
+                s._last_count,
+                s._last_cycle,
+                s._stuck_cycles,
+            ],
+            "core": {
+                "samples": self.samples,
+                "missed": self.missed,
+                "resets": self.resets,
+                "last_dac": self._last_dac,
+                "last_count": self._last_count,
+                "history_y": list(self._hist_y),
+                "history_w": list(self._hist_w),
+            },
         }
 
     @classmethod
     def resume(cls, cfg: HydrodConfig, data: Mapping[str, Any]) -> CycleCore:
         """A HOLDING core from `checkpoint()` data (hydrod replay of an experiment's file)."""
         if data.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"checkpoint format {data.get('format')!r}: this hydrod reads "
-                             f"{CHECKPOINT_FORMAT}")
+            raise ValueError(
+                f"checkpoint format {data.get('format')!r}: this hydrod reads {CHECKPOINT_FORMAT}"
+            )
         params = transfer.params_from_dict(data["params"])
-        core = cls(cfg, transfer.restore(params, data["controller"]), None,
-                   state=State.HOLDING, params=params, service=True)
+        core = cls(
+            cfg,
+            transfer.restore(params, data["controller"]),
+            None,
+            state=State.HOLDING,
+            params=params,
+            service=True,
+        )
         core.trajectory = Trajectory.hold_from(data["trajectory"])
         est = data.get("estimates")
         core.estimates = None if est is None else transfer.Estimates.from_dict(est)
         if data.get("switch_params") is not None or data.get("switch_hold"):
             core._switch = _Switch(
-                params=(None if data.get("switch_params") is None
-                        else transfer.params_from_dict(data["switch_params"])),
+                params=(
+                    None
+                    if data.get("switch_params") is None
+                    else transfer.params_from_dict(data["switch_params"])
+                ),
                 trajectory=core.trajectory if data.get("switch_hold") else None,
                 blend=bool(data.get("switch_blend", True)),
-                r_from_mm=data.get("switch_r_from_mm"))
+                r_from_mm=data.get("switch_r_from_mm"),
+            )
         core._live = bool(data["live"])
         y_prev, t_prev, v = data["estimator"]
         core.estimator._y_prev, core.estimator._t_prev_us = y_prev, t_prev
         core.estimator.v_mm_s = float(v)
         s = core.safety
-        (s.missed_in_row, s.overruns_in_row, s._last_count, s._last_cycle,
-         s._stuck_cycles) = data["safety"]
+        (s.missed_in_row, s.overruns_in_row, s._last_count, s._last_cycle, s._stuck_cycles) = data[
+            "safety"
+        ]
         c = data["core"]
         core.samples, core.missed, core.resets = c["samples"], c["missed"], c["resets"]
         core._last_dac, core._last_count = c["last_dac"], c["last_count"]
@@ -962,8 +1101,9 @@ class CycleCore:
 
     # ---- internals ----------------------------------------------------------------------
 
-    def _on_bus(self, b: BusInput, new: list[Fault],
-                events: list[tuple[str, dict[str, Any]]]) -> bool:
+    def _on_bus(
+        self, b: BusInput, new: list[Fault], events: list[tuple[str, dict[str, Any]]]
+    ) -> bool:
         """Act on one bus input (module docstring); whether it had an effect."""
         if b.kind == "foreign_reply":
             events.append(("foreign_reply", {"detail": b.detail}))
@@ -986,8 +1126,9 @@ class CycleCore:
             events.append(("bus_anomaly", {"anomaly": b.kind, "detail": detail}))
         return True
 
-    def _armed_while_not_commanding(self, was_commanding: bool, sample: Sample,
-                                    events: list[tuple[str, dict[str, Any]]]) -> bool:
+    def _armed_while_not_commanding(
+        self, was_commanding: bool, sample: Sample, events: list[tuple[str, dict[str, Any]]]
+    ) -> bool:
         """Whether to send DISARM: the board says ARMED while hydrod has not been commanding
         it (a fault of this very cycle disarms it anyway)."""
         if was_commanding or Status.ARMED not in sample.status:
@@ -995,8 +1136,12 @@ class CycleCore:
             return False
         self._armed_unexpected += 1
         if self._armed_unexpected == 0:
-            events.append(("board_armed_unexpectedly",
-                           {"host_state": self.state.name, "status": int(sample.status)}))
+            events.append(
+                (
+                    "board_armed_unexpectedly",
+                    {"host_state": self.state.name, "status": int(sample.status)},
+                )
+            )
         return self._armed_unexpected % REDISARM_CYCLES == 0
 
     def _fault(self, fault: Fault, new: list[Fault], *, latch_idle: bool = False) -> None:

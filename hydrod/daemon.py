@@ -75,8 +75,9 @@ def build_control(cfg: HydrodConfig) -> Built:
     return Built(make_controller(controller_params(cfg)), make_reference(cfg))
 
 
-def with_overrides(cfg: HydrodConfig, *, duration_s: float | None = None,
-                   log_dir: str | Path | None = None) -> HydrodConfig:
+def with_overrides(
+    cfg: HydrodConfig, *, duration_s: float | None = None, log_dir: str | Path | None = None
+) -> HydrodConfig:
     update: dict[str, Any] = {}
     if duration_s is not None:
         update["duration_s"] = duration_s
@@ -104,8 +105,13 @@ class _Held:
     rt: RuntimeReport | None = None
 
 
-def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
-               configure_logs: bool = True, take_over: bool = False) -> RunOutcome:
+def run_daemon(
+    cfg: HydrodConfig,
+    *,
+    source: str = "<config>",
+    configure_logs: bool = True,
+    take_over: bool = False,
+) -> RunOutcome:
     """Run one session to its end; never raises for board, link or config problems.
 
     `take_over`: HELLO with the force flag, taking the board from another host's live session
@@ -116,8 +122,13 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
     try:
         built = build_control(cfg)
     except ControlConfigError as exc:
-        say_error(log, "config_invalid", f"hydrod: {source}: controller: {exc}",
-                  source=source, error=str(exc))
+        say_error(
+            log,
+            "config_invalid",
+            f"hydrod: {source}: controller: {exc}",
+            source=source,
+            error=str(exc),
+        )
         return RunOutcome(EXIT_CONFIG, None, [])
 
     original = _install_signals(_interrupt)  # until the loop owns the stop: see _StartupInterrupted
@@ -130,8 +141,18 @@ def run_daemon(cfg: HydrodConfig, *, source: str = "<config>",
         # SIGTERM/SIGINT before the loop ran: nothing was armed by this run (ARM comes last,
         # after the loop owns the stop); a stop is a clean stop.
         _install_signals(_ignore)
-        log.info("finished", exit_code=EXIT_OK, reason=stop.signame, cycles=0, samples=0,
-                 missed=0, skipped=0, fault=None, fault_code=0, fault_detail=None)
+        log.info(
+            "finished",
+            exit_code=EXIT_OK,
+            reason=stop.signame,
+            cycles=0,
+            samples=0,
+            missed=0,
+            skipped=0,
+            fault=None,
+            fault_code=0,
+            fault_detail=None,
+        )
         return RunOutcome(EXIT_OK, None, held.logger.paths if held.logger is not None else [])
     finally:
         _install_signals(_ignore)
@@ -158,20 +179,44 @@ def _handshake(driver: BoardDriver, take_over: bool, log: Any) -> Identify | Run
         driver.connect()
         return driver.handshake(force=take_over)
     except VersionMismatchError as exc:
-        say_error(log, "board_refused", f"hydrod: {exc}", reason="protocol_version",
-                  error=str(exc), local=exc.local, remote=exc.remote)
+        say_error(
+            log,
+            "board_refused",
+            f"hydrod: {exc}",
+            reason="protocol_version",
+            error=str(exc),
+            local=exc.local,
+            remote=exc.remote,
+        )
     except SessionRefusedError as exc:
-        say_error(log, "board_in_use", f"hydrod: {exc}", owner_session=exc.owner_session,
-                  board_state=exc.state.name)
+        say_error(
+            log,
+            "board_in_use",
+            f"hydrod: {exc}",
+            owner_session=exc.owner_session,
+            board_state=exc.state.name,
+        )
     except DriverError as exc:
-        say_error(log, "board_unreachable",
-                  f"hydrod: board unreachable ({driver.describe()}): {exc}",
-                  driver=driver.describe(), error=str(exc))
+        say_error(
+            log,
+            "board_unreachable",
+            f"hydrod: board unreachable ({driver.describe()}): {exc}",
+            driver=driver.describe(),
+            error=str(exc),
+        )
     return RunOutcome(EXIT_BOARD, None, [])
 
 
-def _session(cfg: HydrodConfig, source: str, driver: BoardDriver, built: Built,
-             notifier: Notifier, held: _Held, log: Any, take_over: bool) -> RunOutcome:
+def _session(
+    cfg: HydrodConfig,
+    source: str,
+    driver: BoardDriver,
+    built: Built,
+    notifier: Notifier,
+    held: _Held,
+    log: Any,
+    take_over: bool,
+) -> RunOutcome:
     """Start-up in its safe order (handshake, scheduling, log, READY), then arm and run."""
     ident = _handshake(driver, take_over, log)
     if isinstance(ident, RunOutcome):
@@ -179,29 +224,43 @@ def _session(cfg: HydrodConfig, source: str, driver: BoardDriver, built: Built,
     taken = _session_taken(driver)
     if taken is not None:
         log.warning("session_taken_over", **taken)
-    log.info("board_identified", driver=driver.describe(), board_id=ident.board_id,
-             firmware=f"{ident.fw_major}.{ident.fw_minor}.{ident.fw_patch}",
-             protocol_version=ident.protocol_version,
-             command_timeout_ms=ident.command_timeout_ms)
+    log.info(
+        "board_identified",
+        driver=driver.describe(),
+        board_id=ident.board_id,
+        firmware=f"{ident.fw_major}.{ident.fw_minor}.{ident.fw_patch}",
+        protocol_version=ident.protocol_version,
+        command_timeout_ms=ident.command_timeout_ms,
+    )
     held.rt = rt = apply_scheduling(cfg.scheduling)
     for warning in rt.warnings:
         log.warning("realtime_degraded", detail=warning)
     try:
         held.logger = logger = open_run_logger(
-            cfg, built.controller, _metadata(cfg, source, driver, rt.as_metadata()),
-            live=cfg.live)
+            cfg, built.controller, _metadata(cfg, source, driver, rt.as_metadata()), live=cfg.live
+        )
     except OSError as exc:
         # Before ARM: nothing was commanded, and a run that cannot be logged must not start.
         why = exc.strerror or str(exc)
-        say_error(log, "log_unwritable",
-                  f"hydrod: {source}: logging.directory {cfg.logging.directory}: cannot "
-                  f"create the run log: {why}",
-                  directory=str(cfg.logging.directory), error=why)
+        say_error(
+            log,
+            "log_unwritable",
+            f"hydrod: {source}: logging.directory {cfg.logging.directory}: cannot "
+            f"create the run log: {why}",
+            directory=str(cfg.logging.directory),
+            error=why,
+        )
         return RunOutcome(EXIT_CONFIG, None, [])
     notifier.ready(f"board {ident.board_id} identified on {driver.describe()}")
-    loop = ControlLoop(cfg, driver, one_shot_core(cfg, built), logger, log,
-                       notifier=notifier,
-                       status_stream=status_stream_for(cfg.logging.status_line))
+    loop = ControlLoop(
+        cfg,
+        driver,
+        one_shot_core(cfg, built),
+        logger,
+        log,
+        notifier=notifier,
+        status_stream=status_stream_for(cfg.logging.status_line),
+    )
     _install_signals(_stopper(loop))
     try:
         result = _arm_and_run(cfg, driver, loop, logger, ident, taken, log)
@@ -212,9 +271,15 @@ def _session(cfg: HydrodConfig, source: str, driver: BoardDriver, built: Built,
     return _finish(loop, logger, result, log)
 
 
-def _arm_and_run(cfg: HydrodConfig, driver: BoardDriver, loop: ControlLoop, logger: RunLogger,
-                 ident: Identify, taken: dict[str, Any] | None, log: Any
-                 ) -> LoopResult | None:
+def _arm_and_run(
+    cfg: HydrodConfig,
+    driver: BoardDriver,
+    loop: ControlLoop,
+    logger: RunLogger,
+    ident: Identify,
+    taken: dict[str, Any] | None,
+    log: Any,
+) -> LoopResult | None:
     """ARM, then the loop to its end; None if the board refused to arm (it is disarmed)."""
     # Collect before arming, not after: between ARM and the first VALVE_CMD the board's
     # command watchdog is running, and on a loaded 2-core PC this first full collection
@@ -227,15 +292,24 @@ def _arm_and_run(cfg: HydrodConfig, driver: BoardDriver, loop: ControlLoop, logg
         # What was lost may be the ack, not the ARM: the board could be armed. Disarm
         # (best effort) rather than leave it to the board's command watchdog.
         disarmed = driver.disarm()
-        say_error(log, "arm_refused", f"hydrod: the board refused to arm: {exc}",
-                  error=str(exc), disarmed=disarmed)
+        say_error(
+            log,
+            "arm_refused",
+            f"hydrod: the board refused to arm: {exc}",
+            error=str(exc),
+            disarmed=disarmed,
+        )
         loop.event("arm_refused", reason=str(exc), disarmed=disarmed)
         return None
     if taken is not None:
         loop.event("session_taken_over", **taken)
     loop.event("armed", board_id=ident.board_id, session=driver.session)
-    log.info("armed", period_s=cfg.period_s, loop_period_s=cfg.loop_period_s,
-             log=str(logger.paths[-1]) if logger.paths else None)
+    log.info(
+        "armed",
+        period_s=cfg.period_s,
+        loop_period_s=cfg.loop_period_s,
+        log=str(logger.paths[-1]) if logger.paths else None,
+    )
     wall_s = None if cfg.duration_s is None else cfg.duration_s / cfg.time_scale
     return loop.run(wall_s)
 
@@ -245,34 +319,55 @@ def _finish(loop: ControlLoop, logger: RunLogger, result: LoopResult, log: Any) 
     if loop.status_stream is not None:
         loop.status_stream.write("\n")
     # A clean stop while a fault is held is not an error, but must not look like no fault.
-    level = (log.error if result.exit_code != 0
-             else log.warning if result.fault is not None else log.info)
-    level("finished", exit_code=result.exit_code, reason=result.reason,
-          cycles=result.cycles, samples=result.samples, missed=result.missed,
-          skipped=result.skipped,
-          fault=result.fault.reason.name if result.fault else None,
-          fault_code=int(result.fault.reason) if result.fault else 0,
-          fault_detail=result.fault.detail if result.fault else None)
+    level = (
+        log.error
+        if result.exit_code != 0
+        else log.warning
+        if result.fault is not None
+        else log.info
+    )
+    level(
+        "finished",
+        exit_code=result.exit_code,
+        reason=result.reason,
+        cycles=result.cycles,
+        samples=result.samples,
+        missed=result.missed,
+        skipped=result.skipped,
+        fault=result.fault.reason.name if result.fault else None,
+        fault_code=int(result.fault.reason) if result.fault else 0,
+        fault_detail=result.fault.detail if result.fault else None,
+    )
     exit_code = result.exit_code
     failure = logger.close()
     if failure is not None:
         # The logger never raises into the loop.
-        say_error(log, "log_failure",
-                  f"hydrod: {failure.describe()}; {logger.lost} log records lost",
-                  error=failure.describe(), lost=logger.lost)
+        say_error(
+            log,
+            "log_failure",
+            f"hydrod: {failure.describe()}; {logger.lost} log records lost",
+            error=failure.describe(),
+            lost=logger.lost,
+        )
         exit_code = exit_code or EXIT_FAULT
-    return RunOutcome(exit_code, result, logger.paths, logger.writer_cpu_s,
-                      logger.writer_cpu_steady_per_sample_s)
+    return RunOutcome(
+        exit_code, result, logger.paths, logger.writer_cpu_s, logger.writer_cpu_steady_per_sample_s
+    )
 
 
 def _session_taken(driver: BoardDriver) -> dict[str, Any] | None:
     """How this host's session took the board from another one, if it did (for the logs)."""
     answer = driver.session_answer
-    if answer is None or answer.result not in (SessionResult.TAKEN_OVER_TIMEOUT,
-                                               SessionResult.TAKEN_OVER_FORCED):
+    if answer is None or answer.result not in (
+        SessionResult.TAKEN_OVER_TIMEOUT,
+        SessionResult.TAKEN_OVER_FORCED,
+    ):
         return None
-    return {"how": answer.result.name, "previous_session": answer.previous,
-            "session": answer.session}
+    return {
+        "how": answer.result.name,
+        "previous_session": answer.previous,
+        "session": answer.session,
+    }
 
 
 def one_shot_core(cfg: HydrodConfig, built: Built) -> CycleCore:
@@ -282,16 +377,28 @@ def one_shot_core(cfg: HydrodConfig, built: Built) -> CycleCore:
     params = controller_params(cfg)
     core = CycleCore(cfg, state=State.IDLE, params=params)
     core.arm(0)
-    core.start(0, Plan(DEFAULT_EXPERIMENT, params, built.reference,
-                       bool(getattr(cfg.reference, "relative_to_start", True)),
-                       estimates="fresh"))
+    core.start(
+        0,
+        Plan(
+            DEFAULT_EXPERIMENT,
+            params,
+            built.reference,
+            bool(getattr(cfg.reference, "relative_to_start", True)),
+            estimates="fresh",
+        ),
+    )
     return core
 
 
-def open_run_logger(cfg: HydrodConfig, controller: Controller | Layout | AnyControllerLayout,
-                    metadata: Mapping[str, Mapping[str, str]], *,
-                    prefix: str | None = None, live: LiveConfig | None = None,
-                    **logger_kw: Any) -> RunLogger:
+def open_run_logger(
+    cfg: HydrodConfig,
+    controller: Controller | Layout | AnyControllerLayout,
+    metadata: Mapping[str, Mapping[str, str]],
+    *,
+    prefix: str | None = None,
+    live: LiveConfig | None = None,
+    **logger_kw: Any,
+) -> RunLogger:
     """The run's MCAP logger as the daemon opens it: the sample channel of the record layout
     (the controller's, hydrod.cycle.sample_layout, or a given one: its schema, and its
     flattening as the encoder, run in the writer thread), with cfg.logging's directory, flush
@@ -314,8 +421,9 @@ def open_run_logger(cfg: HydrodConfig, controller: Controller | Layout | AnyCont
     )
 
 
-def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,
-              rt: dict[str, str]) -> dict[str, dict[str, str]]:
+def _metadata(
+    cfg: HydrodConfig, source: str, driver: BoardDriver, rt: dict[str, str]
+) -> dict[str, dict[str, str]]:
     ident = driver.identify
     run = {
         "hydrod_version": __version__,
@@ -329,14 +437,19 @@ def _metadata(cfg: HydrodConfig, source: str, driver: BoardDriver,
         "session": f"{driver.session:#06x}",
     }
     if ident is not None:
-        run.update(board_id=str(ident.board_id),
-                   firmware=f"{ident.fw_major}.{ident.fw_minor}.{ident.fw_patch}",
-                   protocol_version=str(ident.protocol_version),
-                   command_timeout_ms=str(ident.command_timeout_ms))
+        run.update(
+            board_id=str(ident.board_id),
+            firmware=f"{ident.fw_major}.{ident.fw_minor}.{ident.fw_patch}",
+            protocol_version=str(ident.protocol_version),
+            command_timeout_ms=str(ident.command_timeout_ms),
+        )
     run.update({f"rt_{k}": v for k, v in rt.items()})
     return {
-        "config": {"json": json.dumps(resolved_data(cfg)), "yaml": resolved_yaml(cfg),
-                   "source": source},
+        "config": {
+            "json": json.dumps(resolved_data(cfg)),
+            "yaml": resolved_yaml(cfg),
+            "source": source,
+        },
         "run": run,
     }
 

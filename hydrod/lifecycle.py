@@ -108,24 +108,26 @@ class BoardAction(Enum):
 
 
 #: Every legal state change (the cycle core checks each one it makes).
-TRANSITIONS: frozenset[tuple[State, State]] = frozenset({
-    (State.CONNECTING, State.IDLE),  # the board identified
-    (State.IDLE, State.CONNECTING),  # the link lost while idle
-    (State.IDLE, State.HOLDING),  # arm
-    (State.HOLDING, State.RUNNING),  # start
-    (State.RUNNING, State.HOLDING),  # stop, hold, the experiment's end
-    (State.RUNNING, State.IDLE),  # disarm, an experiment ending `then: idle`
-    (State.HOLDING, State.IDLE),  # disarm
-    (State.HOLDING, State.FAULT),  # a fault
-    (State.RUNNING, State.FAULT),
-    (State.IDLE, State.FAULT),  # the board reports a latched fault (hydrod serve)
-    (State.FAULT, State.IDLE),  # reset-fault
-    # `hydrod run` (one-shot): armed and running its default experiment from the first cycle,
-    # and re-armed after a reset or reconnect under its own policies.
-    (State.IDLE, State.RUNNING),
-    (State.FAULT, State.RUNNING),
-    *((s, State.STOPPING) for s in State if s is not State.STOPPING),
-})
+TRANSITIONS: frozenset[tuple[State, State]] = frozenset(
+    {
+        (State.CONNECTING, State.IDLE),  # the board identified
+        (State.IDLE, State.CONNECTING),  # the link lost while idle
+        (State.IDLE, State.HOLDING),  # arm
+        (State.HOLDING, State.RUNNING),  # start
+        (State.RUNNING, State.HOLDING),  # stop, hold, the experiment's end
+        (State.RUNNING, State.IDLE),  # disarm, an experiment ending `then: idle`
+        (State.HOLDING, State.IDLE),  # disarm
+        (State.HOLDING, State.FAULT),  # a fault
+        (State.RUNNING, State.FAULT),
+        (State.IDLE, State.FAULT),  # the board reports a latched fault (hydrod serve)
+        (State.FAULT, State.IDLE),  # reset-fault
+        # `hydrod run` (one-shot): armed and running its default experiment from the first cycle,
+        # and re-armed after a reset or reconnect under its own policies.
+        (State.IDLE, State.RUNNING),
+        (State.FAULT, State.RUNNING),
+        *((s, State.STOPPING) for s in State if s is not State.STOPPING),
+    }
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -197,8 +199,11 @@ def decide(s: Situation, command: Command) -> Verdict:
     if s.state is State.FAULT:
         return _in_fault(s, command)
     if s.state is State.CONNECTING:
-        return _refuse(s, "CONNECTING: the board is not identified yet (no link)") \
-            if command is not Command.RESET_FAULT else _refuse(s, "no fault latched")
+        return (
+            _refuse(s, "CONNECTING: the board is not identified yet (no link)")
+            if command is not Command.RESET_FAULT
+            else _refuse(s, "no fault latched")
+        )
     if command is Command.RESET_FAULT:
         return _refuse(s, f"no fault latched ({s.state.name})")
     handler = _HANDLERS[command]
@@ -209,8 +214,11 @@ def _in_fault(s: Situation, command: Command) -> Verdict:
     latched = s.fault.describe() if s.fault is not None else "a fault"
     if command is Command.RESET_FAULT:
         if not s.link_up:
-            return _refuse(s, f"FAULT latched ({latched}): the link is down, the board "
-                           "cannot clear its fault until it is back (reconnecting)")
+            return _refuse(
+                s,
+                f"FAULT latched ({latched}): the link is down, the board "
+                "cannot clear its fault until it is back (reconnecting)",
+            )
         return _ok(State.IDLE, BoardAction.RESET_FAULT, "ok: fault reset, IDLE (disarmed)")
     if command is Command.DISARM:
         return _same(s, "FAULT: already disarmed")
@@ -222,8 +230,11 @@ def _arm(s: Situation) -> Verdict:
         if s.y_mm is not None and s.limits_mm is not None:
             lo, hi = s.limits_mm
             if not lo <= s.y_mm <= hi:
-                return _refuse(s, f"y = {s.y_mm:.3f} mm is outside the soft limits "
-                               f"[{lo:g}, {hi:g}] mm: arming would fault at once")
+                return _refuse(
+                    s,
+                    f"y = {s.y_mm:.3f} mm is outside the soft limits "
+                    f"[{lo:g}, {hi:g}] mm: arming would fault at once",
+                )
         return _ok(State.HOLDING, BoardAction.ARM, "ok: armed, HOLDING")
     return _same(s, f"already armed ({s.state.name})")
 
@@ -260,8 +271,9 @@ def _disarm(s: Situation) -> Verdict:
 def _reference(s: Situation) -> Verdict:
     if s.state is State.RUNNING:
         return _same(s, "RUNNING")
-    return _refuse(s, f"no experiment running ({s.state.name}): a reference belongs to an "
-                   "experiment")
+    return _refuse(
+        s, f"no experiment running ({s.state.name}): a reference belongs to an experiment"
+    )
 
 
 _HANDLERS = {

@@ -132,9 +132,13 @@ class Ticker:
     """Absolute monotonic deadlines at a fixed period; a late wake-up skips the periods it
     slept through instead of queueing them up."""
 
-    def __init__(self, period_ns: int, busy_ns: int,
-                 clock: Callable[[], int] = time.monotonic_ns,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
+    def __init__(
+        self,
+        period_ns: int,
+        busy_ns: int,
+        clock: Callable[[], int] = time.monotonic_ns,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         self.period_ns = period_ns
         self.busy_ns = busy_ns
         self.clock = clock
@@ -171,20 +175,26 @@ class Exchange:
 
 
 #: The driver's ForeignCommand kinds as the cycle core's bus input kinds.
-_FOREIGN_KINDS: dict[str, str] = {"command": "foreign_command", "malformed": "foreign_malformed",
-                                  "hello": "foreign_hello", "displaced": "foreign_displaced"}
+_FOREIGN_KINDS: dict[str, str] = {
+    "command": "foreign_command",
+    "malformed": "foreign_malformed",
+    "hello": "foreign_hello",
+    "displaced": "foreign_displaced",
+}
 
 
 def bus_input(ev: BusEvent) -> BusInput:
     """A driver's bus event as the cycle core takes it."""
     if isinstance(ev, BoardHeartbeatSeen):
-        return BusInput("board_heartbeat", f"owner session {ev.owner_session:#06x}",
-                        ev.state.name)
+        return BusInput("board_heartbeat", f"owner session {ev.owner_session:#06x}", ev.state.name)
     if isinstance(ev, ForeignCommand):
         return BusInput(_FOREIGN_KINDS[ev.kind], ev.detail)
-    kind = {ForeignReply: "foreign_reply",
-            DuplicateSample: "duplicate_sample", BoardRebooted: "board_rebooted",
-            SessionLost: "session_lost"}[type(ev)]
+    kind = {
+        ForeignReply: "foreign_reply",
+        DuplicateSample: "duplicate_sample",
+        BoardRebooted: "board_rebooted",
+        SessionLost: "session_lost",
+    }[type(ev)]
     return BusInput(kind, ev.detail)
 
 
@@ -193,8 +203,12 @@ class BoardIO:
     host heartbeat (every HEARTBEAT_PERIOD_NS on its own grid). Transport failures come back
     as a detail string (LinkLostError's), never raised: the cycle is still recorded."""
 
-    def __init__(self, driver: BoardDriver, sample_timeout_s: float,
-                 clock: Callable[[], int] = time.monotonic_ns) -> None:
+    def __init__(
+        self,
+        driver: BoardDriver,
+        sample_timeout_s: float,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
         self.driver = driver
         self.sample_timeout_s = sample_timeout_s
         self.clock = clock
@@ -270,8 +284,13 @@ class TimingStats:
 
     def summary(self) -> dict[str, float]:
         out: dict[str, float] = {}
-        for name in ("lateness_us", "sync_to_sample_us", "compute_us", "sync_to_cmd_us",
-                     "log_call_us"):
+        for name in (
+            "lateness_us",
+            "sync_to_sample_us",
+            "compute_us",
+            "sync_to_cmd_us",
+            "log_call_us",
+        ):
             values = sorted(getattr(self, name))
             base = name.removesuffix("_us")
             if values:
@@ -284,13 +303,23 @@ class TimingStats:
         return out
 
     def clear(self) -> None:
-        for values in (self.lateness_us, self.sync_to_sample_us, self.compute_us,
-                       self.sync_to_cmd_us, self.log_call_us):
+        for values in (
+            self.lateness_us,
+            self.sync_to_sample_us,
+            self.compute_us,
+            self.sync_to_cmd_us,
+            self.log_call_us,
+        ):
             values.clear()
 
 
-_TIMINGS: tuple[str, ...] = ("lateness_us", "sync_to_sample_us", "compute_us", "sync_to_cmd_us",
-                            "log_call_us")
+_TIMINGS: tuple[str, ...] = (
+    "lateness_us",
+    "sync_to_sample_us",
+    "compute_us",
+    "sync_to_cmd_us",
+    "log_call_us",
+)
 
 
 class RunTimingStats:
@@ -325,8 +354,9 @@ class RunTimingStats:
             idx = np.ones(v.size, dtype=np.int64)
             above = v >= self.LOW_US
             idx[~above] = 0
-            idx[above] += np.floor(np.log(v[above] / self.LOW_US) / math.log(self.RATIO)
-                                   ).astype(np.int64)
+            idx[above] += np.floor(np.log(v[above] / self.LOW_US) / math.log(self.RATIO)).astype(
+                np.int64
+            )
             np.clip(idx, 0, self.BINS - 1, out=idx)
             self._counts[name] += np.bincount(idx, minlength=self.BINS)
             self._max[name] = max(self._max[name], float(v.max()))
@@ -529,8 +559,9 @@ class ControlLoop:
                     self.skipped += n
                     self.ticker.skip(n)
                     late -= n * period
-                    self.throttle.warn("overrun", self.clock(), skipped_cycles=int(n),
-                                       cycle=self.cycle)
+                    self.throttle.warn(
+                        "overrun", self.clock(), skipped_cycles=int(n), cycle=self.cycle
+                    )
                 if end is not None and self.ticker.deadline_ns > end:  # skipped to the end
                     self._stop_reason = "duration"
                     break
@@ -565,12 +596,18 @@ class ControlLoop:
         result.timing = self._run_stats.summary()
         result.error = self._errors
         result.telemetry = self._last_control
-        self.event("finished", exit_code=result.exit_code, reason=result.reason,
-                   cycles=result.cycles, samples=result.samples, missed=result.missed,
-                   skipped=result.skipped,
-                   fault=result.fault.reason.name if result.fault else None,
-                   fault_code=int(result.fault.reason) if result.fault else 0,
-                   fault_detail=result.fault.detail if result.fault else None)
+        self.event(
+            "finished",
+            exit_code=result.exit_code,
+            reason=result.reason,
+            cycles=result.cycles,
+            samples=result.samples,
+            missed=result.missed,
+            skipped=result.skipped,
+            fault=result.fault.reason.name if result.fault else None,
+            fault_code=int(result.fault.reason) if result.fault else 0,
+            fault_detail=result.fault.detail if result.fault else None,
+        )
         return result
 
     def _cycle(self, late_ns: int, overran: bool) -> LoopResult | None:
@@ -589,10 +626,22 @@ class ControlLoop:
         if lost is not None:
             self.event("link_lost", stage="read", detail=lost)
         for f in ex.faults:
-            self.event("board_fault_frame", board_code=f.code.name, code=int(f.code),
-                       info=f.info, board_time_us=f.board_time_us)
-        res = self.core.step(cycle, ex.t_sync_ns, ex.sample, overran=overran, link_lost=lost,
-                             board_faults=ex.faults, bus=ex.bus)
+            self.event(
+                "board_fault_frame",
+                board_code=f.code.name,
+                code=int(f.code),
+                info=f.info,
+                board_time_us=f.board_time_us,
+            )
+        res = self.core.step(
+            cycle,
+            ex.t_sync_ns,
+            ex.sample,
+            overran=overran,
+            link_lost=lost,
+            board_faults=ex.faults,
+            bus=ex.bus,
+        )
         t_compute = clock()
         if lost is None:
             lost = self.io.write(seq, res.dac)
@@ -615,9 +664,12 @@ class ControlLoop:
         rec.sync_to_cmd_us = (t_cmd - ex.t_sync_ns) / 1e3
         t_log = clock()
         self.sink.log_sample(self.wall(), rec)
-        self._window.add(rec.lateness_us,
-                         NAN if rec.sync_to_sample_us is None else rec.sync_to_sample_us,
-                         NAN if rec.compute_us is None else rec.compute_us, rec.sync_to_cmd_us)
+        self._window.add(
+            rec.lateness_us,
+            NAN if rec.sync_to_sample_us is None else rec.sync_to_sample_us,
+            NAN if rec.compute_us is None else rec.compute_us,
+            rec.sync_to_cmd_us,
+        )
         self._window.log_call_us.append((clock() - t_log) / 1e3)
         self._last = rec
         if self.sink.failure is not None:
@@ -650,14 +702,24 @@ class ControlLoop:
                 self._report_fault(fault)
                 return
         if self.cfg.logging.on_failure == "continue":
-            self._log_failure_throttle.warn("running_unlogged", now_ns, cycle=self.cycle,
-                                            lost=self.sink.lost, error=failure.describe())
+            self._log_failure_throttle.warn(
+                "running_unlogged",
+                now_ns,
+                cycle=self.cycle,
+                lost=self.sink.lost,
+                error=failure.describe(),
+            )
 
     def _report(self, res: CycleResult, now_ns: int) -> None:
         """What the cycle found, out to the board (DISARM) and the logs."""
         if res.missed_warning:
-            self.throttle.warn("sample_missed", now_ns, cycle=self.cycle, seq=self.cycle & 0xFF,
-                               timeout_s=self.io.sample_timeout_s)
+            self.throttle.warn(
+                "sample_missed",
+                now_ns,
+                cycle=self.cycle,
+                seq=self.cycle & 0xFF,
+                timeout_s=self.io.sample_timeout_s,
+            )
         for kind, fields in res.events:
             self.event(kind, **fields)
             if kind in _WARNED_EVENTS:
@@ -672,11 +734,23 @@ class ControlLoop:
         """A fault the core latched: disarm the board, log it (journal and run log)."""
         latched = self.core.latched or fault
         disarmed = self._disarm() if self.driver.connected else False
-        self.log.error("fault", reason=latched.reason.name, code=int(latched.reason),
-                       board_code=latched.board_code.name, detail=latched.detail,
-                       cycle=self.cycle, disarmed=disarmed)
-        self.event("fault", code=int(latched.reason), reason=latched.reason.name,
-                   detail=latched.detail, board_code=latched.board_code.name, disarmed=disarmed)
+        self.log.error(
+            "fault",
+            reason=latched.reason.name,
+            code=int(latched.reason),
+            board_code=latched.board_code.name,
+            detail=latched.detail,
+            cycle=self.cycle,
+            disarmed=disarmed,
+        )
+        self.event(
+            "fault",
+            code=int(latched.reason),
+            reason=latched.reason.name,
+            detail=latched.detail,
+            board_code=latched.board_code.name,
+            disarmed=disarmed,
+        )
 
     def _reconnect(self) -> LoopResult | None:
         """Reconnect with exponential backoff; re-arm only when configured. systemd's watchdog
@@ -698,8 +772,13 @@ class ControlLoop:
                 return None
             except (DriverError, ProtocolError) as exc:
                 self.driver.close()
-                self.throttle.warn("reconnect_failed", self.clock(), attempt=attempt,
-                                   error=str(exc), retry_in_s=backoff)
+                self.throttle.warn(
+                    "reconnect_failed",
+                    self.clock(),
+                    attempt=attempt,
+                    error=str(exc),
+                    retry_in_s=backoff,
+                )
             if rc.max_attempts and attempt >= rc.max_attempts:
                 fault = self.core.latched or Fault(FaultReason.LINK_LOST, "reconnect gave up")
                 self._safe_stop()
@@ -729,10 +808,17 @@ class ControlLoop:
                     self.driver.connect()
                     ident = self.driver.handshake()
                 self._board_silent = False
-                self.event("reconnected" if attempt > 1 or self.cycle else "connected",
-                           attempt=attempt, board_id=ident.board_id)
-                self.log.info("board_identified", attempt=attempt, board_id=ident.board_id,
-                              driver=self.driver.describe())
+                self.event(
+                    "reconnected" if attempt > 1 or self.cycle else "connected",
+                    attempt=attempt,
+                    board_id=ident.board_id,
+                )
+                self.log.info(
+                    "board_identified",
+                    attempt=attempt,
+                    board_id=ident.board_id,
+                    driver=self.driver.describe(),
+                )
                 engine.connected(self, ident, next_cycle)
                 # A new session: no deadlines skipped (the caller advances one period).
                 self.ticker.start(self.clock() - self.period_ns)
@@ -740,8 +826,13 @@ class ControlLoop:
             except (DriverError, ProtocolError) as exc:
                 self.driver.close()
                 engine.connect_failed(self, attempt)
-                self.throttle.warn("reconnect_failed", self.clock(), attempt=attempt,
-                                   error=str(exc), retry_in_s=backoff)
+                self.throttle.warn(
+                    "reconnect_failed",
+                    self.clock(),
+                    attempt=attempt,
+                    error=str(exc),
+                    retry_in_s=backoff,
+                )
             wake = self.clock() + round(backoff * 1e9)
             while not self._should_stop() and self.clock() < wake:
                 time.sleep(RECONNECT_POLL_S)
@@ -753,8 +844,7 @@ class ControlLoop:
     def _should_stop(self) -> bool:
         """A stop was requested or the run's duration is over; for the waits outside the cycle
         (reconnect), which the deadline check at the top of the loop does not see."""
-        if (self._stop_reason is None and self._end_ns is not None
-                and self.clock() >= self._end_ns):
+        if self._stop_reason is None and self._end_ns is not None and self.clock() >= self._end_ns:
             self._stop_reason = "duration"
         return self._stop_reason is not None
 
@@ -798,9 +888,12 @@ class ControlLoop:
         self.io.heartbeat(now, self.core.state.heartbeat, self.period_ns // 2)
         if self._timing_every is not None and self._timing_every.due(now):
             stats = self._window.summary()
-            stats.update(missed_total=float(self.core.missed), skipped_total=float(self.skipped),
-                         link_errors=float(self.driver.error_count),
-                         late_samples=float(self.driver.late_samples))
+            stats.update(
+                missed_total=float(self.core.missed),
+                skipped_total=float(self.skipped),
+                link_errors=float(self.driver.error_count),
+                late_samples=float(self.driver.late_samples),
+            )
             self.sink.log_timing(self.wall(), stats)
             self._run_stats.fold(self._window)
             self._window.clear()
@@ -820,25 +913,38 @@ class ControlLoop:
         if total <= self._link_errors_seen or not self.driver.connected:
             return
         errors = self.driver.link.take_errors()
-        self.throttle.warn("link_errors", now, new=total - self._link_errors_seen, total=total,
-                           last=str(errors[-1]) if errors else None)
+        self.throttle.warn(
+            "link_errors",
+            now,
+            new=total - self._link_errors_seen,
+            total=total,
+            last=str(errors[-1]) if errors else None,
+        )
         self._link_errors_seen = total
 
     def progress_fields(self, now: int) -> dict[str, Any]:
         """Where the run stands: time elapsed (wall, and plant time), the share of the duration
         done with an ETA (wall), cycles, missed, the tracking error so far, the latched fault."""
         wall_s = (now - self._start_ns) / 1e9
-        fields: dict[str, Any] = {"cycle": self.cycle, "elapsed_s": round(wall_s, 1),
-                                  "plant_time_s": round(wall_s * self.cfg.time_scale, 1),
-                                  "missed": self.core.missed}
+        fields: dict[str, Any] = {
+            "cycle": self.cycle,
+            "elapsed_s": round(wall_s, 1),
+            "plant_time_s": round(wall_s * self.cfg.time_scale, 1),
+            "missed": self.core.missed,
+        }
         if self._duration_s:
-            snap = ProgressSnapshot("run", min(wall_s, self._duration_s), self._duration_s,
-                                    "s", wall_s)
-            fields.update(percent=round(100 * snap.fraction, 1),
-                          eta_s=None if snap.eta_s is None else round(snap.eta_s, 1))
+            snap = ProgressSnapshot(
+                "run", min(wall_s, self._duration_s), self._duration_s, "s", wall_s
+            )
+            fields.update(
+                percent=round(100 * snap.fraction, 1),
+                eta_s=None if snap.eta_s is None else round(snap.eta_s, 1),
+            )
         rms = self._errors.rms_mm
-        fields.update(rms_e_mm=None if rms is None else round(rms, 6),
-                      max_abs_e_mm=round(self._errors.max_abs_mm, 6))
+        fields.update(
+            rms_e_mm=None if rms is None else round(rms, 6),
+            max_abs_e_mm=round(self._errors.max_abs_mm, 6),
+        )
         latched = self.core.latched
         fields["fault"] = latched.reason.name if latched else None
         return fields
@@ -859,9 +965,11 @@ class ControlLoop:
             w = rec.dac_counts * self.core.cal.dac_volts_per_count
             late = rec.lateness_us
         latched = self.core.latched
-        text = (f"cycle {self.cycle:7d}  y {y:8.3f} mm  e {e:+8.3f} mm  w {w:+6.2f} V"
-                f"  late {late:6.0f} us  missed {self.core.missed}"
-                f"  fault {latched.reason.name if latched else '-'}")
+        text = (
+            f"cycle {self.cycle:7d}  y {y:8.3f} mm  e {e:+8.3f} mm  w {w:+6.2f} V"
+            f"  late {late:6.0f} us  missed {self.core.missed}"
+            f"  fault {latched.reason.name if latched else '-'}"
+        )
         if self._duration_s:
             p = self.progress_fields(self.clock())
             text += f"  {p['percent']:5.1f} % ETA {format_duration(p['eta_s'])}"

@@ -76,9 +76,17 @@ class _Nested:
     description: str
 
 
-def logged(json_type: JsonType, unit: str, description: str, *, decimals: int | None = None,
-           enum: type[IntEnum] | None = None, optional: bool = False, expand: bool = False,
-           default: Any = dataclasses.MISSING) -> Any:
+def logged(
+    json_type: JsonType,
+    unit: str,
+    description: str,
+    *,
+    decimals: int | None = None,
+    enum: type[IntEnum] | None = None,
+    optional: bool = False,
+    expand: bool = False,
+    default: Any = dataclasses.MISSING,
+) -> Any:
     """A logged dataclass field. `optional`: may be None/NaN (absent in the log); `expand`: a
     tuple logged as ``<name>_<i>``; `default`: as for dataclasses.field (optional fields
     default to None)."""
@@ -100,7 +108,7 @@ def round_to_decimals(x: float, decimals: int) -> float:
     the double nearest a multiple of 10**-decimals (a short JSON repr), at a third of the cost
     of round(x, decimals). NaN, ±inf and |x| >= 1e15 are returned unchanged."""
     if x == x and -1e15 < x < 1e15:
-        scale = 10.0 ** decimals
+        scale = 10.0**decimals
         return round(x * scale) / scale
     return x
 
@@ -115,9 +123,15 @@ class Layout:
     """The flat view of one record composition: `root` with its nested record fields bound to
     concrete classes (`nested_types`) and its expanded tuples sized (`sizes`)."""
 
-    def __init__(self, root: type, *, title: str, description: str,
-                 nested_types: Mapping[str, type | None] | None = None,
-                 sizes: Mapping[str, int] | None = None) -> None:
+    def __init__(
+        self,
+        root: type,
+        *,
+        title: str,
+        description: str,
+        nested_types: Mapping[str, type | None] | None = None,
+        sizes: Mapping[str, int] | None = None,
+    ) -> None:
         self.root = root
         self.title = title
         self.description = description
@@ -134,9 +148,15 @@ class Layout:
                 cls = nested_types.get(f.name)
                 if cls is not None:
                     slots = tuple(_slots(cls, sizes))
-                    groups.append((f.name, tuple(
-                        (k, a, i, dataclasses.replace(s, required=False))
-                        for k, a, i, s in slots)))
+                    groups.append(
+                        (
+                            f.name,
+                            tuple(
+                                (k, a, i, dataclasses.replace(s, required=False))
+                                for k, a, i, s in slots
+                            ),
+                        )
+                    )
             elif isinstance(meta, _Logged):
                 top.extend(_field_slots(f.name, meta, sizes))
         if top:
@@ -204,8 +224,7 @@ class Layout:
         oneOf, absent fields allowed unless required."""
         props: dict[str, Any] = {}
         for s in self.fields:
-            prop: dict[str, Any] = {"type": s.json_type,
-                                    "description": _describe(s)}
+            prop: dict[str, Any] = {"type": s.json_type, "description": _describe(s)}
             if s.unit:
                 prop[UNIT_KEYWORD] = s.unit
             if s.decimals is not None:
@@ -225,8 +244,7 @@ class Layout:
 
     def markdown_table(self) -> str:
         """The field table of hydrod/logs/SCHEMA.md (a test keeps the document in sync)."""
-        rows = ["| field | type | unit | logged precision | meaning |",
-                "|---|---|---|---|---|"]
+        rows = ["| field | type | unit | logged precision | meaning |", "|---|---|---|---|---|"]
         for s in self.fields:
             precision = "exact" if s.decimals is None else f"1e-{s.decimals}"
             if s.json_type == "integer":
@@ -236,8 +254,9 @@ class Layout:
                 meaning += " (" + ", ".join(f"{int(m)} {m.name}" for m in s.enum) + ")"
             if not s.required:
                 meaning += "; absent when not available"
-            rows.append(f"| `{s.name}` | {s.json_type} | {s.unit or '–'} | {precision} | "
-                        f"{meaning} |")
+            rows.append(
+                f"| `{s.name}` | {s.json_type} | {s.unit or '–'} | {precision} | {meaning} |"
+            )
         return "\n".join(rows) + "\n"
 
 
@@ -249,8 +268,15 @@ def _describe(s: FieldSpec) -> str:
 
 
 def _field_slots(name: str, meta: _Logged, sizes: Mapping[str, int]) -> Iterable[_Slot]:
-    spec = FieldSpec(name, meta.json_type, meta.unit, meta.description, meta.decimals,
-                     meta.enum, required=not meta.optional)
+    spec = FieldSpec(
+        name,
+        meta.json_type,
+        meta.unit,
+        meta.description,
+        meta.decimals,
+        meta.enum,
+        required=not meta.optional,
+    )
     if not meta.expand:
         yield (name, name, -1, spec)
         return
@@ -258,8 +284,12 @@ def _field_slots(name: str, meta: _Logged, sizes: Mapping[str, int]) -> Iterable
         raise ValueError(f"field {name!r} expands per instance: give its size (sizes=...)")
     for i in range(sizes[name]):
         key = f"{name}_{i}"
-        yield (key, name, i, dataclasses.replace(spec, name=key,
-                                                  description=f"{meta.description}, entry {i}"))
+        yield (
+            key,
+            name,
+            i,
+            dataclasses.replace(spec, name=key, description=f"{meta.description}, entry {i}"),
+        )
 
 
 def _slots(cls: type, sizes: Mapping[str, int]) -> Iterable[_Slot]:
@@ -288,8 +318,12 @@ def _bits(x: float) -> bytes:
     return struct.pack("<d", x)
 
 
-def compare_flat(layout: Layout, logged: Mapping[str, Any], replayed: Mapping[str, Any],
-                 names: Sequence[str] | None = None) -> str | None:
+def compare_flat(
+    layout: Layout,
+    logged: Mapping[str, Any],
+    replayed: Mapping[str, Any],
+    names: Sequence[str] | None = None,
+) -> str | None:
     """The first field (in layout order, or of `names`) whose logged and replayed values
     differ, or None."""
     for name in names if names is not None else layout.names:

@@ -89,15 +89,23 @@ class Mismatch:
     detail: str = ""
 
     def describe(self) -> str:
-        text = (f"cycle {self.cycle}: {self.quantity} ({self.stage}) differs: "
-                f"logged {_show(self.logged)}, replayed {_show(self.replayed)}")
+        text = (
+            f"cycle {self.cycle}: {self.quantity} ({self.stage}) differs: "
+            f"logged {_show(self.logged)}, replayed {_show(self.replayed)}"
+        )
         return text + (f" ({self.detail})" if self.detail else "")
 
     def as_dict(self) -> dict[str, Any]:
-        return {"cycle": self.cycle, "quantity": self.quantity, "stage": self.stage,
-                "logged": repr(self.logged), "replayed": repr(self.replayed),
-                "logged_bits": _bits_hex(self.logged), "replayed_bits": _bits_hex(self.replayed),
-                "detail": self.detail}
+        return {
+            "cycle": self.cycle,
+            "quantity": self.quantity,
+            "stage": self.stage,
+            "logged": repr(self.logged),
+            "replayed": repr(self.replayed),
+            "logged_bits": _bits_hex(self.logged),
+            "replayed_bits": _bits_hex(self.replayed),
+            "detail": self.detail,
+        }
 
 
 @dataclass
@@ -136,8 +144,15 @@ class ReplayResult:
             "mode": self.mode,
             "logged_hydrod_version": self.logged_version,
             "truncated": self.truncated,
-            "files": [{"path": str(f.path), "truncated": f.truncated, "messages": f.messages,
-                       "stop_reason": f.stop_reason} for f in self.files],
+            "files": [
+                {
+                    "path": str(f.path),
+                    "truncated": f.truncated,
+                    "messages": f.messages,
+                    "stop_reason": f.stop_reason,
+                }
+                for f in self.files
+            ],
             "cycles": self.cycles,
             "first_cycle": self.first_cycle,
             "last_cycle": self.last_cycle,
@@ -202,7 +217,8 @@ def _check_parts(paths: Sequence[Path]) -> None:
         if int(m1.group("part")) != int(m0.group("part")) + 1:
             raise ReplayInputError(
                 f"{cur} follows {prev}: not consecutive parts of one rotated run; pass all "
-                "of the run's files, first to last")
+                "of the run's files, first to last"
+            )
 
 
 def _records(paths: Sequence[Path], infos: list[FileInfo]) -> Iterator[_Record]:
@@ -238,12 +254,15 @@ def config_from_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) 
     """The run's resolved config from its ``config`` metadata record (key ``json``)."""
     record = metadata.get("config")
     if record is None:
-        raise ReplayInputError(f"{path}: no 'config' metadata record: the run's controller "
-                               "cannot be rebuilt (was it written by hydrod run?)")
+        raise ReplayInputError(
+            f"{path}: no 'config' metadata record: the run's controller "
+            "cannot be rebuilt (was it written by hydrod run?)"
+        )
     text = record.get("json")
     if text is None:
-        raise ReplayInputError(f"{path}: the 'config' metadata record has no 'json' key "
-                               f"(keys: {sorted(record)})")
+        raise ReplayInputError(
+            f"{path}: the 'config' metadata record has no 'json' key (keys: {sorted(record)})"
+        )
     try:
         data = json.loads(text)
     except ValueError as exc:
@@ -253,8 +272,10 @@ def config_from_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) 
     controller = data.get("controller")
     mode = controller.get("mode", "both") if isinstance(controller, dict) else "both"
     if mode not in MODES:
-        raise ReplayInputError(f"{path}: config controller.mode {mode!r}: unknown controller "
-                               f"mode (this hydrod knows {', '.join(MODES)})")
+        raise ReplayInputError(
+            f"{path}: config controller.mode {mode!r}: unknown controller "
+            f"mode (this hydrod knows {', '.join(MODES)})"
+        )
     try:
         return parse_config(data, f"{path}: config metadata")
     except ConfigError as exc:
@@ -265,8 +286,20 @@ def config_from_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) 
 
 #: Stages of the flat sample fields, for naming a mismatch.
 _ESTIMATES = frozenset({"y_mm", "v_mm_s", "p_a_bar", "p_b_bar"})
-_INPUTS = frozenset({"cycle", "seq", "t_board_us", "encoder_count", "p_a_raw", "p_b_raw",
-                     "status", "board_fault", "sample_seq", "missed"})
+_INPUTS = frozenset(
+    {
+        "cycle",
+        "seq",
+        "t_board_us",
+        "encoder_count",
+        "p_a_raw",
+        "p_b_raw",
+        "status",
+        "board_fault",
+        "sample_seq",
+        "missed",
+    }
+)
 
 
 def _stage(name: str) -> str:
@@ -286,8 +319,9 @@ def _stage(name: str) -> str:
 def _int_field(s: Mapping[str, Any], name: str, cycle: int) -> int:
     value = s.get(name)
     if not isinstance(value, int) or isinstance(value, bool):
-        raise ReplayInputError(f"cycle {cycle}: {name} = {value!r}: a cycle with a SAMPLE "
-                               "must log it as an integer")
+        raise ReplayInputError(
+            f"cycle {cycle}: {name} = {value!r}: a cycle with a SAMPLE must log it as an integer"
+        )
     return value
 
 
@@ -296,9 +330,13 @@ class _Replayer:
     serve, to the core resumed from the experiment's checkpoint); `sample()` returns the
     first mismatch."""
 
-    def __init__(self, cfg: HydrodConfig, result: ReplayResult,
-                 experiment: Mapping[str, str] | None = None, any_layout: bool = False
-                 ) -> None:
+    def __init__(
+        self,
+        cfg: HydrodConfig,
+        result: ReplayResult,
+        experiment: Mapping[str, str] | None = None,
+        any_layout: bool = False,
+    ) -> None:
         self.cfg = cfg
         self.res = result
         self.experiment = experiment
@@ -313,13 +351,16 @@ class _Replayer:
             # A file reference is read relative to where hydrod ran; without it the logged
             # r_mm still drives the controller, only r(k) itself is not re-derived.
             result.reference_checked = False
-            result.notes.append(f"reference not rebuilt ({exc}): the logged r_mm is fed to "
-                                "the controller but not re-derived")
+            result.notes.append(
+                f"reference not rebuilt ({exc}): the logged r_mm is fed to "
+                "the controller but not re-derived"
+            )
         self.core = CycleCore(cfg, controller, reference)
         if experiment is not None and "checkpoint" in experiment:
             self.core = _resumed(cfg, experiment)
-        self.layout: Layout | AnyControllerLayout = (AnyControllerLayout() if any_layout
-                                                     else sample_layout(controller))
+        self.layout: Layout | AnyControllerLayout = (
+            AnyControllerLayout() if any_layout else sample_layout(controller)
+        )
         self.compared = tuple(n for n in self.layout.names if n not in TIMING_FIELDS)
         self.started = False
         self.prev_cycle: int | None = None
@@ -338,17 +379,26 @@ class _Replayer:
         elif kind == "board_fault_frame":
             code, info, t_us = ev.get("code"), ev.get("info", 0), ev.get("board_time_us", 0)
             try:
-                frame = FaultFrame(code=FaultCode(code), info=int(info),  # type: ignore[arg-type]
-                                   board_time_us=int(t_us))  # type: ignore[arg-type]
+                frame = FaultFrame(
+                    code=FaultCode(code),  # type: ignore[arg-type]
+                    info=int(info),  # type: ignore[arg-type]
+                    board_time_us=int(t_us),  # type: ignore[arg-type]
+                )
             except (ValueError, TypeError):
-                raise ReplayInputError(f"event board_fault_frame at cycle {ev.get('cycle')}: "
-                                       f"code {code!r}, info {info!r} not a FAULT frame"
-                                       ) from None
+                raise ReplayInputError(
+                    f"event board_fault_frame at cycle {ev.get('cycle')}: "
+                    f"code {code!r}, info {info!r} not a FAULT frame"
+                ) from None
             self._frames.append(frame)
         elif kind == "bus_event":
             state = ev.get("board_state")
-            self._bus.append(BusInput(str(ev.get("bus")), str(ev.get("detail", "")),
-                                      None if state is None else str(state)))
+            self._bus.append(
+                BusInput(
+                    str(ev.get("bus")),
+                    str(ev.get("detail", "")),
+                    None if state is None else str(state),
+                )
+            )
         elif kind == "fault":
             self.res.faults += 1
         elif kind == "rearmed":
@@ -369,18 +419,26 @@ class _Replayer:
             if kind == "experiment_started":
                 self.started = True
                 est = ev.get("estimates")
-                estimates = (est if isinstance(est, str)
-                             else Estimates.from_dict(est if isinstance(est, dict) else {}))
+                estimates = (
+                    est
+                    if isinstance(est, str)
+                    else Estimates.from_dict(est if isinstance(est, dict) else {})
+                )
                 then = State.IDLE if ev.get("then") == "IDLE" else State.HOLDING
-                plan = plan_of(str(ev.get("experiment")), self.cfg, estimates, then,
-                               ev.get("duration_cycles"))
+                plan = plan_of(
+                    str(ev.get("experiment")), self.cfg, estimates, then, ev.get("duration_cycles")
+                )
                 self.core.start(cycle, plan)
             elif kind in ("mode_switched", "reconfigured"):
                 if kind == "reconfigured":
-                    self.cfg = self.cfg.model_copy(update={
-                        "safety": SafetyConfig.model_validate(ev["safety"]),
-                        "service": self.cfg.service.model_copy(update={
-                            "reference_transfer_s": ev["reference_transfer_s"]})})
+                    self.cfg = self.cfg.model_copy(
+                        update={
+                            "safety": SafetyConfig.model_validate(ev["safety"]),
+                            "service": self.cfg.service.model_copy(
+                                update={"reference_transfer_s": ev["reference_transfer_s"]}
+                            ),
+                        }
+                    )
                     self.core.reconfigure(self.cfg)
                 if ev.get("params") is not None:
                     self.core.switch_controller(cycle, params_from_dict(ev["params"]))
@@ -388,11 +446,15 @@ class _Replayer:
                 data = resolved_data(self.cfg)
                 data["reference"] = ev["reference"]
                 cfg = parse_config(data, f"event reference_switched at cycle {cycle}")
-                self.core.switch_reference(cycle, make_reference(cfg), bool(
-                    getattr(cfg.reference, "relative_to_start", True)))
+                self.core.switch_reference(
+                    cycle,
+                    make_reference(cfg),
+                    bool(getattr(cfg.reference, "relative_to_start", True)),
+                )
         except (KeyError, TypeError, ValueError, ConfigError, ControlConfigError) as exc:
-            raise ReplayInputError(f"event {kind} at cycle {cycle}: cannot be applied: "
-                                   f"{exc}") from None
+            raise ReplayInputError(
+                f"event {kind} at cycle {cycle}: cannot be applied: {exc}"
+            ) from None
 
     # -- samples --------------------------------------------------------------------------
 
@@ -407,11 +469,14 @@ class _Replayer:
                 raise ReplayInputError(
                     f"the first sample (cycle {cycle}) comes before any 'started' event: "
                     "this file continues a rotated run; pass all its files from the first "
-                    "(...-000.mcap) on, in order")
+                    "(...-000.mcap) on, in order"
+                )
             self.res.first_cycle = cycle
         elif cycle <= self.prev_cycle:
-            raise ReplayInputError(f"cycle {cycle} follows cycle {self.prev_cycle}: the files "
-                                   "are not in order or are not one run")
+            raise ReplayInputError(
+                f"cycle {cycle} follows cycle {self.prev_cycle}: the files "
+                "are not in order or are not one run"
+            )
         else:
             gap = cycle - self.prev_cycle - 1
             self.res.gaps += gap
@@ -429,13 +494,15 @@ class _Replayer:
         if missed:
             self.res.missed += 1
         else:
-            sample = Sample(seq=_int_field(s, "sample_seq", cycle),
-                            encoder_count=_int_field(s, "encoder_count", cycle),
-                            p_a_raw=_int_field(s, "p_a_raw", cycle),
-                            p_b_raw=_int_field(s, "p_b_raw", cycle),
-                            board_time_us=_int_field(s, "t_board_us", cycle),
-                            status=Status(_int_field(s, "status", cycle)),
-                            fault=_board_fault(_int_field(s, "board_fault", cycle), cycle))
+            sample = Sample(
+                seq=_int_field(s, "sample_seq", cycle),
+                encoder_count=_int_field(s, "encoder_count", cycle),
+                p_a_raw=_int_field(s, "p_a_raw", cycle),
+                p_b_raw=_int_field(s, "p_b_raw", cycle),
+                board_time_us=_int_field(s, "t_board_us", cycle),
+                status=Status(_int_field(s, "status", cycle)),
+                fault=_board_fault(_int_field(s, "board_fault", cycle), cycle),
+            )
         lost, frames, bus = self._link_lost, self._frames, self._bus
         self._link_lost, self._frames, self._bus = {}, [], []
         logged_r = s.get("r_mm")
@@ -443,8 +510,16 @@ class _Replayer:
         r_override = None
         if not self.res.reference_checked and isinstance(logged_r, int | float):
             r_override = float(logged_r)  # the reference could not be rebuilt here
-        res = core.step(cycle, 0, sample, overran=overran, link_lost=lost.get("read"),
-                        board_faults=frames, bus=bus, r_mm=r_override)
+        res = core.step(
+            cycle,
+            0,
+            sample,
+            overran=overran,
+            link_lost=lost.get("read"),
+            board_faults=frames,
+            bus=bus,
+            r_mm=r_override,
+        )
         if "write" in lost:
             core.write_failed(res, lost["write"])
         self.res.resets = core.resets
@@ -461,15 +536,21 @@ class _Replayer:
                 return Mismatch(cycle, name, _stage(name), a, b)
         extra = sorted(set(logged) - set(self.layout.names))
         if extra:
-            return Mismatch(cycle, "sample_fields", "loop", extra, None,
-                            f"the log has fields this hydrod does not log for mode "
-                            f"{self.res.mode!r}: {extra}")
+            return Mismatch(
+                cycle,
+                "sample_fields",
+                "loop",
+                extra,
+                None,
+                f"the log has fields this hydrod does not log for mode {self.res.mode!r}: {extra}",
+            )
         return None
 
 
 #: The service's events that change what the core does inside an experiment.
-_SERVICE_EVENTS = frozenset({"experiment_started", "mode_switched", "reference_switched",
-                             "reconfigured"})
+_SERVICE_EVENTS = frozenset(
+    {"experiment_started", "mode_switched", "reference_switched", "reconfigured"}
+)
 
 
 def _resumed(cfg: HydrodConfig, experiment: Mapping[str, str]) -> CycleCore:
@@ -478,16 +559,18 @@ def _resumed(cfg: HydrodConfig, experiment: Mapping[str, str]) -> CycleCore:
         checkpoint = json.loads(experiment["checkpoint"])
         return CycleCore.resume(cfg, checkpoint)
     except (KeyError, TypeError, ValueError, ControlConfigError) as exc:
-        raise ReplayInputError(f"experiment metadata: the checkpoint cannot be read: "
-                               f"{exc}") from None
+        raise ReplayInputError(
+            f"experiment metadata: the checkpoint cannot be read: {exc}"
+        ) from None
 
 
 def _board_fault(code: int, cycle: int) -> FaultCode:
     try:
         return FaultCode(code)
     except ValueError:
-        raise ReplayInputError(f"cycle {cycle}: board_fault {code}: not a fault code this "
-                               "hydrod knows") from None
+        raise ReplayInputError(
+            f"cycle {cycle}: board_fault {code}: not a fault code this hydrod knows"
+        ) from None
 
 
 def replay(paths: str | Path | Iterable[str | Path]) -> ReplayResult:
@@ -522,10 +605,11 @@ def replay(paths: str | Path | Iterable[str | Path]) -> ReplayResult:
             info = infos[-1]
             if info.truncated and rec.path != files[-1]:
                 assert rp is not None
-                later = files[files.index(rec.path) + 1:]
+                later = files[files.index(rec.path) + 1 :]
                 rp.res.notes.append(
                     f"{rec.path} is truncated ({info.stop_reason}); the {len(later)} later "
-                    "file(s) were not replayed: their state depends on the lost cycles")
+                    "file(s) were not replayed: their state depends on the lost cycles"
+                )
                 break
             continue
         assert rp is not None
@@ -540,12 +624,17 @@ def replay(paths: str | Path | Iterable[str | Path]) -> ReplayResult:
     result = rp.res
     if result.cycles == 0 and result.mismatch is None:
         why = "; ".join(f"{f.path}: {f.stop_reason}" for f in infos if f.truncated)
-        raise ReplayInputError(f"{files[0]}: the log holds no samples to replay"
-                               + (f" (truncated: {why})" if why else ""))
+        raise ReplayInputError(
+            f"{files[0]}: the log holds no samples to replay"
+            + (f" (truncated: {why})" if why else "")
+        )
     # Files not read because of an earlier mismatch or truncation are still listed.
     seen = {f.path for f in result.files}
-    result.files.extend(FileInfo(path=p, truncated=False, messages=0, stop_reason="not read")
-                        for p in files if p not in seen)
+    result.files.extend(
+        FileInfo(path=p, truncated=False, messages=0, stop_reason="not read")
+        for p in files
+        if p not in seen
+    )
     return result
 
 
@@ -558,24 +647,30 @@ def _start(path: Path, meta: dict[str, dict[str, str]], infos: list[FileInfo]) -
         raise ReplayInputError(
             f"{path}: written by hydrod {version} in log format {fmt}; this hydrod replays "
             f"log formats {known} only (its cycle records and input events differ): "
-            f"replay it with hydrod {version}. `hydrod report` still reads it.")
+            f"replay it with hydrod {version}. `hydrod report` still reads it."
+        )
     if run.get("log_kind") == "service":
         raise ReplayInputError(
             f"{path}: a service log (hydrod serve's cycles outside experiments): replay "
             "works on experiment files and hydrod run logs; `hydrod report` and `hydrod log "
-            "info` read it")
+            "info` read it"
+        )
     cfg = config_from_metadata(path, meta)
     result = ReplayResult(files=infos, mode=cfg.controller.mode, logged_version=version)
-    return _Replayer(cfg, result, meta.get("experiment"),
-                     any_layout=run.get("layout") == LAYOUT_ANY)
+    return _Replayer(
+        cfg, result, meta.get("experiment"), any_layout=run.get("layout") == LAYOUT_ANY
+    )
 
 
-def _check_same_run(path: Path, meta: Mapping[str, Mapping[str, str]],
-                    first: Mapping[str, Mapping[str, str]]) -> None:
+def _check_same_run(
+    path: Path, meta: Mapping[str, Mapping[str, str]], first: Mapping[str, Mapping[str, str]]
+) -> None:
     """A later rotated file must carry the same config and run identity as the first."""
     for name, key in (("config", "json"), ("run", "started_utc_ns"), ("run", "pid")):
         a = first.get(name, {}).get(key)
         b = meta.get(name, {}).get(key)
         if a != b:
-            raise ReplayInputError(f"{path}: metadata {name}.{key} differs from the first "
-                                   "file's: not a file of the same run")
+            raise ReplayInputError(
+                f"{path}: metadata {name}.{key} differs from the first "
+                "file's: not a file of the same run"
+            )

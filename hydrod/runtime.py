@@ -119,9 +119,12 @@ def apply_scheduling(cfg: SchedulingConfig) -> RuntimeReport:
             report.warnings.append(
                 f"cpu_dma_latency_us {cfg.cpu_dma_latency_us} not applied: "
                 f"{CPU_DMA_LATENCY}: {exc.strerror} ("
-                + ("this kernel has no PM QoS device" if exc.errno == errno.ENOENT else
-                   "needs write access to it, e.g. root or a udev rule; under systemd "
-                   "DeviceAllow= and no PrivateDevices=")
+                + (
+                    "this kernel has no PM QoS device"
+                    if exc.errno == errno.ENOENT
+                    else "needs write access to it, e.g. root or a udev rule; under systemd "
+                    "DeviceAllow= and no PrivateDevices="
+                )
                 + "); idle CPUs may wake late"
             )
     return report
@@ -136,7 +139,9 @@ def freeze_gc() -> None:
 
 
 def sleep_until_ns(
-    deadline_ns: int, busy_wait_ns: int, clock: Callable[[], int] = time.monotonic_ns,
+    deadline_ns: int,
+    busy_wait_ns: int,
+    clock: Callable[[], int] = time.monotonic_ns,
     sleep: Callable[[float], None] = time.sleep,
 ) -> int:
     """Sleep until `deadline_ns - busy_wait_ns`, then spin to the deadline; returns the wake
@@ -228,8 +233,9 @@ class WatchdogCover:
         with self._cond:
             self._until_ns = time.monotonic_ns() + round(bound_s * 1e9)
             if self.interval_s is not None and self._thread is None:
-                self._thread = threading.Thread(target=self._run, name="hydrod-watchdog",
-                                                daemon=True)
+                self._thread = threading.Thread(
+                    target=self._run, name="hydrod-watchdog", daemon=True
+                )
                 self._thread.start()
             self._cond.notify_all()
         return self

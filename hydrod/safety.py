@@ -105,8 +105,14 @@ class SafetyMonitor:
         return None
 
     def check_sample(
-        self, cycle: int, s: Sample, y_mm: float, p_a_bar: float, p_b_bar: float,
-        v_mm_s: float = 0.0, commanding: bool = False,
+        self,
+        cycle: int,
+        s: Sample,
+        y_mm: float,
+        p_a_bar: float,
+        p_b_bar: float,
+        v_mm_s: float = 0.0,
+        commanding: bool = False,
     ) -> Fault | None:
         """Sequence, board status, sensor plausibility and limits of the SAMPLE of `cycle`.
 
@@ -155,14 +161,17 @@ class SafetyMonitor:
         self._last_cycle = cycle
         lo, hi = self.cfg.position_min_mm, self.cfg.position_max_mm
         if not lo <= y_mm <= hi:
-            return Fault(FaultReason.SOFT_LIMIT,
-                         f"y = {y_mm:.3f} mm outside the soft limits [{lo}, {hi}] mm")
+            return Fault(
+                FaultReason.SOFT_LIMIT, f"y = {y_mm:.3f} mm outside the soft limits [{lo}, {hi}] mm"
+            )
         y_next = y_mm + v_mm_s * self.period_s * PREDICTION_PERIODS
         if not lo <= y_next <= hi:
-            return Fault(FaultReason.SOFT_LIMIT,
-                         f"y = {y_mm:.3f} mm at {v_mm_s:+.1f} mm/s reaches {y_next:.3f} mm "
-                         f"within {PREDICTION_PERIODS:g} periods: outside the soft limits "
-                         f"[{lo}, {hi}] mm")
+            return Fault(
+                FaultReason.SOFT_LIMIT,
+                f"y = {y_mm:.3f} mm at {v_mm_s:+.1f} mm/s reaches {y_next:.3f} mm "
+                f"within {PREDICTION_PERIODS:g} periods: outside the soft limits "
+                f"[{lo}, {hi}] mm",
+            )
         p_max = max(p_a_bar, p_b_bar)
         if p_max > self.cfg.max_pressure_bar:
             return Fault(

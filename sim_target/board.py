@@ -325,8 +325,11 @@ class VirtualBoard:
             if msg.session != self._owner:
                 self.foreign_frames += 1
                 if isinstance(msg, CommandMsg):
-                    out.append(CommandAck(msg.command, CommandResult.REFUSED_NOT_OWNER,
-                                          self.state, msg.session))
+                    out.append(
+                        CommandAck(
+                            msg.command, CommandResult.REFUSED_NOT_OWNER, self.state, msg.session
+                        )
+                    )
                 return out
             self._owner_seen_us = now_us
         if isinstance(msg, Sync):
@@ -413,9 +416,11 @@ class VirtualBoard:
             # that the next step would come before this period's command (PROTOCOL.md §8: the
             # period is set by the host alone). Only for SYNCs about one step apart: at another
             # period re-aligning would keep shifting the grid and the plant would lose time.
-            moved = (self._last_sync_us is not None
-                     and abs(now_us - self._last_sync_us - step) < step // 4
-                     and step - since_step < step // 4)
+            moved = (
+                self._last_sync_us is not None
+                and abs(now_us - self._last_sync_us - step) < step // 4
+                and step - since_step < step // 4
+            )
             if self._align_grid or moved:
                 self._align_grid = False
                 self._grid_offset_us += since_step - step // 2

@@ -73,9 +73,12 @@ class CanTransport(_Model):
     def _no_default_multicast_group(self) -> CanTransport:
         # udp_multicast's default and IPv4 groups leave the host; only interface-local IPv6.
         if self.interface == "udp_multicast" and not self.channel.lower().startswith("ff11:"):
-            raise FieldError("channel", self.channel,
-                             "udp_multicast needs an interface-local IPv6 group (ff11::...), "
-                             "other groups leave the host")
+            raise FieldError(
+                "channel",
+                self.channel,
+                "udp_multicast needs an interface-local IPv6 group (ff11::...), "
+                "other groups leave the host",
+            )
         return self
 
 
@@ -102,8 +105,11 @@ _PLANT_PREFIX = re.compile(r"^(?:\w+Params\.\w+: |\w+ plant config: |table1 conf
 def _plant_error(exc: Exception, mapping: Mapping[str, Any]) -> FieldError:
     """A plant's own refusal, at the key it names (the one it names first)."""
     text = _PLANT_PREFIX.sub("", str(exc))
-    named = [(m.start(), k) for k in mapping
-             if (m := re.search(rf"(?<!\w){re.escape(str(k))}(?!\w)", str(exc)))]
+    named = [
+        (m.start(), k)
+        for k in mapping
+        if (m := re.search(rf"(?<!\w){re.escape(str(k))}(?!\w)", str(exc)))
+    ]
     if len(named) == 1 or (named and "not both" not in text):
         key = min(named)[1]
         text = re.sub(rf"^'?{re.escape(key)}'?(=\S+?)?:\s*", "", text)
@@ -136,8 +142,10 @@ class PlantConfig(BaseModel):
     @classmethod
     def _preset_name(cls, v: object) -> object:
         if v is not None and not isinstance(v, str):
-            raise ValueError(f"must be a load preset name: {' or '.join(map(repr, PAPER_LOADS))}"
-                             " (the hydraulic plant takes a mass in kg as mass_kg)")
+            raise ValueError(
+                f"must be a load preset name: {' or '.join(map(repr, PAPER_LOADS))}"
+                " (the hydraulic plant takes a mass in kg as mass_kg)"
+            )
         return v
 
     @model_serializer(mode="wrap")
@@ -305,8 +313,9 @@ def format_validation_error(exc: ValidationError, prefix: str = "") -> str:
     return "\n".join(i.text() for i in issues_from(exc, None, None, prefix=loc))
 
 
-def parse_sim_config(data: Any, prefix: str = "", source: str = "<sim config>",
-                     layers: Layers | None = None) -> SimConfig:
+def parse_sim_config(
+    data: Any, prefix: str = "", source: str = "<sim config>", layers: Layers | None = None
+) -> SimConfig:
     """Validate a mapping; SimConfigError names every bad field."""
     loc = tuple(p for p in prefix.split(".") if p)
     if isinstance(data, Mapping) and "transport" not in data and "link" in data:
@@ -319,12 +328,16 @@ def _daemon_config_issue(data: Mapping[str, Any]) -> Issue:
     link = data.get("link")
     kind = link.get("kind") if isinstance(link, Mapping) else None
     if kind == "sim":
-        why = ("it is a daemon config with `link.kind: sim`, whose virtual board `hydrod run` "
-               "starts itself: run it with `hydrod run --config FILE`")
+        why = (
+            "it is a daemon config with `link.kind: sim`, whose virtual board `hydrod run` "
+            "starts itself: run it with `hydrod run --config FILE`"
+        )
     else:
-        why = ("it is a daemon config: add a `sim:` section (a board config with a "
-               "`transport:`, see configs/sim-udp-table1-15kg.yaml) or give a board config "
-               "(configs/boards/)")
+        why = (
+            "it is a daemon config: add a `sim:` section (a board config with a "
+            "`transport:`, see configs/sim-udp-table1-15kg.yaml) or give a board config "
+            "(configs/boards/)"
+        )
     return file_issue(f"no `sim:` section: {why}")
 
 

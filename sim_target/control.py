@@ -85,8 +85,9 @@ def request(path: str | Path, payload: dict[str, Any], timeout_s: float = 2.0) -
             sock.sendto(json.dumps(payload).encode(), str(path))
             data = sock.recv(_MAX_DATAGRAM)
         except TimeoutError:
-            raise ControlError(f"no answer from the board's control socket {path} "
-                               f"within {timeout_s:g} s") from None
+            raise ControlError(
+                f"no answer from the board's control socket {path} within {timeout_s:g} s"
+            ) from None
         except OSError as exc:
             raise ControlError(f"control socket {path}: {exc.strerror or exc}") from None
     finally:

@@ -167,9 +167,14 @@ class BoardProcess:
     def transport_details(self) -> dict[str, Any]:
         t = self.config.transport
         if isinstance(t, CanTransport):
-            return {"transport": "can", "interface": t.interface, "channel": t.channel,
-                    "node_id": t.node_id, "bitrate": t.bitrate,
-                    "bus_kwargs": {k: v for k, v in t.bus_kwargs.items() if k != "can_filters"}}
+            return {
+                "transport": "can",
+                "interface": t.interface,
+                "channel": t.channel,
+                "node_id": t.node_id,
+                "bitrate": t.bitrate,
+                "bus_kwargs": {k: v for k, v in t.bus_kwargs.items() if k != "can_filters"},
+            }
         return {"transport": "serial", "port": t.port, "baud": t.baud}
 
     # ---- wire ----------------------------------------------------------------------------
@@ -199,8 +204,13 @@ class BoardProcess:
             if fault.name == "NONE":
                 log.info("fault_cleared", was=self._logged_fault.name)
             else:
-                log.warning("fault_latched", fault=fault.name, info=b.fault_info,
-                            valve_volts=b.valve_volts, board_time_us=b.board_time_us(now_us()))
+                log.warning(
+                    "fault_latched",
+                    fault=fault.name,
+                    info=b.fault_info,
+                    valve_volts=b.valve_volts,
+                    board_time_us=b.board_time_us(now_us()),
+                )
             self._logged_fault = fault
         if b.sessions_answered != self._logged_sessions and b.last_session is not None:
             # Every HELLO decision of this board's version; a refusal or a forced take-over
@@ -208,13 +218,21 @@ class BoardProcess:
             answer = b.last_session
             quiet = answer.result in (SessionResult.ACCEPTED, SessionResult.RESUMED)
             (log.info if quiet else log.warning)(
-                "session", result=answer.result.name, session=f"{answer.session:#06x}",
-                owner=f"{answer.owner:#06x}", previous=f"{answer.previous:#06x}",
-                state=answer.state.name)
+                "session",
+                result=answer.result.name,
+                session=f"{answer.session:#06x}",
+                owner=f"{answer.owner:#06x}",
+                previous=f"{answer.previous:#06x}",
+                state=answer.state.name,
+            )
             self._logged_sessions = b.sessions_answered
         if state != self._logged_state:
-            log.info("state_changed", state=state.name, was=self._logged_state.name,
-                     valve_volts=b.valve_volts)
+            log.info(
+                "state_changed",
+                state=state.name,
+                was=self._logged_state.name,
+                valve_volts=b.valve_volts,
+            )
             self._logged_state = state
 
     # ---- control -------------------------------------------------------------------------
@@ -237,12 +255,22 @@ class BoardProcess:
         b = self.core.board
         s = self.core.shaper
         return {
-            "state": b.state.name, "fault": b.fault.name, "valve_volts": b.valve_volts,
-            "syncs": b.syncs, "valid_cmds": b.valid_cmds, "stale_cmds": b.stale_cmds,
-            "owner_session": b.owner, "foreign_frames": b.foreign_frames,
-            "y_mm": b.plant_outputs.y_mm, "plant_time_us": b.plant_time_us,
-            "dropped": s.dropped, "delayed": s.delayed, "corrupted": s.corrupted,
-            "silenced": s.silenced, "silent": s.silent, "sent": self.sent,
+            "state": b.state.name,
+            "fault": b.fault.name,
+            "valve_volts": b.valve_volts,
+            "syncs": b.syncs,
+            "valid_cmds": b.valid_cmds,
+            "stale_cmds": b.stale_cmds,
+            "owner_session": b.owner,
+            "foreign_frames": b.foreign_frames,
+            "y_mm": b.plant_outputs.y_mm,
+            "plant_time_us": b.plant_time_us,
+            "dropped": s.dropped,
+            "delayed": s.delayed,
+            "corrupted": s.corrupted,
+            "silenced": s.silenced,
+            "silent": s.silent,
+            "sent": self.sent,
             "link_errors": self.link.error_count,
             "link_errors_by_kind": dict(self.link.error_counts),
             "sync_reply_us_mean": round(self._reply_us.mean, 1),
@@ -255,10 +283,18 @@ class BoardProcess:
     def run(self) -> int:
         self._stop.install()
         c = self.config
-        log.info("board_ready", **self.transport_details(), plant=c.plant.name,
-                 mass=c.plant.mass, timing=c.timing, board_id=c.board_id,
-                 firmware=c.firmware_version, protocol_version=c.protocol_version,
-                 command_timeout_ms=c.command_timeout_ms, control_socket=c.control_socket)
+        log.info(
+            "board_ready",
+            **self.transport_details(),
+            plant=c.plant.name,
+            mass=c.plant.mass,
+            timing=c.timing,
+            board_id=c.board_id,
+            firmware=c.firmware_version,
+            protocol_version=c.protocol_version,
+            command_timeout_ms=c.command_timeout_ms,
+            control_socket=c.control_socket,
+        )
         failing_since: float | None = None
         code = 0
         # Start-up objects (imports, numba, pydantic schemas) never die: keep them out of the
@@ -305,8 +341,12 @@ class BoardProcess:
         self.link.close()
         if self.control is not None:
             self.control.close()
-        log.info("board_stopped", reason=self._stop.signal_name or ("error" if code else "stop"),
-                 exit_code=code, **self.status())
+        log.info(
+            "board_stopped",
+            reason=self._stop.signal_name or ("error" if code else "stop"),
+            exit_code=code,
+            **self.status(),
+        )
 
 
 def run(config_path: str | Sequence[str]) -> int:
@@ -346,10 +386,13 @@ def serve(config: SimConfig, stop: StopRequest | None = None) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m sim_target",
-                                     description="Run the virtual DSP/DAQ board.")
+    parser = argparse.ArgumentParser(
+        prog="python -m sim_target", description="Run the virtual DSP/DAQ board."
+    )
     parser.add_argument(
-        "--config", required=True, action="append",
+        "--config",
+        required=True,
+        action="append",
         help="YAML file (a SimConfig, or a `sim:` section); repeat to layer files",
     )
     args = parser.parse_args(argv)

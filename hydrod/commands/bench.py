@@ -23,13 +23,15 @@ def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark (fig10, identify)")
     benches = parser.add_subparsers(dest="bench", metavar="BENCH")
     fig10 = benches.add_parser(
-        "fig10", help="the paper's Fig. 10: MRAC none/static/coulomb/both vs tuned PID")
+        "fig10", help="the paper's Fig. 10: MRAC none/static/coulomb/both vs tuned PID"
+    )
     from hydrod.paper import fig10 as fig10_bench
 
     fig10_bench.add_arguments(fig10)
     fig10.set_defaults(func=_with_logging(fig10_bench.run))
     ident = benches.add_parser(
-        "identify", help="hydrod identify's accuracy against the plant's truth, over noise seeds")
+        "identify", help="hydrod identify's accuracy against the plant's truth, over noise seeds"
+    )
     from hydrod.paper import identify_accuracy
 
     identify_accuracy.add_arguments(ident)

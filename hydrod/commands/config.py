@@ -29,14 +29,19 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("file", metavar="FILE", nargs="*", help="YAML config file(s), layered")
     p.add_argument("--config", action="append", metavar="FILE", default=[], help=CONFIG_HELP)
-    p.add_argument("--json", action="store_true",
-                   help="print the config, or the errors (path, value, message, file, line), "
-                   "as a JSON document on stdout")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the config, or the errors (path, value, message, file, line), "
+        "as a JSON document on stdout",
+    )
     p.set_defaults(func=check_config)
     s = subparsers.add_parser(
-        "config-schema", help="print the config's JSON schema (2020-12)",
+        "config-schema",
+        help="print the config's JSON schema (2020-12)",
         description="Print the JSON schema (draft 2020-12) of hydrod's config: for an editor's "
-        "YAML language server, or to validate a config with any JSON-schema tool.")
+        "YAML language server, or to validate a config with any JSON-schema tool.",
+    )
     s.set_defaults(func=config_schema)
 
 
@@ -58,8 +63,10 @@ def _emit(data: dict[str, Any], as_json: bool) -> None:
 def check_config(args: argparse.Namespace) -> int:
     files = [*args.file, *args.config]
     if not files:
-        print("hydrod check-config: give the config file(s) (FILE... or --config FILE)",
-              file=sys.stderr)
+        print(
+            "hydrod check-config: give the config file(s) (FILE... or --config FILE)",
+            file=sys.stderr,
+        )
         return EXIT_INVALID
     try:
         layers = read_layers(files)
@@ -79,14 +86,19 @@ def _check_board(layers: Layers, as_json: bool) -> int:
     from sim_target.config import parse_sim_config
 
     board = parse_sim_config(layers.data, "", layers.source, layers)
-    print(f"hydrod check-config: {layers.source}: a virtual-board config (for `hydrod sim "
-          "--config`), valid", file=sys.stderr)
+    print(
+        f"hydrod check-config: {layers.source}: a virtual-board config (for `hydrod sim "
+        "--config`), valid",
+        file=sys.stderr,
+    )
     _emit(board.model_dump(mode="json"), as_json)
     return EXIT_OK
 
 
 def config_schema(args: argparse.Namespace) -> int:
-    schema = {"$schema": "https://json-schema.org/draft/2020-12/schema",
-              **HydrodConfig.model_json_schema()}
+    schema = {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        **HydrodConfig.model_json_schema(),
+    }
     print(json.dumps(schema, indent=2))
     return EXIT_OK

@@ -96,15 +96,26 @@ def register(subparsers: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--log-dir", metavar="DIR",
-                   help=f"where the MCAP log goes (default: {DEMO_LOG_DIR}/ in the working "
-                   "directory)")
-    p.add_argument("--mode", choices=["pid", "none", "static", "coulomb", "both"],
-                   default="both", help="controller (default: both)")
+    p.add_argument(
+        "--log-dir",
+        metavar="DIR",
+        help=f"where the MCAP log goes (default: {DEMO_LOG_DIR}/ in the working directory)",
+    )
+    p.add_argument(
+        "--mode",
+        choices=["pid", "none", "static", "coulomb", "both"],
+        default="both",
+        help="controller (default: both)",
+    )
     p.add_argument("--mass", choices=list(DEMO_MASSES), default="15kg")
-    p.add_argument("--duration", type=float, metavar="S", default=DEMO_DURATION_S,
-                   help=f"plant time in seconds (default {DEMO_DURATION_S:g}; wall time is "
-                   f"a {DEMO_TIME_SCALE:g}th of it)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        default=DEMO_DURATION_S,
+        help=f"plant time in seconds (default {DEMO_DURATION_S:g}; wall time is "
+        f"a {DEMO_TIME_SCALE:g}th of it)",
+    )
     p.set_defaults(func=main)
 
 
@@ -120,11 +131,14 @@ def demo_pid_gains(mass: str) -> dict[str, float]:
     return {k: float(entry[k]) for k in _PID_KEYS}
 
 
-def demo_config(log_dir: Path, mode: str = "both", mass: str = "15kg",
-                duration_s: float = DEMO_DURATION_S) -> HydrodConfig:
+def demo_config(
+    log_dir: Path, mode: str = "both", mass: str = "15kg", duration_s: float = DEMO_DURATION_S
+) -> HydrodConfig:
     data: dict[str, Any] = {**DEMO_CONFIG, "duration_s": duration_s}
-    data["link"] = {**data["link"], "board": {**data["link"]["board"],
-                                               "plant": {"name": "table1", "mass": mass}}}
+    data["link"] = {
+        **data["link"],
+        "board": {**data["link"]["board"], "plant": {"name": "table1", "mass": mass}},
+    }
     data["logging"] = {**data["logging"], "directory": str(log_dir)}
     data["controller"] = {**data["controller"], "mode": mode}
     if mode == "pid":
@@ -160,11 +174,16 @@ def summarize(paths: list[Path]) -> str:
     controller = cfg.get("controller") or {}
     mode = str(controller.get("mode", "both"))
     ok = np.isfinite(e)
-    lines = [f"log: {', '.join(str(p) for p in paths)}",
-             f"controller: {describe_mode(controller)}", _counts(run)]
+    lines = [
+        f"log: {', '.join(str(p) for p in paths)}",
+        f"controller: {describe_mode(controller)}",
+        _counts(run),
+    ]
     if ok.any():
-        lines.append(f"tracking error e = x - y: RMS {math.sqrt(float(np.mean(e[ok] ** 2))):.4f}"
-                     f" mm, max |e| {float(np.max(np.abs(e[ok]))):.4f} mm")
+        lines.append(
+            f"tracking error e = x - y: RMS {math.sqrt(float(np.mean(e[ok] ** 2))):.4f}"
+            f" mm, max |e| {float(np.max(np.abs(e[ok]))):.4f} mm"
+        )
     else:  # e.g. a fault before the first controlled cycle: say so, then the faults
         lines.append("tracking error: no controlled cycle was logged")
     period_s = float(cfg.get("period_s", 0.1))
@@ -181,9 +200,11 @@ def summarize(paths: list[Path]) -> str:
         if es.size and rs.size:
             rms = math.sqrt(float(np.mean(es**2)))
             rms_by_half.append(rms)
-            rows.append(f"  t {k * half_s:5.0f}-{min((k + 1) * half_s, t_s[-1] + period_s):5.0f} s"
-                        f"  r {rs[0] - y0:+6.1f} mm  RMS e {rms:.4f} mm  "
-                        f"final |e| {abs(es[-1]):.4f} mm")
+            rows.append(
+                f"  t {k * half_s:5.0f}-{min((k + 1) * half_s, t_s[-1] + period_s):5.0f} s"
+                f"  r {rs[0] - y0:+6.1f} mm  RMS e {rms:.4f} mm  "
+                f"final |e| {abs(es[-1]):.4f} mm"
+            )
     if rows:
         lines.append(f"per half period ({_trend(mode, rms_by_half)}):")
         lines.extend(rows)
@@ -192,16 +213,20 @@ def summarize(paths: list[Path]) -> str:
         lines.append(friction)
     late = run.field("lateness_us")
     s2c = run.field("sync_to_cmd_us")
-    if late is not None and s2c is not None and np.isfinite(late).any() \
-            and np.isfinite(s2c).any():
-        lines.append(f"timing: lateness p99 {np.nanpercentile(late, 99):.0f} us, "
-                     f"SYNC->command p99 {np.nanpercentile(s2c, 99):.0f} us")
+    if late is not None and s2c is not None and np.isfinite(late).any() and np.isfinite(s2c).any():
+        lines.append(
+            f"timing: lateness p99 {np.nanpercentile(late, 99):.0f} us, "
+            f"SYNC->command p99 {np.nanpercentile(s2c, 99):.0f} us"
+        )
     faults = [ev for ev in run.events if ev.get("kind") == "fault"]
     lines.append("faults: " + (", ".join(str(f.get("reason")) for f in faults) or "none"))
     if mode == "pid":
         lines.append("compare: hydrod demo --mode both (the MRAC with friction compensation)")
-    lines.append("next: hydrod report " + " ".join(shlex.quote(str(p)) for p in paths)
-                 + "  (figures like the paper's Fig. 9, 10 and 12, and the figures of merit)")
+    lines.append(
+        "next: hydrod report "
+        + " ".join(shlex.quote(str(p)) for p in paths)
+        + "  (figures like the paper's Fig. 9, 10 and 12, and the figures of merit)"
+    )
     return "\n".join(lines)
 
 
@@ -210,8 +235,10 @@ def _trend(mode: str, rms_by_half: list[float]) -> str:
     if mode == "pid":
         return "fixed gains: nothing adapts, each period much like the first"
     if len(rms_by_half) >= 2 and rms_by_half[-1] < 0.8 * rms_by_half[0]:
-        return (f"the RMS error falls from {rms_by_half[0]:.4f} to {rms_by_half[-1]:.4f} mm "
-                "as the estimates adapt")
+        return (
+            f"the RMS error falls from {rms_by_half[0]:.4f} to {rms_by_half[-1]:.4f} mm "
+            "as the estimates adapt"
+        )
     return "the MRAC adapts its estimates on-line"
 
 
@@ -233,10 +260,17 @@ def _friction_line(run: RunData, cfg: dict[str, Any]) -> str | None:
 def _plant_friction(cfg: dict[str, Any]) -> str | None:
     plant = (((cfg.get("link") or {}).get("board") or {}).get("plant")) or {}
     try:
-        params = plant_class(str(plant.get("name"))).from_config(  # type: ignore[attr-defined]
-            {k: v for k, v in plant.items() if k != "name"}).params
-        values = [float(getattr(params, nm)) for nm in
-                  ("f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts")]
+        params = (
+            plant_class(str(plant.get("name")))
+            .from_config(  # type: ignore[attr-defined]
+                {k: v for k, v in plant.items() if k != "name"}
+            )
+            .params
+        )
+        values = [
+            float(getattr(params, nm))
+            for nm in ("f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts")
+        ]
     except (AttributeError, TypeError, ValueError):
         return None  # a plant without these parameters (or an old log): no comparison
     return ", ".join(f"{v:.3f}" for v in values) + " V"
@@ -256,11 +290,17 @@ def _counts(run: RunData) -> str:
         n_missed = int(np.nansum(missed)) if missed is not None else 0
         cycle = run.samples.get("cycle")
         n_cycles = int(cycle[-1]) + 1 if cycle is not None and len(cycle) else 0
-        counts = {"cycles": n_cycles, "samples": run.n_samples - n_missed, "missed": n_missed,
-                  "skipped": n_cycles - run.n_samples}
-    return (f"cycles: {counts['cycles']}  samples: {counts['samples']}  "
-            f"missed: {counts['missed']}  skipped: {counts['skipped']}  "
-            f"truncated: {run.truncated}")
+        counts = {
+            "cycles": n_cycles,
+            "samples": run.n_samples - n_missed,
+            "missed": n_missed,
+            "skipped": n_cycles - run.n_samples,
+        }
+    return (
+        f"cycles: {counts['cycles']}  samples: {counts['samples']}  "
+        f"missed: {counts['missed']}  skipped: {counts['skipped']}  "
+        f"truncated: {run.truncated}"
+    )
 
 
 def _usable_log_dir(log_dir: Path) -> str | None:
@@ -278,22 +318,29 @@ def main(args: argparse.Namespace) -> int:
     log_dir = Path(args.log_dir) if args.log_dir else DEMO_LOG_DIR
     duration_s = float(getattr(args, "duration", DEMO_DURATION_S))
     if not (math.isfinite(duration_s) and duration_s > 0):
-        print(f"hydrod demo: --duration {duration_s:g}: must be a finite number > 0",
-              file=sys.stderr)
+        print(
+            f"hydrod demo: --duration {duration_s:g}: must be a finite number > 0", file=sys.stderr
+        )
         return EXIT_CONFIG
     why = _usable_log_dir(log_dir)
     if why is not None:
-        print(f"hydrod demo: cannot write the run log into {log_dir}: {why}; choose another "
-              "directory with --log-dir DIR", file=sys.stderr)
+        print(
+            f"hydrod demo: cannot write the run log into {log_dir}: {why}; choose another "
+            "directory with --log-dir DIR",
+            file=sys.stderr,
+        )
         return EXIT_CONFIG
     try:
         cfg = demo_config(log_dir, args.mode, args.mass, duration_s)
     except ConfigError as exc:
         print(f"hydrod demo: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    print(f"hydrod demo: {cfg.duration_s:g} s of the paper's square wave on the virtual "
-          f"board (table1 {args.mass}), {describe_mode(dataclasses.asdict(cfg.controller))}, "
-          f"{cfg.time_scale:g}x real time; log in {log_dir}/", file=sys.stderr)
+    print(
+        f"hydrod demo: {cfg.duration_s:g} s of the paper's square wave on the virtual "
+        f"board (table1 {args.mass}), {describe_mode(dataclasses.asdict(cfg.controller))}, "
+        f"{cfg.time_scale:g}x real time; log in {log_dir}/",
+        file=sys.stderr,
+    )
     outcome = run_daemon(cfg, source="hydrod demo")
     if outcome.log_paths:
         print(summarize(outcome.log_paths))

@@ -54,24 +54,34 @@ def register(subparsers: Any) -> None:
     )
     add_config_argument(p)
     p.add_argument("--out", metavar="FRAGMENT.yaml", help="write the fragment here (else stdout)")
-    p.add_argument("--in-process", action="store_true",
-                   help="run on the config's sim plant in this process (no board, no link)")
-    p.add_argument("--bore-mm", type=float, metavar="MM",
-                   help="cylinder bore, for the forces from the pressures (default: from the "
-                   "sim plant; a real rig has none in its config)")
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        help="run on the config's sim plant in this process (no board, no link)",
+    )
+    p.add_argument(
+        "--bore-mm",
+        type=float,
+        metavar="MM",
+        help="cylinder bore, for the forces from the pressures (default: from the "
+        "sim plant; a real rig has none in its config)",
+    )
     p.add_argument("--rod-mm", type=float, metavar="MM", help="rod diameter (with --bore-mm)")
-    p.add_argument("--velocity-repeats", type=int, metavar="N",
-                   help=f"constant-velocity runs per speed and direction (default "
-                   f"{IdentOptions().velocity_repeats}; more average the pressure noise, fewer "
-                   "shorten the run: at 10 Hz the default takes ~10 min on the hydraulic "
-                   "15 kg plant)")
+    p.add_argument(
+        "--velocity-repeats",
+        type=int,
+        metavar="N",
+        help=f"constant-velocity runs per speed and direction (default "
+        f"{IdentOptions().velocity_repeats}; more average the pressure noise, fewer "
+        "shorten the run: at 10 Hz the default takes ~10 min on the hydraulic "
+        "15 kg plant)",
+    )
     p.set_defaults(func=main)
 
 
 def limits_from_config(cfg: HydrodConfig) -> SafetyLimits:
     s = cfg.safety
-    return SafetyLimits(s.position_min_mm, s.position_max_mm, s.max_pressure_bar,
-                        s.max_valve_volts)
+    return SafetyLimits(s.position_min_mm, s.position_max_mm, s.max_pressure_bar, s.max_valve_volts)
 
 
 def sim_board_config(cfg: HydrodConfig) -> BoardSettings | None:
@@ -84,9 +94,10 @@ def plant_target(cfg: HydrodConfig) -> tuple[PlantTarget, PistonAreas | None]:
     """The in-process target: the config's sim plant behind the board's measurement chain."""
     board = sim_board_config(cfg)
     if board is None:
-        raise ConfigError("--in-process", [
-            "link: needs `link.kind: sim` (or a `sim:` section) to know which plant to simulate"
-        ])
+        raise ConfigError(
+            "--in-process",
+            ["link: needs `link.kind: sim` (or a `sim:` section) to know which plant to simulate"],
+        )
     from sim_target.plants.base import plant_class
 
     cls = plant_class(board.plant.name)
@@ -98,10 +109,10 @@ def plant_target(cfg: HydrodConfig) -> tuple[PlantTarget, PistonAreas | None]:
     except (TypeError, ValueError) as exc:
         raise ConfigError("--in-process", [f"sim.plant: {exc}"]) from None
     tr = board.transducers
-    noise = TransducerNoise(tr.a.noise_bar, tr.b.noise_bar, tr.a.offset_bar, tr.b.offset_bar,
-                            board.rng_seed)
-    target = PlantTarget(plant, cfg.calibration.to_calibration(), cfg.period_s, board.y0_mm,
-                         noise)
+    noise = TransducerNoise(
+        tr.a.noise_bar, tr.b.noise_bar, tr.a.offset_bar, tr.b.offset_bar, board.rng_seed
+    )
+    target = PlantTarget(plant, cfg.calibration.to_calibration(), cfg.period_s, board.y0_mm, noise)
     return target, areas_from_plant(plant)
 
 
@@ -110,9 +121,7 @@ def _areas_override(args: argparse.Namespace) -> PistonAreas | None:
         return None
     bore, rod = args.bore_mm, args.rod_mm
     if bore is None or rod is None or not (0 <= rod < bore) or not math.isfinite(bore):
-        raise ValueError(
-            f"--bore-mm {bore} / --rod-mm {rod}: give both, with 0 <= rod < bore"
-        )
+        raise ValueError(f"--bore-mm {bore} / --rod-mm {rod}: give both, with 0 <= rod < bore")
     a = math.pi / 4 * bore**2
     return PistonAreas(a, a - math.pi / 4 * rod**2)
 
@@ -173,8 +182,7 @@ def main(args: argparse.Namespace) -> int:
 
     previous = signal.signal(signal.SIGTERM, on_sigterm)
     # A live line on a tty; a `progress` record every 10 s otherwise (hydrod.progress).
-    progress = Progress(planned_experiments(options), label="hydrod identify",
-                        unit="experiments")
+    progress = Progress(planned_experiments(options), label="hydrod identify", unit="experiments")
     try:
         result = identify(target, limits, areas, options, progress=progress)
     except (IdentificationError, TargetError) as exc:

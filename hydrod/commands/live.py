@@ -29,8 +29,7 @@ def _live_config(path: Path | None) -> Any:
         raise ValueError(f"{path}: not a YAML file: {str(exc).splitlines()[0]}") from None
     section = data.get("live", {}) if isinstance(data, dict) else None
     if not isinstance(section, dict):
-        raise ValueError(f"{path}: live: must be a mapping (enabled, host, port, socket, "
-                         "period_s)")
+        raise ValueError(f"{path}: live: must be a mapping (enabled, host, port, socket, period_s)")
     try:
         return LiveConfig.model_validate(section)
     except ValidationError as exc:
@@ -42,8 +41,10 @@ def _run(args: argparse.Namespace) -> int:
     try:
         import foxglove  # noqa: F401 - only to say what is missing
     except ImportError:
-        print("hydrod live: needs the Foxglove SDK: pip install 'hydrod[live]' "
-              "(or foxglove-sdk)", file=sys.stderr)
+        print(
+            "hydrod live: needs the Foxglove SDK: pip install 'hydrod[live]' (or foxglove-sdk)",
+            file=sys.stderr,
+        )
         return EXIT_UNAVAILABLE
     from hydrod.live.server import LiveServer, LiveServerError
 
@@ -67,13 +68,19 @@ def _run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, stop)
     # One line a supervisor (or a test) can wait for: where the viewers and the daemon connect.
-    print(f"hydrod live: serving ws://{server.host}:{server.port} for Foxglove/Lichtblick, "
-          f"listening for the daemon on {server.socket_path}", file=sys.stderr, flush=True)
+    print(
+        f"hydrod live: serving ws://{server.host}:{server.port} for Foxglove/Lichtblick, "
+        f"listening for the daemon on {server.socket_path}",
+        file=sys.stderr,
+        flush=True,
+    )
     server.serve()
     s = server.stats
-    print(f"hydrod live: stopped after {s.messages} messages from {s.connections} daemon "
-          f"connection(s)" + (f", {s.bad_packets} bad packets" if s.bad_packets else ""),
-          file=sys.stderr)
+    print(
+        f"hydrod live: stopped after {s.messages} messages from {s.connections} daemon "
+        f"connection(s)" + (f", {s.bad_packets} bad packets" if s.bad_packets else ""),
+        file=sys.stderr,
+    )
     return EXIT_OK
 
 
@@ -85,11 +92,23 @@ def register(subparsers: Any) -> None:
         "live.enabled) and serves its channels over the Foxglove WebSocket protocol. "
         "Settings from the config file's live: section, overridden by the options.",
     )
-    p.add_argument("--config", type=Path, metavar="FILE",
-                   help="a hydrod config file; its live: section is used")
-    p.add_argument("--socket", type=Path, metavar="PATH",
-                   help="the Unix socket the daemon connects to (default: live.socket)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE",
+        help="a hydrod config file; its live: section is used",
+    )
+    p.add_argument(
+        "--socket",
+        type=Path,
+        metavar="PATH",
+        help="the Unix socket the daemon connects to (default: live.socket)",
+    )
     p.add_argument("--host", metavar="ADDR", help="WebSocket address (default: live.host)")
-    p.add_argument("--port", type=int, metavar="PORT",
-                   help="WebSocket port, 0 for any free one (default: live.port)")
+    p.add_argument(
+        "--port",
+        type=int,
+        metavar="PORT",
+        help="WebSocket port, 0 for any free one (default: live.port)",
+    )
     p.set_defaults(func=_run)

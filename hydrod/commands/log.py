@@ -23,8 +23,13 @@ def register(subparsers: Any) -> None:
         "complete MCAP file with summary and indexes (readable by every MCAP tool).",
     )
     r.add_argument("file", type=Path, metavar="FILE")
-    r.add_argument("-o", "--output", type=Path, metavar="OUT",
-                   help="output file (default: FILE with '.recovered.mcap')")
+    r.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        metavar="OUT",
+        help="output file (default: FILE with '.recovered.mcap')",
+    )
     r.set_defaults(func=_recover)
 
     i = sub.add_parser("info", help="summarise one log or a rotated set (truncated ones too)")
@@ -48,13 +53,16 @@ def _recover(args: argparse.Namespace) -> int:
     except OSError as exc:
         return _err(f"{exc.filename or dst}: {exc.strerror or exc}")
     state = "truncated" if res.truncated else "complete"
-    print(f"{src}: {state}, read {res.bytes_read} of {res.src_size} bytes"
-          + (f" (stopped at: {res.stop_reason})" if res.stop_reason else "")
-          + ("; written by an older hydrod: rewritten in the current form" if res.upgraded
-             else ""))
+    print(
+        f"{src}: {state}, read {res.bytes_read} of {res.src_size} bytes"
+        + (f" (stopped at: {res.stop_reason})" if res.stop_reason else "")
+        + ("; written by an older hydrod: rewritten in the current form" if res.upgraded else "")
+    )
     topics = ", ".join(f"{t} {n}" for t, n in sorted(res.per_topic.items())) or "none"
-    print(f"{dst}: {res.messages} messages recovered ({topics}), "
-          f"{res.metadata_records} metadata records")
+    print(
+        f"{dst}: {res.messages} messages recovered ({topics}), "
+        f"{res.metadata_records} metadata records"
+    )
     return 0
 
 
@@ -75,8 +83,12 @@ def _info(args: argparse.Namespace) -> int:
     t = run.sample_log_time_ns
     out: dict[str, Any] = {
         "files": [
-            {"path": str(f.path), "truncated": f.truncated, "messages": f.messages,
-             "stop_reason": f.stop_reason}
+            {
+                "path": str(f.path),
+                "truncated": f.truncated,
+                "messages": f.messages,
+                "stop_reason": f.stop_reason,
+            }
             for f in run.files
         ],
         "truncated": run.truncated,
@@ -96,9 +108,11 @@ def _info(args: argparse.Namespace) -> int:
     for f in out["files"]:
         note = f" TRUNCATED ({f['stop_reason']})" if f["truncated"] else ""
         print(f"{f['path']}: {f['messages']} messages{note}")
-    print(f"samples {out['samples']}, events {out['events']}, timing records "
-          f"{out['timing_records']}, {out['duration_s']:.1f} s "
-          f"({out['start_utc']} .. {out['end_utc']})")
+    print(
+        f"samples {out['samples']}, events {out['events']}, timing records "
+        f"{out['timing_records']}, {out['duration_s']:.1f} s "
+        f"({out['start_utc']} .. {out['end_utc']})"
+    )
     print(f"fields ({len(run.sample_fields)}): {' '.join(run.sample_fields)}")
     print(f"metadata: {', '.join(out['metadata']) or 'none'}")
     for path in out["replaced"]:

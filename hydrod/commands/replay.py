@@ -29,26 +29,34 @@ def register(subparsers: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("runs", type=Path, nargs="+", metavar="RUN.mcap",
-                   help="the run's log; a rotated run: all its files, first to last "
-                   "(or their directory)")
+    p.add_argument(
+        "runs",
+        type=Path,
+        nargs="+",
+        metavar="RUN.mcap",
+        help="the run's log; a rotated run: all its files, first to last (or their directory)",
+    )
     p.add_argument("--json", action="store_true", help="print the outcome as one JSON object")
     p.set_defaults(func=main)
 
 
 def _text(res: ReplayResult) -> str:
     names = ", ".join(str(f.path) for f in res.files)
-    lines = [f"replay of {names}: mode {res.mode!r}, logged by hydrod "
-             f"{res.logged_version or '(unknown version)'}"]
+    lines = [
+        f"replay of {names}: mode {res.mode!r}, logged by hydrod "
+        f"{res.logged_version or '(unknown version)'}"
+    ]
     for f in res.files:
         if f.truncated:
             lines.append(f"  {f.path}: TRUNCATED ({f.stop_reason}); replayed what is there")
         elif f.stop_reason == "not read":
             lines.append(f"  {f.path}: not read")
-    lines.append(f"  cycles {res.first_cycle}..{res.last_cycle}: {res.cycles} logged, "
-                 f"{res.steps} controller steps, {res.missed} missed, {res.held} held, "
-                 f"{res.gaps} not logged (skips), {res.resets} controller resets, "
-                 f"{res.faults} faults, {res.rearms} re-arms")
+    lines.append(
+        f"  cycles {res.first_cycle}..{res.last_cycle}: {res.cycles} logged, "
+        f"{res.steps} controller steps, {res.missed} missed, {res.held} held, "
+        f"{res.gaps} not logged (skips), {res.resets} controller resets, "
+        f"{res.faults} faults, {res.rearms} re-arms"
+    )
     if not res.reference_checked:
         lines.append("  reference r(k) not re-derived (see notes)")
     lines.extend(f"  note: {n}" for n in res.notes)

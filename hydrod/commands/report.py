@@ -11,8 +11,10 @@ from typing import Any
 from hydrod.logs.read import LogReadError
 
 #: matplotlib is the `report` extra (pyproject.toml)
-MATPLOTLIB_MISSING_HINT = ("figures not drawn: matplotlib is not installed (pip install "
-                           "'hydrod[report]'); the summary follows (--no-figures skips this note)")
+MATPLOTLIB_MISSING_HINT = (
+    "figures not drawn: matplotlib is not installed (pip install "
+    "'hydrod[report]'); the summary follows (--no-figures skips this note)"
+)
 
 
 def register(subparsers: Any) -> None:
@@ -23,10 +25,17 @@ def register(subparsers: Any) -> None:
         "too), write PNG figures and print the run's figures of merit.",
     )
     p.add_argument("runs", type=Path, nargs="+", metavar="RUN.mcap")
-    p.add_argument("--out", type=Path, metavar="DIR",
-                   help="directory for the PNG figures (default: RUN-report beside the log)")
-    p.add_argument("--json", action="store_true",
-                   help="print the summary as one JSON object instead of a table")
+    p.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="directory for the PNG figures (default: RUN-report beside the log)",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the summary as one JSON object instead of a table",
+    )
     p.add_argument("--no-figures", action="store_true", help="only the summary")
     p.set_defaults(func=_run)
 
@@ -68,8 +77,10 @@ def _table(summary: dict[str, Any], figures: list[Path]) -> str:
         else:
             lines.append(f"{label:40s} {_fmt(value):>12s} {unit}".rstrip())
     fr = summary.get("friction", {})
-    for key, label, unit in (("rms_difference_n", "friction RMS (measured - est., moving)", "N"),
-                             ("correlation", "friction correlation", "")):
+    for key, label, unit in (
+        ("rms_difference_n", "friction RMS (measured - est., moving)", "N"),
+        ("correlation", "friction correlation", ""),
+    ):
         value = fr.get(key)
         if value is None:
             reason = "see the notes below" if fr.get("problems") else "not computable"
@@ -120,12 +131,14 @@ def _run(args: argparse.Namespace) -> int:
         # What the readers let through but the figures cannot take (values no hydrod logs):
         # bad input, named, never a traceback.
         names = " ".join(str(p) for p in runs)
-        print(f"hydrod report: error: {names}: cannot make a report of this log: "
-              f"{type(exc).__name__}: {exc}", file=sys.stderr)
+        print(
+            f"hydrod report: error: {names}: cannot make a report of this log: "
+            f"{type(exc).__name__}: {exc}",
+            file=sys.stderr,
+        )
         return 1
     if args.json:
-        print(json.dumps({**report.summary, "figures": [str(p) for p in report.figures]},
-                         indent=2))
+        print(json.dumps({**report.summary, "figures": [str(p) for p in report.figures]}, indent=2))
     else:
         print(_table(report.summary, report.figures))
     return 0

@@ -45,9 +45,12 @@ class Controller(ABC):
         """The flat view of `telemetry()`: names, units, logged precision (hydrod.record)."""
         layout: Layout | None = getattr(self, "_telemetry_layout", None)
         if layout is None:
-            layout = Layout(self.telemetry_type, title=self.telemetry_type.__name__,
-                            description="controller telemetry",
-                            sizes=self.telemetry_sizes())
+            layout = Layout(
+                self.telemetry_type,
+                title=self.telemetry_type.__name__,
+                description="controller telemetry",
+                sizes=self.telemetry_sizes(),
+            )
             self._telemetry_layout = layout
         return layout
 
@@ -105,8 +108,10 @@ def require_finite(r_mm: float, y_mm: float) -> None:
     """A step's inputs must be finite: one NaN would poison the controller's state for good
     (the MRAC's adapted parameters, the PID's integrator)."""
     if not (math.isfinite(y_mm) and math.isfinite(r_mm)):
-        raise ValueError(f"r_mm={r_mm!r}, y_mm={y_mm!r}: reference and measurement must be "
-                         "finite (a NaN would poison the controller's state)")
+        raise ValueError(
+            f"r_mm={r_mm!r}, y_mm={y_mm!r}: reference and measurement must be "
+            "finite (a NaN would poison the controller's state)"
+        )
 
 
 def saturate(value: float, limit: float) -> float:

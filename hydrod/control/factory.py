@@ -9,7 +9,7 @@ from hydrod.control.pid import PidController, PidFeedforwardController
 
 
 def make_controller(params: ControllerParams) -> Controller:
-    """"pid" -> the PID baseline (with feedforward when `params.feedforward` is active);
+    """ "pid" -> the PID baseline (with feedforward when `params.feedforward` is active);
     "none" | "static" | "coulomb" | "both" -> the MRAC."""
     if params.mode == "pid":
         if params.feedforward.active:

@@ -122,16 +122,15 @@ class MracTelemetry(Telemetry):
     θ̂ and the indicators (derivation §5-§8)."""
 
     epsilon_volts: float = logged("number", "V", "estimator input error epsilon", decimals=9)
-    theta: tuple[float, ...] = logged("number", "", "parameter estimate theta-hat",
-                                      decimals=9, expand=True)
-    f_s_pos_volts: float = logged("number", "V", "static friction estimate, extending",
-                                  decimals=9)
-    f_s_neg_volts: float = logged("number", "V", "static friction estimate, retracting",
-                                  decimals=9)
-    f_c_pos_volts: float = logged("number", "V", "Coulomb friction estimate, extending",
-                                  decimals=9)
-    f_c_neg_volts: float = logged("number", "V", "Coulomb friction estimate, retracting",
-                                  decimals=9)
+    theta: tuple[float, ...] = logged(
+        "number", "", "parameter estimate theta-hat", decimals=9, expand=True
+    )
+    f_s_pos_volts: float = logged("number", "V", "static friction estimate, extending", decimals=9)
+    f_s_neg_volts: float = logged("number", "V", "static friction estimate, retracting", decimals=9)
+    f_c_pos_volts: float = logged("number", "V", "Coulomb friction estimate, extending", decimals=9)
+    f_c_neg_volts: float = logged(
+        "number", "V", "Coulomb friction estimate, retracting", decimals=9
+    )
     ind_s: float = _flag("s: velocity zero")
     ind_s1: float = _flag("s1 = 1 - s: moving")
     ind_p: float = _flag("p: break-away direction negative")
@@ -140,6 +139,7 @@ class MracTelemetry(Telemetry):
     ind_q_star: float = _flag("q* = q s1")
     adapted: float = _flag("theta-hat moved this step")
     rest_hold: float = _flag("the rest hold withheld static compensation")
+
 
 _CUR_COLUMNS: dict[str, tuple[str, ...]] = {
     "none": (),
@@ -158,17 +158,27 @@ _IND = {"s": 0, "p_star": 1, "s1": 2, "q_star": 3}
 N_LIN = 3  # α0 (x(k+1)-y(k)), α1 (Δy), α2 (w(k-1))
 
 
-def friction_theta(cur: tuple[str, ...], dl: tuple[str, ...], beta: float, f_s_pos: float,
-                   f_s_neg: float, f_c_pos: float, f_c_neg: float) -> tuple[list[float],
-                                                                            list[float]]:
+def friction_theta(
+    cur: tuple[str, ...],
+    dl: tuple[str, ...],
+    beta: float,
+    f_s_pos: float,
+    f_s_neg: float,
+    f_c_pos: float,
+    f_c_neg: float,
+) -> tuple[list[float], list[float]]:
     """θ* of the friction columns: the expansion of f(k) + β·f(k-1) (derivation §3, §5).
 
     f(k) = f_s+ s - F_s p* + f_c+ s1 - F_c q*, restricted to the columns present. When the
     delayed s1 column is absent but the current s and s1 are present, s1(k-1) = 1 - s(k-1) and
     1 = s(k) + s1(k) fold β·f_c+ into the current s, s1 and delayed s coefficients.
     """
-    coef = {"s": f_s_pos, "p_star": -(f_s_pos + f_s_neg), "s1": f_c_pos,
-            "q_star": -(f_c_pos + f_c_neg)}
+    coef = {
+        "s": f_s_pos,
+        "p_star": -(f_s_pos + f_s_neg),
+        "s1": f_c_pos,
+        "q_star": -(f_c_pos + f_c_neg),
+    }
     cur_v = {n: coef[n] for n in cur}
     present = set(cur)
     del_v = {n: beta * coef[n] for n in present}
@@ -231,16 +241,24 @@ class MracController(Controller):
         b1_init = nom.b1 * (1.0 + err)
         beta_init = b1_init / b0_init
         fr = params.friction.scaled(1.0 - err)
-        cur_f, del_f = friction_theta(self.cur_columns, self.del_columns, beta_init,
-                                      fr.f_s_pos_volts, fr.f_s_neg_volts, fr.f_c_pos_volts,
-                                      fr.f_c_neg_volts)
+        cur_f, del_f = friction_theta(
+            self.cur_columns,
+            self.del_columns,
+            beta_init,
+            fr.f_s_pos_volts,
+            fr.f_s_neg_volts,
+            fr.f_c_pos_volts,
+            fr.f_c_neg_volts,
+        )
         theta0 = [1.0 / b0_init, nom.a2 / b0_init, -beta_init, *cur_f, *del_f]
         if params.initial_theta is not None:
             if len(params.initial_theta) != self.n_params:
                 raise ControlConfigError(
-                    "initial_theta", params.initial_theta,
+                    "initial_theta",
+                    params.initial_theta,
                     f"mode {self.mode!r} has {self.n_params} parameters, got "
-                    f"{len(params.initial_theta)}")
+                    f"{len(params.initial_theta)}",
+                )
             theta0 = [float(v) for v in params.initial_theta]
         alpha0_init = 1.0 / b0_init
         ad = params.adaptation
@@ -264,8 +282,9 @@ class MracController(Controller):
         if ad.epsilon0_volts is None:
             # ½·q·Σ|α̂_i(0)| of the paper form (α0, α1, α2 = 1, -a1, -a2 over b0): the worst
             # case effect of encoder quantisation on ε.
-            self.epsilon0_volts = (0.5 * params.encoder_quantum_mm
-                                   * (1.0 + abs(nom.a1) + abs(nom.a2)) / abs(b0_init))
+            self.epsilon0_volts = (
+                0.5 * params.encoder_quantum_mm * (1.0 + abs(nom.a1) + abs(nom.a2)) / abs(b0_init)
+            )
         else:
             self.epsilon0_volts = ad.epsilon0_volts
         self._c = ad.c
@@ -296,8 +315,7 @@ class MracController(Controller):
         self._hold_leave_mm = (leave + 0.5) * q_mm
         self._q_half = 0.5 * q_mm
         hysteresis = params.rest_guard.break_away_hysteresis_volts
-        self.break_away_hysteresis_volts = (self.epsilon0_volts if hysteresis is None
-                                            else hysteresis)
+        self.break_away_hysteresis_volts = self.epsilon0_volts if hysteresis is None else hysteresis
 
     # ------------------------------------------------------------------ hooks (see tests)
     def _columns(self, mode: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -381,8 +399,7 @@ class MracController(Controller):
             i = self._del0 + j
             th[i] = min(max(th[i], -2.0 * fmax), 2.0 * fmax)
 
-    def in_projection_set(self, theta: tuple[float, ...] | list[float], tol: float = 1e-12
-                          ) -> bool:
+    def in_projection_set(self, theta: tuple[float, ...] | list[float], tol: float = 1e-12) -> bool:
         """Whether θ lies in the projection set (for checks and tests)."""
         th = list(theta)
         self._project(th)
@@ -459,8 +476,23 @@ class MracController(Controller):
         self._p1 = p
         self._hold = hold
         self._since_reset += 1
-        self._last = (r_abs, x_k + origin, x_k - y_mm, u, sigma, w, eps,
-                      s, s1, p, q, p * s, q_star, adapted, 1.0 if hold else 0.0)
+        self._last = (
+            r_abs,
+            x_k + origin,
+            x_k - y_mm,
+            u,
+            sigma,
+            w,
+            eps,
+            s,
+            s1,
+            p,
+            q,
+            p * s,
+            q_star,
+            adapted,
+            1.0 if hold else 0.0,
+        )
         return w
 
     def _adapt_step(self, y_mm: float, x_k: float, s: float) -> tuple[float, float]:
@@ -492,8 +524,9 @@ class MracController(Controller):
         self._project(th)
         return eps, 1.0
 
-    def _direction(self, r_mm: float, y_mm: float, x_next: float, dy: float, u: float,
-                   s: float) -> tuple[bool, float]:
+    def _direction(
+        self, r_mm: float, y_mm: float, x_next: float, dy: float, u: float, s: float
+    ) -> tuple[bool, float]:
         """(whether the rest hold withholds static compensation, the break-away direction
         p(k)) (docstring, "Hunting at rest")."""
         if not (s == 1.0 and self._guard):
@@ -515,7 +548,7 @@ class MracController(Controller):
         Nothing here divides by α̂0: the friction terms are volts already.
         """
         th = self.theta
-        cur = dict(zip(self.cur_columns, th[self._cur0:self._del0], strict=True))
+        cur = dict(zip(self.cur_columns, th[self._cur0 : self._del0], strict=True))
         beta = -th[2]
         f_sp = f_sn = f_cp = f_cn = NAN
         if self.mode == "both":
@@ -537,13 +570,41 @@ class MracController(Controller):
     def telemetry(self) -> MracTelemetry:
         r, x, e, u, sigma, w, eps, s, s1, p, q, ps, qs, adapted, hold = self._last
         f_sp, f_sn, f_cp, f_cn = self.friction_estimates()
-        return MracTelemetry(r, x, e, u, sigma, w, eps, tuple(self.theta), f_sp, f_sn, f_cp,
-                             f_cn, s, s1, p, q, ps, qs, adapted, hold)
+        return MracTelemetry(
+            r,
+            x,
+            e,
+            u,
+            sigma,
+            w,
+            eps,
+            tuple(self.theta),
+            f_sp,
+            f_sn,
+            f_cp,
+            f_cn,
+            s,
+            s1,
+            p,
+            q,
+            ps,
+            qs,
+            adapted,
+            hold,
+        )
 
 
-def theta_star(params: ControllerParams, a1: float, a2: float, b0: float, b1: float,
-               f_s_pos: float, f_s_neg: float, f_c_pos: float, f_c_neg: float
-               ) -> tuple[float, ...]:
+def theta_star(
+    params: ControllerParams,
+    a1: float,
+    a2: float,
+    b0: float,
+    b1: float,
+    f_s_pos: float,
+    f_s_neg: float,
+    f_c_pos: float,
+    f_c_neg: float,
+) -> tuple[float, ...]:
     """The true parameter vector θ* of `params.mode` for a plant (a1, a2, b0, b1) + friction."""
     if params.mode == "pid":
         raise ControlConfigError("mode", params.mode, "θ* exists for the MRAC modes only")

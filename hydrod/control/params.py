@@ -55,8 +55,9 @@ class ControlConfigError(ValueError):
     check across its fields): the config adds its own path in front of it.
     """
 
-    def __init__(self, parameter: str, value: object, reason: str,
-                 field: str | None = None) -> None:
+    def __init__(
+        self, parameter: str, value: object, reason: str, field: str | None = None
+    ) -> None:
         super().__init__(f"{parameter}={value!r}: {reason}")
         self.parameter = parameter
         self.value = value
@@ -75,9 +76,16 @@ def _finite(name: str, value: float, section: str = "") -> None:
         raise _refuse(section, name, value, "must be a finite number")
 
 
-def _check_range(obj: object, section: str, name: str, *, gt: float | None = None,
-                 ge: float | None = None, lt: float | None = None,
-                 le: float | None = None) -> None:
+def _check_range(
+    obj: object,
+    section: str,
+    name: str,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+) -> None:
     """`obj.<name>` must be a finite number within the given bounds; errors name it."""
     value = getattr(obj, name)
     _finite(name, value, section)
@@ -91,8 +99,9 @@ def _check_range(obj: object, section: str, name: str, *, gt: float | None = Non
         raise _refuse(section, name, value, f"must be <= {le:g}")
 
 
-def _check_interval(obj: object, section: str, name: str, lo: float, hi: float, closed: bool,
-                    why: str = "") -> None:
+def _check_interval(
+    obj: object, section: str, name: str, lo: float, hi: float, closed: bool, why: str = ""
+) -> None:
     """`obj.<name>` must be a finite number in [lo, hi] (closed) or (lo, hi) (open)."""
     value = getattr(obj, name)
     _finite(name, value, section)
@@ -131,8 +140,9 @@ class ReferenceModel:
     b1: float
 
     @classmethod
-    def second_order(cls, zeta: float, omega_n_rad_s: float, sample_period_s: float
-                     ) -> ReferenceModel:
+    def second_order(
+        cls, zeta: float, omega_n_rad_s: float, sample_period_s: float
+    ) -> ReferenceModel:
         """Exact ZOH discretisation of ωn²/(s² + 2ζωn·s + ωn²) (any ζ > 0)."""
         _finite("reference.zeta", zeta)
         _finite("reference.omega_n_rad_s", omega_n_rad_s)
@@ -175,18 +185,24 @@ class ReferenceModel:
             _finite(f"reference.{name}", getattr(self, name))
         if self.b0 == 0.0:
             raise ControlConfigError(
-                "reference.b0", self.b0,
-                "relative degree must be 1 (b0 != 0): x(k+1) must depend on r(k)")
+                "reference.b0",
+                self.b0,
+                "relative degree must be 1 (b0 != 0): x(k+1) must depend on r(k)",
+            )
         for i, z in enumerate(self.poles):
             if abs(z) >= 1.0:
                 raise ControlConfigError(
-                    "reference.a1/a2", (self.a1, self.a2),
-                    f"unstable reference model: pole {i} at z={z:.6g} has |z|={abs(z):.6g} >= 1")
+                    "reference.a1/a2",
+                    (self.a1, self.a2),
+                    f"unstable reference model: pole {i} at z={z:.6g} has |z|={abs(z):.6g} >= 1",
+                )
         gain = self.dc_gain
         if abs(gain - 1.0) > 1e-4:
             raise ControlConfigError(
-                "reference", (self.a1, self.a2, self.b0, self.b1),
-                f"DC gain (b0+b1)/(1-a1-a2) = {gain:.6g} must be 1 (x must settle on r)")
+                "reference",
+                (self.a1, self.a2, self.b0, self.b1),
+                f"DC gain (b0+b1)/(1-a1-a2) = {gain:.6g} must be 1 (x must settle on r)",
+            )
 
     @property
     def poles(self) -> tuple[complex, complex]:
@@ -221,8 +237,6 @@ class ReferenceModel:
         d_in = band - abs(xs[last_out + 1] - 1.0)
         frac = d_out / (d_out + d_in) if d_out + d_in > 0.0 else 1.0
         return (last_out + frac) * sample_period_s
-
-
 
 
 @dataclass(frozen=True, slots=True)
@@ -271,17 +285,21 @@ class NominalModel:
             _finite(name, getattr(self, name), "nominal")
         if abs(self.a1 + self.a2 - 1.0) > 1e-3:
             raise ControlConfigError(
-                "nominal.a1+a2", self.a1 + self.a2,
-                "must be 1 (pole at z=1, the cylinder integrates); the increment form relies "
-                "on it")
+                "nominal.a1+a2",
+                self.a1 + self.a2,
+                "must be 1 (pole at z=1, the cylinder integrates); the increment form relies on it",
+            )
         if self.b0 == 0.0:
             raise _refuse("nominal", "b0", self.b0, "relative degree must be 1 (b0 != 0)")
         if abs(self.b1) >= abs(self.b0):
             raise _refuse(
-                "nominal", "b1", self.b1,
+                "nominal",
+                "b1",
+                self.b1,
                 f"plant zero -b1/b0 = {-self.b1 / self.b0:.4g} outside the unit circle: "
                 "non-minimum phase, the one-step-ahead law would be unstable (minimum phase "
-                "needs |b1| < |b0|)")
+                "needs |b1| < |b0|)",
+            )
 
     @classmethod
     def table1(cls, mass: str) -> NominalModel:
@@ -290,8 +308,10 @@ class NominalModel:
             _, a1, a2, b0, b1 = TABLE1_COEFFICIENTS[mass]
         except KeyError:
             raise ControlConfigError(
-                "nominal", mass, "unknown Table 1 mass; use "
-                + " or ".join(repr(m) for m in TABLE1_COEFFICIENTS)) from None
+                "nominal",
+                mass,
+                "unknown Table 1 mass; use " + " or ".join(repr(m) for m in TABLE1_COEFFICIENTS),
+            ) from None
         return cls(a1, a2, b0, b1)
 
 
@@ -316,8 +336,12 @@ class FrictionVolts:
             _check_range(self, "friction", f.name, ge=0)
 
     def scaled(self, factor: float) -> FrictionVolts:
-        return FrictionVolts(self.f_s_pos_volts * factor, self.f_s_neg_volts * factor,
-                             self.f_c_pos_volts * factor, self.f_c_neg_volts * factor)
+        return FrictionVolts(
+            self.f_s_pos_volts * factor,
+            self.f_s_neg_volts * factor,
+            self.f_c_pos_volts * factor,
+            self.f_c_neg_volts * factor,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -349,8 +373,9 @@ class Adaptation:
 
     def __post_init__(self) -> None:
         s = "adaptation"
-        _check_interval(self, s, "gain_a", 0.0, 2.0, False,
-                        " for the projection update to converge")
+        _check_interval(
+            self, s, "gain_a", 0.0, 2.0, False, " for the projection update to converge"
+        )
         _check_interval(self, s, "c", 0.95, 0.99, True, " (paper eq. 18)")
         if self.epsilon0_volts is not None:
             _check_range(self, s, "epsilon0_volts", ge=0)
@@ -358,14 +383,22 @@ class Adaptation:
         if isinstance(counts, bool) or not isinstance(counts, int):
             raise _refuse(s, "velocity_zero_counts", counts, "must be a whole number of counts")
         if counts < 2:
-            raise _refuse(s, "velocity_zero_counts", counts,
-                          "must be >= 2: the velocity-zero threshold must be at least 2 encoder "
-                          "quanta per sample, so that a mass at rest never reads as moving")
+            raise _refuse(
+                s,
+                "velocity_zero_counts",
+                counts,
+                "must be >= 2: the velocity-zero threshold must be at least 2 encoder "
+                "quanta per sample, so that a mass at rest never reads as moving",
+            )
         lo, hi = _check_pair(self, s, "alpha0_bounds")
         if not 0.0 < lo <= 1.0 <= hi:
-            raise _refuse(s, "alpha0_bounds", self.alpha0_bounds,
-                          "must be [low, high] with 0 < low <= 1 <= high (relative to α̂0(0); "
-                          "low > 0 keeps α̂0 away from zero)")
+            raise _refuse(
+                s,
+                "alpha0_bounds",
+                self.alpha0_bounds,
+                "must be [low, high] with 0 < low <= 1 <= high (relative to α̂0(0); "
+                "low > 0 keeps α̂0 away from zero)",
+            )
         _check_range(self, s, "friction_max_volts", gt=0)
         _check_interval(self, s, "beta_max", 0.0, 1.0, False)
         _check_bool(self, s, "gamma_scaling")
@@ -396,9 +429,13 @@ class RestGuard:
         if self.hold_counts is not None:
             enter, leave = _check_pair(self, s, "hold_counts")
             if not 0.0 <= enter <= leave:
-                raise _refuse(s, "hold_counts", self.hold_counts,
-                              "must be [enter, leave] with 0 <= enter <= leave (encoder "
-                              "quanta; the hold must not be left before it is entered)")
+                raise _refuse(
+                    s,
+                    "hold_counts",
+                    self.hold_counts,
+                    "must be [enter, leave] with 0 <= enter <= leave (encoder "
+                    "quanta; the hold must not be left before it is entered)",
+                )
         if self.break_away_hysteresis_volts is not None:
             _check_range(self, s, "break_away_hysteresis_volts", ge=0)
 
@@ -450,8 +487,12 @@ class PidFeedforward:
 
     @property
     def active(self) -> bool:
-        return (self.ff1_v_s_per_mm != 0.0 or self.ff2_v_s2_per_mm != 0.0
-                or self.friction_pos_volts != 0.0 or self.friction_neg_volts != 0.0)
+        return (
+            self.ff1_v_s_per_mm != 0.0
+            or self.ff2_v_s2_per_mm != 0.0
+            or self.friction_pos_volts != 0.0
+            or self.friction_neg_volts != 0.0
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -518,16 +559,27 @@ class ControllerParams(ControllerSettings):
                 _finite(f"initial_theta[{i}]", value)
         T = self.sample_period_s
         object.__setattr__(self, "reference", self.reference_model.discretised(T))
-        object.__setattr__(self, "v_zero_mm_s",
-                           self.adaptation.velocity_zero_counts * self.encoder_quantum_mm / T)
+        object.__setattr__(
+            self, "v_zero_mm_s", self.adaptation.velocity_zero_counts * self.encoder_quantum_mm / T
+        )
 
     @classmethod
-    def bind(cls, settings: ControllerSettings, *, sample_period_s: float,
-             encoder_quantum_mm: float, max_valve_volts: float = math.inf,
-             initial_theta: tuple[float, ...] | None = None) -> ControllerParams:
+    def bind(
+        cls,
+        settings: ControllerSettings,
+        *,
+        sample_period_s: float,
+        encoder_quantum_mm: float,
+        max_valve_volts: float = math.inf,
+        initial_theta: tuple[float, ...] | None = None,
+    ) -> ControllerParams:
         """`settings` in a loop of period T with encoder quantum q; the output limit is the
         smaller of the settings' w_max_volts and the safety clamp `max_valve_volts`."""
         values = {f.name: getattr(settings, f.name) for f in fields(ControllerSettings)}
         values["w_max_volts"] = min(settings.w_max_volts, max_valve_volts)
-        return cls(**values, sample_period_s=sample_period_s,
-                   encoder_quantum_mm=encoder_quantum_mm, initial_theta=initial_theta)
+        return cls(
+            **values,
+            sample_period_s=sample_period_s,
+            encoder_quantum_mm=encoder_quantum_mm,
+            initial_theta=initial_theta,
+        )

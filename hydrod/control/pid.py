@@ -66,8 +66,11 @@ class PidController(Controller):
         self._ff_on = ff.active
         if self._ff_on != (self.telemetry_type is PidFfTelemetry):
             raise ControlConfigError(
-                "feedforward", ff, "a PID with feedforward is a PidFeedforwardController and "
-                "one without a PidController (make_controller picks)")
+                "feedforward",
+                ff,
+                "a PID with feedforward is a PidFeedforwardController and "
+                "one without a PidController (make_controller picks)",
+            )
         self._ff1 = ff.ff1_v_s_per_mm / T
         self._ff2 = ff.ff2_v_s2_per_mm / (T * T)
         self._f_pos = ff.friction_pos_volts
@@ -117,11 +120,13 @@ class PidController(Controller):
             self._integral += self._ki_t * e
         self._e_prev = e
         if self._ff_on:
-            self._last = PidFfTelemetry(r_mm, x_k, e, u, sigma, w, p_term, i_used, self._d,
-                                        1.0 if integrating else 0.0, ff)
+            self._last = PidFfTelemetry(
+                r_mm, x_k, e, u, sigma, w, p_term, i_used, self._d, 1.0 if integrating else 0.0, ff
+            )
         else:
-            self._last = PidTelemetry(r_mm, x_k, e, u, 0.0, w, p_term, i_used, self._d,
-                                      1.0 if integrating else 0.0)
+            self._last = PidTelemetry(
+                r_mm, x_k, e, u, 0.0, w, p_term, i_used, self._d, 1.0 if integrating else 0.0
+            )
         return w
 
     def telemetry(self) -> PidTelemetry:

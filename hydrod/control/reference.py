@@ -95,9 +95,11 @@ class Square(Reference):
         half = self.period_s / (2.0 * self.sample_period_s)
         if abs(half - round(half)) > 1e-9 or round(half) < 1:
             raise ControlConfigError(
-                "period_s", self.period_s,
+                "period_s",
+                self.period_s,
                 f"half a period must be a whole number (>= 1) of samples of "
-                f"{self.sample_period_s} s")
+                f"{self.sample_period_s} s",
+            )
 
     @property
     def half_period_samples(self) -> int:
@@ -130,9 +132,11 @@ class Trapezoid(Reference):
         for name in ("ramp_s", "hold_s"):
             n = getattr(self, name) / self.sample_period_s
             if abs(n - round(n)) > 1e-9:
-                raise ControlConfigError(name, getattr(self, name),
-                                         f"must be a whole number of samples of "
-                                         f"{self.sample_period_s} s")
+                raise ControlConfigError(
+                    name,
+                    getattr(self, name),
+                    f"must be a whole number of samples of {self.sample_period_s} s",
+                )
 
     def value(self, k: int) -> float:
         n_ramp = round(self.ramp_s / self.sample_period_s)
@@ -169,7 +173,8 @@ class Sine(Reference):
     def value(self, k: int) -> float:
         t = k * self.sample_period_s
         return self.offset_mm + self.amplitude_mm * math.sin(
-            2.0 * math.pi * t / self.period_s + self.phase_rad)
+            2.0 * math.pi * t / self.period_s + self.phase_rad
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -188,8 +193,9 @@ class Ramp(Reference):
         if self.end_mm is not None:
             _check("end_mm", self.end_mm)
             if (self.end_mm - self.start_mm) * self.rate_mm_s < 0.0:
-                raise ControlConfigError("end_mm", self.end_mm,
-                                         "lies behind the start in the ramp's direction")
+                raise ControlConfigError(
+                    "end_mm", self.end_mm, "lies behind the start in the ramp's direction"
+                )
 
     def value(self, k: int) -> float:
         r = self.start_mm + self.rate_mm_s * k * self.sample_period_s

@@ -193,7 +193,11 @@ class SessionLost:
 
 
 BusEvent = (
-    ForeignCommand | ForeignReply | DuplicateSample | BoardHeartbeatSeen | BoardRebooted
+    ForeignCommand
+    | ForeignReply
+    | DuplicateSample
+    | BoardHeartbeatSeen
+    | BoardRebooted
     | SessionLost
 )
 
@@ -335,9 +339,16 @@ class BoardDriver(ABC):
             return None
         if isinstance(msg, Sample):
             if msg.seq in self._returned:
-                self._event(DuplicateSample(msg.seq, (
-                    f"a second SAMPLE for SYNC seq {msg.seq}, after the first was used (another "
-                    f"board with this node id, or a replay): encoder {msg.encoder_count}")))
+                self._event(
+                    DuplicateSample(
+                        msg.seq,
+                        (
+                            f"a second SAMPLE for SYNC seq {msg.seq}, after the first was used "
+                            "(another "
+                            f"board with this node id, or a replay): encoder {msg.encoder_count}"
+                        ),
+                    )
+                )
                 return None
             return msg
         if isinstance(msg, Fault):
@@ -348,10 +359,17 @@ class BoardDriver(ABC):
             self._on_heartbeat(msg)
             return None
         if isinstance(msg, CommandAck) and msg.session != self.session:
-            self._event(ForeignReply(msg, (
-                f"COMMAND_ACK of {msg.command.name} ({msg.result.name}) for "
-                f"{session_text(msg.session)}, not ours ({session_text(self.session)}): another "
-                "host sent the board a command")))
+            self._event(
+                ForeignReply(
+                    msg,
+                    (
+                        f"COMMAND_ACK of {msg.command.name} ({msg.result.name}) for "
+                        f"{session_text(msg.session)}, not ours ({session_text(self.session)}): "
+                        "another "
+                        "host sent the board a command"
+                    ),
+                )
+            )
             return None
         if isinstance(msg, Session) and msg.session != self.session:
             self._on_foreign_session(msg)
@@ -378,30 +396,65 @@ class BoardDriver(ABC):
         if not self._established:
             return
         if hb.state == BoardState.BOOT:
-            self._lost(BoardRebooted("boot", (
-                f"the board sent a heartbeat in BOOT (counter {hb.counter}): it restarted and "
-                "forgot this session, its arm state and its valve command")))
+            self._lost(
+                BoardRebooted(
+                    "boot",
+                    (
+                        f"the board sent a heartbeat in BOOT (counter {hb.counter}): it restarted "
+                        "and "
+                        "forgot this session, its arm state and its valve command"
+                    ),
+                )
+            )
         elif prev is not None and hb.counter != (prev + 1) % 256:
-            self._lost(BoardRebooted("counter", (
-                f"the board's heartbeat counter went from {prev} to {hb.counter}, not "
-                f"{(prev + 1) % 256}: the board restarted (or heartbeats were lost)")))
+            self._lost(
+                BoardRebooted(
+                    "counter",
+                    (
+                        f"the board's heartbeat counter went from {prev} to {hb.counter}, not "
+                        f"{(prev + 1) % 256}: the board restarted (or heartbeats were lost)"
+                    ),
+                )
+            )
         elif hb.owner != self.session:
-            self._lost(SessionLost(hb.owner, (
-                f"the board's heartbeat names {session_text(hb.owner)} as its owner, not ours "
-                f"({session_text(self.session)}): the board is no longer ours")))
+            self._lost(
+                SessionLost(
+                    hb.owner,
+                    (
+                        f"the board's heartbeat names {session_text(hb.owner)} as its owner, not "
+                        "ours "
+                        f"({session_text(self.session)}): the board is no longer ours"
+                    ),
+                )
+            )
 
     def _on_foreign_session(self, msg: Session) -> None:
         took_ours = msg.previous == self.session and msg.owner != self.session
         if took_ours and self._established:
-            how = ("by force" if msg.result == SessionResult.TAKEN_OVER_FORCED
-                   else "after our session timed out")
-            self._lost(SessionLost(msg.owner, (
-                f"{session_text(msg.owner)} took the board over from us {how} "
-                f"({msg.result.name}); the board was disarmed")))
+            how = (
+                "by force"
+                if msg.result == SessionResult.TAKEN_OVER_FORCED
+                else "after our session timed out"
+            )
+            self._lost(
+                SessionLost(
+                    msg.owner,
+                    (
+                        f"{session_text(msg.owner)} took the board over from us {how} "
+                        f"({msg.result.name}); the board was disarmed"
+                    ),
+                )
+            )
             return
-        self._event(ForeignReply(msg, (
-            f"SESSION {msg.result.name} for {session_text(msg.session)} (owner now "
-            f"{session_text(msg.owner)}): another host sent HELLO to this board")))
+        self._event(
+            ForeignReply(
+                msg,
+                (
+                    f"SESSION {msg.result.name} for {session_text(msg.session)} (owner now "
+                    f"{session_text(msg.owner)}): another host sent HELLO to this board"
+                ),
+            )
+        )
 
     def _lost(self, event: BoardRebooted | SessionLost) -> None:
         # Reported once: the next handshake's ACCEPTED is then expected, not a second report.
@@ -411,12 +464,21 @@ class BoardDriver(ABC):
     def _overheard(self, heard: Message | DecodeError) -> None:
         if isinstance(heard, DecodeError):
             last = self._events[-1] if self._events else None
-            n = last.count + 1 if isinstance(last, ForeignCommand) and last.kind == "malformed" \
+            n = (
+                last.count + 1
+                if isinstance(last, ForeignCommand) and last.kind == "malformed"
                 else 1
-            report = ForeignCommand(None, (
-                f"{n} malformed host frame{'s' if n > 1 else ''} for this board, not sent by "
-                f"us (the board drops them), the last: {heard} (bus noise, or a host of "
-                "another protocol version?)"), "malformed", n)
+            )
+            report = ForeignCommand(
+                None,
+                (
+                    f"{n} malformed host frame{'s' if n > 1 else ''} for this board, not sent by "
+                    f"us (the board drops them), the last: {heard} (bus noise, or a host of "
+                    "another protocol version?)"
+                ),
+                "malformed",
+                n,
+            )
             if n > 1:  # one report per run of them: a flood must not crowd out the rest
                 self._events[-1] = report
             else:
@@ -428,31 +490,59 @@ class BoardDriver(ABC):
         if heard.session != self.session:
             self._event(self._foreign_session(heard, name))
             return
-        self._event(ForeignCommand(heard, f"{name} with our {session_text(self.session)} that "
-                                          f"we did not send: {self._compare(heard)}"))
+        self._event(
+            ForeignCommand(
+                heard,
+                f"{name} with our {session_text(self.session)} that "
+                f"we did not send: {self._compare(heard)}",
+            )
+        )
 
     def _foreign_session(self, heard: HostMessage, name: str) -> ForeignCommand:
         """A frame of another session, by what the board does with it (PROTOCOL.md §9.1)."""
         theirs = session_text(heard.session)
         if isinstance(heard, Hello) and heard.session == 0:
-            return ForeignCommand(heard, f"{name} a version query (HELLO with session 0), which "
-                                         "changes nothing on the board", "hello")
+            return ForeignCommand(
+                heard,
+                f"{name} a version query (HELLO with session 0), which "
+                "changes nothing on the board",
+                "hello",
+            )
         if isinstance(heard, Hello) and heard.force:
-            return ForeignCommand(heard, (
-                f"{name} with the force flag from {theirs}: another host is taking the board "
-                f"over from ours ({session_text(self.session)})"))
+            return ForeignCommand(
+                heard,
+                (
+                    f"{name} with the force flag from {theirs}: another host is taking the board "
+                    f"over from ours ({session_text(self.session)})"
+                ),
+            )
         if self._displaced and heard.session == self._displaced:
-            return ForeignCommand(heard, (
-                f"{name} from {theirs}, the session our take-over displaced: the board refuses "
-                "it (not the owner); that host has not noticed yet"), "displaced")
+            return ForeignCommand(
+                heard,
+                (
+                    f"{name} from {theirs}, the session our take-over displaced: the board refuses "
+                    "it (not the owner); that host has not noticed yet"
+                ),
+                "displaced",
+            )
         if isinstance(heard, Hello):
-            return ForeignCommand(heard, (
-                f"{name} without the force flag from {theirs}: another host asks for the board; "
-                f"the board refuses it while our {session_text(self.session)} lives, and "
-                "changes nothing"), "hello")
-        return ForeignCommand(heard, (
-            f"{name} from {theirs}, not ours ({session_text(self.session)}): another host is "
-            "commanding this board"))
+            return ForeignCommand(
+                heard,
+                (
+                    f"{name} without the force flag from {theirs}: another host asks for the "
+                    "board; "
+                    f"the board refuses it while our {session_text(self.session)} lives, and "
+                    "changes nothing"
+                ),
+                "hello",
+            )
+        return ForeignCommand(
+            heard,
+            (
+                f"{name} from {theirs}, not ours ({session_text(self.session)}): another host is "
+                "commanding this board"
+            ),
+        )
 
     def _compare(self, heard: HostMessage) -> str:
         if isinstance(heard, ValveCmd):
@@ -460,8 +550,10 @@ class BoardDriver(ABC):
             if sent is None:
                 return f"we sent no VALVE_CMD for seq {heard.seq} (dac {heard.dac_counts:+d})"
             if sent != heard.dac_counts:
-                return (f"dac {heard.dac_counts:+d} for seq {heard.seq}, we sent {sent:+d}: a "
-                        "forged command")
+                return (
+                    f"dac {heard.dac_counts:+d} for seq {heard.seq}, we sent {sent:+d}: a "
+                    "forged command"
+                )
             return f"an exact copy of ours for seq {heard.seq} (a replay)"
         if isinstance(heard, Sync):
             if heard.seq in self._sent_syncs:
@@ -503,10 +595,12 @@ class BoardDriver(ABC):
             raise HandshakeError(
                 f"the board on {self.describe()} answered HELLO with IDENTIFY (board "
                 f"{ident.board_id}, protocol v{ident.protocol_version}) but sent no SESSION "
-                f"{waited}: its firmware does not follow PROTOCOL.md §9.1")
+                f"{waited}: its firmware does not follow PROTOCOL.md §9.1"
+            )
         raise HandshakeError(
             f"no answer to HELLO from the board on {self.describe()} {waited}: "
-            f"{self.no_answer_hint()}. {SIM_HINT}")
+            f"{self.no_answer_hint()}. {SIM_HINT}"
+        )
 
     def _accept(self, ident: Identify, answer: Session) -> Identify:
         if answer.result == SessionResult.REFUSED_IN_USE:
@@ -516,7 +610,9 @@ class BoardDriver(ABC):
                 f"are still arriving: HELLO refused, the board and its run left untouched. Stop "
                 f"that host first (its session expires {SESSION_TIMEOUT_MS} ms after its last "
                 "frame), or take the board over by force, which disarms it under that host",
-                owner_session=answer.owner, state=answer.state)
+                owner_session=answer.owner,
+                state=answer.state,
+            )
         forgot_us = self._was_established and answer.result == SessionResult.ACCEPTED
         self.identify = ident
         self.session_answer = answer
@@ -528,17 +624,31 @@ class BoardDriver(ABC):
             queued = list(self._events)
             self._events.clear()
             self._events.extend(
-                ForeignCommand(e.message, e.detail + " (before the board's answer: the session "
-                               "our take-over displaced)", "displaced")
-                if isinstance(e, ForeignCommand) and e.message is not None
-                and e.message.session == self._displaced and e.kind == "command"
-                and not (isinstance(e.message, Hello) and e.message.force) else e
-                for e in queued)
+                ForeignCommand(
+                    e.message,
+                    e.detail + " (before the board's answer: the session our take-over displaced)",
+                    "displaced",
+                )
+                if isinstance(e, ForeignCommand)
+                and e.message is not None
+                and e.message.session == self._displaced
+                and e.kind == "command"
+                and not (isinstance(e.message, Hello) and e.message.force)
+                else e
+                for e in queued
+            )
         self._established = self._was_established = True
         if forgot_us:
-            self._event(BoardRebooted("session", (
-                f"the board no longer knew our {session_text(self.session)} at this handshake "
-                "(ACCEPTED, not RESUMED): it restarted while the link was down")))
+            self._event(
+                BoardRebooted(
+                    "session",
+                    (
+                        f"the board no longer knew our {session_text(self.session)} at this "
+                        "handshake "
+                        "(ACCEPTED, not RESUMED): it restarted while the link was down"
+                    ),
+                )
+            )
         return ident
 
     def _command(self, command: Command, timeout_s: float | None = None) -> CommandAck:
@@ -552,7 +662,8 @@ class BoardDriver(ABC):
                 return msg
         raise HandshakeError(
             f"no COMMAND_ACK of {command.name} from the board on {self.describe()} within "
-            f"{wait_s:g} s")
+            f"{wait_s:g} s"
+        )
 
     def arm(self) -> None:
         ack = self._command(Command.ARM)
@@ -617,10 +728,17 @@ class BoardDriver(ABC):
             msg = self._recv(0.0)
             if isinstance(msg, Sample):
                 if msg.seq == seq:
-                    self._event(DuplicateSample(seq, (
-                        f"a SAMPLE for SYNC seq {seq} was on the bus before that SYNC was sent: "
-                        f"not the board's answer (a forgery or another responder): encoder "
-                        f"{msg.encoder_count}, board time {msg.board_time_us} us")))
+                    self._event(
+                        DuplicateSample(
+                            seq,
+                            (
+                                f"a SAMPLE for SYNC seq {seq} was on the bus before that SYNC was "
+                                "sent: "
+                                f"not the board's answer (a forgery or another responder): encoder "
+                                f"{msg.encoder_count}, board time {msg.board_time_us} us"
+                            ),
+                        )
+                    )
                     if self._early is None:
                         self._early = msg
                 elif 0 < (seq - msg.seq) % SEQ_MODULO < SEQ_MODULO // 2:

@@ -44,8 +44,12 @@ def cannot_open_text(cfg: CanBusSettings, exc: BaseException) -> str:
     head = f"cannot open CAN bus {cfg.interface}:{cfg.channel} ({exc})"
     if cfg.interface == "socketcan":
         nosys = isinstance(exc, OSError) and exc.errno == errno.EAFNOSUPPORT
-        first = ("this kernel has no SocketCAN (AF_CAN is not supported here: common in "
-                 "containers and VMs)" if nosys else "no SocketCAN in this kernel")
+        first = (
+            "this kernel has no SocketCAN (AF_CAN is not supported here: common in "
+            "containers and VMs)"
+            if nosys
+            else "no SocketCAN in this kernel"
+        )
         return (
             f"{head}. Likely causes: {first}; `{cfg.channel}` is missing or down; or "
             f"`link.interface` names the wrong python-can interface for this adapter (pcan, "

@@ -92,8 +92,13 @@ class SimDriver(BoardDriver):
         else:
             group, port = private_multicast_group(), private_udp_port()
             bus = _PrivateBus(group, self.cfg.handshake_timeout_s, bus_kwargs={"port": port})
-            transport = {"kind": "can", "interface": bus.interface, "channel": group,
-                         "node_id": bus.node_id, "bus_kwargs": {"port": port}}
+            transport = {
+                "kind": "can",
+                "interface": bus.interface,
+                "channel": group,
+                "node_id": bus.node_id,
+                "bus_kwargs": {"port": port},
+            }
             self._inner = CanDriver(bus)
         board = self.cfg.board.model_dump(mode="json")
         board["transport"] = transport
@@ -105,7 +110,9 @@ class SimDriver(BoardDriver):
             path.write_text(yaml.safe_dump({"sim": board}, sort_keys=False), encoding="utf-8")
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", "sim_target", "--config", str(path)],
-                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
                 close_fds=True,
             )
         threading.Thread(target=self._drain, name="sim-stderr", daemon=True).start()
@@ -115,8 +122,11 @@ class SimDriver(BoardDriver):
                 code = self._proc.poll()
                 self.stop()
                 tail = "\n".join(self.stderr_tail) or "(no output)"
-                why = (f"exited with status {code}" if code is not None
-                       else f"not ready after {self.cfg.startup_timeout_s:g} s")
+                why = (
+                    f"exited with status {code}"
+                    if code is not None
+                    else f"not ready after {self.cfg.startup_timeout_s:g} s"
+                )
                 raise BoardProcessError(f"virtual board process {why}; its stderr:\n{tail}")
         if self._slave_fd >= 0:
             # The board holds the slave now; closing ours lets its death show as EIO here.
@@ -181,9 +191,9 @@ def _pass_on_startup_warning(line: str) -> None:
         record = json.loads(line)
     except ValueError:
         return
-    if not isinstance(record, dict) or record.get("level") not in ("warning", "error",
-                                                                   "critical"):
+    if not isinstance(record, dict) or record.get("level") not in ("warning", "error", "critical"):
         return
     fields = {k: v for k, v in record.items() if k not in ("event", "level", "timestamp")}
-    structlog.get_logger("hydrod").warning("board_warning", board_event=record.get("event"),
-                                           **fields)
+    structlog.get_logger("hydrod").warning(
+        "board_warning", board_event=record.get("event"), **fields
+    )

@@ -29,8 +29,9 @@ def ephemeral_port_floor(range_file: Path = EPHEMERAL_RANGE_FILE) -> int:
         return DEFAULT_EPHEMERAL_FLOOR
 
 
-def private_udp_port(rng: random.Random | None = None,
-                     range_file: Path = EPHEMERAL_RANGE_FILE) -> int:
+def private_udp_port(
+    rng: random.Random | None = None, range_file: Path = EPHEMERAL_RANGE_FILE
+) -> int:
     """A random port in [20000, ephemeral floor); on a host whose ephemeral range starts lower
     still, the 4096 ports below that floor."""
     high = ephemeral_port_floor(range_file)

@@ -143,11 +143,19 @@ class BoardTarget:
             self.core.finish(None)
         while True:
             cycle, overran = self._next_period()
-            self._io.heartbeat(self._clock(), self.core.state.heartbeat,
-                              self._ticker.period_ns // 2)
+            self._io.heartbeat(
+                self._clock(), self.core.state.heartbeat, self._ticker.period_ns // 2
+            )
             ex = self._io.exchange(cycle & 0xFF)
-            m = self.core.begin(cycle, ex.t_sync_ns, ex.sample, overran=overran,
-                                link_lost=ex.link_lost, board_faults=ex.faults, bus=ex.bus)
+            m = self.core.begin(
+                cycle,
+                ex.t_sync_ns,
+                ex.sample,
+                overran=overran,
+                link_lost=ex.link_lost,
+                board_faults=ex.faults,
+                bus=ex.bus,
+            )
             if m.commanding:
                 assert ex.sample is not None
                 self._awaiting_command = True

@@ -56,8 +56,14 @@ class VelocityController:
     bounded and cleared when the requested direction changes (no wind-up across a reversal).
     """
 
-    def __init__(self, model: MotionModel, moving_mm: float, w_max_volts: float,
-                 gain: float = 0.5, integral_gain: float = 0.2) -> None:
+    def __init__(
+        self,
+        model: MotionModel,
+        moving_mm: float,
+        w_max_volts: float,
+        gain: float = 0.5,
+        integral_gain: float = 0.2,
+    ) -> None:
         for md in (model.pos, model.neg):
             if md.b0 + md.b1 <= 0:
                 raise IdentificationError(
@@ -238,8 +244,9 @@ def breakaway(
     for _retry in range(4):
         settle(session)
         position = session.last.y_mm
-        commands, held, first = _ramp_to_motion(session, direction, ramp_volts_per_sample,
-                                                start, detect_counts)
+        commands, held, first = _ramp_to_motion(
+            session, direction, ramp_volts_per_sample, start, detect_counts
+        )
         if first == 0 and start > 0:
             # Moved on the very first command: the start was already beyond break-away.
             brake(session, None)
@@ -268,9 +275,9 @@ def breakaway(
     )
 
 
-def _ramp_to_motion(session: Session, direction: int, ramp_volts_per_sample: float,
-                    start: float, detect_counts: int
-                    ) -> tuple[list[float], list[tuple[float, float]], int]:
+def _ramp_to_motion(
+    session: Session, direction: int, ramp_volts_per_sample: float, start: float, detect_counts: int
+) -> tuple[list[float], list[tuple[float, float]], int]:
     """Ramp from `start` until the encoder moved `detect_counts` counts: (the commands sent,
     the (command, force) pairs while still at rest, the index of the first that moved it)."""
     q = session.q_mm
@@ -302,8 +309,9 @@ def _ramp_to_motion(session: Session, direction: int, ramp_volts_per_sample: flo
         w += ramp_volts_per_sample
 
 
-def _creep(session: Session, direction: int, w: float, creep_samples: int,
-           creep_speed_mm_s: float) -> list[float]:
+def _creep(
+    session: Session, direction: int, w: float, creep_samples: int, creep_speed_mm_s: float
+) -> list[float]:
     """Hold the break-away command `w`: the piston forces while the rod creeps on below
     `creep_speed_mm_s` (stops at once if it accelerates away)."""
     T = session.period_s
@@ -337,11 +345,11 @@ def fine_breakaway(
     creep_samples: int = 50,
 ) -> Breakaway:
     """A coarse ramp from 0 V to find the region, then a fine ramp from 80 % of it."""
-    coarse = breakaway(session, direction, coarse_ramp_volts_per_sample, 0.0,
-                       creep_samples=0)
+    coarse = breakaway(session, direction, coarse_ramp_volts_per_sample, 0.0, creep_samples=0)
     start = max(0.0, 0.8 * coarse.volts - coarse_ramp_volts_per_sample)
-    fine = breakaway(session, direction, fine_ramp_volts_per_sample, start,
-                     creep_samples=creep_samples)
+    fine = breakaway(
+        session, direction, fine_ramp_volts_per_sample, start, creep_samples=creep_samples
+    )
     return fine
 
 
@@ -430,8 +438,9 @@ def excite(
             record_step(-direction * brake_v, False)
         if speed > 0:
             factor = min(max(target_speed_mm_s / speed, 0.5), 3.0)
-            excess[direction] = min(max(excess[direction] * factor, 0.02),
-                                    w_cap - 1.3 * fs[direction])
+            excess[direction] = min(
+                max(excess[direction] * factor, 0.02), w_cap - 1.3 * fs[direction]
+            )
         direction = -direction
     return ExcitationRecord(ys, ws, in_leg, legs, dict(excess))
 
@@ -485,8 +494,9 @@ def constant_velocity(
     move_to(session, ctl, start_mm, v_max_mm_s=max(speed_mm_s, 5.0))
     ctl.reset()
     d_ref = direction * speed_mm_s * T
-    latest_hold = end_mm - direction * ((min_window_samples + 2) * speed_mm_s * T
-                                        + ctl.stopping_distance_mm(d_ref))
+    latest_hold = end_mm - direction * (
+        (min_window_samples + 2) * speed_mm_s * T + ctl.stopping_distance_mm(d_ref)
+    )
     wv = _settle_speed(session, ctl, direction, d_ref, latest_hold, max_accel_samples)
     if wv is None:
         brake(session, ctl)
@@ -519,8 +529,14 @@ def constant_velocity(
     return _velocity_point(direction, w_hold, ys, forces, T)
 
 
-def _settle_speed(session: Session, ctl: VelocityController, direction: int, d_ref: float,
-                  latest_hold: float, max_accel_samples: int) -> list[float] | None:
+def _settle_speed(
+    session: Session,
+    ctl: VelocityController,
+    direction: int,
+    d_ref: float,
+    latest_hold: float,
+    max_accel_samples: int,
+) -> list[float] | None:
     """Run the velocity loop until speed and command have settled (the commands sent), or
     None when `latest_hold` or `max_accel_samples` came first."""
     ds: list[float] = []
@@ -536,18 +552,25 @@ def _settle_speed(session: Session, ctl: VelocityController, direction: int, d_r
             tail_d = ds[-8:]
             tail_w = wv[-8:]
             tol_d = max(2.5 * session.q_mm, 0.005 * abs(d_ref))
-            tol_w = max(0.003 * abs(statistics.fmean(tail_w)), 0.002,
-                        4.0 * session.q_mm * ctl.gain / ctl.model.for_direction(direction).b0)
-            if (max(tail_d) - min(tail_d) <= tol_d and max(tail_w) - min(tail_w) <= tol_w
-                    and abs(statistics.fmean(tail_d) - d_ref) <= 0.05 * abs(d_ref)):
+            tol_w = max(
+                0.003 * abs(statistics.fmean(tail_w)),
+                0.002,
+                4.0 * session.q_mm * ctl.gain / ctl.model.for_direction(direction).b0,
+            )
+            if (
+                max(tail_d) - min(tail_d) <= tol_d
+                and max(tail_w) - min(tail_w) <= tol_w
+                and abs(statistics.fmean(tail_d) - d_ref) <= 0.05 * abs(d_ref)
+            ):
                 return wv
         if direction * (session.last.y_mm - latest_hold) >= 0:
             return None
     return None
 
 
-def _velocity_point(direction: int, w_hold: float, ys: list[float], forces: list[float],
-                    T: float) -> VelocityPoint:
+def _velocity_point(
+    direction: int, w_hold: float, ys: list[float], forces: list[float], T: float
+) -> VelocityPoint:
     """The window's point of the friction-velocity curve, with its drift and ripple."""
     n = len(ys) - 1
     v = (ys[-1] - ys[0]) / (n * T)

@@ -119,8 +119,12 @@ def moving_rows(
     for k in range(2, len(y_mm) - 1):
         if usable is not None and not (usable[k] and usable[k - 1]):
             continue
-        if (abs(d[k - 2]) > threshold_mm and abs(d[k - 1]) > threshold_mm
-                and abs(d[k]) > threshold_mm and (d[k - 2] > 0) == (d[k - 1] > 0)):
+        if (
+            abs(d[k - 2]) > threshold_mm
+            and abs(d[k - 1]) > threshold_mm
+            and abs(d[k]) > threshold_mm
+            and (d[k - 2] > 0) == (d[k - 1] > 0)
+        ):
             rows.append(k)
     return rows
 
@@ -206,5 +210,6 @@ def fit_line(x: Sequence[float], y: Sequence[float]) -> LineFit:
     X = np.column_stack([xa, np.ones_like(xa)])
     (slope, intercept), *_ = np.linalg.lstsq(X, ya, rcond=None)
     resid = ya - X @ np.array([slope, intercept])
-    return LineFit(float(slope), float(intercept), float(math.sqrt(float(np.mean(resid**2)))),
-                   len(x))
+    return LineFit(
+        float(slope), float(intercept), float(math.sqrt(float(np.mean(resid**2)))), len(x)
+    )

@@ -73,8 +73,9 @@ def fragment_text(result: IdentificationResult, source: str = "") -> str:
             f"#   at {b.position_mm:6.1f} mm {'extending ' if b.direction > 0 else 'retracting'}: "
             f"{b.volts:.4f} V, {_fmt(b.force_n, 'N')}"
         )
-    lines.append("# Constant velocity (Coulomb + viscous, Fig. 8b): v = K (|w| - f_c), "
-                 "F = F_c + B |v|:")
+    lines.append(
+        "# Constant velocity (Coulomb + viscous, Fig. 8b): v = K (|w| - f_c), F = F_c + B |v|:"
+    )
     for d, vf in sorted(result.velocity_fits.items(), reverse=True):
         tag = "extending " if d > 0 else "retracting"
         lines.append(
@@ -96,8 +97,9 @@ def validate_fragment(fragment: Mapping[str, Any]) -> ControllerConfig:
     """Check that the fragment only holds keys the daemon's controller section accepts."""
     extra = sorted(set(fragment) - {"controller"})
     if extra:
-        raise ConfigError("<identify fragment>",
-                          [f"{k}: unexpected top-level key in the fragment" for k in extra])
+        raise ConfigError(
+            "<identify fragment>", [f"{k}: unexpected top-level key in the fragment" for k in extra]
+        )
     try:
         return ControllerConfig.model_validate(fragment.get("controller", {}))
     except Exception as exc:  # pydantic ValidationError: report through ConfigError

@@ -55,8 +55,15 @@ class IdentOptions:
     seed: int = 0x5A
 
     def __post_init__(self) -> None:
-        for name in ("coarse_ramp_volts_s", "fine_ramp_volts_s", "end_margin_mm", "guard_mm",
-                     "excitation_target_speed_mm_s", "max_speed_mm_s", "min_speed_mm_s"):
+        for name in (
+            "coarse_ramp_volts_s",
+            "fine_ramp_volts_s",
+            "end_margin_mm",
+            "guard_mm",
+            "excitation_target_speed_mm_s",
+            "max_speed_mm_s",
+            "min_speed_mm_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}={value!r}: must be a positive number")
@@ -147,8 +154,9 @@ def _direction_fit(
     F_c = B = res = None
     forces = [p.force_n for p in pts]
     if all(f is not None for f in forces):
-        ff = fit_line([abs(p.v_mm_s) for p in pts],
-                      [direction * f for f in forces if f is not None])
+        ff = fit_line(
+            [abs(p.v_mm_s) for p in pts], [direction * f for f in forces if f is not None]
+        )
         F_c, B, res = ff.intercept, ff.slope, ff.residual_rms
     return DirectionFit(
         direction=direction,
@@ -194,8 +202,14 @@ def identify(
 class _Run:
     """One identification, experiment by experiment, in the order of the module docstring."""
 
-    def __init__(self, target: IdentTarget, limits: SafetyLimits, areas: PistonAreas | None,
-                 opt: IdentOptions, progress: ProgressSink | None) -> None:
+    def __init__(
+        self,
+        target: IdentTarget,
+        limits: SafetyLimits,
+        areas: PistonAreas | None,
+        opt: IdentOptions,
+        progress: ProgressSink | None,
+    ) -> None:
         self.opt = opt
         self.limits = limits
         self.progress = progress
@@ -239,14 +253,17 @@ class _Run:
             self.done()
         arx = self.excite(coarse)
         model = MotionModel(
-            DirModel(arx.pos.a, arx.pos.b0, arx.pos.b1, coarse[0].volts,
-                     max(arx.pos.f_c_volts, 0.0)),
-            DirModel(arx.neg.a, arx.neg.b0, arx.neg.b1, coarse[1].volts,
-                     max(arx.neg.f_c_volts, 0.0)),
+            DirModel(
+                arx.pos.a, arx.pos.b0, arx.pos.b1, coarse[0].volts, max(arx.pos.f_c_volts, 0.0)
+            ),
+            DirModel(
+                arx.neg.a, arx.neg.b0, arx.neg.b1, coarse[1].volts, max(arx.neg.f_c_volts, 0.0)
+            ),
         )
         result = IdentificationResult(period_s=self.T, arx=arx, coarse=coarse, mid_mm=self.mid)
-        self.breakaways(VelocityController(model, self.threshold, self.limits.max_valve_volts),
-                        result)
+        self.breakaways(
+            VelocityController(model, self.threshold, self.limits.max_valve_volts), result
+        )
         # Refine the loop's static friction with the mid-stroke values.
         model = MotionModel(
             dataclasses.replace(model.pos, f_s_volts=result.f_s_pos_volts),
@@ -267,9 +284,16 @@ class _Run:
         span = 0.35 * (self.hi - self.lo)
         self.phase(f"relay + PRBS excitation around {self.mid:.1f} mm")
         opt = self.opt
-        rec = excite(self.session, self.mid, span, coarse[0].volts, coarse[1].volts,
-                     legs=opt.excitation_legs,
-                     target_speed_mm_s=opt.excitation_target_speed_mm_s, seed=opt.seed)
+        rec = excite(
+            self.session,
+            self.mid,
+            span,
+            coarse[0].volts,
+            coarse[1].volts,
+            legs=opt.excitation_legs,
+            target_speed_mm_s=opt.excitation_target_speed_mm_s,
+            seed=opt.seed,
+        )
         self.done()
         try:
             return fit_arx_friction(rec.y_mm, rec.w_volts, self.threshold, rec.in_leg)
@@ -279,20 +303,24 @@ class _Run:
     def breakaways(self, ctl: VelocityController, result: IdentificationResult) -> None:
         """3. Break-away at mid-stroke and near both ends (Fig. 8a)."""
         opt, limits = self.opt, self.limits
-        for pos, dirs in ((self.mid, (1, -1)),
-                          (limits.position_min_mm + opt.end_margin_mm, (-1, 1)),
-                          (limits.position_max_mm - opt.end_margin_mm, (1, -1))):
+        for pos, dirs in (
+            (self.mid, (1, -1)),
+            (limits.position_min_mm + opt.end_margin_mm, (-1, 1)),
+            (limits.position_max_mm - opt.end_margin_mm, (1, -1)),
+        ):
             self.phase(f"moving to {pos:.1f} mm")
             move_to(self.session, ctl, pos, self.v_pos)
             self.done()
             for d in dirs:
                 self.phase(f"break-away test at {pos:.1f} mm, direction {d:+d}")
-                result.breakaways.append(fine_breakaway(self.session, d, self.coarse_ramp,
-                                                        self.fine_ramp))
+                result.breakaways.append(
+                    fine_breakaway(self.session, d, self.coarse_ramp, self.fine_ramp)
+                )
                 self.done()
 
-    def velocity_runs(self, ctl: VelocityController, model: MotionModel, arx: ArxFit,
-                      result: IdentificationResult) -> None:
+    def velocity_runs(
+        self, ctl: VelocityController, model: MotionModel, arx: ArxFit, result: IdentificationResult
+    ) -> None:
         """4. Constant-velocity runs in both directions (Fig. 8b)."""
         opt, T = self.opt, self.T
         K = min(arx.pos.k_mm_s_per_volt(T), arx.neg.k_mm_s_per_volt(T))
@@ -302,9 +330,11 @@ class _Run:
         # The fastest run needs the minimum window plus ~10 samples to get up to speed and
         # stop; where a plant takes longer, the top speed comes down run by run (below).
         v_room = run_len / ((opt.velocity_min_window_samples + 10) * T)
-        v_top = min(opt.max_speed_mm_s, v_room,
-                    K * (0.8 * self.limits.max_valve_volts - max(model.pos.f_c_volts,
-                                                                  model.neg.f_c_volts)))
+        v_top = min(
+            opt.max_speed_mm_s,
+            v_room,
+            K * (0.8 * self.limits.max_valve_volts - max(model.pos.f_c_volts, model.neg.f_c_volts)),
+        )
         if not v_top > 0:
             raise IdentificationError(f"no usable speed for the constant-velocity runs ({v_top})")
         v_lo = opt.min_speed_mm_s if opt.min_speed_mm_s <= 0.6 * v_top else 0.4 * v_top
@@ -322,8 +352,9 @@ class _Run:
                     if i == 0 and not point.steady(T, self.q):
                         low[d] = min(1.15 * low[d], 0.8 * top[d])
 
-    def velocity_point(self, ctl: VelocityController, d: int, i: int, low: dict[int, float],
-                       top: dict[int, float]) -> VelocityPoint:
+    def velocity_point(
+        self, ctl: VelocityController, d: int, i: int, low: dict[int, float], top: dict[int, float]
+    ) -> VelocityPoint:
         """One constant-velocity run at step i, retried at another speed when its window
         came out too short."""
         opt, n_v = self.opt, self.opt.velocity_steps
@@ -332,8 +363,15 @@ class _Run:
             v = low[d] + (top[d] - low[d]) * i / (n_v - 1)
             self.phase(f"constant velocity {d * v:+.1f} mm/s")
             try:
-                return constant_velocity(self.session, ctl, d, v, start, end,
-                                         min_window_samples=opt.velocity_min_window_samples)
+                return constant_velocity(
+                    self.session,
+                    ctl,
+                    d,
+                    v,
+                    start,
+                    end,
+                    min_window_samples=opt.velocity_min_window_samples,
+                )
             except ShortWindowError:
                 # At the lowest step the speed would not settle (an oscillating drive): go
                 # faster; at the others the stroke ran out: go slower.

@@ -77,8 +77,7 @@ class LiveServer:
         self._context = foxglove.Context()
         self._listener = _listen(self.socket_path)
         try:
-            self._ws = foxglove.start_server(name=name, host=host, port=port,
-                                             context=self._context)
+            self._ws = foxglove.start_server(name=name, host=host, port=port, context=self._context)
         except Exception as exc:  # the SDK raises its own error types for bind failures
             self._close_listener()
             raise LiveServerError(f"cannot serve on {host}:{port}: {exc}") from None
@@ -169,11 +168,12 @@ class LiveServer:
             if known is None or known[0] != c.schema:
                 if known is not None:
                     known[1].close()
-                schema = self._foxglove.Schema(name=c.schema_name, encoding="jsonschema",
-                                               data=c.schema)
-                channel = self._foxglove.Channel(c.topic, schema=schema,
-                                                 message_encoding="json",
-                                                 context=self._context)
+                schema = self._foxglove.Schema(
+                    name=c.schema_name, encoding="jsonschema", data=c.schema
+                )
+                channel = self._foxglove.Channel(
+                    c.topic, schema=schema, message_encoding="json", context=self._context
+                )
                 known = self._channels[c.topic] = (c.schema, channel)
                 self.stats.channels = len(self._channels)
             routes[c.id] = (c.topic, known[1])

@@ -22,8 +22,9 @@ from hydrod.live import wire
 class LiveTap:
     """Publish JSON records to a `hydrod live` listening on ``path``; drop when nobody is."""
 
-    def __init__(self, path: Path, *, reconnect_s: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self, path: Path, *, reconnect_s: float = 1.0, clock: Callable[[], float] = time.monotonic
+    ) -> None:
         self.path = Path(path)
         self.reconnect_s = reconnect_s
         self._clock = clock
@@ -41,8 +42,7 @@ class LiveTap:
 
     def advertise(self, channels: Sequence[tuple[str, str, bytes]]) -> None:
         """The channels (topic, schema name, JSON schema) records will be published on."""
-        self._channels = [wire.WireChannel(i + 1, t, n, s)
-                          for i, (t, n, s) in enumerate(channels)]
+        self._channels = [wire.WireChannel(i + 1, t, n, s) for i, (t, n, s) in enumerate(channels)]
         self._ids = {c.topic: c.id for c in self._channels}
         if self._sock is None:
             self._connect()  # at once: a viewer sees the channels before the first record

@@ -33,9 +33,22 @@ class WireError(ValueError):
 
 
 def advertise(channels: Sequence[WireChannel]) -> bytes:
-    return ADVERTISE + json.dumps({"channels": [
-        {"id": c.id, "topic": c.topic, "schema_name": c.schema_name,
-         "schema": c.schema.decode()} for c in channels]}).encode()
+    return (
+        ADVERTISE
+        + json.dumps(
+            {
+                "channels": [
+                    {
+                        "id": c.id,
+                        "topic": c.topic,
+                        "schema_name": c.schema_name,
+                        "schema": c.schema.decode(),
+                    }
+                    for c in channels
+                ]
+            }
+        ).encode()
+    )
 
 
 def message(channel_id: int, log_time_ns: int, data: bytes) -> bytes:
@@ -47,12 +60,16 @@ def parse(packet: bytes) -> tuple[list[WireChannel], None] | tuple[None, tuple[i
     message; WireError for anything else."""
     if packet[:1] == MESSAGE and len(packet) >= 1 + _HEAD.size:
         cid, t = _HEAD.unpack_from(packet, 1)
-        return None, (cid, t, packet[1 + _HEAD.size:])
+        return None, (cid, t, packet[1 + _HEAD.size :])
     if packet[:1] == ADVERTISE:
         try:
             doc: Any = json.loads(packet[1:])
-            chans = [WireChannel(int(c["id"]), str(c["topic"]), str(c["schema_name"]),
-                                 str(c["schema"]).encode()) for c in doc["channels"]]
+            chans = [
+                WireChannel(
+                    int(c["id"]), str(c["topic"]), str(c["schema_name"]), str(c["schema"]).encode()
+                )
+                for c in doc["channels"]
+            ]
         except (ValueError, KeyError, TypeError) as exc:
             raise WireError(f"bad advertisement: {exc}") from None
         return chans, None

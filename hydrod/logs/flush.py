@@ -51,8 +51,13 @@ MIN_MARGIN_NS: Final = 2_000_000
 class FlushPolicy:
     """The writer's wake-up and chunk-write policy (decisions 1-6 of the module docstring)."""
 
-    def __init__(self, interval_ns: int, *, live_ns: int | None = None,
-                 clock: Callable[[], int] = time.monotonic_ns) -> None:
+    def __init__(
+        self,
+        interval_ns: int,
+        *,
+        live_ns: int | None = None,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
         if interval_ns <= 0:
             raise ValueError(f"interval_ns: {interval_ns!r} must be positive")
         if live_ns is not None and not 0 < live_ns <= interval_ns:

@@ -202,24 +202,32 @@ def collect_versions() -> dict[str, str]:
 class _File:
     """One open MCAP file: the channels registered, the metadata written, chunks on demand."""
 
-    def __init__(self, path: Path, f: IO[bytes], channels: Sequence[tuple[str, str, bytes]],
-                 metadata: Mapping[str, Mapping[str, str]],
-                 compression: CompressionType) -> None:
+    def __init__(
+        self,
+        path: Path,
+        f: IO[bytes],
+        channels: Sequence[tuple[str, str, bytes]],
+        metadata: Mapping[str, Mapping[str, str]],
+        compression: CompressionType,
+    ) -> None:
         from hydrod import __version__
 
         self.path = path
         self.stream = _Stream(f)
         # chunk_size: never by mcap; RunLogger ends every chunk itself (flush), so that it
         # knows which records are on disk.
-        self.writer = Writer(self.stream, chunk_size=1 << 62,  # type: ignore[arg-type]
-                             compression=compression)
+        self.writer = Writer(
+            self.stream,  # type: ignore[arg-type]
+            chunk_size=1 << 62,
+            compression=compression,
+        )
         self.writer.start(profile=PROFILE, library=f"hydrod/{__version__}")
         self.channel_ids = []
         for topic, schema_name, schema in channels:
-            sid = self.writer.register_schema(name=schema_name, encoding="jsonschema",
-                                              data=schema)
-            self.channel_ids.append(self.writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=sid))
+            sid = self.writer.register_schema(name=schema_name, encoding="jsonschema", data=schema)
+            self.channel_ids.append(
+                self.writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            )
         self.sequence = [0] * len(channels)
         for name, record in metadata.items():
             self.writer.add_metadata(name, dict(record))
@@ -231,8 +239,9 @@ class _File:
     def add(self, channel: int, log_time_ns: int, data: bytes) -> None:
         if self.first_log_time_ns is None:
             self.first_log_time_ns = log_time_ns
-        self.writer.add_message(self.channel_ids[channel], log_time_ns, data, log_time_ns,
-                                self.sequence[channel])
+        self.writer.add_message(
+            self.channel_ids[channel], log_time_ns, data, log_time_ns, self.sequence[channel]
+        )
         self.sequence[channel] += 1
         self.open_bytes += len(data) + _MESSAGE_OVERHEAD
 
@@ -275,18 +284,27 @@ class _Settings:
     compression: CompressionType
 
 
-def _check_arguments(directory: Path, sample_schema: Mapping[str, Any],
-                     metadata: Mapping[str, Mapping[str, str]], flush_interval_s: float,
-                     rotate_bytes: int | None, rotate_s: float | None, prefix: str,
-                     chunk_bytes: int, compression: CompressionType, live: bool,
-                     live_period_s: float) -> _Settings:
+def _check_arguments(
+    directory: Path,
+    sample_schema: Mapping[str, Any],
+    metadata: Mapping[str, Mapping[str, str]],
+    flush_interval_s: float,
+    rotate_bytes: int | None,
+    rotate_s: float | None,
+    prefix: str,
+    chunk_bytes: int,
+    compression: CompressionType,
+    live: bool,
+    live_period_s: float,
+) -> _Settings:
     """RunLogger's arguments, checked (ValueError/TypeError naming the argument)."""
     if not isinstance(sample_schema, Mapping):
         raise TypeError(f"sample_schema: expected a JSON schema object, got {sample_schema!r}")
     problems = foxglove_schema_problems(sample_schema)
     if problems:
-        raise ValueError("sample_schema: the apps' JSON-schema parser would refuse it: "
-                         + "; ".join(problems))
+        raise ValueError(
+            "sample_schema: the apps' JSON-schema parser would refuse it: " + "; ".join(problems)
+        )
     if not sample_schema.get("properties"):
         raise ValueError("sample_schema: no properties; a sample needs at least one field")
     try:
@@ -296,10 +314,10 @@ def _check_arguments(directory: Path, sample_schema: Mapping[str, Any],
     if not (0.001 <= flush_interval_s <= 1.0):
         raise ValueError(
             f"flush_interval_s: {flush_interval_s!r} must be in [0.001, 1] s (a kill -9 may "
-            "lose up to one interval; below 1 ms the writer would spin against the loop)")
+            "lose up to one interval; below 1 ms the writer would spin against the loop)"
+        )
     if live and not (0.001 <= live_period_s <= flush_interval_s):
-        raise ValueError(f"live_period_s: {live_period_s!r} must be in [0.001 s, "
-                         "flush_interval_s]")
+        raise ValueError(f"live_period_s: {live_period_s!r} must be in [0.001 s, flush_interval_s]")
     if rotate_bytes is not None and rotate_bytes <= 0:
         raise ValueError(f"rotate_bytes: {rotate_bytes!r} must be positive or None")
     if rotate_s is not None and rotate_s <= 0:
@@ -316,7 +334,8 @@ def _check_arguments(directory: Path, sample_schema: Mapping[str, Any],
             if not isinstance(key, str) or not isinstance(value, str):
                 raise TypeError(
                     f"metadata[{mname!r}][{key!r}]: {value!r} is not a string "
-                    "(MCAP metadata values are strings; serialise to JSON first)")
+                    "(MCAP metadata values are strings; serialise to JSON first)"
+                )
         meta[mname] = dict(record)
     meta.setdefault("versions", collect_versions())
     channels = (
@@ -326,12 +345,17 @@ def _check_arguments(directory: Path, sample_schema: Mapping[str, Any],
         (TIMING_TOPIC, TIMING_SCHEMA_NAME, json.dumps(TIMING_SCHEMA).encode()),
     )
     return _Settings(
-        directory=Path(directory), channels=channels, metadata=meta,
+        directory=Path(directory),
+        channels=channels,
+        metadata=meta,
         flush_interval_ns=round(flush_interval_s * 1e9),
         live_ns=round(live_period_s * 1e9) if live else None,
         rotate_bytes=rotate_bytes,
         rotate_ns=None if rotate_s is None else int(rotate_s * 1e9),
-        prefix=prefix, chunk_bytes=chunk_bytes, compression=compression)
+        prefix=prefix,
+        chunk_bytes=chunk_bytes,
+        compression=compression,
+    )
 
 
 # Channel index of each record kind in _Settings.channels (an event is also a log line).
@@ -370,13 +394,28 @@ class RunLogger:
         live_period_s: float = DEFAULT_LIVE_PERIOD_S,
         opener: Callable[[Path], IO[bytes]] = create_log_file,
     ) -> None:
-        settings = _check_arguments(directory, sample_schema, metadata, flush_interval_s,
-                                    rotate_bytes, rotate_s, prefix, chunk_bytes, compression,
-                                    live is not None, live_period_s)
+        settings = _check_arguments(
+            directory,
+            sample_schema,
+            metadata,
+            flush_interval_s,
+            rotate_bytes,
+            rotate_s,
+            prefix,
+            chunk_bytes,
+            compression,
+            live is not None,
+            live_period_s,
+        )
         self._set_up(settings, sample_encoder, live, opener)
 
-    def _set_up(self, s: _Settings, encoder: Callable[[Any], Mapping[str, Any]],
-                live: LiveSink | None, opener: Callable[[Path], IO[bytes]]) -> None:
+    def _set_up(
+        self,
+        s: _Settings,
+        encoder: Callable[[Any], Mapping[str, Any]],
+        live: LiveSink | None,
+        opener: Callable[[Path], IO[bytes]],
+    ) -> None:
         self._s = s
         self._encoder = encoder
         self._live = live
@@ -567,10 +606,14 @@ class RunLogger:
         if file.first_log_time_ns is None:
             return file  # never rotate to an empty file
         # The size is looked at every 16th record: rotation by size needs no finer granularity.
-        if not ((s.rotate_bytes is not None and (self._written & 15) == 0
-                 and file.size() >= s.rotate_bytes)
-                or (s.rotate_ns is not None
-                    and log_time_ns - file.first_log_time_ns >= s.rotate_ns)):
+        if not (
+            (
+                s.rotate_bytes is not None
+                and (self._written & 15) == 0
+                and file.size() >= s.rotate_bytes
+            )
+            or (s.rotate_ns is not None and log_time_ns - file.first_log_time_ns >= s.rotate_ns)
+        ):
             return file
         file.finish()
         self._on_disk_before += file.records_on_disk
@@ -663,14 +706,22 @@ class RunLogger:
         if self._failure is not None:
             return
         self._failure = LogFailure(
-            op=op, error=repr(exc), errno=exc.errno if isinstance(exc, OSError) else None,
-            path=path, at_ns=time.monotonic_ns())
+            op=op,
+            error=repr(exc),
+            errno=exc.errno if isinstance(exc, OSError) else None,
+            path=path,
+            at_ns=time.monotonic_ns(),
+        )
         with contextlib.suppress(Exception):  # the journal must not be a second failure
             import structlog
 
             structlog.get_logger("hydrod").error(
-                "log_failure", op=op, error=self._failure.describe(),
-                path=str(path) if path else None, lost=self.lost)
+                "log_failure",
+                op=op,
+                error=self._failure.describe(),
+                path=str(path) if path else None,
+                lost=self.lost,
+            )
 
     def _writer_failed(self, exc: BaseException) -> None:
         file = self._file

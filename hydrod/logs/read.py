@@ -217,9 +217,14 @@ def _unpack_chunk(chunk: Chunk) -> list[McapRecord]:
         raise ValueError(f"unknown chunk compression {chunk.compression!r}")
     if len(data) != size:
         raise ValueError(f"chunk decompressed to {len(data)} bytes, it says {size}")
-    plain = Chunk(compression="", data=data, message_start_time=chunk.message_start_time,
-                  message_end_time=chunk.message_end_time,
-                  uncompressed_crc=chunk.uncompressed_crc, uncompressed_size=size)
+    plain = Chunk(
+        compression="",
+        data=data,
+        message_start_time=chunk.message_start_time,
+        message_end_time=chunk.message_end_time,
+        uncompressed_crc=chunk.uncompressed_crc,
+        uncompressed_size=size,
+    )
     records: list[McapRecord] = breakup_chunk(plain, validate_crc=True)
     return records
 
@@ -229,8 +234,12 @@ def _raw_records(path: Path, info: FileInfo) -> Iterator[McapRecord]:
     check_mcap(path)
     info.size = path.stat().st_size
     with open(path, "rb") as f:
-        reader = StreamReader(_Bounded(f, info.size), emit_chunks=True,  # type: ignore[arg-type]
-                              validate_crcs=True, record_size_limit=info.size)
+        reader = StreamReader(
+            _Bounded(f, info.size),  # type: ignore[arg-type]
+            emit_chunks=True,
+            validate_crcs=True,
+            record_size_limit=info.size,
+        )
         it = iter(reader.records)
         while True:
             try:
@@ -245,7 +254,8 @@ def _raw_records(path: Path, info: FileInfo) -> Iterator[McapRecord]:
                 detail = str(exc)
                 info.stop_reason = (
                     f"incomplete or corrupt record after byte {info.bytes_read} "
-                    f"({type(exc).__name__}{': ' + detail[:200] if detail else ''})")
+                    f"({type(exc).__name__}{': ' + detail[:200] if detail else ''})"
+                )
                 break
             info.bytes_read = f.tell()  # end of the last complete record (or chunk)
             yield from inner
@@ -279,8 +289,9 @@ def _sample_fields_of(schema: Mapping[str, Any]) -> list[str]:
     return [str(k) for k in props] if isinstance(props, Mapping) else []
 
 
-def iter_records(path: Path, info: FileInfo, *, complete_samples: bool = True
-                 ) -> Iterator[McapRecord]:
+def iter_records(
+    path: Path, info: FileInfo, *, complete_samples: bool = True
+) -> Iterator[McapRecord]:
     """Records of one file in file order (chunks opened); stops quietly at truncation (noted
     in ``info``), raises LogReadError for a file that is not MCAP.
 
@@ -316,9 +327,13 @@ def _completed(record: Message, fields: list[str]) -> Message:
         return record
     full = {name: obj.get(name) for name in fields}
     full.update((k, v) for k, v in obj.items() if k not in full)
-    return Message(channel_id=record.channel_id, sequence=record.sequence,
-                   log_time=record.log_time, publish_time=record.publish_time,
-                   data=orjson.dumps(full))
+    return Message(
+        channel_id=record.channel_id,
+        sequence=record.sequence,
+        log_time=record.log_time,
+        publish_time=record.publish_time,
+        data=orjson.dumps(full),
+    )
 
 
 # ---- which files ------------------------------------------------------------------------------
@@ -416,8 +431,10 @@ def _number(path: Path, index: int, key: str, value: Any) -> Any:
         return int(value)
     shown = repr(value)
     shown = shown if len(shown) <= 40 else shown[:37] + "..."
-    raise LogReadError(f"{path}: sample {index}: field {key!r} is {type(value).__name__} "
-                       f"{shown}, not a number: not a hydrod sample")
+    raise LogReadError(
+        f"{path}: sample {index}: field {key!r} is {type(value).__name__} "
+        f"{shown}, not a number: not a hydrod sample"
+    )
 
 
 def read_run(path_or_paths: str | Path | Iterable[str | Path]) -> RunData:
@@ -586,11 +603,18 @@ def recover(src: Path, dst: Path) -> RecoverResult:
         for record in _chain(first, records):
             rw.add(record)
         rw.finish()
-    return RecoverResult(src=src, dst=dst, truncated=info.truncated,
-                         messages=sum(rw.per_topic.values()), per_topic=rw.per_topic,
-                         metadata_records=rw.n_meta, bytes_read=info.bytes_read,
-                         src_size=info.size, stop_reason=info.stop_reason,
-                         upgraded=rw.upgraded)
+    return RecoverResult(
+        src=src,
+        dst=dst,
+        truncated=info.truncated,
+        messages=sum(rw.per_topic.values()),
+        per_topic=rw.per_topic,
+        metadata_records=rw.n_meta,
+        bytes_read=info.bytes_read,
+        src_size=info.size,
+        stop_reason=info.stop_reason,
+        upgraded=rw.upgraded,
+    )
 
 
 class _Rewriter:
@@ -617,8 +641,9 @@ class _Rewriter:
             profile, library = record.profile, record.library
         self.writer.start(profile=profile, library=library)
         # First, before any chunk: readers look for it there (recovered_source).
-        self.writer.add_metadata(RECOVERED_FROM, {
-            "file": self.src.name, "size": str(self.src.stat().st_size)})
+        self.writer.add_metadata(
+            RECOVERED_FROM, {"file": self.src.name, "size": str(self.src.stat().st_size)}
+        )
         self.started = True
 
     def add(self, record: McapRecord) -> None:
@@ -640,9 +665,13 @@ class _Rewriter:
                 data = new
             if topic == EVENT_TOPIC and not self.has_log:
                 self.events.append((record.log_time, data))
-            self.writer.add_message(channel_id=self.channel_map[record.channel_id],
-                                    log_time=record.log_time, data=data,
-                                    publish_time=record.publish_time, sequence=record.sequence)
+            self.writer.add_message(
+                channel_id=self.channel_map[record.channel_id],
+                log_time=record.log_time,
+                data=data,
+                publish_time=record.publish_time,
+                sequence=record.sequence,
+            )
             self.per_topic[topic] = self.per_topic.get(topic, 0) + 1
         # Summary records of the source (indexes, statistics) are rebuilt by finish().
 
@@ -651,7 +680,8 @@ class _Rewriter:
         sid = self.schema_ids.get(key)
         if sid is None:
             sid = self.schema_ids[key] = self.writer.register_schema(
-                name=name, encoding=encoding, data=data)
+                name=name, encoding=encoding, data=data
+            )
         return sid
 
     def _channel(self, record: Channel) -> None:
@@ -673,8 +703,11 @@ class _Rewriter:
         if record.topic == LOG_TOPIC:
             self.has_log = True
         self.channel_map[record.id] = self.writer.register_channel(
-            topic=record.topic, message_encoding=record.message_encoding,
-            schema_id=schema_id, metadata=dict(record.metadata))
+            topic=record.topic,
+            message_encoding=record.message_encoding,
+            schema_id=schema_id,
+            metadata=dict(record.metadata),
+        )
         self.topics[record.id] = record.topic
 
     def finish(self) -> None:
@@ -684,16 +717,21 @@ class _Rewriter:
             # An older log: its events as the Log panel's lines too.
             self.upgraded = True
             sid = self._schema_id(LOG_SCHEMA_NAME, "jsonschema", json.dumps(LOG_SCHEMA).encode())
-            channel = self.writer.register_channel(topic=LOG_TOPIC, message_encoding="json",
-                                                   schema_id=sid)
+            channel = self.writer.register_channel(
+                topic=LOG_TOPIC, message_encoding="json", schema_id=sid
+            )
             for seq, (t, data) in enumerate(self.events):
                 try:
                     event = decode_json_object(data)
                 except ValueError:
                     continue
-                self.writer.add_message(channel_id=channel, log_time=t, publish_time=t,
-                                        data=encode_object(log_message(t, event)),
-                                        sequence=seq)
+                self.writer.add_message(
+                    channel_id=channel,
+                    log_time=t,
+                    publish_time=t,
+                    data=encode_object(log_message(t, event)),
+                    sequence=seq,
+                )
                 self.per_topic[LOG_TOPIC] = self.per_topic.get(LOG_TOPIC, 0) + 1
         self.writer.finish()  # type: ignore[no-untyped-call]
 
@@ -702,4 +740,3 @@ def _chain(first: McapRecord | None, rest: Iterator[McapRecord]) -> Iterator[Mca
     if first is not None:
         yield first
         yield from rest
-

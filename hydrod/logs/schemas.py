@@ -50,12 +50,30 @@ EVENT_SCHEMA: Final[dict[str, Any]] = {
     "description": "A daemon event or fault (kind first). A missing value is an absent field.",
     "type": "object",
     "properties": _typed(
-        kind="string", cycle="integer", code="integer", reason="string", detail="string",
-        board_code="string", disarmed="boolean", board_id="integer", board_state="string",
-        attempt="integer", period_s="number", driver="string", valve_null_sent="boolean",
-        exit_code="integer", cycles="integer", samples="integer", missed="integer",
-        skipped="integer", fault="string", fault_code="integer", fault_detail="string",
-        lost="integer", error="string"),
+        kind="string",
+        cycle="integer",
+        code="integer",
+        reason="string",
+        detail="string",
+        board_code="string",
+        disarmed="boolean",
+        board_id="integer",
+        board_state="string",
+        attempt="integer",
+        period_s="number",
+        driver="string",
+        valve_null_sent="boolean",
+        exit_code="integer",
+        cycles="integer",
+        samples="integer",
+        missed="integer",
+        skipped="integer",
+        fault="string",
+        fault_code="integer",
+        fault_detail="string",
+        lost="integer",
+        error="string",
+    ),
     "required": ["kind"],
 }
 
@@ -69,10 +87,19 @@ TIMING_SCHEMA: Final[dict[str, Any]] = {
     "totals. A figure with no value in the window is absent.",
     "type": "object",
     "properties": {
-        **{f"{name}_{stat}_us": {"type": "number"}
-           for name in _TIMING_FIGURES for stat in ("median", "p99", "max")},
-        **_typed(log_call_mean_us="number", cycles="number", missed_total="number",
-                 skipped_total="number", link_errors="number", late_samples="number"),
+        **{
+            f"{name}_{stat}_us": {"type": "number"}
+            for name in _TIMING_FIGURES
+            for stat in ("median", "p99", "max")
+        },
+        **_typed(
+            log_call_mean_us="number",
+            cycles="number",
+            missed_total="number",
+            skipped_total="number",
+            link_errors="number",
+            late_samples="number",
+        ),
     },
     "additionalProperties": {"type": "number"},
 }
@@ -170,8 +197,9 @@ def event_text(event: Mapping[str, Any]) -> str:
         if detail:
             head += f": {detail}"
     elif kind == "finished" and rest.get("fault"):
-        head = (f"finished with fault {rest.pop('fault')} (code {rest.pop('fault_code', '?')})"
-                + (f": {rest.pop('fault_detail')}" if rest.get("fault_detail") else ""))
+        head = f"finished with fault {rest.pop('fault')} (code {rest.pop('fault_code', '?')})" + (
+            f": {rest.pop('fault_detail')}" if rest.get("fault_detail") else ""
+        )
     if "cycle" in rest:
         head += f" at cycle {rest.pop('cycle')}"
     extra = ", ".join(f"{k}={v}" for k, v in rest.items() if v is not None)
@@ -181,8 +209,14 @@ def event_text(event: Mapping[str, Any]) -> str:
 def log_message(log_time_ns: int, event: Mapping[str, Any]) -> dict[str, Any]:
     """The foxglove.Log message of an event logged at ``log_time_ns`` (UTC ns)."""
     sec, nsec = divmod(max(int(log_time_ns), 0), 1_000_000_000)
-    return {"timestamp": {"sec": sec, "nsec": nsec}, "level": event_level(event),
-            "message": event_text(event), "name": "hydrod", "file": "", "line": 0}
+    return {
+        "timestamp": {"sec": sec, "nsec": nsec},
+        "level": event_level(event),
+        "message": event_text(event),
+        "name": "hydrod",
+        "file": "",
+        "line": 0,
+    }
 
 
 # ---- encoding -------------------------------------------------------------------------------
@@ -221,8 +255,9 @@ def encode_object(obj: Mapping[str, Any], *, keep_null: bool = False) -> bytes:
     try:
         return orjson.dumps(cleaned, option=_OPTIONS)
     except TypeError:  # an int beyond 64 bits
-        return orjson.dumps(_clean({k: str(v) if isinstance(v, int) else v
-                                    for k, v in cleaned.items()}))
+        return orjson.dumps(
+            _clean({k: str(v) if isinstance(v, int) else v for k, v in cleaned.items()})
+        )
 
 
 def encode_sample_object(obj: Mapping[str, Any]) -> bytes:
@@ -240,7 +275,7 @@ def round_to_decimals(x: float, decimals: int) -> float:
     the cost of round(x, decimals). NaN, ±inf and |x| >= 1e15 are returned unchanged. hydrod
     replay rounds its recomputed values with this same function."""
     if isinstance(x, float) and x == x and -1e15 < x < 1e15:
-        scale = 10.0 ** decimals
+        scale = 10.0**decimals
         return round(x * scale) / scale
     return x
 
@@ -262,7 +297,8 @@ def sample_property(decimals: int | None = None, description: str = "") -> dict[
     prop: dict[str, Any] = {"type": "number"}
     if decimals is not None:
         prop["description"] = (f"{description}; " if description else "") + (
-            f"logged rounded to {decimals} decimals")
+            f"logged rounded to {decimals} decimals"
+        )
         prop[DECIMALS_KEYWORD] = decimals
     elif description:
         prop["description"] = description
@@ -281,8 +317,9 @@ def sample_schema(properties: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]
     }
 
 
-def tuple_sample(fields: Sequence[str], decimals: Mapping[str, int] | None = None
-                 ) -> tuple[dict[str, Any], Callable[[Sequence[Any]], dict[str, Any]]]:
+def tuple_sample(
+    fields: Sequence[str], decimals: Mapping[str, int] | None = None
+) -> tuple[dict[str, Any], Callable[[Sequence[Any]], dict[str, Any]]]:
     """The schema and encoder of a positional sample (a tuple in ``fields`` order): every
     field a number, NaN/inf/None left out, booleans as 0/1, ``decimals`` rounded.
 
@@ -293,8 +330,10 @@ def tuple_sample(fields: Sequence[str], decimals: Mapping[str, int] | None = Non
         raise ValueError("sample fields: empty; a sample needs at least one field")
     for name in names:
         if not isinstance(name, str) or not name.isidentifier():
-            raise ValueError(f"sample fields: {name!r} is not a valid field name "
-                             "(letters, digits and '_', not starting with a digit)")
+            raise ValueError(
+                f"sample fields: {name!r} is not a valid field name "
+                "(letters, digits and '_', not starting with a digit)"
+            )
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
         raise ValueError(f"sample fields: duplicated names {dupes}")
@@ -339,8 +378,9 @@ def tuple_sample(fields: Sequence[str], decimals: Mapping[str, int] | None = Non
     return schema, encode
 
 
-def tuple_logger(fields: Sequence[str], decimals: Mapping[str, int] | None = None
-                 ) -> dict[str, Any]:
+def tuple_logger(
+    fields: Sequence[str], decimals: Mapping[str, int] | None = None
+) -> dict[str, Any]:
     """RunLogger's ``sample_schema`` and ``sample_encoder`` keywords for a positional sample
     (:func:`tuple_sample`): ``RunLogger(dir, **tuple_logger(fields), metadata=...)``."""
     schema, encoder = tuple_sample(fields, decimals)
@@ -378,8 +418,12 @@ def foxglove_schema_problems(schema: Any, path: str = "") -> list[str]:
             continue
         one_of = field.get("oneOf")
         if isinstance(one_of, list):
-            if not all(isinstance(a, Mapping) and isinstance(a.get("const"), int | float)
-                       and not isinstance(a.get("const"), bool) for a in one_of):
+            if not all(
+                isinstance(a, Mapping)
+                and isinstance(a.get("const"), int | float)
+                and not isinstance(a.get("const"), bool)
+                for a in one_of
+            ):
                 problems.append(f"{at}: oneOf alternatives must have number values")
             continue
         problems.extend(_field_problems(field, at))
@@ -403,8 +447,11 @@ def _field_problems(field: Mapping[str, Any], at: str) -> list[str]:
         if it in ("boolean", "number", "integer"):
             return []
         if it == "string":
-            return ([] if items.get("contentEncoding") is None
-                    else [f"{at}: unsupported contentEncoding for array items"])
+            return (
+                []
+                if items.get("contentEncoding") is None
+                else [f"{at}: unsupported contentEncoding for array items"]
+            )
         if it == "object":
             return foxglove_schema_problems(items, at)
         return [f"{at}: unsupported type {it!r} for array items"]

@@ -13,12 +13,24 @@ from typing import Any
 
 import structlog
 
-_LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING,
-           "error": logging.ERROR, "critical": logging.CRITICAL}
+_LEVELS = {
+    "debug": logging.DEBUG,
+    "info": logging.INFO,
+    "warning": logging.WARNING,
+    "error": logging.ERROR,
+    "critical": logging.CRITICAL,
+}
 #: syslog priorities of the levels: journald reads a "<N>" line prefix as the priority
 #: (SyslogLevelPrefix=, on by default), so `journalctl -p err` lists the faults.
-_SYSLOG_PRIORITY = {"debug": 7, "info": 6, "warning": 4, "warn": 4, "error": 3,
-                    "critical": 2, "exception": 3}
+_SYSLOG_PRIORITY = {
+    "debug": 7,
+    "info": 6,
+    "warning": 4,
+    "warn": 4,
+    "error": 3,
+    "critical": 2,
+    "exception": 3,
+}
 _json_mode = False
 
 
@@ -65,9 +77,7 @@ def configure_logging(*, json: bool | None = None, level: str = "info") -> bool:
     try:
         numeric = _LEVELS[level.lower()]
     except (KeyError, AttributeError):
-        raise ValueError(
-            f"level: {level!r} is not one of {', '.join(_LEVELS)}"
-        ) from None
+        raise ValueError(f"level: {level!r} is not one of {', '.join(_LEVELS)}") from None
     use_json = (not sys.stderr.isatty()) if json is None else json
     _json_mode = use_json
 

@@ -57,9 +57,17 @@ def quantise(y_mm: float, quantum_mm: float) -> float:
     return quantum_mm * round(y_mm / quantum_mm)
 
 
-def simulate(plant: SimPlant, controller: Controller, reference: Reference, n_samples: int,
-             y0_mm: float, *, quantum_mm: float = 0.001, noise_mm: float = 0.0, seed: int = 0
-             ) -> Trace:
+def simulate(
+    plant: SimPlant,
+    controller: Controller,
+    reference: Reference,
+    n_samples: int,
+    y0_mm: float,
+    *,
+    quantum_mm: float = 0.001,
+    noise_mm: float = 0.0,
+    seed: int = 0,
+) -> Trace:
     """Run `n_samples` samples: measure, control, hold w over one sample period (ZOH)."""
     if n_samples < 1:
         raise ValueError(f"n_samples={n_samples}: must be >= 1")
@@ -86,8 +94,9 @@ def simulate(plant: SimPlant, controller: Controller, reference: Reference, n_sa
         yt.append(y)
         ws.append(w)
         state = plant.step(state, w, T)
-    return Trace(T, tuple(rs), tuple(ym), tuple(yt), tuple(ws), controller.telemetry_fields,
-                 tuple(tel))
+    return Trace(
+        T, tuple(rs), tuple(ym), tuple(yt), tuple(ws), controller.telemetry_fields, tuple(tel)
+    )
 
 
 def rms(values: Sequence[float]) -> float:
@@ -96,8 +105,9 @@ def rms(values: Sequence[float]) -> float:
     return math.sqrt(math.fsum(v * v for v in values) / len(values))
 
 
-def square_wave_metrics(trace: Trace, half_period_samples: int, motion_window_s: float = 3.0
-                        ) -> dict[str, float]:
+def square_wave_metrics(
+    trace: Trace, half_period_samples: int, motion_window_s: float = 3.0
+) -> dict[str, float]:
     """Fig. 10 figures of merit for a square-wave run (error e = x - y_meas, in mm).
 
     rms_mm, rms_second_half_mm (t >= duration/2), max_abs_mm, steady_state_mm (mean |e| at the
@@ -111,7 +121,7 @@ def square_wave_metrics(trace: Trace, half_period_samples: int, motion_window_s:
     ends = [e[k] for k in range(half_period_samples - 1, n, half_period_samples)]
     return {
         "rms_mm": rms(e),
-        "rms_second_half_mm": rms(e[n // 2:]),
+        "rms_second_half_mm": rms(e[n // 2 :]),
         "max_abs_mm": max(abs(v) for v in e),
         "steady_state_mm": math.fsum(abs(v) for v in ends) / len(ends) if ends else math.nan,
         "rms_motion_mm": rms([v for v, m in zip(e, in_motion, strict=True) if m]),
@@ -119,8 +129,9 @@ def square_wave_metrics(trace: Trace, half_period_samples: int, motion_window_s:
     }
 
 
-def parameter_drift(trace: Trace, n_params: int, window_s: float = 20.0,
-                    floor: float = 0.1) -> float:
+def parameter_drift(
+    trace: Trace, n_params: int, window_s: float = 20.0, floor: float = 0.1
+) -> float:
     """max_i |θ̂_i(end) - θ̂_i(end - window)| / max(|θ̂_i(end)|, floor).
 
     Relative change over the last `window_s`; `floor` (in the parameter's units, V for the

@@ -40,13 +40,17 @@ def _table1_rows(plant: Table1Plant, mass: str, r: IdentificationResult) -> list
     arx = r.arx
     _, a1, a2, b0, b1 = TABLE1_COEFFICIENTS[mass]
     tp = plant.params
-    return [("a1", arx.a1, a1), ("a2", arx.a2, a2), ("pole", arx.a, -a2),
-            ("b0", arx.b0, b0),
-            ("b1/b0", (arx.b1 - b1) / abs(b0) + 1.0, 1.0),
-            ("f_s+", r.f_s_pos_volts, tp.f_s_pos_volts),
-            ("f_s-", r.f_s_neg_volts, tp.f_s_neg_volts),
-            ("f_c+", r.f_c_pos_volts, tp.f_c_pos_volts),
-            ("f_c-", r.f_c_neg_volts, tp.f_c_neg_volts)]
+    return [
+        ("a1", arx.a1, a1),
+        ("a2", arx.a2, a2),
+        ("pole", arx.a, -a2),
+        ("b0", arx.b0, b0),
+        ("b1/b0", (arx.b1 - b1) / abs(b0) + 1.0, 1.0),
+        ("f_s+", r.f_s_pos_volts, tp.f_s_pos_volts),
+        ("f_s-", r.f_s_neg_volts, tp.f_s_neg_volts),
+        ("f_c+", r.f_c_pos_volts, tp.f_c_pos_volts),
+        ("f_c-", r.f_c_neg_volts, tp.f_c_neg_volts),
+    ]
 
 
 def _hydraulic_rows(plant: HydraulicPlant, r: IdentificationResult) -> list[Row]:
@@ -58,29 +62,44 @@ def _hydraulic_rows(plant: HydraulicPlant, r: IdentificationResult) -> list[Row]
     lin_n = linearise(hp, -3.0)
     fits = r.velocity_fits
     rows: list[Row] = [
-        ("F_s+ mid", r.breakaway_at(r.mid_mm, 1).force_n,
-         hp.static_friction_n(r.breakaway_at(r.mid_mm, 1).position_mm, True)),
-        ("F_s- mid", r.breakaway_at(r.mid_mm, -1).force_n,
-         hp.static_friction_n(r.breakaway_at(r.mid_mm, -1).position_mm, False))]
+        (
+            "F_s+ mid",
+            r.breakaway_at(r.mid_mm, 1).force_n,
+            hp.static_friction_n(r.breakaway_at(r.mid_mm, 1).position_mm, True),
+        ),
+        (
+            "F_s- mid",
+            r.breakaway_at(r.mid_mm, -1).force_n,
+            hp.static_friction_n(r.breakaway_at(r.mid_mm, -1).position_mm, False),
+        ),
+    ]
     for b in r.breakaways:
         if abs(b.position_mm - r.mid_mm) > 20:
-            rows.append((f"F_s{'+' if b.direction > 0 else '-'} {b.position_mm:.0f}mm",
-                         b.force_n, hp.static_friction_n(b.position_mm, b.direction > 0)))
-    return [*rows,
-            ("F_c+", fits[1].F_c_n, hp.coulomb_friction_extend_n),
-            ("F_c-", fits[-1].F_c_n, hp.coulomb_friction_retract_n),
-            ("B+", fits[1].B_n_s_per_mm, hp.viscous_friction_extend_n_s_per_m / 1e3),
-            ("B-", fits[-1].B_n_s_per_mm, hp.viscous_friction_retract_n_s_per_m / 1e3),
-            ("f_s+ V", r.f_s_pos_volts, fv.f_s_pos_volts),
-            ("f_s- V", r.f_s_neg_volts, fv.f_s_neg_volts),
-            ("f_c+ V", r.f_c_pos_volts, fv.f_c_pos_volts),
-            ("f_c- V", r.f_c_neg_volts, fv.f_c_neg_volts),
-            ("K+", fits[1].K_mm_s_per_volt, lin_p.K_mm_per_s_per_volt),
-            ("K-", fits[-1].K_mm_s_per_volt, lin_n.K_mm_per_s_per_volt)]
+            rows.append(
+                (
+                    f"F_s{'+' if b.direction > 0 else '-'} {b.position_mm:.0f}mm",
+                    b.force_n,
+                    hp.static_friction_n(b.position_mm, b.direction > 0),
+                )
+            )
+    return [
+        *rows,
+        ("F_c+", fits[1].F_c_n, hp.coulomb_friction_extend_n),
+        ("F_c-", fits[-1].F_c_n, hp.coulomb_friction_retract_n),
+        ("B+", fits[1].B_n_s_per_mm, hp.viscous_friction_extend_n_s_per_m / 1e3),
+        ("B-", fits[-1].B_n_s_per_mm, hp.viscous_friction_retract_n_s_per_m / 1e3),
+        ("f_s+ V", r.f_s_pos_volts, fv.f_s_pos_volts),
+        ("f_s- V", r.f_s_neg_volts, fv.f_s_neg_volts),
+        ("f_c+ V", r.f_c_pos_volts, fv.f_c_pos_volts),
+        ("f_c- V", r.f_c_neg_volts, fv.f_c_neg_volts),
+        ("K+", fits[1].K_mm_s_per_volt, lin_p.K_mm_per_s_per_volt),
+        ("K-", fits[-1].K_mm_s_per_volt, lin_n.K_mm_per_s_per_volt),
+    ]
 
 
-def sweep(plant_name: str, mass: str, seeds: int, noise_bar: float
-          ) -> tuple[list[str], dict[str, float]]:
+def sweep(
+    plant_name: str, mass: str, seeds: int, noise_bar: float
+) -> tuple[list[str], dict[str, float]]:
     """The report's lines, and the worst relative error of each quantity over the seeds."""
     lines = []
     worst: dict[str, float] = {}
@@ -92,16 +111,22 @@ def sweep(plant_name: str, mass: str, seeds: int, noise_bar: float
             plant = Table1Plant.from_config({"mass": mass})
         else:
             plant = HydraulicPlant.from_config({"mass": mass})
-        target = PlantTarget(plant, Calibration(), 0.1, 100.0,
-                             TransducerNoise(noise_bar, noise_bar, 0.0, 0.0, seed))
+        target = PlantTarget(
+            plant, Calibration(), 0.1, 100.0, TransducerNoise(noise_bar, noise_bar, 0.0, 0.0, seed)
+        )
         r = identify(target, LIMITS, areas_from_plant(plant))
         progress.advance()
         arx = r.arx
-        rows = (_table1_rows(plant, mass, r) if isinstance(plant, Table1Plant)
-                else _hydraulic_rows(plant, r))
-        lines.append(f"seed {seed}: {r.samples} samples, LS residual "
-                     f"{arx.residual_rms_mm * 1000:.2f} um; "
-                     + "  ".join(f"{name} {_err(x, t)}" for name, x, t in rows))
+        rows = (
+            _table1_rows(plant, mass, r)
+            if isinstance(plant, Table1Plant)
+            else _hydraulic_rows(plant, r)
+        )
+        lines.append(
+            f"seed {seed}: {r.samples} samples, LS residual "
+            f"{arx.residual_rms_mm * 1000:.2f} um; "
+            + "  ".join(f"{name} {_err(x, t)}" for name, x, t in rows)
+        )
         for name, x, t in rows:
             if x is not None:
                 key = name.split(" ")[0] if "mm" in name else name
@@ -115,8 +140,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", choices=["table1", "hydraulic"], default="hydraulic")
     p.add_argument("--mass", choices=sorted(TABLE1_COEFFICIENTS), default="15kg")
     p.add_argument("--seeds", type=int, default=8)
-    p.add_argument("--noise-bar", type=float, default=0.2,
-                   help="pressure transducer noise (standard deviation), the sim's default")
+    p.add_argument(
+        "--noise-bar",
+        type=float,
+        default=0.2,
+        help="pressure transducer noise (standard deviation), the sim's default",
+    )
 
 
 def run(args: argparse.Namespace) -> int:

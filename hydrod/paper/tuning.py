@@ -20,9 +20,15 @@ class MinimizeResult:
     converged: bool
 
 
-def nelder_mead(f: Callable[[Sequence[float]], float], x0: Sequence[float],
-                step: Sequence[float] | float = 0.5, *, max_evaluations: int = 400,
-                x_tol: float = 1e-4, f_tol: float = 1e-9) -> MinimizeResult:
+def nelder_mead(
+    f: Callable[[Sequence[float]], float],
+    x0: Sequence[float],
+    step: Sequence[float] | float = 0.5,
+    *,
+    max_evaluations: int = 400,
+    x_tol: float = 1e-4,
+    f_tol: float = 1e-9,
+) -> MinimizeResult:
     """Minimise f from x0; the initial simplex is x0 plus `step` along each axis.
 
     Stops when the simplex is smaller than x_tol (max coordinate distance to the best vertex)
@@ -88,5 +94,6 @@ def nelder_mead(f: Callable[[Sequence[float]], float], x0: Sequence[float],
             simplex[i] = [b + 0.5 * (v - b) for b, v in zip(best, simplex[i], strict=True)]
             values[i] = fx(simplex[i])
     i_best = min(range(n + 1), key=lambda i: values[i])
-    return MinimizeResult(tuple(simplex[i_best]), values[i_best], evaluations, iterations,
-                          converged)
+    return MinimizeResult(
+        tuple(simplex[i_best]), values[i_best], evaluations, iterations, converged
+    )

@@ -45,8 +45,10 @@ def make_report(paths: Any, out_dir: Path | None) -> Report:
         names = ", ".join(str(f.path) for f in run.files)
         kinds = ", ".join(str(e.get("kind")) for e in run.events[:5]) or "none"
         why = "; ".join(f"{f.path}: {f.stop_reason}" for f in run.files if f.stop_reason)
-        raise LogReadError(f"{names}: no samples to report on (events: {kinds})"
-                           + (f"; reading stopped: {why}" if why else ""))
+        raise LogReadError(
+            f"{names}: no samples to report on (events: {kinds})"
+            + (f"; reading stopped: {why}" if why else "")
+        )
     cmp = compare_friction(run)
     figures: list[Path] = []
     if out_dir is not None:
@@ -56,5 +58,4 @@ def make_report(paths: Any, out_dir: Path | None) -> Report:
     return Report(full_summary(run, cmp), figures)
 
 
-__all__ = ["Report", "compare_friction", "full_summary", "make_report", "plant_facts",
-           "summarize"]
+__all__ = ["Report", "compare_friction", "full_summary", "make_report", "plant_facts", "summarize"]

@@ -38,8 +38,17 @@ _STYLE: dict[str, Any] = {
 
 
 def _missing(ax: Axes, text: str) -> None:
-    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, fontsize=12,
-            color="0.35", wrap=True)
+    ax.text(
+        0.5,
+        0.5,
+        text,
+        ha="center",
+        va="center",
+        transform=ax.transAxes,
+        fontsize=12,
+        color="0.35",
+        wrap=True,
+    )
     ax.set_xticks([])
     ax.set_yticks([])
     ax.grid(False)
@@ -54,12 +63,15 @@ def fig_displacement(run: RunData) -> Figure:
     """Fig. 9: (a) reference r, model output x and measured y; (b) θ̂ trajectories."""
     axis = time_axis(run)
     t = axis.t_s
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(11, 8), sharex=True,
-                                   gridspec_kw={"height_ratios": [1.2, 1]})
+    fig, (ax1, ax2) = plt.subplots(
+        2, 1, figsize=(11, 8), sharex=True, gridspec_kw={"height_ratios": [1.2, 1]}
+    )
     drawn = False
-    for name, label, style in (("r_mm", "reference r", {"color": "0.6", "ls": "--"}),
-                               ("x_mm", "model output x", {"color": "tab:blue"}),
-                               ("y_mm", "measured y", {"color": "tab:red", "lw": 1.1})):
+    for name, label, style in (
+        ("r_mm", "reference r", {"color": "0.6", "ls": "--"}),
+        ("x_mm", "model output x", {"color": "tab:blue"}),
+        ("y_mm", "measured y", {"color": "tab:red", "lw": 1.1}),
+    ):
         v = run.field(name)
         if v is not None:
             ax1.plot(t, v, label=label, **style)  # type: ignore[arg-type]
@@ -70,8 +82,10 @@ def fig_displacement(run: RunData) -> Figure:
         ax1.set_title(_title(run, "(a) Displacement: model output x and measured y"))
     else:
         _missing(ax1, "no r_mm / x_mm / y_mm in this log")
-    thetas = sorted((n for n in run.sample_fields if re.fullmatch(r"theta_\d+", n)),
-                    key=lambda n: int(n.split("_")[1]))
+    thetas = sorted(
+        (n for n in run.sample_fields if re.fullmatch(r"theta_\d+", n)),
+        key=lambda n: int(n.split("_")[1]),
+    )
     if thetas:
         cmap = plt.get_cmap("tab10")
         for i, name in enumerate(thetas):
@@ -93,8 +107,9 @@ def fig_error(run: RunData) -> Figure:
     controller logs e_mm), with the valve command below for context."""
     axis = time_axis(run)
     t = axis.t_s
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(11, 7), sharex=True,
-                                   gridspec_kw={"height_ratios": [1.4, 1]})
+    fig, (ax1, ax2) = plt.subplots(
+        2, 1, figsize=(11, 7), sharex=True, gridspec_kw={"height_ratios": [1.4, 1]}
+    )
     e = run.field("e_mm")
     if e is not None:
         ax1.plot(t, e, color="tab:red", label="e = x − y")
@@ -103,15 +118,20 @@ def fig_error(run: RunData) -> Figure:
         fin = e[np.isfinite(e)]
         if fin.size:
             rms = float(np.sqrt(np.mean(fin * fin)))
-            ax1.set_title(_title(run, f"Position error (RMS {rms:.3f} mm, "
-                                      f"max |e| {np.max(np.abs(fin)):.3f} mm)"))
+            ax1.set_title(
+                _title(
+                    run, f"Position error (RMS {rms:.3f} mm, max |e| {np.max(np.abs(fin)):.3f} mm)"
+                )
+            )
         ax1.legend(loc="upper right")
     else:
         _missing(ax1, "no e_mm in this log")
     shown = False
-    for name, label, color in (("w_volts", "applied command w", "tab:blue"),
-                               ("u_volts", "linear part u", "tab:cyan"),
-                               ("sigma_volts", "friction compensation σ", "tab:orange")):
+    for name, label, color in (
+        ("w_volts", "applied command w", "tab:blue"),
+        ("u_volts", "linear part u", "tab:cyan"),
+        ("sigma_volts", "friction compensation σ", "tab:orange"),
+    ):
         v = run.field(name)
         if v is not None:
             ax2.plot(t, v, label=label, color=color, lw=1.0)
@@ -148,18 +168,33 @@ def _draw_estimate(ax: Any, cmp: FrictionComparison, fitted: float | None) -> fl
     t, facts, est_n = cmp.t_s, cmp.facts, cmp.estimated_n
     if est_n is not None and cmp.factor_is_explicit:
         assert facts.n_per_volt is not None
-        ax.plot(t, est_n, color="tab:red", lw=1.6,
-                label=f"adaptive estimate σ × {facts.n_per_volt:.4g} N/V "
-                      f"({facts.source['n_per_volt']})")
+        ax.plot(
+            t,
+            est_n,
+            color="tab:red",
+            lw=1.6,
+            label=f"adaptive estimate σ × {facts.n_per_volt:.4g} N/V "
+            f"({facts.source['n_per_volt']})",
+        )
         return facts.n_per_volt
     if cmp.estimated_volts is not None and cmp.measured_n is not None and fitted:
-        ax.plot(t, cmp.estimated_volts * fitted, color="tab:red", lw=1.6,
-                label=f"adaptive estimate σ, right axis [V] (aligned by LS fit {fitted:.4g} N/V)")
+        ax.plot(
+            t,
+            cmp.estimated_volts * fitted,
+            color="tab:red",
+            lw=1.6,
+            label=f"adaptive estimate σ, right axis [V] (aligned by LS fit {fitted:.4g} N/V)",
+        )
         return fitted
     if est_n is not None:
         assert facts.n_per_volt is not None
-        ax.plot(t, est_n, color="tab:red", lw=1.6,
-                label=f"adaptive estimate σ × {facts.n_per_volt:.4g} N/V")
+        ax.plot(
+            t,
+            est_n,
+            color="tab:red",
+            lw=1.6,
+            label=f"adaptive estimate σ × {facts.n_per_volt:.4g} N/V",
+        )
         return facts.n_per_volt
     return None
 
@@ -187,11 +222,17 @@ def fig_friction(run: RunData, cmp: FrictionComparison) -> Figure:
     t = cmp.t_s
     fig, ax = plt.subplots(figsize=(11, 5.5))
     if cmp.measured_n is not None:
-        ax.plot(t, cmp.measured_n, color="0.7", lw=0.8,
-                label="from pressures: p_A·A_A − p_B·A_B − m·a")
+        ax.plot(
+            t, cmp.measured_n, color="0.7", lw=0.8, label="from pressures: p_A·A_A − p_B·A_B − m·a"
+        )
         smooth = _moving_average(cmp.measured_n, SMOOTH_SAMPLES)
-        ax.plot(t, smooth, color="0.15", lw=1.6,
-                label=f"from pressures, {SMOOTH_SAMPLES}-sample moving average")
+        ax.plot(
+            t,
+            smooth,
+            color="0.15",
+            lw=1.6,
+            label=f"from pressures, {SMOOTH_SAMPLES}-sample moving average",
+        )
     fitted = cmp.fitted_n_per_volt()
     k_plot = _draw_estimate(ax, cmp, fitted)
     if cmp.measured_n is not None or k_plot is not None:
@@ -208,8 +249,11 @@ def fig_friction(run: RunData, cmp: FrictionComparison) -> Figure:
         sub.append(f"RMS difference {stats['rms_difference_n']:.3g} N")
     if stats["correlation"] is not None:
         sub.append(f"correlation {stats['correlation']:.2f}")
-    ax.set_title(_title(run, "Friction force: measured vs estimated"
-                        + (f" ({', '.join(sub)})" if sub else "")))
+    ax.set_title(
+        _title(
+            run, "Friction force: measured vs estimated" + (f" ({', '.join(sub)})" if sub else "")
+        )
+    )
     notes = _friction_notes(cmp, stats, fitted)
     if notes:
         fig.text(0.01, 0.01, "\n".join(notes), fontsize=8.5, color="0.3", va="bottom")
@@ -218,8 +262,9 @@ def fig_friction(run: RunData, cmp: FrictionComparison) -> Figure:
     return fig
 
 
-def _friction_notes(cmp: FrictionComparison, stats: dict[str, Any],
-                    fitted: float | None) -> list[str]:
+def _friction_notes(
+    cmp: FrictionComparison, stats: dict[str, Any], fitted: float | None
+) -> list[str]:
     """Fig. 12's footnotes: the problems, where each plant fact came from, the factors."""
     facts = cmp.facts
     notes = list(cmp.problems)
@@ -229,24 +274,32 @@ def _friction_notes(cmp: FrictionComparison, stats: dict[str, Any],
     for src, keys in by_source.items():
         notes.append(f"{', '.join(keys)} from {src}")
     if facts.n_per_volt is not None and fitted is not None and not cmp.factor_is_explicit:
-        notes.append(f"documented factor {facts.n_per_volt:.4g} N/V "
-                     f"({facts.source.get('n_per_volt')}) vs least-squares fit "
-                     f"{fitted:.4g} N/V: RMS/correlation in the title use the documented one")
+        notes.append(
+            f"documented factor {facts.n_per_volt:.4g} N/V "
+            f"({facts.source.get('n_per_volt')}) vs least-squares fit "
+            f"{fitted:.4g} N/V: RMS/correlation in the title use the documented one"
+        )
     if stats["rms_difference_n"] is not None:
-        notes.append(f"statistics over {stats['samples']} samples in motion "
-                     f"(|v| > {stats['moving_threshold_mm_s']} mm/s)")
+        notes.append(
+            f"statistics over {stats['samples']} samples in motion "
+            f"(|v| > {stats['moving_threshold_mm_s']} mm/s)"
+        )
     return notes
 
 
 def fig_timing(run: RunData) -> Figure:
     """Histograms of the loop's timing figures (log-scaled counts)."""
-    names = [("lateness_us", "wake-up lateness"), ("sync_to_sample_us", "SYNC → sample"),
-             ("compute_us", "compute"), ("sync_to_cmd_us", "SYNC → command")]
+    names = [
+        ("lateness_us", "wake-up lateness"),
+        ("sync_to_sample_us", "SYNC → sample"),
+        ("compute_us", "compute"),
+        ("sync_to_cmd_us", "SYNC → command"),
+    ]
     present = [(n, label) for n, label in names if run.field(n) is not None]
     fig, grid = plt.subplots(2, 2, figsize=(11, 7.5), squeeze=False)
     axes = list(grid.flat)
     if present:
-        for ax in axes[len(present):]:
+        for ax in axes[len(present) :]:
             _missing(ax, "not logged")
     if not present:
         _missing(axes[0], "no timing fields in this log")

@@ -86,8 +86,11 @@ def _from_board(plant: Mapping[str, Any], facts: PlantFacts) -> None:
             from sim_target.plants.hydraulic import HydraulicParams
 
             hp = HydraulicParams.from_mapping(mapping)
-            found = {"area_a_mm2": hp.area_a_m2 * 1e6, "area_b_mm2": hp.area_b_m2 * 1e6,
-                     "mass_kg": hp.mass_kg}
+            found = {
+                "area_a_mm2": hp.area_a_m2 * 1e6,
+                "area_b_mm2": hp.area_b_m2 * 1e6,
+                "mass_kg": hp.mass_kg,
+            }
         elif name == "table1":
             from dataclasses import fields, replace
 
@@ -97,8 +100,12 @@ def _from_board(plant: Mapping[str, Any], facts: PlantFacts) -> None:
             tp = Table1Params.preset(str(mass))
             known = {f.name for f in fields(tp)}
             tp = replace(tp, **{k: v for k, v in mapping.items() if k in known})
-            found = {"area_a_mm2": tp.piston_area_mm2, "area_b_mm2": tp.piston_area_mm2,
-                     "mass_kg": tp.mass_kg, "n_per_volt": tp.friction_force_n_per_volt}
+            found = {
+                "area_a_mm2": tp.piston_area_mm2,
+                "area_b_mm2": tp.piston_area_mm2,
+                "mass_kg": tp.mass_kg,
+                "n_per_volt": tp.friction_force_n_per_volt,
+            }
         else:
             return
     except (ValueError, TypeError, ImportError):
@@ -110,8 +117,11 @@ def _from_board(plant: Mapping[str, Any], facts: PlantFacts) -> None:
 
 
 def _from_nominal(config: Mapping[str, Any], mass_kg: float) -> float | None:
-    nominal = (config.get("controller") or {}).get("nominal") if isinstance(
-        config.get("controller"), Mapping) else None
+    nominal = (
+        (config.get("controller") or {}).get("nominal")
+        if isinstance(config.get("controller"), Mapping)
+        else None
+    )
     period = config.get("period_s", 0.1)
     if not isinstance(nominal, Mapping):
         return None
@@ -135,9 +145,12 @@ def plant_facts(config: Mapping[str, Any] | None) -> PlantFacts:
             v = _num(value)
             if v is None:
                 continue
-            target = {"piston_area_a_mm2": "area_a_mm2", "piston_area_b_mm2": "area_b_mm2",
-                      "mass_kg": "mass_kg",
-                      "friction_force_n_per_volt": "n_per_volt"}.get(key)
+            target = {
+                "piston_area_a_mm2": "area_a_mm2",
+                "piston_area_b_mm2": "area_b_mm2",
+                "mass_kg": "mass_kg",
+                "friction_force_n_per_volt": "n_per_volt",
+            }.get(key)
             if key == "piston_area_mm2":
                 for t in ("area_a_mm2", "area_b_mm2"):
                     if getattr(facts, t) is None:
@@ -154,8 +167,11 @@ def plant_facts(config: Mapping[str, Any] | None) -> PlantFacts:
             if k is not None:
                 facts.n_per_volt = k
                 facts.source["n_per_volt"] = "nominal model: m·K/τ"
-    facts.missing = [k for k in ("area_a_mm2", "area_b_mm2", "mass_kg", "n_per_volt")
-                     if getattr(facts, k) is None]
+    facts.missing = [
+        k
+        for k in ("area_a_mm2", "area_b_mm2", "mass_kg", "n_per_volt")
+        if getattr(facts, k) is None
+    ]
     return facts
 
 
@@ -208,9 +224,13 @@ class FrictionComparison:
         At rest static friction takes whatever force the pressures exert (up to break-away),
         so only moving samples (|v| > MOVING_MM_S, or all if v was not logged) are compared.
         """
-        out: dict[str, Any] = {"rms_difference_n": None, "correlation": None, "samples": 0,
-                               "moving_threshold_mm_s": MOVING_MM_S,
-                               "fitted_n_per_volt": None}
+        out: dict[str, Any] = {
+            "rms_difference_n": None,
+            "correlation": None,
+            "samples": 0,
+            "moving_threshold_mm_s": MOVING_MM_S,
+            "fitted_n_per_volt": None,
+        }
         est = self.estimated_n
         if self.measured_n is None or est is None:
             return out

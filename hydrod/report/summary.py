@@ -121,8 +121,9 @@ def find_steps(r_mm: np.ndarray, t_s: np.ndarray | None = None) -> Steps:
         lengths = np.diff([*(float(t_s[i]) for i in starts), float(t_s[-1]) + dt])
     else:
         lengths = np.diff([*starts, int(r_mm.size)])
-    if lengths.size and lengths[-1] >= 0.9 * np.median(lengths[:-1] if lengths.size > 1
-                                                       else lengths):
+    if lengths.size and lengths[-1] >= 0.9 * np.median(
+        lengths[:-1] if lengths.size > 1 else lengths
+    ):
         ends.append(int(r_mm.size) - 1)
     ends = [e for e in ends if e > 0]
     return Steps(changed, np.asarray(ends, dtype=int), False)
@@ -279,7 +280,9 @@ def why_missing(run: RunData, out: dict[str, Any], t: np.ndarray) -> dict[str, s
             else:
                 why[key] = "no e_mm value in that part of the run"
     if out.get("lateness_p99_us") is None:
-        why["lateness_p99_us"] = ("the log has no lateness_us field"
-                                  if run.field("lateness_us") is None
-                                  else "no lateness_us value was logged")
+        why["lateness_p99_us"] = (
+            "the log has no lateness_us field"
+            if run.field("lateness_us") is None
+            else "no lateness_us value was logged"
+        )
     return why

@@ -119,8 +119,9 @@ def resolve(cfg: HydrodConfig, name: str, sets: Mapping[str, Any] | None = None)
         definition = ExperimentConfig.model_validate(data)
     except ValidationError as exc:
         prefix = "--set " if sets else f"experiments.{name}."
-        raise ExperimentError([prefix + issue.text()
-                               for issue in issues_from(exc, data, ExperimentConfig)]) from None
+        raise ExperimentError(
+            [prefix + issue.text() for issue in issues_from(exc, data, ExperimentConfig)]
+        ) from None
     return Resolved(name, definition, sets, effective_config(cfg, name, definition))
 
 

@@ -85,8 +85,9 @@ class ServiceLogs:
     @property
     def failure(self) -> Any:
         """The first failure of a file being written (the service log or the experiment's)."""
-        return self.service.failure or (self.experiment.failure
-                                         if self.experiment is not None else None)
+        return self.service.failure or (
+            self.experiment.failure if self.experiment is not None else None
+        )
 
     @property
     def lost(self) -> int:

@@ -30,8 +30,7 @@ def build_reference(spec: Mapping[str, Any], cfg: HydrodConfig) -> tuple[Referen
 
 def check_reference(spec: Mapping[str, Any], period_s: float = 0.1) -> None:
     """Validate a reference spec alone (matrix loading): ReferenceSpecError if it is bad."""
-    data: dict[str, Any] = {"link": {"kind": "sim"}, "period_s": period_s,
-                            "reference": dict(spec)}
+    data: dict[str, Any] = {"link": {"kind": "sim"}, "period_s": period_s, "reference": dict(spec)}
     try:
         cfg = parse_config(data, "<reference>")
         build_reference(spec, cfg)

@@ -260,9 +260,11 @@ class HydraulicParams:
         overlap_scale: float = 1.0,
     ) -> HydraulicParams:
         """These parameters with the VARIATIONS applied (reversal first, then the scales)."""
-        for name, value in (("friction_scale", friction_scale),
-                            ("supply_pressure_scale", supply_pressure_scale),
-                            ("overlap_scale", overlap_scale)):
+        for name, value in (
+            ("friction_scale", friction_scale),
+            ("supply_pressure_scale", supply_pressure_scale),
+            ("overlap_scale", overlap_scale),
+        ):
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"hydraulic plant config: {name!r} must be > 0, got {value!r}")
         if friction_reversed not in (0.0, 1.0):
@@ -280,10 +282,14 @@ class HydraulicParams:
             swap["viscous_friction_retract_n_s_per_m"] = self.viscous_friction_extend_n_s_per_m
             out = replace(out, **swap)
         if friction_scale != 1.0:
-            names = [f"{k}_friction_{d}_n" for k in ("static", "coulomb")
-                     for d in ("extend", "retract")]
-            names += ["viscous_friction_extend_n_s_per_m", "viscous_friction_retract_n_s_per_m",
-                      "coulomb_friction_pressure_n_per_bar"]
+            names = [
+                f"{k}_friction_{d}_n" for k in ("static", "coulomb") for d in ("extend", "retract")
+            ]
+            names += [
+                "viscous_friction_extend_n_s_per_m",
+                "viscous_friction_retract_n_s_per_m",
+                "coulomb_friction_pressure_n_per_bar",
+            ]
             out = replace(out, **{n: getattr(out, n) * friction_scale for n in names})
         if supply_pressure_scale != 1.0:
             out = replace(out, supply_pressure_bar=out.supply_pressure_bar * supply_pressure_scale)
@@ -485,8 +491,16 @@ class HydraulicPlant(Plant[HydraulicState]):
             for seg_s, prm in self._segments(t0, t1, dt_s):
                 n = self.substeps(seg_s)
                 a = _k.advance(a, float(w_volts), n, seg_s / n, prm)
-        return HydraulicState(float(a[0]), float(a[1]), float(a[2]), float(a[3]), float(a[4]),
-                              float(a[5]), t1, state.steps + 1)
+        return HydraulicState(
+            float(a[0]),
+            float(a[1]),
+            float(a[2]),
+            float(a[3]),
+            float(a[4]),
+            float(a[5]),
+            t1,
+            state.steps + 1,
+        )
 
     def mass_kg_at(self, t_ns: int) -> float:
         """The moving mass at plant time t_ns (the load change of mass_step_*)."""
@@ -497,8 +511,9 @@ class HydraulicPlant(Plant[HydraulicState]):
         at_ns, back_ns = self._step_window_ns
         return self._prm_step is not None and t_ns >= at_ns and (back_ns < 0 or t_ns < back_ns)
 
-    def _segments(self, t0_ns: int, t1_ns: int, dt_s: float
-                  ) -> list[tuple[float, np.ndarray[Any, np.dtype[np.float64]]]]:
+    def _segments(
+        self, t0_ns: int, t1_ns: int, dt_s: float
+    ) -> list[tuple[float, np.ndarray[Any, np.dtype[np.float64]]]]:
         """[t0, t1) split at the load change's instants, each part with its parameters."""
         step = self._prm_step
         assert step is not None
@@ -506,8 +521,10 @@ class HydraulicPlant(Plant[HydraulicState]):
         if not cuts:  # the common case: the whole step, its dt exactly as given
             return [(dt_s, step if self._stepped(t0_ns) else self._prm)]
         edges = [t0_ns, *cuts, t1_ns]
-        return [((b_ns - a_ns) / 1e9, step if self._stepped(a_ns) else self._prm)
-                for a_ns, b_ns in pairwise(edges)]
+        return [
+            ((b_ns - a_ns) / 1e9, step if self._stepped(a_ns) else self._prm)
+            for a_ns, b_ns in pairwise(edges)
+        ]
 
     def position_noise_mm(self, steps: int) -> float:
         """The encoder jitter after `steps` steps: -1, 0 or +1 times position_noise_mm."""

@@ -298,8 +298,9 @@ class _LazyKernel:
     def __init__(self) -> None:
         self._fn: _Kernel | None = None
 
-    def __call__(self, state: F64Array, w_volts: float, n: int, h_s: float,
-                 prm: F64Array) -> F64Array:
+    def __call__(
+        self, state: F64Array, w_volts: float, n: int, h_s: float, prm: F64Array
+    ) -> F64Array:
         fn = self._fn
         if fn is None:
             fn = self._fn = _compile()
@@ -312,8 +313,9 @@ def _compile() -> _Kernel:
     except ImportError:
         import structlog
 
-        structlog.get_logger("sim_target").warning("numba_missing", plant="hydraulic",
-                                                   detail=NUMBA_MISSING_HINT)
+        structlog.get_logger("sim_target").warning(
+            "numba_missing", plant="hydraulic", detail=NUMBA_MISSING_HINT
+        )
         return _advance_py
     return cast(_Kernel, numba.njit(cache=True, nogil=True)(_advance_py))
 

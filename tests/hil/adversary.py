@@ -239,8 +239,11 @@ SCENARIOS: tuple[Scenario, ...] = (
         # latch clock going backwards (BOARD_RESTARTED): the first one found is latched. When
         # it lands before the board's answer to the current SYNC (1 run in 10 here), it is a
         # SAMPLE for a SYNC not yet sent: SEQUENCE, in the current cycle.
-        (Expect(FaultReason.DUPLICATE_SAMPLE), Expect(FaultReason.BOARD_RESTARTED),
-         Expect(FaultReason.SEQUENCE)),
+        (
+            Expect(FaultReason.DUPLICATE_SAMPLE),
+            Expect(FaultReason.BOARD_RESTARTED),
+            Expect(FaultReason.SEQUENCE),
+        ),
         {"op": "sample", "mode": "replay_old", "age": 10},
         detector="hydrod: read before its SYNC is sent (and its latch clock went backwards)",
     ),

@@ -133,18 +133,31 @@ def new_multicast_group() -> str:
 new_udp_port = private_udp_port
 
 
-def can_link(interface: str, channel: str, node_id: int = 1,
-             bus_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def can_link(
+    interface: str, channel: str, node_id: int = 1, bus_kwargs: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
     """The daemon's `link:` for a python-can bus."""
-    return {"kind": "can", "interface": interface, "channel": channel, "bitrate": None,
-            "node_id": node_id, "bus_kwargs": dict(bus_kwargs or {})}
+    return {
+        "kind": "can",
+        "interface": interface,
+        "channel": channel,
+        "bitrate": None,
+        "node_id": node_id,
+        "bus_kwargs": dict(bus_kwargs or {}),
+    }
 
 
-def can_transport(interface: str, channel: str, node_id: int = 1,
-                  bus_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def can_transport(
+    interface: str, channel: str, node_id: int = 1, bus_kwargs: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
     """The board's `sim.transport:` for a python-can bus."""
-    return {"kind": "can", "interface": interface, "channel": channel, "node_id": node_id,
-            "bus_kwargs": dict(bus_kwargs or {})}
+    return {
+        "kind": "can",
+        "interface": interface,
+        "channel": channel,
+        "node_id": node_id,
+        "bus_kwargs": dict(bus_kwargs or {}),
+    }
 
 
 # ---- processes -------------------------------------------------------------------------------
@@ -173,8 +186,14 @@ class Proc:
     text. Waiting methods raise `HarnessError` with the stderr tail, never hang forever.
     """
 
-    def __init__(self, name: str, argv: Sequence[str], *, cwd: Path | None = None,
-                 env: Mapping[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        argv: Sequence[str],
+        *,
+        cwd: Path | None = None,
+        env: Mapping[str, str] | None = None,
+    ) -> None:
         self.name = name
         self.argv = list(argv)
         self._lines: list[str] = []
@@ -184,8 +203,14 @@ class Proc:
         full_env = {**os.environ, **(env or {})}
         full_env.setdefault("PYTHONUNBUFFERED", "1")
         self.popen = subprocess.Popen(
-            self.argv, cwd=cwd, env=full_env, stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1,
+            self.argv,
+            cwd=cwd,
+            env=full_env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            bufsize=1,
             start_new_session=True,  # its own group: a ^C to pytest does not hit it first
         )
         assert self.popen.stdout is not None and self.popen.stderr is not None
@@ -241,8 +266,11 @@ class Proc:
 
     # -- waiting
 
-    def wait_for(self, event: str | Callable[[dict[str, Any]], bool],
-                 timeout_s: float = DEFAULT_START_TIMEOUT_S) -> dict[str, Any]:
+    def wait_for(
+        self,
+        event: str | Callable[[dict[str, Any]], bool],
+        timeout_s: float = DEFAULT_START_TIMEOUT_S,
+    ) -> dict[str, Any]:
         """The first structlog record matching `event` (a name or a predicate); HarnessError
         if the process exits or `timeout_s` passes first."""
         pred = (lambda e: e.get("event") == event) if isinstance(event, str) else event
@@ -257,11 +285,14 @@ class Proc:
                 if self.popen.poll() is not None and not any(t.is_alive() for t in self._readers):
                     raise HarnessError(
                         f"{self.name} exited ({self.popen.returncode}) before {event!r}:\n"
-                        f"{''.join(self._lines[-25:])}")
+                        f"{''.join(self._lines[-25:])}"
+                    )
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise HarnessError(f"{self.name}: no {event!r} within {timeout_s:g} s:\n"
-                                       f"{''.join(self._lines[-25:])}")
+                    raise HarnessError(
+                        f"{self.name}: no {event!r} within {timeout_s:g} s:\n"
+                        f"{''.join(self._lines[-25:])}"
+                    )
                 self._cond.wait(min(left, 0.2))
 
     def wait_for_stdout(self, text: str, timeout_s: float = DEFAULT_START_TIMEOUT_S) -> None:
@@ -270,12 +301,16 @@ class Proc:
         with self._cond:
             while text not in "".join(self._out):
                 if self.popen.poll() is not None and not any(t.is_alive() for t in self._readers):
-                    raise HarnessError(f"{self.name} exited ({self.popen.returncode}) before "
-                                       f"printing {text!r}:\n{''.join(self._lines[-25:])}")
+                    raise HarnessError(
+                        f"{self.name} exited ({self.popen.returncode}) before "
+                        f"printing {text!r}:\n{''.join(self._lines[-25:])}"
+                    )
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise HarnessError(f"{self.name}: no {text!r} on stdout within "
-                                       f"{timeout_s:g} s:\n{''.join(self._out[-25:])}")
+                    raise HarnessError(
+                        f"{self.name}: no {text!r} on stdout within "
+                        f"{timeout_s:g} s:\n{''.join(self._out[-25:])}"
+                    )
                 self._cond.wait(min(left, 0.2))
 
     def wait(self, timeout_s: float) -> int:
@@ -284,8 +319,9 @@ class Proc:
             code = self.popen.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             self.kill()
-            raise HarnessError(f"{self.name} still running after {timeout_s:g} s (killed):\n"
-                               f"{self.tail()}") from None
+            raise HarnessError(
+                f"{self.name} still running after {timeout_s:g} s (killed):\n{self.tail()}"
+            ) from None
         for t in self._readers:
             t.join(timeout=5)
         return code
@@ -345,8 +381,9 @@ def _bridge_main(link_a: str, link_b: str) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    print(json.dumps({"event": "bridge_ready", "a": link_a, "b": link_b}), file=sys.stderr,
-          flush=True)
+    print(
+        json.dumps({"event": "bridge_ready", "a": link_a, "b": link_b}), file=sys.stderr, flush=True
+    )
     while not stop:
         try:
             ready, _, _ = select.select([ma, mb], [], [], 0.2)
@@ -378,8 +415,16 @@ class PtyBridge:
     def __init__(self, directory: Path) -> None:
         self.board_port = str(directory / "board-tty")
         self.host_port = str(directory / "host-tty")
-        self.proc = Proc("pty-bridge", [sys.executable, str(Path(__file__).resolve()),
-                                        "pty-bridge", self.board_port, self.host_port])
+        self.proc = Proc(
+            "pty-bridge",
+            [
+                sys.executable,
+                str(Path(__file__).resolve()),
+                "pty-bridge",
+                self.board_port,
+                self.host_port,
+            ],
+        )
         self.proc.wait_for("bridge_ready", timeout_s=20)
 
     def close(self) -> None:
@@ -410,10 +455,15 @@ class Rig:
 
     # -- configs
 
-    def config(self, overrides: Mapping[str, Any] | None = None, *,
-               base: str | Path | Mapping[str, Any] = BASE_CONFIG,
-               transport: Transport = "udp", name: str | None = None,
-               control: bool = True) -> Path:
+    def config(
+        self,
+        overrides: Mapping[str, Any] | None = None,
+        *,
+        base: str | Path | Mapping[str, Any] = BASE_CONFIG,
+        transport: Transport = "udp",
+        name: str | None = None,
+        control: bool = True,
+    ) -> Path:
         """Write a config for one board + one daemon run into `workdir` and return its path.
 
         `base` (a file, by default configs/sim-udp-table1-15kg.yaml, or a mapping) gets the
@@ -424,24 +474,26 @@ class Rig:
         data = load_yaml(base) if isinstance(base, str | Path) else copy.deepcopy(dict(base))
         self._n += 1
         setup: dict[str, Any] = {
-            "logging": {"directory": str(self.log_dir), "json_logs": True,
-                        "status_line": False},
+            "logging": {"directory": str(self.log_dir), "json_logs": True, "status_line": False},
         }
         if transport == "udp":
             self.group, self.udp_port = new_multicast_group(), new_udp_port()
             kw = {"port": self.udp_port}
             setup["link"] = Replace(can_link("udp_multicast", self.group, bus_kwargs=kw))
-            setup["sim"] = {"transport": Replace(can_transport("udp_multicast", self.group,
-                                                               bus_kwargs=kw))}
+            setup["sim"] = {
+                "transport": Replace(can_transport("udp_multicast", self.group, bus_kwargs=kw))
+            }
         elif transport == "vcan":
             setup["link"] = Replace(can_link("socketcan", "vcan0"))
             setup["sim"] = {"transport": Replace(can_transport("socketcan", "vcan0"))}
         elif transport == "serial":
             bridge = self.pty_bridge()
-            setup["link"] = Replace({"kind": "serial", "port": bridge.host_port,
-                                     "baudrate": 115200})
-            setup["sim"] = {"transport": Replace({"kind": "serial", "port": bridge.board_port,
-                                                  "baud": 115200})}
+            setup["link"] = Replace(
+                {"kind": "serial", "port": bridge.host_port, "baudrate": 115200}
+            )
+            setup["sim"] = {
+                "transport": Replace({"kind": "serial", "port": bridge.board_port, "baud": 115200})
+            }
         else:  # pragma: no cover - Literal guards it
             raise ValueError(f"transport={transport!r}: expected udp, serial or vcan")
         if control:
@@ -466,34 +518,51 @@ class Rig:
 
     # -- processes
 
-    def spawn(self, name: str, argv: Sequence[str],
-              env: Mapping[str, str] | None = None) -> Proc:
+    def spawn(self, name: str, argv: Sequence[str], env: Mapping[str, str] | None = None) -> Proc:
         """Any process, stopped at teardown like the rest."""
         proc = Proc(name, argv, cwd=self.workdir, env=env)
         self.procs.append(proc)
         return proc
 
-    def start_board(self, config: Path, *, timeout_s: float = DEFAULT_START_TIMEOUT_S,
-                    via: Literal["hydrod", "module"] = "hydrod") -> Proc:
+    def start_board(
+        self,
+        config: Path,
+        *,
+        timeout_s: float = DEFAULT_START_TIMEOUT_S,
+        via: Literal["hydrod", "module"] = "hydrod",
+    ) -> Proc:
         """`hydrod sim --config F` (or `python -m sim_target --config F`); returns once it has
         logged `board_ready`."""
-        argv = (hydrod_argv("sim", "--config", str(config)) if via == "hydrod"
-                else [sys.executable, "-m", "sim_target", "--config", str(config)])
+        argv = (
+            hydrod_argv("sim", "--config", str(config))
+            if via == "hydrod"
+            else [sys.executable, "-m", "sim_target", "--config", str(config)]
+        )
         board = self.spawn("board", argv)
         board.wait_for("board_ready", timeout_s=timeout_s)
         return board
 
-    def start_daemon(self, config: Path, duration_s: float | None = None,
-                     log_dir: Path | None = None,
-                     env: Mapping[str, str] | None = None) -> Proc:
+    def start_daemon(
+        self,
+        config: Path,
+        duration_s: float | None = None,
+        log_dir: Path | None = None,
+        env: Mapping[str, str] | None = None,
+    ) -> Proc:
         """`hydrod run --config F [--duration S] --log-dir D`, not waited for."""
         args = ["run", "--config", str(config), "--log-dir", str(log_dir or self.log_dir)]
         if duration_s is not None:
             args += ["--duration", f"{duration_s:g}"]
         return self.spawn("daemon", hydrod_argv(*args), env=env)
 
-    def run_daemon(self, config: Path, duration_s: float, *,
-                   timeout_s: float | None = None, log_dir: Path | None = None) -> Proc:
+    def run_daemon(
+        self,
+        config: Path,
+        duration_s: float,
+        *,
+        timeout_s: float | None = None,
+        log_dir: Path | None = None,
+    ) -> Proc:
         """`start_daemon` and wait for its exit (within duration + DEFAULT_EXIT_SLACK_S)."""
         daemon = self.start_daemon(config, duration_s, log_dir)
         daemon.wait(timeout_s if timeout_s is not None else duration_s + DEFAULT_EXIT_SLACK_S)
@@ -501,8 +570,14 @@ class Rig:
 
     def cli(self, *args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
         """A short hydrod command (check-config, log info, ...) run to completion."""
-        return subprocess.run(hydrod_argv(*args), cwd=self.workdir, capture_output=True,
-                              text=True, timeout=timeout_s, stdin=subprocess.DEVNULL)
+        return subprocess.run(
+            hydrod_argv(*args),
+            cwd=self.workdir,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            stdin=subprocess.DEVNULL,
+        )
 
     # -- the board's control channel
 
@@ -585,8 +660,9 @@ def answered(run: Any) -> Any:
     return np.asarray(run.samples["missed"]) == 0
 
 
-def assert_misses_within_budget(run: Any, finished: Mapping[str, Any], budget: int = 3,
-                                max_fraction: float = 0.05) -> None:
+def assert_misses_within_budget(
+    run: Any, finished: Mapping[str, Any], budget: int = 3, max_fraction: float = 0.05
+) -> None:
     """A missed sample is a row with missed = 1 (still logged: no gap), counted in the
     daemon's `finished` record; fewer than `budget` in a row (the daemon's
     safety.missed_sample_budget, default 3: that many is a fault) and at most

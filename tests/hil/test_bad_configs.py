@@ -30,36 +30,70 @@ BROKEN: list[tuple[str, dict[str, Any], tuple[str, ...]]] = [
     ("period not a number", {"period_s": "fast"}, ("period_s", "'fast'")),
     ("link missing", {"link": DELETE}, ("link", "missing")),
     ("empty interface", {"link": {"interface": ""}}, ("link.interface", "''")),
-    ("sample timeout beyond the period", {"link": {"sample_timeout_s": 0.2}},
-     ("link.sample_timeout_s", "0.2")),
-    ("soft limits reversed", {"safety": {"position_min_mm": 150.0, "position_max_mm": 100.0}},
-     ("safety", "position_min_mm", "150.0")),
-    ("valve clamp beyond the DAC", {"safety": {"max_valve_volts": 12}},
-     ("safety.max_valve_volts", "12")),
-    ("unknown reference kind", {"reference": {"kind": "triangle"}},
-     ("reference.kind", "'triangle'")),
-    ("unknown controller mode", {"controller": {"mode": "fuzzy"}},
-     ("controller.mode", "'fuzzy'")),
-    ("adaptation gain outside (0, 2)", {"controller": {"adaptation": {"gain_a": 2.5}}},
-     ("controller.adaptation.gain_a", "2.5")),
-    ("nominal model without the integrator", {"controller": {"nominal": {"a1": 1.5}}},
-     ("controller.nominal", "a1+a2")),
+    (
+        "sample timeout beyond the period",
+        {"link": {"sample_timeout_s": 0.2}},
+        ("link.sample_timeout_s", "0.2"),
+    ),
+    (
+        "soft limits reversed",
+        {"safety": {"position_min_mm": 150.0, "position_max_mm": 100.0}},
+        ("safety", "position_min_mm", "150.0"),
+    ),
+    (
+        "valve clamp beyond the DAC",
+        {"safety": {"max_valve_volts": 12}},
+        ("safety.max_valve_volts", "12"),
+    ),
+    (
+        "unknown reference kind",
+        {"reference": {"kind": "triangle"}},
+        ("reference.kind", "'triangle'"),
+    ),
+    ("unknown controller mode", {"controller": {"mode": "fuzzy"}}, ("controller.mode", "'fuzzy'")),
+    (
+        "adaptation gain outside (0, 2)",
+        {"controller": {"adaptation": {"gain_a": 2.5}}},
+        ("controller.adaptation.gain_a", "2.5"),
+    ),
+    (
+        "nominal model without the integrator",
+        {"controller": {"nominal": {"a1": 1.5}}},
+        ("controller.nominal", "a1+a2"),
+    ),
     ("a misspelt key", {"perod_s": 0.1}, ("perod_s", "did you mean 'period_s'?")),
-    ("a reference the soft limits cannot hold", {"reference": {"amplitude_mm": 5000.0}},
-     ("reference", "5000", "soft limits [25, 175] mm")),
-    ("a soft limit closer to its end stop than one period at top speed",
-     {"safety": {"position_min_mm": 5.0}},
-     ("safety.position_min_mm", "5.0", "safety.max_speed_mm_s")),
-    ("flush interval > 1 s (kill -9 would lose more)", {"logging": {"flush_interval_s": 5}},
-     ("logging.flush_interval_s", "5")),
-    ("SCHED_FIFO priority > 99", {"scheduling": {"fifo_priority": 120}},
-     ("scheduling.fifo_priority", "120")),
+    (
+        "a reference the soft limits cannot hold",
+        {"reference": {"amplitude_mm": 5000.0}},
+        ("reference", "5000", "soft limits [25, 175] mm"),
+    ),
+    (
+        "a soft limit closer to its end stop than one period at top speed",
+        {"safety": {"position_min_mm": 5.0}},
+        ("safety.position_min_mm", "5.0", "safety.max_speed_mm_s"),
+    ),
+    (
+        "flush interval > 1 s (kill -9 would lose more)",
+        {"logging": {"flush_interval_s": 5}},
+        ("logging.flush_interval_s", "5"),
+    ),
+    (
+        "SCHED_FIFO priority > 99",
+        {"scheduling": {"fifo_priority": 120}},
+        ("scheduling.fifo_priority", "120"),
+    ),
     ("time_scale on a real bus", {"time_scale": 10}, ("time_scale", "10")),
-    ("board on a group that leaves the host", {"sim": {"transport": {"channel": "ff02::1"}}},
-     ("sim.transport", "ff02::1")),
+    (
+        "board on a group that leaves the host",
+        {"sim": {"transport": {"channel": "ff02::1"}}},
+        ("sim.transport", "ff02::1"),
+    ),
     ("unknown plant", {"sim": {"plant": {"name": "nope"}}}, ("sim.plant.name", "'nope'")),
-    ("watchdog shorter than 1.5 periods", {"sim": {"command_timeout_ms": 50}},
-     ("sim.command_timeout_ms", "50")),
+    (
+        "watchdog shorter than 1.5 periods",
+        {"sim": {"command_timeout_ms": 50}},
+        ("sim.command_timeout_ms", "50"),
+    ),
 ]
 
 # The `sim:` section's own rows, for `hydrod sim` (the board process reads only `sim:`).
@@ -75,8 +109,9 @@ class Outcome:
 
 
 def _run(argv: list[str], log_dir: Path) -> Outcome:
-    proc = subprocess.run(argv, capture_output=True, text=True, timeout=120,
-                          stdin=subprocess.DEVNULL)
+    proc = subprocess.run(
+        argv, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL
+    )
     return Outcome(proc.returncode, proc.stdout, proc.stderr, log_dir)
 
 
@@ -92,8 +127,10 @@ def outcomes(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], 
         path = write_yaml(root / f"row{i}.yaml", deep_merge(base, overrides))
         logs = root / f"runs{i}"
         jobs["check-config", row_id] = (hydrod_argv("check-config", str(path)), logs)
-        jobs["run", row_id] = (hydrod_argv("run", "--config", str(path), "--duration", "1",
-                                           "--log-dir", str(logs)), logs)
+        jobs["run", row_id] = (
+            hydrod_argv("run", "--config", str(path), "--duration", "1", "--log-dir", str(logs)),
+            logs,
+        )
         if (row_id, overrides, _) in BROKEN_SIM:
             jobs["sim", row_id] = (hydrod_argv("sim", "--config", str(path)), logs)
     with ThreadPoolExecutor(max_workers=4) as pool:
@@ -114,10 +151,12 @@ def test_the_base_config_is_valid(rig: Rig) -> None:
     assert "link:" in proc.stdout and "udp_multicast" in proc.stdout
 
 
-@pytest.mark.parametrize(("row_id", "needles"), [(r[0], r[2]) for r in BROKEN],
-                         ids=[r[0] for r in BROKEN])
-def test_check_config_refuses_naming_the_field(outcomes: dict[tuple[str, str], Outcome],
-                                               row_id: str, needles: tuple[str, ...]) -> None:
+@pytest.mark.parametrize(
+    ("row_id", "needles"), [(r[0], r[2]) for r in BROKEN], ids=[r[0] for r in BROKEN]
+)
+def test_check_config_refuses_naming_the_field(
+    outcomes: dict[tuple[str, str], Outcome], row_id: str, needles: tuple[str, ...]
+) -> None:
     """`hydrod check-config FILE`: exit 2, the field path and value on stderr, nothing on
     stdout (no half-resolved config printed)."""
     out = outcomes["check-config", row_id]
@@ -126,10 +165,11 @@ def test_check_config_refuses_naming_the_field(outcomes: dict[tuple[str, str], O
     assert out.stdout == ""
 
 
-@pytest.mark.parametrize(("row_id", "needles"), [(r[0], r[2]) for r in BROKEN],
-                         ids=[r[0] for r in BROKEN])
+@pytest.mark.parametrize(
+    ("row_id", "needles"), [(r[0], r[2]) for r in BROKEN], ids=[r[0] for r in BROKEN]
+)
 def test_run_refuses_naming_the_field_before_touching_the_board(
-        outcomes: dict[tuple[str, str], Outcome], row_id: str, needles: tuple[str, ...]
+    outcomes: dict[tuple[str, str], Outcome], row_id: str, needles: tuple[str, ...]
 ) -> None:
     """`hydrod run --config FILE`: exit 2, the field named, no run log written (the board
     was never contacted, so the valve was never commanded)."""
@@ -139,10 +179,12 @@ def test_run_refuses_naming_the_field_before_touching_the_board(
     assert not out.log_dir.exists() or not any(out.log_dir.iterdir())
 
 
-@pytest.mark.parametrize(("row_id", "needles"), [(r[0], r[2]) for r in BROKEN_SIM],
-                         ids=[r[0] for r in BROKEN_SIM])
-def test_sim_refuses_naming_the_field(outcomes: dict[tuple[str, str], Outcome],
-                                      row_id: str, needles: tuple[str, ...]) -> None:
+@pytest.mark.parametrize(
+    ("row_id", "needles"), [(r[0], r[2]) for r in BROKEN_SIM], ids=[r[0] for r in BROKEN_SIM]
+)
+def test_sim_refuses_naming_the_field(
+    outcomes: dict[tuple[str, str], Outcome], row_id: str, needles: tuple[str, ...]
+) -> None:
     """`hydrod sim --config FILE` with a broken `sim:` section: exit 2, the field named, and
     it never logs `board_ready`."""
     out = outcomes["sim", row_id]
@@ -156,14 +198,17 @@ def test_sim_refuses_naming_the_field(outcomes: dict[tuple[str, str], Outcome],
     [
         ("link: {kind: can\nperiod_s: 0.1\n", ("YAML", "line")),
         ("- just\n- a list\n", ("(top level)", "mapping")),
-        ("period_s: 0.1\nlink: {kind: can}\nperiod_s: 0.2\n",
-         ("duplicate key 'period_s' at line 3 (first at line 1)",)),
+        (
+            "period_s: 0.1\nlink: {kind: can}\nperiod_s: 0.2\n",
+            ("duplicate key 'period_s' at line 3 (first at line 1)",),
+        ),
         ("link: &l {kind: can, bus_kwargs: {a: *l}}\n", ("recursive alias",)),
     ],
     ids=["YAML syntax error", "not a mapping", "duplicate key", "recursive alias"],
 )
-def test_unparseable_files_are_refused_with_the_place(rig: Rig, text: str,
-                                                      needles: tuple[str, ...]) -> None:
+def test_unparseable_files_are_refused_with_the_place(
+    rig: Rig, text: str, needles: tuple[str, ...]
+) -> None:
     """A file that is not a YAML mapping: both commands refuse, saying where or what."""
     path = rig.raw_config(text, name="garbage.yaml")
     check = rig.cli("check-config", str(path))

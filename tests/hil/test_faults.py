@@ -101,8 +101,7 @@ class Scenario:
 
     def wait_commanded(self, cycles: int) -> dict[str, Any]:
         """Wait until the board has taken `cycles` valid VALVE_CMDs (the loop is running)."""
-        return self.wait_board(lambda s: s["valid_cmds"] >= cycles,
-                               f"{cycles} valid VALVE_CMDs")
+        return self.wait_board(lambda s: s["valid_cmds"] >= cycles, f"{cycles} valid VALVE_CMDs")
 
     def start_daemon(self, duration_s: float | None) -> Proc:
         self.daemon = self.rig.start_daemon(self.config, duration_s)
@@ -131,9 +130,14 @@ def scenario(rig: Rig, overrides: Mapping[str, Any] | None = None) -> Iterator[S
 
 
 @contextlib.contextmanager
-def run_fault(rig: Rig, fault: Mapping[str, Any] | None, *, duration_s: float = 3.0,
-              after_cycles: int = 10,
-              overrides: Mapping[str, Any] | None = None) -> Iterator[Scenario]:
+def run_fault(
+    rig: Rig,
+    fault: Mapping[str, Any] | None,
+    *,
+    duration_s: float = 3.0,
+    after_cycles: int = 10,
+    overrides: Mapping[str, Any] | None = None,
+) -> Iterator[Scenario]:
     """Board + daemon (`--duration duration_s`); `fault` injected through the control channel
     once the loop has sent `after_cycles` valid commands; yields after the daemon exited."""
     with scenario(rig, overrides) as sc:
@@ -170,8 +174,9 @@ def fault_detail(sc: Scenario) -> str:
     return str(faults[0]["detail"])
 
 
-def assert_board_disarmed_at_null(sc: Scenario, *, states: tuple[str, ...] = ("IDLE", "FAULT",
-                                                                               "BOOT")) -> None:
+def assert_board_disarmed_at_null(
+    sc: Scenario, *, states: tuple[str, ...] = ("IDLE", "FAULT", "BOOT")
+) -> None:
     """The board itself says: not ARMED, 0 V at the valve (control channel and structlog)."""
     status = sc.status()
     assert status["state"] in states, status
@@ -190,14 +195,18 @@ def assert_bus_ends_null(sc: Scenario) -> None:
     assert cmds[-1].dac_counts == 0, cmds[-5:]
     assert any(c.dac_counts != 0 for c in cmds), "the valve was never driven: a vacuous run"
     heard = sc.bus.heard
-    last_driven = max(i for i, h in enumerate(heard)
-                      if isinstance(h.msg, ValveCmd) and h.msg.dac_counts != 0)
-    assert any(isinstance(h.msg, CommandMsg) and h.msg.command == Command.DISARM
-               for h in heard[last_driven:]), "no DISARM after the last driven command"
+    last_driven = max(
+        i for i, h in enumerate(heard) if isinstance(h.msg, ValveCmd) and h.msg.dac_counts != 0
+    )
+    assert any(
+        isinstance(h.msg, CommandMsg) and h.msg.command == Command.DISARM
+        for h in heard[last_driven:]
+    ), "no DISARM after the last driven command"
 
 
-def assert_stopped_on(sc: Scenario, reason: FaultReason,
-                      board_code: FaultCode | None = None) -> RunData:
+def assert_stopped_on(
+    sc: Scenario, reason: FaultReason, board_code: FaultCode | None = None
+) -> RunData:
     """Exit 1 with `reason` latched and logged everywhere, valve null everywhere."""
     daemon = sc.daemon
     assert daemon is not None
@@ -272,7 +281,7 @@ def test_board_killed_mid_run_the_daemon_nulls_and_stops_with_the_reason(rig: Ri
     assert missed is not None
     k = first_fault_index(run)
     # The last cycles are the budget's missed ones, nothing after the fault cycle is "sampled".
-    assert np.all(missed[k - 2: k + 1] == 1) and missed.sum() == 3, missed[-6:]
+    assert np.all(missed[k - 2 : k + 1] == 1) and missed.sum() == 3, missed[-6:]
     assert "3 consecutive samples missed" in fault_detail(sc)
 
 
@@ -288,12 +297,20 @@ def link_lost_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LinkLost
     pty), and SIGKILL of that board process mid-run; run once, judged by two specs."""
     with rig_at(tmp_path_factory.mktemp("link-lost")) as rig:
         sock = str(rig.sockdir / "sim-serial.sock")
-        cfg = {"link": {"kind": "sim", "transport": "serial",
-                        "board": {"plant": {"name": "table1", "mass": "15kg"}, "y0_mm": 100.0,
-                                  "control_socket": sock}},
-               "period_s": PERIOD_S,
-               "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
-               "logging": {"json_logs": True, "status_line": False}}
+        cfg = {
+            "link": {
+                "kind": "sim",
+                "transport": "serial",
+                "board": {
+                    "plant": {"name": "table1", "mass": "15kg"},
+                    "y0_mm": 100.0,
+                    "control_socket": sock,
+                },
+            },
+            "period_s": PERIOD_S,
+            "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
+            "logging": {"json_logs": True, "status_line": False},
+        }
         daemon = rig.start_daemon(rig.raw_config(cfg, name="sim-serial.yaml"), duration_s=20.0)
         ident = daemon.wait_for("board_identified", timeout_s=WAIT_S * 2)
         match = re.search(r"board pid (\d+)", ident["driver"])
@@ -326,7 +343,8 @@ def test_board_killed_under_a_sim_serial_link_is_link_lost(link_lost_run: LinkLo
 
 
 def test_the_cycle_that_lost_the_link_is_logged_with_the_valve_null(
-        link_lost_run: LinkLostRun) -> None:
+    link_lost_run: LinkLostRun,
+) -> None:
     """Every fault is in the sample channel too: the cycle in which the link died is logged
     with fault_code LINK_LOST and the command the daemon then holds, null (as for every other
     fault, the last VALVE_CMD of the log is 0)."""
@@ -339,7 +357,8 @@ def test_the_cycle_that_lost_the_link_is_logged_with_the_valve_null(
 
 
 def test_daemon_killed_mid_run_the_board_watchdog_nulls_and_the_log_recovers(
-        rig: Rig, tmp_path: Path) -> None:
+    rig: Rig, tmp_path: Path
+) -> None:
     """SIGKILL of the daemon while it drives the valve: no host sends the null, so the board's
     command watchdog must: it trips (its own measured silence is the timeout plus its polling
     latency), nulls the valve, latches WATCHDOG (structlog and control-channel status). The
@@ -355,7 +374,8 @@ def test_daemon_killed_mid_run_the_board_watchdog_nulls_and_the_log_recovers(
         assert sc.daemon.returncode == -signal.SIGKILL
         latched = sc.board.wait_for(
             lambda e: e.get("event") == "fault_latched" and e.get("fault") == "WATCHDOG",
-            timeout_s=WAIT_S)
+            timeout_s=WAIT_S,
+        )
         status = sc.wait_board(lambda s: s["fault"] == "WATCHDOG", "WATCHDOG latched")
         # The bus: the host's last word was a driven command; the null is the board's doing.
         cmds = sc.bus.valve_cmds()
@@ -385,7 +405,8 @@ def test_daemon_killed_mid_run_the_board_watchdog_nulls_and_the_log_recovers(
     assert not fixed.truncated
     assert fixed.n_samples == run.n_samples
     assert summary.statistics.message_count == (
-        run.n_samples + len(run.events) + len(run.logs) + len(run.timing))
+        run.n_samples + len(run.events) + len(run.logs) + len(run.timing)
+    )
     assert np.array_equal(fixed.samples["cycle"], run.samples["cycle"])
 
 
@@ -417,8 +438,11 @@ def test_sigterm_stops_cleanly_with_exit_0_and_a_finished_complete_log(rig: Rig)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         n = sum(1 for _ in reader.iter_messages())
-    assert summary.statistics.message_count == n == (
-        run.n_samples + len(run.events) + len(run.logs) + len(run.timing))
+    assert (
+        summary.statistics.message_count
+        == n
+        == (run.n_samples + len(run.events) + len(run.logs) + len(run.timing))
+    )
 
 
 # ---- link faults: dropped, delayed, corrupted replies ---------------------------------------
@@ -445,7 +469,8 @@ def assert_isolated_misses(run: RunData, n: int) -> None:
 
 
 def test_dropped_replies_within_the_budget_are_counted_missed_and_the_run_continues(
-        rig: Rig) -> None:
+    rig: Rig,
+) -> None:
     """2 SAMPLEs dropped (budget 3): two missed cycles in the log, no fault, exit 0."""
     with run_fault(rig, {"kind": "drop_replies", "count": 2}) as sc:
         run = assert_clean_duration(sc)
@@ -476,7 +501,8 @@ def test_replies_delayed_within_the_sample_timeout_are_not_missed(rig: Rig) -> N
 
 
 def test_replies_delayed_past_their_cycle_within_the_budget_are_missed_not_misused(
-        rig: Rig) -> None:
+    rig: Rig,
+) -> None:
     """2 SAMPLEs 70 ms late (past the 50 ms sample timeout): 2 missed cycles; the late
     SAMPLEs are counted as late and never taken for a later cycle (no SEQUENCE fault)."""
     with run_fault(rig, {"kind": "delay_replies", "delay_ms": 70, "count": 2}) as sc:
@@ -487,15 +513,17 @@ def test_replies_delayed_past_their_cycle_within_the_budget_are_missed_not_misus
 
 def test_replies_delayed_beyond_the_budget_fault_missed_samples(rig: Rig) -> None:
     """6 SAMPLEs 70 ms late: 3 missed cycles in a row -> MISSED_SAMPLES, valve null, exit 1."""
-    with run_fault(rig, {"kind": "delay_replies", "delay_ms": 70, "count": 6},
-                        duration_s=20.0) as sc:
+    with run_fault(
+        rig, {"kind": "delay_replies", "delay_ms": 70, "count": 6}, duration_s=20.0
+    ) as sc:
         run = assert_stopped_on(sc, FaultReason.MISSED_SAMPLES)
         assert missed_run(run)[0].sum() == 3
 
 
 @pytest.mark.parametrize("can_mode", ["dlc", "seq_mismatch"])
 def test_corrupted_reply_within_the_budget_is_a_counted_missed_cycle(
-        rig: Rig, can_mode: str) -> None:
+    rig: Rig, can_mode: str
+) -> None:
     """One SAMPLE corrupted on the wire (a short frame, or halves of two SYNCs): the host's
     decoder rejects it, the cycle is missed and the link error counted; the run goes on."""
     with run_fault(rig, {"kind": "corrupt_replies", "count": 1, "can_mode": can_mode}) as sc:
@@ -518,12 +546,12 @@ def test_corrupted_replies_beyond_the_budget_fault_missed_samples(rig: Rig) -> N
 # ---- sensor faults --------------------------------------------------------------------------
 
 
-def test_pressure_out_of_range_latches_adc_on_the_board_and_board_fault_in_hydrod(
-        rig: Rig) -> None:
+def test_pressure_out_of_range_latches_adc_on_the_board_and_board_fault_in_hydrod(rig: Rig) -> None:
     """Transducer A reads ADC full scale: the board latches ADC (channel 0) and nulls its own
     valve; hydrod latches BOARD_FAULT with board code ADC and stops."""
-    with run_fault(rig, {"kind": "pressure", "channel": "a", "mode": "out_of_range"},
-                        duration_s=20.0) as sc:
+    with run_fault(
+        rig, {"kind": "pressure", "channel": "a", "mode": "out_of_range"}, duration_s=20.0
+    ) as sc:
         assert_stopped_on(sc, FaultReason.BOARD_FAULT, FaultCode.ADC)
         latched = sc.board.named("fault_latched")
         assert latched and latched[0]["fault"] == "ADC" and latched[0]["info"] == 0, latched
@@ -538,8 +566,12 @@ def test_pressure_above_the_hosts_limit_is_over_pressure(rig: Rig) -> None:
     above hydrod's max_pressure_bar (210): hydrod's own check latches OVER_PRESSURE."""
     raw_225_bar = round(225.0 / 250.0 * 4095)
     overrides = {"sim": {"over_pressure_bar": 240.0}}
-    with run_fault(rig, {"kind": "pressure", "channel": "b", "mode": "stuck",
-                              "raw": raw_225_bar}, duration_s=20.0, overrides=overrides) as sc:
+    with run_fault(
+        rig,
+        {"kind": "pressure", "channel": "b", "mode": "stuck", "raw": raw_225_bar},
+        duration_s=20.0,
+        overrides=overrides,
+    ) as sc:
         run = assert_stopped_on(sc, FaultReason.OVER_PRESSURE)
         p_b = run.field("p_b_bar")
         assert p_b is not None and p_b[first_fault_index(run)] > 210.0
@@ -563,8 +595,9 @@ def test_encoder_glitch_is_a_sensor_range_fault(rig: Rig) -> None:
 def test_encoder_glitch_detected_by_the_board_is_a_board_fault(rig: Rig) -> None:
     """A glitch the counter itself detects (quadrature error): the board latches ENCODER, hydrod
     BOARD_FAULT with board code ENCODER."""
-    with run_fault(rig, {"kind": "encoder_glitch", "counts": 500, "detected": True},
-                        duration_s=20.0) as sc:
+    with run_fault(
+        rig, {"kind": "encoder_glitch", "counts": 500, "detected": True}, duration_s=20.0
+    ) as sc:
         assert_stopped_on(sc, FaultReason.BOARD_FAULT, FaultCode.ENCODER)
         assert sc.status()["fault"] == "ENCODER"
         assert_board_disarmed_at_null(sc, states=("FAULT",))
@@ -603,12 +636,17 @@ def test_board_reset_hold_policy_holds_null_until_sigusr1_then_resumes(rig: Rig)
         daemon.signal(signal.SIGUSR1)
         daemon.wait_for("rearmed", timeout_s=WAIT_S)
         cmds = sc.status()["valid_cmds"]
-        sc.wait_board(lambda s: s["valid_cmds"] >= cmds + 10 and s["state"] == "ARMED",
-                      "10 commands after the re-arm")
+        sc.wait_board(
+            lambda s: s["valid_cmds"] >= cmds + 10 and s["state"] == "ARMED",
+            "10 commands after the re-arm",
+        )
         daemon.signal(signal.SIGTERM)
         assert sc.wait_exit() == EXIT_OK, daemon.tail()
         assert [c for c in sc.bus.commands() if c not in (Command.DISARM, Command.RELEASE)] == [
-            Command.ARM, Command.RESET_FAULT, Command.ARM]
+            Command.ARM,
+            Command.RESET_FAULT,
+            Command.ARM,
+        ]
         assert sc.bus.commands()[-1] == Command.RELEASE  # the session ends at shutdown
         assert len(sc.bus.of(Hello)) == 2
     run = sc.log()
@@ -617,11 +655,12 @@ def test_board_reset_hold_policy_holds_null_until_sigusr1_then_resumes(rig: Rig)
     held_mask = code == int(FaultReason.BOARD_FAULT)
     assert held_mask.sum() >= 8 and np.all(dac[held_mask] == 0)
     k_last_held = int(np.nonzero(held_mask)[0][-1])
-    assert np.all(code[k_last_held + 1:] == 0) and np.any(dac[k_last_held + 1:] != 0)
+    assert np.all(code[k_last_held + 1 :] == 0) and np.any(dac[k_last_held + 1 :] != 0)
     kinds = [e["kind"] for e in run.events]
     assert kinds.index("fault") < kinds.index("rearmed")
     assert run.events[[e["kind"] for e in run.events].index("fault")]["board_code"] == (
-        "BOARD_RESET")
+        "BOARD_RESET"
+    )
 
 
 def test_board_reset_with_auto_rearm_reconnects_and_resumes(rig: Rig) -> None:
@@ -653,8 +692,9 @@ def test_silent_board_with_auto_rearm_is_rearmed_when_it_answers_again(rig: Rig)
     link.reconnect.auto_rearm the daemon faults MISSED_SAMPLES (valve null, disarm), then
     reconnects once the board answers, re-arms and controls to the end of --duration."""
     overrides = {"link": {"reconnect": {"auto_rearm": True}}}
-    with run_fault(rig, {"kind": "silence", "duration_ms": 800}, duration_s=5.0,
-                   overrides=overrides) as sc:
+    with run_fault(
+        rig, {"kind": "silence", "duration_ms": 800}, duration_s=5.0, overrides=overrides
+    ) as sc:
         daemon = sc.daemon
         assert daemon is not None
         assert sc.exit_code == EXIT_OK, daemon.tail()
@@ -677,7 +717,8 @@ def test_silent_board_with_auto_rearm_is_rearmed_when_it_answers_again(rig: Rig)
 
 
 def test_protocol_version_mismatch_is_refused_at_start_and_the_valve_never_commanded(
-        rig: Rig) -> None:
+    rig: Rig,
+) -> None:
     """A board speaking another protocol version: `hydrod run` exits 3 with a message naming
     both versions; on the bus only HELLO went out (no SYNC, ARM or VALVE_CMD); the board was
     never armed; no run log."""
@@ -727,19 +768,25 @@ def test_two_sim_can_rigs_on_one_host_do_not_hear_each_other(rig: Rig) -> None:
     no SEQUENCE fault, and each board took exactly its own daemon's commands: a listener on
     each private bus (from before the handshake: it hears the HELLO) hears only that daemon's
     session, and every VALVE_CMD the daemon logged, in order, then the safe stop's null."""
-    base = {"link": {"kind": "sim", "transport": "can",
-                     "board": {"plant": {"name": "table1", "mass": "15kg"}, "y0_mm": 100.0}},
-            "period_s": PERIOD_S,
-            "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
-            "logging": {"json_logs": True, "status_line": False}}
+    base = {
+        "link": {
+            "kind": "sim",
+            "transport": "can",
+            "board": {"plant": {"name": "table1", "mass": "15kg"}, "y0_mm": 100.0},
+        },
+        "period_s": PERIOD_S,
+        "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
+        "logging": {"json_logs": True, "status_line": False},
+    }
     rigs: list[tuple[Proc, Path, BusRecorder]] = []
     try:
         for name in ("a", "b"):
             path = rig.raw_config(base, name=f"sim-can-{name}.yaml")
             tmpdir = rig.workdir / f"tmp-{name}"
             tmpdir.mkdir()
-            daemon = rig.start_daemon(path, duration_s=2.5, log_dir=rig.workdir / name,
-                                      env={"TMPDIR": str(tmpdir)})
+            daemon = rig.start_daemon(
+                path, duration_s=2.5, log_dir=rig.workdir / name, env={"TMPDIR": str(tmpdir)}
+            )
             rigs.append((daemon, rig.workdir / name, BusRecorder(*private_bus_of(tmpdir))))
         for daemon, _, _ in rigs:
             daemon.wait(60)
@@ -758,11 +805,14 @@ def test_two_sim_can_rigs_on_one_host_do_not_hear_each_other(rig: Rig) -> None:
             assert bus.of(Hello), "the listener joined after the handshake: proves nothing"
             heard = {h.msg.session for h in bus.heard if isinstance(h.msg, HOST_MESSAGES)}
             assert heard == {session}, (heard, sessions)
-            logged = list(zip(run.samples["seq"].tolist(), run.samples["dac_counts"].tolist(),
-                              strict=True))
+            logged = list(
+                zip(run.samples["seq"].tolist(), run.samples["dac_counts"].tolist(), strict=True)
+            )
             cmds = [(c.seq, c.dac_counts) for c in bus.valve_cmds()]
             assert cmds[: len(logged)] == logged and len(cmds) == len(logged) + 1, (
-                len(cmds), len(logged))
+                len(cmds),
+                len(logged),
+            )
             assert cmds[-1][1] == 0 and any(d != 0 for _, d in logged)
             assert len(bus.messages(Sync)) == run.n_samples
     finally:

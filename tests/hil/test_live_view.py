@@ -24,15 +24,19 @@ RUN_S = 10.0
 
 pytestmark = [
     pytest.mark.hil,
-    pytest.mark.skipif(shutil.which("node") is None
-                       or not (JS / "node_modules" / "@foxglove").is_dir(),
-                       reason="needs node and `npm ci` in tests/js (.ci/run does both)"),
+    pytest.mark.skipif(
+        shutil.which("node") is None or not (JS / "node_modules" / "@foxglove").is_dir(),
+        reason="needs node and `npm ci` in tests/js (.ci/run does both)",
+    ),
 ]
 
 
 def _start_live(sock: Path) -> tuple[subprocess.Popen[str], str]:
-    proc = subprocess.Popen([sys.executable, "-m", "hydrod", "live", "--socket", str(sock),
-                             "--port", "0"], stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hydrod", "live", "--socket", str(sock), "--port", "0"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stderr is not None
     line = proc.stderr.readline()
     assert "serving ws://" in line, line
@@ -45,21 +49,35 @@ def test_a_foxglove_client_watches_a_running_rig_live(tmp_path: Path) -> None:
     loosely, this VM's timing swings)."""
     sock = tmp_path / "live.sock"
     cfg = tmp_path / "live.yaml"
-    cfg.write_text(yaml.safe_dump({
-        "link": {"kind": "sim", "transport": "serial",
-                 "board": {"plant": {"name": "table1"}, "y0_mm": 100.0}},
-        "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
-        "logging": {"directory": str(tmp_path / "runs"), "json_logs": True},
-        "live": {"enabled": True, "socket": str(sock)},
-    }), encoding="utf-8")
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                "link": {
+                    "kind": "sim",
+                    "transport": "serial",
+                    "board": {"plant": {"name": "table1"}, "y0_mm": 100.0},
+                },
+                "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
+                "logging": {"directory": str(tmp_path / "runs"), "json_logs": True},
+                "live": {"enabled": True, "socket": str(sock)},
+            }
+        ),
+        encoding="utf-8",
+    )
     live, url = _start_live(sock)
     client = daemon = None
     try:
-        client = subprocess.Popen(["node", str(JS / "live-client.mjs"), url, "/hydrod/sample",
-                                   "5"], stdout=subprocess.PIPE, text=True, cwd=JS)
-        daemon = subprocess.Popen([sys.executable, "-m", "hydrod", "run", "--config", str(cfg),
-                                   "--duration", str(RUN_S)],
-                                  stderr=subprocess.PIPE, text=True)
+        client = subprocess.Popen(
+            ["node", str(JS / "live-client.mjs"), url, "/hydrod/sample", "5"],
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=JS,
+        )
+        daemon = subprocess.Popen(
+            [sys.executable, "-m", "hydrod", "run", "--config", str(cfg), "--duration", str(RUN_S)],
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         assert client.stdout is not None
         assert client.stdout.readline().strip() == "subscribed"
         subscribed_ns = time.time_ns()
@@ -76,9 +94,11 @@ def test_a_foxglove_client_watches_a_running_rig_live(tmp_path: Path) -> None:
     run = read_run(sorted((tmp_path / "runs").glob("*.mcap")))
     log_ns = run.sample_log_time_ns
     published = int(np.sum(log_ns >= subscribed_ns))
-    print(f"\nlive view of a {RUN_S:g} s run: {res['messages']} samples received of "
-          f"{published} logged while subscribed ({run.n_samples} in all); latency ms "
-          f"{res['latency_ms']}")
+    print(
+        f"\nlive view of a {RUN_S:g} s run: {res['messages']} samples received of "
+        f"{published} logged while subscribed ({run.n_samples} in all); latency ms "
+        f"{res['latency_ms']}"
+    )
     assert published >= 0.9 * RUN_S * 10 - 10  # the run was watched for most of its length
     assert res["distinct_cycles"] == res["messages"] >= 0.99 * published, res
     assert res["latency_ms"]["p99"] < 1000, res  # loose: the target is 200 ms

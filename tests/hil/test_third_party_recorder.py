@@ -34,14 +34,21 @@ def decode_recording(path: Path, db: Any) -> list[tuple[str, dict[str, Any]]]:
             msg = db.get_message_by_frame_id(frame.arbitration_id)
         except KeyError:
             pytest.fail(f"frame id 0x{frame.arbitration_id:x} is not in {DBC.name}")
-        out.append((msg.name, db.decode_message(frame.arbitration_id, bytes(frame.data),
-                                                decode_choices=False, scaling=False)))
+        out.append(
+            (
+                msg.name,
+                db.decode_message(
+                    frame.arbitration_id, bytes(frame.data), decode_choices=False, scaling=False
+                ),
+            )
+        )
     return out
 
 
 @pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
 def test_can_logger_recording_decoded_with_the_dbc_matches_the_mcap_log(
-        rig: Rig, suffix: str) -> None:
+    rig: Rig, suffix: str
+) -> None:
     """Recorded with `python -m can.logger -i udp_multicast -c <group>` (.log, .asc and .blf),
     decoded with the DBC: one SYNC per logged cycle with the same seq; SAMPLE_A and SAMPLE_B
     per answered SYNC carrying the logged encoder count, raw pressures, status and board time; one
@@ -50,9 +57,22 @@ def test_can_logger_recording_decoded_with_the_dbc_matches_the_mcap_log(
     cfg = rig.config()
     recording = rig.workdir / f"bus{suffix}"
     assert rig.group is not None and rig.group.startswith("ff11:")
-    logger = rig.spawn("can.logger", [
-        sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", rig.group,
-        "--bus-kwargs", f"port={rig.udp_port}", "-f", str(recording)])
+    logger = rig.spawn(
+        "can.logger",
+        [
+            sys.executable,
+            "-m",
+            "can.logger",
+            "-i",
+            "udp_multicast",
+            "-c",
+            rig.group,
+            "--bus-kwargs",
+            f"port={rig.udp_port}",
+            "-f",
+            str(recording),
+        ],
+    )
     logger.wait_for_stdout("Can Logger (Started", timeout_s=30)
     board = rig.start_board(cfg)
     daemon = rig.run_daemon(cfg, DURATION_S)
@@ -87,7 +107,10 @@ def test_can_logger_recording_decoded_with_the_dbc_matches_the_mcap_log(
         (a,) = halves["SAMPLE_A"][seq]
         (b,) = halves["SAMPLE_B"][seq]
         assert (a["encoder_count"], a["p_a_raw"], a["status"]) == (
-            s["encoder_count"][k], s["p_a_raw"][k], s["status"][k]), k
+            s["encoder_count"][k],
+            s["p_a_raw"][k],
+            s["status"][k],
+        ), k
         assert (b["p_b_raw"], b["board_time_us"]) == (s["p_b_raw"][k], s["t_board_us"][k]), k
         assert b["fault"] == 0
     # The run moved the valve (this is not a run of zeros) and the rod (encoder counts).
@@ -100,8 +123,11 @@ def test_can_logger_recording_decoded_with_the_dbc_matches_the_mcap_log(
     disarm_at = next(i for i, c in commands if c == 2 and i > arm_at)
     last_sync = len(names) - 1 - names[::-1].index("SYNC")
     assert disarm_at > last_sync
-    null_cmds = [i for i, (n, f) in enumerate(frames)
-                 if n == "VALVE_CMD" and f["dac_counts"] == 0 and last_sync < i < disarm_at]
+    null_cmds = [
+        i
+        for i, (n, f) in enumerate(frames)
+        if n == "VALVE_CMD" and f["dac_counts"] == 0 and last_sync < i < disarm_at
+    ]
     assert null_cmds, "no valve-null command between the last SYNC and DISARM"
     # The recorder saw the handshake too: HELLO answered by IDENTIFY with the board's id.
     ident = next(f for n, f in frames if n == "IDENTIFY")

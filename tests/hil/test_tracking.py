@@ -101,8 +101,14 @@ def _pure_loop(cfg: HydrodConfig) -> Trace:
     assert cfg.sim is not None
     ref = cfg.reference
     square = Square(ref.amplitude_mm, ref.period_s, Y0_MM, True, cfg.period_s)  # type: ignore[union-attr]
-    return simulate(build_plant(cfg.sim), build_control(cfg).controller, square, N_CYCLES,
-                    Y0_MM, quantum_mm=cfg.calibration.encoder_mm_per_count)
+    return simulate(
+        build_plant(cfg.sim),
+        build_control(cfg).controller,
+        square,
+        N_CYCLES,
+        Y0_MM,
+        quantum_mm=cfg.calibration.encoder_mm_per_count,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -113,20 +119,31 @@ def tracked(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Trac
         hyd_friction = friction_in_volts(hyd)
         t1 = Table1Params.preset("15kg")
         plants = {
-            "table1": ({"sim": {"plant": {"name": "table1", "mass": "15kg"}, "y0_mm": Y0_MM}},
-                       max(t1.f_s_pos_volts, t1.f_s_neg_volts, t1.f_c_pos_volts,
-                           t1.f_c_neg_volts), t1.b0),
-            "hydraulic": ({"sim": {"plant": {"name": "hydraulic", "mass": "15kg"},
-                                   "y0_mm": Y0_MM},
-                           "controller": hydraulic_controller_overrides()},
-                          max(getattr(hyd_friction, k) for k in FRICTION_KEYS),
-                          linearise(hyd).b0),
+            "table1": (
+                {"sim": {"plant": {"name": "table1", "mass": "15kg"}, "y0_mm": Y0_MM}},
+                max(t1.f_s_pos_volts, t1.f_s_neg_volts, t1.f_c_pos_volts, t1.f_c_neg_volts),
+                t1.b0,
+            ),
+            "hydraulic": (
+                {
+                    "sim": {"plant": {"name": "hydraulic", "mass": "15kg"}, "y0_mm": Y0_MM},
+                    "controller": hydraulic_controller_overrides(),
+                },
+                max(getattr(hyd_friction, k) for k in FRICTION_KEYS),
+                linearise(hyd).b0,
+            ),
         }
         started: dict[str, tuple[Path, Proc, Proc, Path]] = {}
         for name, (overrides, _, _) in plants.items():
-            scenario = {"reference": {"kind": "square", "amplitude_mm": AMPLITUDE_MM,
-                                      "period_s": 20.0, "start_high": True},
-                        "controller": {"mode": "both", "initial_relative_error": 0.4}}
+            scenario = {
+                "reference": {
+                    "kind": "square",
+                    "amplitude_mm": AMPLITUDE_MM,
+                    "period_s": 20.0,
+                    "start_high": True,
+                },
+                "controller": {"mode": "both", "initial_relative_error": 0.4},
+            }
             path = rig.config(deep_merge(scenario, overrides), name=f"{name}.yaml")
             board = rig.start_board(path)
             logs = rig.workdir / f"runs-{name}"
@@ -136,8 +153,17 @@ def tracked(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Trac
             daemon.wait(DURATION_S + 90)
             cfg = load_config(path)
             pure = _pure_loop(cfg)
-            out[name] = Tracked(name, cfg, board, daemon, rig.read_log(logs), pure,
-                                square_wave_metrics(pure, HALF), plants[name][1], plants[name][2])
+            out[name] = Tracked(
+                name,
+                cfg,
+                board,
+                daemon,
+                rig.read_log(logs),
+                pure,
+                square_wave_metrics(pure, HALF),
+                plants[name][1],
+                plants[name][2],
+            )
         yield out
     finally:
         rig.close()
@@ -190,9 +216,11 @@ def assert_tracks_like_the_pure_loop(t: Tracked) -> dict[str, float]:
     e = _e(t.run)
     rms = math.sqrt(float(np.mean(e**2)))
     max_abs = float(np.max(np.abs(e)))
-    why = (f"{t.plant}: rms {rms:.4f} / max {max_abs:.4f} mm over the bus vs the in-process "
-           f"loop's {t.pure_metrics['rms_mm']:.4f} / {t.pure_metrics['max_abs_mm']:.4f} mm; "
-           f"{int(np.sum(~answered(t.run)))} samples missed; warnings {_warnings(t.daemon)}")
+    why = (
+        f"{t.plant}: rms {rms:.4f} / max {max_abs:.4f} mm over the bus vs the in-process "
+        f"loop's {t.pure_metrics['rms_mm']:.4f} / {t.pure_metrics['max_abs_mm']:.4f} mm; "
+        f"{int(np.sum(~answered(t.run)))} samples missed; warnings {_warnings(t.daemon)}"
+    )
     assert rms <= MARGIN * t.pure_metrics["rms_mm"], why
     assert max_abs <= MARGIN * t.pure_metrics["max_abs_mm"], why
     w = t.run.samples["w_volts"][answered(t.run)]
@@ -206,13 +234,16 @@ def assert_rests_within(t: Tracked, rest_mm: float) -> None:
     r, y = t.run.samples["r_mm"], t.run.samples["y_mm"]
     ok = answered(t.run)
     # the last answered sample of each half period (a missed one has no y)
-    ends = [max(k for k in range(end - 5, end + 1) if ok[k])
-            for end in (HALF - 1, 2 * HALF - 1, 3 * HALF - 1)]
+    ends = [
+        max(k for k in range(end - 5, end + 1) if ok[k])
+        for end in (HALF - 1, 2 * HALF - 1, 3 * HALF - 1)
+    ]
     errors = [abs(float(r[k] - y[k])) for k in ends]
     assert max(errors) <= rest_mm, f"{t.plant}: |r - y| at the rests {errors} > {rest_mm} mm"
     # and r really was the square wave around the start position
-    first_high, first_low = (next(k for k in range(start, start + 5) if ok[k])
-                             for start in (0, HALF))
+    first_high, first_low = (
+        next(k for k in range(start, start + 5) if ok[k]) for start in (0, HALF)
+    )
     assert r[first_high] == pytest.approx(Y0_MM + AMPLITUDE_MM)
     assert r[first_low] == pytest.approx(Y0_MM)
 
@@ -240,7 +271,8 @@ def assert_parameters_bounded(t: Tracked) -> None:
 
 
 def test_table1_15kg_tracks_the_square_wave_for_30_s_over_the_bus(
-        tracked: dict[str, Tracked]) -> None:
+    tracked: dict[str, Tracked],
+) -> None:
     """table1 15 kg (the paper's own setting): every cycle logged; e within 2x the in-process
     loop's RMS and max; at each rest |r - y| <= 0.01 mm (10 encoder counts: the in-process loop
     rests within 2 counts at 32 s, the issue's 120-s target is 1 count); parameters bounded."""
@@ -252,7 +284,8 @@ def test_table1_15kg_tracks_the_square_wave_for_30_s_over_the_bus(
 
 
 def test_hydraulic_15kg_tracks_the_square_wave_for_30_s_over_the_bus(
-        tracked: dict[str, Tracked]) -> None:
+    tracked: dict[str, Tracked],
+) -> None:
     """The nonlinear hydraulic 15 kg plant with its own linearised nominal model: every cycle
     logged; e within 2x the in-process loop's; at each rest |r - y| <= 0.1 mm (0.5 % of the
     step: the in-process loop rests within 0.024 mm, but at rest this loop hunts across the
@@ -327,8 +360,7 @@ class Host:
         self.link.send(Sync(self.seq & 0xFF, self.SESSION))
         count = int(_await(self.link, Sample).encoder_count)
         self._until(sync_board_us + self.CMD_AFTER_SYNC_US)
-        self.link.send(ValveCmd(self.seq & 0xFF, self.cal.volts_to_dac(w_volts),
-                                    self.SESSION))
+        self.link.send(ValveCmd(self.seq & 0xFF, self.cal.volts_to_dac(w_volts), self.SESSION))
         self.seq += 1
         return count
 
@@ -339,15 +371,22 @@ class Host:
         pulse_at: int | None = None
         for i in range(40):
             at_rest = len(counts) >= 2 and counts[-1] == counts[-2]
-            counts.append(self.period(first_sync_board_us + i * T_us, 0.0 if pulse_at is not None
-                                      or not at_rest else 5.0))
+            counts.append(
+                self.period(
+                    first_sync_board_us + i * T_us,
+                    0.0 if pulse_at is not None or not at_rest else 5.0,
+                )
+            )
             if pulse_at is None and at_rest:
                 pulse_at = i
             if pulse_at is not None and i == pulse_at + 1:
                 break
         assert pulse_at is not None, f"the rod never came to rest: {counts}"
-        return (counts[pulse_at] - counts[pulse_at - 1], counts[pulse_at + 1] - counts[pulse_at],
-                counts)
+        return (
+            counts[pulse_at] - counts[pulse_at - 1],
+            counts[pulse_at + 1] - counts[pulse_at],
+            counts,
+        )
 
     def close(self) -> None:
         self.bus.shutdown()
@@ -380,7 +419,8 @@ def test_a_command_drives_the_next_sample_whatever_the_sync_phase(rig: Rig) -> N
             assert before == 0, (phase_us, counts)
             assert abs(after - expected) <= 2, (
                 f"SYNC at {phase_us / 1000} ms of the board's period: +5 V moved the rod "
-                f"{after} counts by the next SYNC, expected {expected} (counts {counts})")
+                f"{after} counts by the next SYNC, expected {expected} (counts {counts})"
+            )
             host.end_session()
     finally:
         host.close()
@@ -405,7 +445,8 @@ def test_a_command_drives_the_next_sample_after_the_host_shifts_its_syncs(rig: R
         assert before == 0, counts
         assert abs(after - expected) <= 2, (
             f"after a 45 ms shift of the SYNC schedule +5 V moved the rod {after} counts by "
-            f"the next SYNC, expected {expected} (counts {counts})")
+            f"the next SYNC, expected {expected} (counts {counts})"
+        )
         host.end_session()
     finally:
         host.close()

@@ -77,7 +77,10 @@ def test_socketcan_vcan0_run_between_two_processes(rig: Rig) -> None:
         board = rig.start_board(cfg, timeout_s=START_TIMEOUT_S)
         ready = board.named("board_ready")[0]
         assert (ready["interface"], ready["channel"], ready["node_id"]) == (
-            "socketcan", "vcan0", NODE_ID)
+            "socketcan",
+            "vcan0",
+            NODE_ID,
+        )
         daemon = rig.run_daemon(cfg, DURATION_S, timeout_s=DURATION_S + START_TIMEOUT_S)
         assert daemon.returncode == 0, daemon.tail()
         time.sleep(0.5)  # let the last frames reach the listener
@@ -110,7 +113,10 @@ def test_socketcan_vcan0_run_between_two_processes(rig: Rig) -> None:
             continue
         smp = samples[int(s["seq"][k])]
         assert (smp.encoder_count, smp.p_a_raw, smp.p_b_raw) == (
-            s["encoder_count"][k], s["p_a_raw"][k], s["p_b_raw"][k])
+            s["encoder_count"][k],
+            s["p_a_raw"][k],
+            s["p_b_raw"][k],
+        )
     commands = [(i, m.command.name) for i, m in enumerate(msgs) if isinstance(m, CommandMsg)]
     first_sync = next(i for i, m in enumerate(msgs) if isinstance(m, Sync))
     last_sync = max(i for i, m in enumerate(msgs) if isinstance(m, Sync))

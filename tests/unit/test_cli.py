@@ -12,8 +12,18 @@ from hydrod import __version__
 from hydrod.cli import main
 
 #: every subcommand the README's CLI table documents
-SUBCOMMANDS = ("run", "demo", "check-config", "config-schema", "sim", "identify", "report",
-               "replay", "log", "bench")
+SUBCOMMANDS = (
+    "run",
+    "demo",
+    "check-config",
+    "config-schema",
+    "sim",
+    "identify",
+    "report",
+    "replay",
+    "log",
+    "bench",
+)
 
 
 def test_version_is_printed_by_the_installed_console_script() -> None:
@@ -30,8 +40,9 @@ def test_help_lists_the_subcommands(capsys: pytest.CaptureFixture[str]) -> None:
     assert exc.value.code == 0
     out = capsys.readouterr().out
     assert "usage: hydrod" in out
-    missing = [name for name in SUBCOMMANDS if f"    {name} " not in out and
-               f"    {name}\n" not in out]
+    missing = [
+        name for name in SUBCOMMANDS if f"    {name} " not in out and f"    {name}\n" not in out
+    ]
     assert missing == [], out
 
 
@@ -45,7 +56,8 @@ def test_each_subcommand_answers_its_help(name: str, capsys: pytest.CaptureFixtu
 
 @pytest.mark.parametrize("name", ["run", "identify", "sim"])
 def test_commands_that_read_a_config_take_it_layered(
-        name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    name: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     with pytest.raises(SystemExit):
         main([name, "--help"])
     assert "repeat to layer files" in capsys.readouterr().out

@@ -49,15 +49,23 @@ def billion_laughs() -> str:
 ATTACKS: dict[str, tuple[bytes, str]] = {
     "not UTF-8": (b"link: {kind: can}\n# caf\xe9\n", "not UTF-8 text: byte 0xe9 at offset 23"),
     "binary": (b"\x7fELF\x02\x01\x01\x00" + bytes(range(256)), "binary data (a NUL byte"),
-    "nested 20,000 deep": (("link: " + "[" * 20_000 + "]" * 20_000 + "\n").encode(),
-                           f"nesting deeper than {MAX_DEPTH} levels"),
-    "nested mappings 20,000 deep": (("link: " + "{a: " * 20_000 + "1" + "}" * 20_000 + "\n")
-                                    .encode(), f"nesting deeper than {MAX_DEPTH} levels"),
+    "nested 20,000 deep": (
+        ("link: " + "[" * 20_000 + "]" * 20_000 + "\n").encode(),
+        f"nesting deeper than {MAX_DEPTH} levels",
+    ),
+    "nested mappings 20,000 deep": (
+        ("link: " + "{a: " * 20_000 + "1" + "}" * 20_000 + "\n").encode(),
+        f"nesting deeper than {MAX_DEPTH} levels",
+    ),
     "billion laughs": (billion_laughs().encode(), "the document expands to more than"),
-    "duplicate keys": (b"link: {kind: can}\nperiod_s: 0.1\nsafety: {}\nperiod_s: 0.2\n",
-                       "duplicate key 'period_s' at line 4 (first at line 2)"),
-    "duplicate keys in a section": (b"link:\n  kind: can\n  node_id: 2\n  node_id: 3\n",
-                                    "duplicate key 'node_id' at line 4 (first at line 3)"),
+    "duplicate keys": (
+        b"link: {kind: can}\nperiod_s: 0.1\nsafety: {}\nperiod_s: 0.2\n",
+        "duplicate key 'period_s' at line 4 (first at line 2)",
+    ),
+    "duplicate keys in a section": (
+        b"link:\n  kind: can\n  node_id: 2\n  node_id: 3\n",
+        "duplicate key 'node_id' at line 4 (first at line 3)",
+    ),
     "recursive alias": (b"link: &a {kind: can, bus_kwargs: *a}\n", "a recursive alias"),
     "too big": (b"# " + b"x" * (2 << 20) + b"\n", "larger than 1024 KiB"),
     "empty": (b"", "link: (absent) — required field is missing"),
@@ -74,9 +82,14 @@ def _limits() -> None:
 
 def _hydrod(*args: str) -> tuple[subprocess.CompletedProcess[str], float]:
     start = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "hydrod", *args], capture_output=True,
-                          text=True, timeout=120, stdin=subprocess.DEVNULL,
-                          preexec_fn=_limits)
+    proc = subprocess.run(
+        [sys.executable, "-m", "hydrod", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        stdin=subprocess.DEVNULL,
+        preexec_fn=_limits,
+    )
     return proc, time.monotonic() - start
 
 
@@ -99,32 +112,47 @@ COMMANDS: dict[str, Callable[[Path], list[str]]] = {
 
 
 @pytest.fixture(scope="module")
-def outcomes(attack_files: dict[str, Path]
-             ) -> dict[tuple[str, str], tuple[subprocess.CompletedProcess[str], float]]:
+def outcomes(
+    attack_files: dict[str, Path],
+) -> dict[tuple[str, str], tuple[subprocess.CompletedProcess[str], float]]:
     """Every (attack, command) run once, a few processes at a time (each is a Python
     start-up: one after another they would dominate the suite's time)."""
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(max_workers=4) as pool:
-        futures = {(attack, command): pool.submit(_hydrod, *argv(path))
-                   for attack, path in attack_files.items()
-                   for command, argv in COMMANDS.items()
-                   if command == "check-config" or attack in EVERY_COMMAND}
+        futures = {
+            (attack, command): pool.submit(_hydrod, *argv(path))
+            for attack, path in attack_files.items()
+            for command, argv in COMMANDS.items()
+            if command == "check-config" or attack in EVERY_COMMAND
+        }
         return {key: f.result() for key, f in futures.items()}
 
 
 #: through every command; the rest through check-config (the commands share one loader, whose
 #: every case the in-process spec below runs)
-EVERY_COMMAND = ("not UTF-8", "binary", "nested 20,000 deep", "billion laughs",
-                 "duplicate keys", "a list")
-CASES = [(a, c) for a in ATTACKS for c in COMMANDS
-         if a != "empty" and (c == "check-config" or a in EVERY_COMMAND)]
+EVERY_COMMAND = (
+    "not UTF-8",
+    "binary",
+    "nested 20,000 deep",
+    "billion laughs",
+    "duplicate keys",
+    "a list",
+)
+CASES = [
+    (a, c)
+    for a in ATTACKS
+    for c in COMMANDS
+    if a != "empty" and (c == "check-config" or a in EVERY_COMMAND)
+]
 
 
 @pytest.mark.parametrize(("attack", "command"), CASES)
 def test_every_command_refuses_a_hostile_file_by_name(
-        attack: str, command: str, attack_files: dict[str, Path],
-        outcomes: dict[tuple[str, str], tuple[subprocess.CompletedProcess[str], float]]
+    attack: str,
+    command: str,
+    attack_files: dict[str, Path],
+    outcomes: dict[tuple[str, str], tuple[subprocess.CompletedProcess[str], float]],
 ) -> None:
     """Exit 2, the problem named (with the file), no traceback, within the CPU and memory
     limits (a MemoryError or SIGXCPU would show as another exit status)."""
@@ -140,19 +168,17 @@ def test_every_command_refuses_a_hostile_file_by_name(
 
 
 def test_a_billion_laughs_costs_no_more_than_any_bad_file(
-        outcomes: dict[tuple[str, str], tuple[subprocess.CompletedProcess[str], float]]
+    outcomes: dict[tuple[str, str], tuple[subprocess.CompletedProcess[str], float]],
 ) -> None:
     """Refused before anything is expanded: about the time of a start-up, as for a file that
     is a list (the formatter once stringified the whole expansion: 49 s of CPU and 3.1 GB)."""
     for command in COMMANDS:
-        laughs_s, plain_s = outcomes["billion laughs", command][1], outcomes["a list",
-                                                                              command][1]
+        laughs_s, plain_s = outcomes["billion laughs", command][1], outcomes["a list", command][1]
         assert laughs_s < plain_s + 5.0, (command, laughs_s, plain_s)
 
 
 @pytest.mark.parametrize("attack", list(ATTACKS))
-def test_the_loaders_raise_only_config_errors(attack: str, attack_files: dict[str, Path]
-                                              ) -> None:
+def test_the_loaders_raise_only_config_errors(attack: str, attack_files: dict[str, Path]) -> None:
     """In-process: hydrod's and the board's loaders raise their ConfigError, with the message
     naming the problem, and nothing else."""
     _, needle = ATTACKS[attack]
@@ -165,19 +191,60 @@ def test_the_loaders_raise_only_config_errors(attack: str, attack_files: dict[st
 
 # ---- fuzz ------------------------------------------------------------------------------------
 
-KEYS = ["link", "kind", "can", "serial", "sim", "board", "plant", "name", "mass", "mass_kg",
-        "period_s", "controller", "nominal", "a1", "b0", "pid", "kp_v_per_mm", "reference",
-        "amplitude_mm", "safety", "position_min_mm", "calibration", "adc_bits", "transport",
-        "faults", "fault", "y0_mm", "table1", "hydraulic", "square", "file", "path",
-        "rest_guard", "hold_counts", "logging", "x", ""]
+KEYS = [
+    "link",
+    "kind",
+    "can",
+    "serial",
+    "sim",
+    "board",
+    "plant",
+    "name",
+    "mass",
+    "mass_kg",
+    "period_s",
+    "controller",
+    "nominal",
+    "a1",
+    "b0",
+    "pid",
+    "kp_v_per_mm",
+    "reference",
+    "amplitude_mm",
+    "safety",
+    "position_min_mm",
+    "calibration",
+    "adc_bits",
+    "transport",
+    "faults",
+    "fault",
+    "y0_mm",
+    "table1",
+    "hydraulic",
+    "square",
+    "file",
+    "path",
+    "rest_guard",
+    "hold_counts",
+    "logging",
+    "x",
+    "",
+]
 
-scalars = (st.none() | st.booleans() | st.integers(-(2**70), 2**70)
-           | st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from(KEYS)
-           | st.text(max_size=20))
+scalars = (
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**70), 2**70)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.sampled_from(KEYS)
+    | st.text(max_size=20)
+)
 documents = st.recursive(
     scalars,
-    lambda inner: st.lists(inner, max_size=5)
-    | st.dictionaries(st.sampled_from(KEYS) | st.text(max_size=8), inner, max_size=6),
+    lambda inner: (
+        st.lists(inner, max_size=5)
+        | st.dictionaries(st.sampled_from(KEYS) | st.text(max_size=8), inner, max_size=6)
+    ),
     max_leaves=40,
 )
 MEMORY_BOUND_BYTES = 64 << 20
@@ -201,9 +268,12 @@ def _load_sim(path: Path) -> Any:
     return load_sim_config(path)
 
 
-FUZZ = settings(max_examples=150, deadline=5000, derandomize=True,
-                suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                       HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=150,
+    deadline=5000,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 
 @FUZZ
@@ -217,8 +287,10 @@ def test_fuzz_yaml_documents(doc: Any, tmp_path: Path) -> None:
 
 
 @FUZZ
-@given(doc=documents, where=st.sampled_from(["link", "sim", "controller", "reference",
-                                              "safety", "calibration"]))
+@given(
+    doc=documents,
+    where=st.sampled_from(["link", "sim", "controller", "reference", "safety", "calibration"]),
+)
 def test_fuzz_sections_of_a_valid_config(doc: Any, where: str, tmp_path: Path) -> None:
     """A shipped config with one section replaced by a random document."""
     base = yaml.safe_load((REPO / "configs" / "sim-udp-table1-15kg.yaml").read_text())
@@ -231,8 +303,7 @@ def test_fuzz_sections_of_a_valid_config(doc: Any, where: str, tmp_path: Path) -
 
 @FUZZ
 @given(source=st.sampled_from(SHIPPED), data=st.data())
-def test_fuzz_mutated_shipped_configs(source: Path, data: st.DataObject,
-                                      tmp_path: Path) -> None:
+def test_fuzz_mutated_shipped_configs(source: Path, data: st.DataObject, tmp_path: Path) -> None:
     """Bytes of a shipped config inserted, deleted or overwritten (YAML syntax, encodings,
     aliases and all)."""
     content = bytearray(source.read_bytes())
@@ -273,8 +344,9 @@ def test_fuzz_through_the_command_line(seed: int, tmp_path: Path) -> None:
     content = bytearray(rng.choice(SHIPPED).read_bytes())
     for _ in range(rng.randrange(1, 12)):
         at = rng.randrange(len(content))
-        content[at] = rng.choice(b"&*:{}[]-#!\n\t \xff") if rng.random() < 0.7 \
-            else rng.randrange(256)
+        content[at] = (
+            rng.choice(b"&*:{}[]-#!\n\t \xff") if rng.random() < 0.7 else rng.randrange(256)
+        )
     path = tmp_path / "fuzz.yaml"
     path.write_bytes(bytes(content))
     proc, _ = _hydrod("check-config", str(path))

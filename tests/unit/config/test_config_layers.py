@@ -28,15 +28,20 @@ def write(path: Path, text: str) -> Path:
 def test_merge_is_key_by_key_for_mappings_and_replaces_anything_else() -> None:
     base = {"a": {"x": 1, "y": {"p": 1, "q": 2}}, "l": [1, 2], "s": 1}
     over = {"a": {"y": {"q": 3}, "z": 4}, "l": [9], "s": {"now": "a section"}}
-    assert merge(base, over) == {"a": {"x": 1, "y": {"p": 1, "q": 3}, "z": 4}, "l": [9],
-                                 "s": {"now": "a section"}}
+    assert merge(base, over) == {
+        "a": {"x": 1, "y": {"p": 1, "q": 3}, "z": 4},
+        "l": [9],
+        "s": {"now": "a section"},
+    }
     assert base == {"a": {"x": 1, "y": {"p": 1, "q": 2}}, "l": [1, 2], "s": 1}  # unchanged
 
 
 def test_a_fragment_overrides_only_the_keys_it_gives(tmp_path: Path) -> None:
-    frag = write(tmp_path / "frag.yaml",
-                 "controller:\n  nominal: {a1: 1.97, a2: -0.97, b0: 0.25, b1: 0.005}\n"
-                 "  friction: {f_s_pos_volts: 1.2}\n")
+    frag = write(
+        tmp_path / "frag.yaml",
+        "controller:\n  nominal: {a1: 1.97, a2: -0.97, b0: 0.25, b1: 0.005}\n"
+        "  friction: {f_s_pos_volts: 1.2}\n",
+    )
     cfg = load_config([BASE, frag])
     base = load_config(BASE)
     assert (cfg.controller.nominal.a1, cfg.controller.nominal.b0) == (1.97, 0.25)
@@ -58,8 +63,7 @@ def test_an_error_names_the_file_and_line_of_the_value(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as info:
         load_config([BASE, frag])
     assert info.value.source == f"{BASE} + {frag}"
-    assert info.value.errors == [
-        f"controller.pid.kp_v_per_mm: -2 — must be >= 0 ({frag}, line 3)"]
+    assert info.value.errors == [f"controller.pid.kp_v_per_mm: -2 — must be >= 0 ({frag}, line 3)"]
 
 
 def test_a_fragment_alone_is_no_config(tmp_path: Path) -> None:
@@ -68,34 +72,58 @@ def test_a_fragment_alone_is_no_config(tmp_path: Path) -> None:
         load_config(frag)
 
 
-def test_check_config_shows_the_merged_result(tmp_path: Path,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
+def test_check_config_shows_the_merged_result(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     frag = write(tmp_path / "frag.yaml", "controller: {mode: pid}\nreference: {amplitude_mm: 5}\n")
-    for argv in (["check-config", str(BASE), str(frag)],
-                 ["check-config", "--config", str(BASE), "--config", str(frag)]):
+    for argv in (
+        ["check-config", str(BASE), str(frag)],
+        ["check-config", "--config", str(BASE), "--config", str(frag)],
+    ):
         assert cli_main([*argv, "--json"]) == 0
         merged = json.loads(capsys.readouterr().out)
         assert merged["controller"]["mode"] == "pid"
-        assert merged["reference"] == {**merged["reference"], "kind": "square",
-                                       "amplitude_mm": 5.0, "period_s": 20.0}
+        assert merged["reference"] == {
+            **merged["reference"],
+            "kind": "square",
+            "amplitude_mm": 5.0,
+            "period_s": 20.0,
+        }
 
 
-@pytest.mark.parametrize("command", [
-    ["run", "--duration", "1"],
-    ["identify", "--in-process"],
-    ["sim"],
-])
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["run", "--duration", "1"],
+        ["identify", "--in-process"],
+        ["sim"],
+    ],
+)
 def test_every_command_reads_layered_configs(command: list[str], tmp_path: Path) -> None:
     """run, identify and sim take --config more than once: the second file's bad value is
     refused, named with its file (so the first was not silently dropped: alone it is valid)."""
     bad = write(tmp_path / "bad.yaml", "period_s: -1\nsim: {board_id: -1}\n")
-    proc = subprocess.run([sys.executable, "-m", "hydrod", command[0], "--config", str(BASE),
-                           "--config", str(bad), *command[1:]],
-                          capture_output=True, text=True, timeout=120,
-                          stdin=subprocess.DEVNULL)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hydrod",
+            command[0],
+            "--config",
+            str(BASE),
+            "--config",
+            str(bad),
+            *command[1:],
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        stdin=subprocess.DEVNULL,
+    )
     assert proc.returncode == 2, proc.stderr
-    needle = "sim.board_id: -1 — must be >= 0" if command[0] == "sim" else \
-        "period_s: -1 — must be > 0"
+    needle = (
+        "sim.board_id: -1 — must be >= 0" if command[0] == "sim" else "period_s: -1 — must be > 0"
+    )
     assert f"{needle} ({bad}, line" in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
 
@@ -113,9 +141,17 @@ def test_a_layered_sim_section_overrides_the_board_key_by_key(tmp_path: Path) ->
 def test_identify_fragment_layers_onto_the_config_it_came_from(tmp_path: Path) -> None:
     """What `hydrod identify --out` writes is a layer: base + fragment is a valid config whose
     controller takes the fragment's values."""
-    frag = {"controller": {"nominal": {"a1": 1.968, "a2": -0.968, "b0": 0.2181, "b1": 0.0052},
-                           "friction": {"f_s_pos_volts": 1.01, "f_s_neg_volts": 0.61,
-                                        "f_c_pos_volts": 0.49, "f_c_neg_volts": 0.31}}}
+    frag = {
+        "controller": {
+            "nominal": {"a1": 1.968, "a2": -0.968, "b0": 0.2181, "b1": 0.0052},
+            "friction": {
+                "f_s_pos_volts": 1.01,
+                "f_s_neg_volts": 0.61,
+                "f_c_pos_volts": 0.49,
+                "f_c_neg_volts": 0.31,
+            },
+        }
+    }
     path = write(tmp_path / "frag.yaml", yaml.safe_dump(frag))
     cfg = load_config([BASE, path])
     assert cfg.controller.nominal.b0 == 0.2181

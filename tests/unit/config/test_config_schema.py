@@ -66,19 +66,23 @@ def test_every_property_has_a_description(schema: dict[str, Any]) -> None:
 
 
 def test_the_sections_defined_in_the_control_core_and_the_protocol_are_described(
-        schema: dict[str, Any]) -> None:
+    schema: dict[str, Any],
+) -> None:
     """The controller's and the calibration's descriptions are their dataclasses' attribute
     docstrings (one definition: hydrod/control/params.py, firmware_protocol/scaling.py)."""
     defs = schema["$defs"]
     assert "proportional gain" in defs["PidGains"]["properties"]["kp_v_per_mm"]["description"]
-    assert "encoder resolution" in defs["Calibration"]["properties"][
-        "encoder_mm_per_count"]["description"]
+    assert (
+        "encoder resolution"
+        in defs["Calibration"]["properties"]["encoder_mm_per_count"]["description"]
+    )
     assert defs["PidGains"]["additionalProperties"] is False
 
 
 @pytest.mark.parametrize("path", DAEMON, ids=lambda p: p.name)
 def test_every_shipped_config_validates_against_the_schema(
-        path: Path, validator: jsonschema.Draft202012Validator) -> None:
+    path: Path, validator: jsonschema.Draft202012Validator
+) -> None:
     errors = [e.message for e in validator.iter_errors(yaml.safe_load(path.read_text()))]
     assert errors == []
 
@@ -93,20 +97,26 @@ def test_board_configs_validate_against_the_boards_schema(path: Path) -> None:
 
 ACCEPTED = [
     ("a sim link with nothing but its kind", "link: {kind: sim}\n"),
-    ("a sim link's board without transport or plant",
-     "link: {kind: sim, board: {y0_mm: 100}}\n"),
-    ("YAML's bare null for the missed-sample command",
-     "link: {kind: can}\nsafety: {missed_sample_command: null}\n"),
-    ("a sim section with its transport",
-     "link: {kind: can}\nsim: {transport: {kind: serial, port: /tmp/x}}\n"),
-    ("a hydraulic plant with mass_kg", "link: {kind: sim, board: {plant: {name: hydraulic, "
-     "mass_kg: 7.5}, y0_mm: 100}}\n"),
+    ("a sim link's board without transport or plant", "link: {kind: sim, board: {y0_mm: 100}}\n"),
+    (
+        "YAML's bare null for the missed-sample command",
+        "link: {kind: can}\nsafety: {missed_sample_command: null}\n",
+    ),
+    (
+        "a sim section with its transport",
+        "link: {kind: can}\nsim: {transport: {kind: serial, port: /tmp/x}}\n",
+    ),
+    (
+        "a hydraulic plant with mass_kg",
+        "link: {kind: sim, board: {plant: {name: hydraulic, mass_kg: 7.5}, y0_mm: 100}}\n",
+    ),
 ]
 
 
 @pytest.mark.parametrize(("case", "text"), ACCEPTED, ids=[c[0] for c in ACCEPTED])
 def test_what_hydrod_accepts_the_schema_accepts(
-        case: str, text: str, validator: jsonschema.Draft202012Validator) -> None:
+    case: str, text: str, validator: jsonschema.Draft202012Validator
+) -> None:
     data = yaml.safe_load(text)
     parse_config(data)
     assert [e.message for e in validator.iter_errors(data)] == []
@@ -114,27 +124,36 @@ def test_what_hydrod_accepts_the_schema_accepts(
 
 REJECTED = [
     ("unknown top-level key", {"link": {"kind": "can"}, "perod_s": 0.1}),
-    ("unknown key in a control-core section",
-     {"link": {"kind": "can"}, "controller": {"pid": {"kp": 1.0}}}),
+    (
+        "unknown key in a control-core section",
+        {"link": {"kind": "can"}, "controller": {"pid": {"kp": 1.0}}},
+    ),
     ("unknown link kind", {"link": {"kind": "ethercat"}}),
     ("no link", {"period_s": 0.1}),
     ("node id beyond 127", {"link": {"kind": "can", "node_id": 300}}),
     ("negative period", {"link": {"kind": "can"}, "period_s": -1}),
-    ("unknown missed-sample command",
-     {"link": {"kind": "can"}, "safety": {"missed_sample_command": "zero"}}),
+    (
+        "unknown missed-sample command",
+        {"link": {"kind": "can"}, "safety": {"missed_sample_command": "zero"}},
+    ),
     ("unknown reference kind", {"link": {"kind": "can"}, "reference": {"kind": "triangle"}}),
     ("flush interval beyond 1 s", {"link": {"kind": "can"}, "logging": {"flush_interval_s": 5}}),
     ("unknown controller mode", {"link": {"kind": "can"}, "controller": {"mode": "lqr"}}),
-    ("a transport for the embedded board",
-     {"link": {"kind": "sim", "board": {"transport": {"kind": "serial", "port": "x"}}}}),
-    ("a calibration that is no number", {"link": {"kind": "can"},
-                                         "calibration": {"adc_bits": "twelve"}}),
+    (
+        "a transport for the embedded board",
+        {"link": {"kind": "sim", "board": {"transport": {"kind": "serial", "port": "x"}}}},
+    ),
+    (
+        "a calibration that is no number",
+        {"link": {"kind": "can"}, "calibration": {"adc_bits": "twelve"}},
+    ),
 ]
 
 
 @pytest.mark.parametrize(("case", "data"), REJECTED, ids=[c[0] for c in REJECTED])
 def test_invalid_configs_are_rejected_by_the_schema_and_by_hydrod(
-        case: str, data: dict[str, Any], validator: jsonschema.Draft202012Validator) -> None:
+    case: str, data: dict[str, Any], validator: jsonschema.Draft202012Validator
+) -> None:
     assert list(validator.iter_errors(data)), case
     with pytest.raises(ConfigError):
         parse_config(data)

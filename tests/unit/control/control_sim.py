@@ -26,26 +26,52 @@ def square(mass: str = "15kg") -> Square:
 
 
 def params(mode: str = "both", mass: str = "15kg", **kw: object) -> ControllerParams:
-    base = ControllerParams(mode=mode, nominal=NominalModel.table1(mass),  # type: ignore[arg-type]
-                            initial_relative_error=PAPER_INITIAL_RELATIVE_ERROR)
+    base = ControllerParams(
+        mode=mode,
+        nominal=NominalModel.table1(mass),  # type: ignore[arg-type]
+        initial_relative_error=PAPER_INITIAL_RELATIVE_ERROR,
+    )
     return replace(base, **kw)  # type: ignore[arg-type]
 
 
 def true_theta(mode: str = "both", mass: str = "15kg") -> tuple[float, ...]:
     p = plant(mass).params
-    return theta_star(params(mode, mass), p.a1, p.a2, p.b0, p.b1, p.f_s_pos_volts,
-                      p.f_s_neg_volts, p.f_c_pos_volts, p.f_c_neg_volts)
+    return theta_star(
+        params(mode, mass),
+        p.a1,
+        p.a2,
+        p.b0,
+        p.b1,
+        p.f_s_pos_volts,
+        p.f_s_neg_volts,
+        p.f_c_pos_volts,
+        p.f_c_neg_volts,
+    )
 
 
 def frozen_at_truth(mode: str = "both", mass: str = "15kg", **kw: object) -> ControllerParams:
     """θ̂ = θ* and adaptation off."""
-    return params(mode, mass, initial_theta=true_theta(mode, mass),
-                  adaptation=Adaptation(adapt=False), **kw)
+    return params(
+        mode, mass, initial_theta=true_theta(mode, mass), adaptation=Adaptation(adapt=False), **kw
+    )
 
 
-def run(controller: MracController | object, mass: str = "15kg", n: int = 1200,
-        reference: Reference | None = None, noise_mm: float = 0.0, seed: int = 0,
-        **plant_overrides: float) -> Trace:
-    return simulate(plant(mass, **plant_overrides), controller,  # type: ignore[arg-type]
-                    reference or square(mass), n, Y0_MM, quantum_mm=QUANTUM_MM,
-                    noise_mm=noise_mm, seed=seed)
+def run(
+    controller: MracController | object,
+    mass: str = "15kg",
+    n: int = 1200,
+    reference: Reference | None = None,
+    noise_mm: float = 0.0,
+    seed: int = 0,
+    **plant_overrides: float,
+) -> Trace:
+    return simulate(
+        plant(mass, **plant_overrides),
+        controller,  # type: ignore[arg-type]
+        reference or square(mass),
+        n,
+        Y0_MM,
+        quantum_mm=QUANTUM_MM,
+        noise_mm=noise_mm,
+        seed=seed,
+    )

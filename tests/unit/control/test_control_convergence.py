@@ -43,7 +43,7 @@ def test_bounded_over_10000_s_with_measurement_noise(mass: str) -> None:
     for k, row in enumerate(trace.telemetry):
         if k >= 2:
             assert not any(math.isnan(v) for v in row)
-        assert c.in_projection_set(row[first_theta:first_theta + n_theta], tol=1e-9)
+        assert c.in_projection_set(row[first_theta : first_theta + n_theta], tol=1e-9)
     assert max(abs(w) for w in trace.w_volts) <= c.params.w_max_volts
     e = trace.e_mm
     amplitude = {"15kg": 20.0, "1.5kg": 2.0}[mass]

@@ -12,10 +12,12 @@ from hydrod.control.params import Adaptation
 from hydrod.paper.experiments import rms
 
 
-@pytest.mark.parametrize(("mode", "length"),
-                         [("none", 3), ("static", 7), ("coulomb", 7), ("both", 10)])
+@pytest.mark.parametrize(
+    ("mode", "length"), [("none", 3), ("static", 7), ("coulomb", 7), ("both", 10)]
+)
 def test_parameter_vector_lengths_follow_the_increment_form_without_redundant_column(
-        mode: str, length: int) -> None:
+    mode: str, length: int
+) -> None:
     """3 linear parameters (α0, a2/b0, -b1/b0) plus the friction columns of derivation §5."""
     c = MracController(params(mode))
     assert c.n_params == length
@@ -44,9 +46,11 @@ def test_initial_estimates_start_40_percent_off() -> None:
 def test_friction_read_off_at_theta_star_gives_the_true_friction(mode: str) -> None:
     """f̂ read off θ* are the plant's f_s± / f_c± (NaN for the kind the mode does not model)."""
     c = MracController(frozen_at_truth(mode))
-    expected = {"static": (1.0, 0.6, math.nan, math.nan),
-                "coulomb": (math.nan, math.nan, 0.5, 0.3),
-                "both": (1.0, 0.6, 0.5, 0.3)}[mode]
+    expected = {
+        "static": (1.0, 0.6, math.nan, math.nan),
+        "coulomb": (math.nan, math.nan, 0.5, 0.3),
+        "both": (1.0, 0.6, 0.5, 0.3),
+    }[mode]
     assert c.friction_estimates() == pytest.approx(expected, nan_ok=True)
 
 
@@ -67,11 +71,27 @@ def test_telemetry_names_are_the_agreed_flat_names_and_values_match_them() -> No
     name, bools as 0/1, NaN where n/a."""
     c = MracController(params("both"))
     assert c.telemetry_fields == (
-        "r_mm", "x_mm", "e_mm", "u_volts", "sigma_volts", "w_volts", "epsilon_volts",
+        "r_mm",
+        "x_mm",
+        "e_mm",
+        "u_volts",
+        "sigma_volts",
+        "w_volts",
+        "epsilon_volts",
         *(f"theta_{i}" for i in range(10)),
-        "f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts",
-        "ind_s", "ind_s1", "ind_p", "ind_q", "ind_p_star", "ind_q_star", "adapted",
-        "rest_hold")
+        "f_s_pos_volts",
+        "f_s_neg_volts",
+        "f_c_pos_volts",
+        "f_c_neg_volts",
+        "ind_s",
+        "ind_s1",
+        "ind_p",
+        "ind_q",
+        "ind_p_star",
+        "ind_q_star",
+        "adapted",
+        "rest_hold",
+    )
     trace = run(c, n=300)
     for row in trace.telemetry:
         assert len(row) == len(c.telemetry_fields)

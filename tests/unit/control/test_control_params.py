@@ -23,7 +23,8 @@ def test_default_reference_model_is_the_derivations_zeta_1_omega_4() -> None:
     """ZOH of ωn²/(s²+2ζωn s+ωn²), ζ=1, ωn=4 rad/s, T=0.1 s (derivation §2)."""
     ref = ControllerParams().reference
     assert (ref.a1, ref.a2, ref.b0, ref.b1) == pytest.approx(
-        (1.340640, -0.449329, 0.061552, 0.047137), abs=1e-6)
+        (1.340640, -0.449329, 0.061552, 0.047137), abs=1e-6
+    )
 
 
 def test_default_reference_model_is_stable_unit_gain_and_inside_isermanns_range() -> None:
@@ -47,16 +48,25 @@ def test_underdamped_reference_models_are_discretised_exactly() -> None:
     [
         (lambda: ReferenceModel(2.1, -1.2, 0.05, 0.05), "reference.a1/a2", "unstable"),
         (lambda: ReferenceModel(1.34064, -0.449329, 0.1, 0.047137), "reference", "DC gain"),
-        (lambda: ReferenceModel(1.34064, -0.449329, 0.0, 0.108689), "reference.b0",
-         "relative degree"),
+        (
+            lambda: ReferenceModel(1.34064, -0.449329, 0.0, 0.108689),
+            "reference.b0",
+            "relative degree",
+        ),
         (lambda: ReferenceModel.second_order(-1.0, 4.0, 0.1), "reference.zeta", "> 0"),
         (lambda: Adaptation(c=0.5), "adaptation.c", "0.95, 0.99"),
         (lambda: Adaptation(gain_a=2.0), "adaptation.gain_a", "(0, 2)"),
         (lambda: ControllerParams(mode="adaptive"), "mode", "one of"),  # type: ignore[arg-type]
-        (lambda: Adaptation(velocity_zero_counts=1), "adaptation.velocity_zero_counts",
-         "2 encoder quanta"),
-        (lambda: Adaptation(alpha0_bounds=(0.0, 3.0)), "adaptation.alpha0_bounds",
-         "away from zero"),
+        (
+            lambda: Adaptation(velocity_zero_counts=1),
+            "adaptation.velocity_zero_counts",
+            "2 encoder quanta",
+        ),
+        (
+            lambda: Adaptation(alpha0_bounds=(0.0, 3.0)),
+            "adaptation.alpha0_bounds",
+            "away from zero",
+        ),
         (lambda: ControllerParams(w_max_volts=-1.0), "w_max_volts", "> 0"),
         (lambda: ControllerParams(sample_period_s=0.0), "sample_period_s", "> 0"),
         (lambda: Adaptation(epsilon0_volts=float("nan")), "adaptation.epsilon0_volts", "finite"),
@@ -64,12 +74,16 @@ def test_underdamped_reference_models_are_discretised_exactly() -> None:
         (lambda: NominalModel(1.9685, -0.9685, 0.01, 0.02), "nominal.b1", "minimum phase"),
         (lambda: FrictionVolts(f_s_pos_volts=-0.1), "friction.f_s_pos_volts", ">= 0"),
         (lambda: PidGains(kp_v_per_mm=-1.0), "pid.kp_v_per_mm", ">= 0"),
-        (lambda: MracController(ControllerParams(initial_theta=(1.0, 2.0))), "initial_theta",
-         "10 parameters"),
+        (
+            lambda: MracController(ControllerParams(initial_theta=(1.0, 2.0))),
+            "initial_theta",
+            "10 parameters",
+        ),
     ],
 )
 def test_invalid_configuration_is_refused_with_a_clear_error(
-        build: object, parameter: str, reason: str) -> None:
+    build: object, parameter: str, reason: str
+) -> None:
     with pytest.raises(ControlConfigError) as exc:
         build()  # type: ignore[operator]
     assert exc.value.parameter == parameter
@@ -81,7 +95,7 @@ def test_config_errors_are_value_errors() -> None:
 
 
 def test_factory_builds_by_mode() -> None:
-    """"pid" -> the PID baseline, the four friction modes -> the MRAC."""
+    """ "pid" -> the PID baseline, the four friction modes -> the MRAC."""
     assert isinstance(make_controller(ControllerParams(mode="pid")), PidController)
     for mode in ("none", "static", "coulomb", "both"):
         c = make_controller(ControllerParams(mode=mode))  # type: ignore[arg-type]

@@ -11,10 +11,12 @@ from hydrod.control.pid import PidController
 from hydrod.paper.experiments import rms, square_wave_metrics
 
 
-def pid(kp: float = 1.0, ki: float = 0.0, kd: float = 0.0, tf: float = 0.2,
-        w_max: float = 10.0) -> PidController:
-    return PidController(ControllerParams(mode="pid", w_max_volts=w_max,
-                                          pid=PidGains(kp, ki, kd, tf)))
+def pid(
+    kp: float = 1.0, ki: float = 0.0, kd: float = 0.0, tf: float = 0.2, w_max: float = 10.0
+) -> PidController:
+    return PidController(
+        ControllerParams(mode="pid", w_max_volts=w_max, pid=PidGains(kp, ki, kd, tf))
+    )
 
 
 def test_proportional_part_acts_on_reference_model_error() -> None:
@@ -63,14 +65,21 @@ def test_conditional_integration_stops_windup_while_saturated() -> None:
 
 #: the gains `hydrod bench fig10` tunes for 15 kg (Nelder–Mead on RMS e over 40 s, three
 #: starts; tests/unit/paper/test_paper_fig10.py checks the tuner still finds them)
-TUNED_15KG = PidGains(kp_v_per_mm=6.478683778530733, ki_v_per_mm_s=57.48388698909057,
-                      kd_v_s_per_mm=0.9608540873688113, tf_s=0.04585203372556401)
-NO_FRICTION = {"f_s_pos_volts": 0.0, "f_s_neg_volts": 0.0, "f_c_pos_volts": 0.0,
-               "f_c_neg_volts": 0.0}
+TUNED_15KG = PidGains(
+    kp_v_per_mm=6.478683778530733,
+    ki_v_per_mm_s=57.48388698909057,
+    kd_v_s_per_mm=0.9608540873688113,
+    tf_s=0.04585203372556401,
+)
+NO_FRICTION = {
+    "f_s_pos_volts": 0.0,
+    "f_s_neg_volts": 0.0,
+    "f_c_pos_volts": 0.0,
+    "f_c_neg_volts": 0.0,
+}
 
 
-def test_the_tuned_pid_tracks_the_square_wave_and_friction_leaves_it_off_target_at_rest(
-        ) -> None:
+def test_the_tuned_pid_tracks_the_square_wave_and_friction_leaves_it_off_target_at_rest() -> None:
     """The tuned PID on the Fig. 10 run (table1, 15 kg, 120 s): 0.242 mm second-half RMS, most
     of it the lag of a linear loop in motion (without friction 0.216 mm). What friction adds
     is the error at rest: the integrator has to wind up through the static band at every

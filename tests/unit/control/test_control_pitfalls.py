@@ -133,8 +133,11 @@ def check_friction_read_off(cls: type[MracController]) -> None:
     for alpha0_factor in (1.0, 0.5, 2.0):
         th = star.copy()
         th[0] *= alpha0_factor
-        c = cls(params("both", initial_theta=tuple(th),
-                           adaptation=Adaptation(alpha0_bounds=(0.1, 10.0))))
+        c = cls(
+            params(
+                "both", initial_theta=tuple(th), adaptation=Adaptation(alpha0_bounds=(0.1, 10.0))
+            )
+        )
         assert c.friction_estimates() == pytest.approx((1.0, 0.6, 0.5, 0.3))
 
 
@@ -204,9 +207,16 @@ def test_no_redundant_friction_column() -> None:
 
     wrong = RedundantColumn(params("both", rest_guard=RestGuard(enabled=False)))
     trace = run(wrong, n=1200)
-    null = [row_s + row_s1 - row_ds - row_ds1 for row_s, row_s1, row_ds, row_ds1 in zip(
-        trace.column("theta_3"), trace.column("theta_5"), trace.column("theta_7"),
-        trace.column("theta_9"), strict=True)]
+    null = [
+        row_s + row_s1 - row_ds - row_ds1
+        for row_s, row_s1, row_ds, row_ds1 in zip(
+            trace.column("theta_3"),
+            trace.column("theta_5"),
+            trace.column("theta_7"),
+            trace.column("theta_9"),
+            strict=True,
+        )
+    ]
     th0 = wrong.theta_initial
     assert max(null) - min(null) < 1e-12
     assert null[0] == pytest.approx(th0[3] + th0[5] - th0[7] - th0[9])
@@ -250,8 +260,7 @@ def test_velocity_zero_threshold_comes_from_the_config() -> None:
     """§8: s(k) = [|Δy_m| <= v_zero·T]; a threshold 5x too large costs tracking accuracy."""
     right = rms(run(MracController(params("both")), n=1200).e_mm[600:])
     five_times = Adaptation(velocity_zero_counts=50)
-    too_large = rms(run(MracController(params("both", adaptation=five_times)),
-                        n=1200).e_mm[600:])
+    too_large = rms(run(MracController(params("both", adaptation=five_times)), n=1200).e_mm[600:])
     assert too_large > 2.0 * right
 
 

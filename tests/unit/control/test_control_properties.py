@@ -28,13 +28,19 @@ def perturbed_plants(draw: st.DrawFn) -> tuple[str, Table1Plant]:
     nominal = Table1Params.preset(mass)
     a = -nominal.a2 * draw(st.floats(0.9, 1.02))
     factor = st.floats(0.6, 1.5)
-    plant = Table1Plant.from_config({
-        "mass": mass, "a1": 1.0 + a, "a2": -a,
-        "b0": nominal.b0 * draw(st.floats(0.7, 1.3)),
-        "b1": nominal.b1 * draw(st.floats(0.5, 1.5)),
-        "f_s_pos_volts": 1.0 * draw(factor), "f_s_neg_volts": 0.6 * draw(factor),
-        "f_c_pos_volts": 0.5 * draw(factor), "f_c_neg_volts": 0.3 * draw(factor),
-    })
+    plant = Table1Plant.from_config(
+        {
+            "mass": mass,
+            "a1": 1.0 + a,
+            "a2": -a,
+            "b0": nominal.b0 * draw(st.floats(0.7, 1.3)),
+            "b1": nominal.b1 * draw(st.floats(0.5, 1.5)),
+            "f_s_pos_volts": 1.0 * draw(factor),
+            "f_s_neg_volts": 0.6 * draw(factor),
+            "f_c_pos_volts": 0.5 * draw(factor),
+            "f_c_neg_volts": 0.3 * draw(factor),
+        }
+    )
     return mass, plant
 
 
@@ -48,12 +54,22 @@ def references(draw: st.DrawFn) -> Reference:
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(plant=perturbed_plants(), reference=references(),
-       mode=st.sampled_from(["none", "static", "coulomb", "both"]),
-       w_max=st.floats(2.0, 10.0), noise=st.floats(0.0, 0.003), seed=st.integers(0, 1000))
+@given(
+    plant=perturbed_plants(),
+    reference=references(),
+    mode=st.sampled_from(["none", "static", "coulomb", "both"]),
+    w_max=st.floats(2.0, 10.0),
+    noise=st.floats(0.0, 0.003),
+    seed=st.integers(0, 1000),
+)
 def test_estimates_stay_projected_commands_saturated_and_finite(
-        plant: tuple[str, Table1Plant], reference: Reference, mode: str, w_max: float,
-        noise: float, seed: int) -> None:
+    plant: tuple[str, Table1Plant],
+    reference: Reference,
+    mode: str,
+    w_max: float,
+    noise: float,
+    seed: int,
+) -> None:
     mass, table1 = plant
     c = MracController(params(mode, mass, w_max_volts=w_max))
     y0 = Y0_MM + 30.0 if isinstance(reference, Sine) else Y0_MM

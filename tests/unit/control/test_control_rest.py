@@ -41,8 +41,13 @@ def chatter(trace: Trace) -> tuple[int, int]:
 def check_quiet_at_rest(guard: bool, mass: str, noise_mm: float, seed: int) -> None:
     """Over the 588 settled samples σ may change sign at most 10 times (never without noise)
     and w may step by more than 0.5 V at most 30 times (3 without noise)."""
-    trace = run(MracController(params("both", mass, rest_guard=RestGuard(enabled=guard))),
-                mass=mass, n=N_SAMPLES, noise_mm=noise_mm, seed=seed)
+    trace = run(
+        MracController(params("both", mass, rest_guard=RestGuard(enabled=guard))),
+        mass=mass,
+        n=N_SAMPLES,
+        noise_mm=noise_mm,
+        seed=seed,
+    )
     sign_changes, jumps = chatter(trace)
     if noise_mm == 0.0:
         assert sign_changes == 0 and jumps <= 3, (sign_changes, jumps)
@@ -52,7 +57,8 @@ def check_quiet_at_rest(guard: bool, mass: str, noise_mm: float, seed: int) -> N
 
 @pytest.mark.parametrize(("noise_mm", "seed"), [(0.0, 0), (0.001, 0), (0.001, 1), (0.001, 2)])
 def test_at_rest_on_target_the_friction_compensation_does_not_alternate(
-        noise_mm: float, seed: int) -> None:
+    noise_mm: float, seed: int
+) -> None:
     """15 kg, table1 plant, 40 % off: on a settled plateau w does not jump between the two
     break-away edges cycle after cycle; the paper's scheme does (the check detects chatter)."""
     check_quiet_at_rest(True, "15kg", noise_mm, seed)
@@ -115,14 +121,16 @@ def test_paper_scheme_is_available_and_unchanged() -> None:
     assert chatter(trace)[0] > 0
 
 
-@pytest.mark.parametrize(("kwargs", "name"), [
-    ({"hold_counts": (3.0, 1.0)}, "rest_guard.hold_counts"),
-    ({"hold_counts": (-1.0, 1.0)}, "rest_guard.hold_counts"),
-    ({"hold_counts": (1.0, float("nan"))}, "rest_guard.hold_counts[1]"),
-    ({"break_away_hysteresis_volts": -0.1}, "rest_guard.break_away_hysteresis_volts"),
-])
-def test_bad_rest_guard_settings_are_refused_by_name(kwargs: dict[str, object],
-                                                     name: str) -> None:
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"hold_counts": (3.0, 1.0)}, "rest_guard.hold_counts"),
+        ({"hold_counts": (-1.0, 1.0)}, "rest_guard.hold_counts"),
+        ({"hold_counts": (1.0, float("nan"))}, "rest_guard.hold_counts[1]"),
+        ({"break_away_hysteresis_volts": -0.1}, "rest_guard.break_away_hysteresis_volts"),
+    ],
+)
+def test_bad_rest_guard_settings_are_refused_by_name(kwargs: dict[str, object], name: str) -> None:
     with pytest.raises(ControlConfigError) as info:
         RestGuard(**kwargs)  # type: ignore[arg-type]
     assert info.value.parameter == name

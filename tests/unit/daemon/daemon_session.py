@@ -25,9 +25,14 @@ from hydrod.loop import ControlLoop
 from sim_target.control import query_status
 
 
-def sim_config(tmp_path: Path, *, faults: list[dict[str, Any]] | None = None,
-               board: dict[str, Any] | None = None, transport: str = "serial",
-               **top: Any) -> HydrodConfig:
+def sim_config(
+    tmp_path: Path,
+    *,
+    faults: list[dict[str, Any]] | None = None,
+    board: dict[str, Any] | None = None,
+    transport: str = "serial",
+    **top: Any,
+) -> HydrodConfig:
     data: dict[str, Any] = {
         "link": {
             "kind": "sim",
@@ -79,10 +84,14 @@ def session(cfg: HydrodConfig, **logger_kw: Any) -> Iterator[Session]:
         driver.connect()
         driver.handshake()
         built = build_control(cfg)
-        logger = open_run_logger(cfg, built.controller, {"config": {"source": "test"}},
-                                 **logger_kw)
-        loop = ControlLoop(cfg, driver, CycleCore(cfg, built.controller, built.reference),
-                           logger, structlog.get_logger("test"))
+        logger = open_run_logger(cfg, built.controller, {"config": {"source": "test"}}, **logger_kw)
+        loop = ControlLoop(
+            cfg,
+            driver,
+            CycleCore(cfg, built.controller, built.reference),
+            logger,
+            structlog.get_logger("test"),
+        )
         driver.arm()
         sock = cfg.link.board.control_socket  # type: ignore[union-attr]
         assert sock is not None

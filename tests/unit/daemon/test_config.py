@@ -48,91 +48,166 @@ def errors_of(data: Any) -> list[str]:
 
 
 BAD_CONFIGS: list[tuple[str, dict[str, Any], str]] = [
-    ("node id above the CAN range", {"link": {"kind": "can", "node_id": 300}},
-     "link.node_id: 300 — must be <= 127"),
-    ("unknown key in a section", {"link": {"kind": "can", "nodeid": 3}},
-     "link.nodeid: 3 — unknown key"),
+    (
+        "node id above the CAN range",
+        {"link": {"kind": "can", "node_id": 300}},
+        "link.node_id: 300 — must be <= 127",
+    ),
+    (
+        "unknown key in a section",
+        {"link": {"kind": "can", "nodeid": 3}},
+        "link.nodeid: 3 — unknown key",
+    ),
     ("unknown top-level key", {"link": SIM, "perod_s": 0.1}, "perod_s: 0.1 — unknown key"),
     ("unknown link kind", {"link": {"kind": "ethercat"}}, "link.kind: 'ethercat' — unknown kind"),
     ("link without kind", {"link": {"port": "/dev/ttyS0"}}, "link.kind: (absent) — missing"),
-    ("serial link without a port", {"link": {"kind": "serial"}},
-     "link.port: (absent) — required field is missing"),
+    (
+        "serial link without a port",
+        {"link": {"kind": "serial"}},
+        "link.port: (absent) — required field is missing",
+    ),
     ("no link at all", {}, "link: (absent) — required field is missing"),
     ("negative period", {"link": SIM, "period_s": -1}, "period_s: -1 — must be > 0"),
-    ("rest hold leaves before it enters",
-     {"link": SIM, "controller": {"rest_guard": {"hold_counts": [60, 30]}}},
-     "controller.rest_guard.hold_counts: [60, 30] — must be [enter, leave] with 0 <= enter <= "
-     "leave"),
+    (
+        "rest hold leaves before it enters",
+        {"link": SIM, "controller": {"rest_guard": {"hold_counts": [60, 30]}}},
+        "controller.rest_guard.hold_counts: [60, 30] — must be [enter, leave] with 0 <= enter <= "
+        "leave",
+    ),
     ("period not a number", {"link": SIM, "period_s": "fast"}, "period_s: 'fast' —"),
-    ("non-finite limit", {"link": SIM, "safety": {"max_pressure_bar": float("inf")}},
-     "safety.max_pressure_bar: inf — must be a finite number"),
-    ("soft limits reversed", {"link": SIM, "safety": {"position_min_mm": 50,
-                                                      "position_max_mm": 10}},
-     "safety.position_min_mm: 50 — must be < position_max_mm (10.0)"),
-    ("unknown controller mode", {"link": SIM, "controller": {"mode": "lqr"}},
-     "controller.mode: 'lqr' — must be one of 'pid', 'none', 'static', 'coulomb' or 'both'"),
-    ("c outside the paper's range", {"link": SIM, "controller": {"adaptation": {"c": 2}}},
-     "controller.adaptation.c: 2 — must lie in [0.95, 0.99] (paper eq. 18)"),
-    ("a negative gain of the control core", {"link": SIM, "controller": {"pid": {
-        "kp_v_per_mm": -1}}}, "controller.pid.kp_v_per_mm: -1 — must be >= 0"),
-    ("nominal model without the integrator",
-     {"link": SIM, "controller": {"nominal": {"a1": 1.5, "a2": -0.9}}},
-     "controller.nominal: a1+a2=0.6 — must be 1 (pole at z=1, the cylinder integrates)"),
-    ("non-minimum-phase nominal model",
-     {"link": SIM, "controller": {"nominal": {"b0": 0.01, "b1": 0.02}}},
-     "controller.nominal.b1: 0.02 — plant zero"),
-    ("initial error out of range", {"link": SIM, "controller": {"initial_relative_error": 1}},
-     "controller.initial_relative_error: 1 — must lie in [-0.9, 0.9]"),
-    ("velocity zero below two counts",
-     {"link": SIM, "controller": {"adaptation": {"velocity_zero_counts": 1}}},
-     "controller.adaptation.velocity_zero_counts: 1 — must be >= 2"),
-    ("unknown key in a control-core section", {"link": SIM, "controller": {"pid": {"kp": 1}}},
-     "controller.pid.kp: 1 — unknown key (not a field of this section); did you mean "
-     "'kp_v_per_mm'?"),
-    ("calibration refused by its one definition",
-     {"link": SIM, "calibration": {"adc_bits": 20}},
-     "calibration.adc_bits: 20 — must be 8..16 (u16 on the wire)"),
-    ("unknown reference kind", {"link": SIM, "reference": {"kind": "triangle"}},
-     "reference.kind: 'triangle' — unknown kind"),
-    ("square wave whose half period is no whole number of samples",
-     {"link": SIM, "reference": {"kind": "square", "period_s": 0.15}},
-     "reference.period_s: 0.15 — half a period must be a whole number"),
-    ("FIFO priority out of range", {"link": SIM, "scheduling": {"fifo_priority": 120}},
-     "scheduling.fifo_priority: 120 — must be <= 99"),
-    ("flush interval too long for crash safety", {"link": SIM,
-                                                  "logging": {"flush_interval_s": 5}},
-     "logging.flush_interval_s: 5 — must be <= 1"),
-    ("flush interval so short the writer would spin", {"link": SIM,
-                                                       "logging": {"flush_interval_s": 1e-6}},
-     "logging.flush_interval_s: 1e-06 — must be >= 0.001"),
-    ("unknown plant in the embedded board",
-     {"link": {"kind": "sim", "board": {"plant": {"name": "steam"}}}},
-     "link.board.plant.name: 'steam' — unknown plant"),
-    ("transport given for an embedded board (hydrod picks it)",
-     {"link": {"kind": "sim", "board": {"transport": {"kind": "serial", "port": "x"}}}},
-     "link.board.transport: {...} — leave `transport` out"),
-    ("time_scale on a real-time link", {"link": {"kind": "can"}, "time_scale": 5},
-     "time_scale: 5 — != 1 needs link.kind 'sim'"),
-    ("sample timeout longer than the period", {"link": {"kind": "can",
-                                                        "sample_timeout_s": 0.2}},
-     "link.sample_timeout_s: 0.2 — must be < the loop period (0.1 s)"),
-    ("valve limit beyond the DAC", {"link": SIM, "safety": {"max_valve_volts": 12}},
-     "safety.max_valve_volts: 12 — exceeds the DAC full scale"),
-    ("stroke other than the board plant's", {"link": SIM, "safety": {"stroke_mm": 150}},
-     "safety.stroke_mm: 150 — must equal the virtual board plant's stroke (200 mm)"),
-    ("bad list element", {"link": SIM, "scheduling": {"cpu_affinity": [0, -1]}},
-     "scheduling.cpu_affinity[1]: -1 — must be >= 0"),
-    ("unknown missed-sample command", {"link": SIM, "safety": {"missed_sample_command": "zero"}},
-     "safety.missed_sample_command: 'zero' —"),
-    ("a section that is no mapping", {"link": SIM, "controller": [1, 2]},
-     "controller: [1, 2] — must be a mapping (a section of keys)"),
+    (
+        "non-finite limit",
+        {"link": SIM, "safety": {"max_pressure_bar": float("inf")}},
+        "safety.max_pressure_bar: inf — must be a finite number",
+    ),
+    (
+        "soft limits reversed",
+        {"link": SIM, "safety": {"position_min_mm": 50, "position_max_mm": 10}},
+        "safety.position_min_mm: 50 — must be < position_max_mm (10.0)",
+    ),
+    (
+        "unknown controller mode",
+        {"link": SIM, "controller": {"mode": "lqr"}},
+        "controller.mode: 'lqr' — must be one of 'pid', 'none', 'static', 'coulomb' or 'both'",
+    ),
+    (
+        "c outside the paper's range",
+        {"link": SIM, "controller": {"adaptation": {"c": 2}}},
+        "controller.adaptation.c: 2 — must lie in [0.95, 0.99] (paper eq. 18)",
+    ),
+    (
+        "a negative gain of the control core",
+        {"link": SIM, "controller": {"pid": {"kp_v_per_mm": -1}}},
+        "controller.pid.kp_v_per_mm: -1 — must be >= 0",
+    ),
+    (
+        "nominal model without the integrator",
+        {"link": SIM, "controller": {"nominal": {"a1": 1.5, "a2": -0.9}}},
+        "controller.nominal: a1+a2=0.6 — must be 1 (pole at z=1, the cylinder integrates)",
+    ),
+    (
+        "non-minimum-phase nominal model",
+        {"link": SIM, "controller": {"nominal": {"b0": 0.01, "b1": 0.02}}},
+        "controller.nominal.b1: 0.02 — plant zero",
+    ),
+    (
+        "initial error out of range",
+        {"link": SIM, "controller": {"initial_relative_error": 1}},
+        "controller.initial_relative_error: 1 — must lie in [-0.9, 0.9]",
+    ),
+    (
+        "velocity zero below two counts",
+        {"link": SIM, "controller": {"adaptation": {"velocity_zero_counts": 1}}},
+        "controller.adaptation.velocity_zero_counts: 1 — must be >= 2",
+    ),
+    (
+        "unknown key in a control-core section",
+        {"link": SIM, "controller": {"pid": {"kp": 1}}},
+        "controller.pid.kp: 1 — unknown key (not a field of this section); did you mean "
+        "'kp_v_per_mm'?",
+    ),
+    (
+        "calibration refused by its one definition",
+        {"link": SIM, "calibration": {"adc_bits": 20}},
+        "calibration.adc_bits: 20 — must be 8..16 (u16 on the wire)",
+    ),
+    (
+        "unknown reference kind",
+        {"link": SIM, "reference": {"kind": "triangle"}},
+        "reference.kind: 'triangle' — unknown kind",
+    ),
+    (
+        "square wave whose half period is no whole number of samples",
+        {"link": SIM, "reference": {"kind": "square", "period_s": 0.15}},
+        "reference.period_s: 0.15 — half a period must be a whole number",
+    ),
+    (
+        "FIFO priority out of range",
+        {"link": SIM, "scheduling": {"fifo_priority": 120}},
+        "scheduling.fifo_priority: 120 — must be <= 99",
+    ),
+    (
+        "flush interval too long for crash safety",
+        {"link": SIM, "logging": {"flush_interval_s": 5}},
+        "logging.flush_interval_s: 5 — must be <= 1",
+    ),
+    (
+        "flush interval so short the writer would spin",
+        {"link": SIM, "logging": {"flush_interval_s": 1e-6}},
+        "logging.flush_interval_s: 1e-06 — must be >= 0.001",
+    ),
+    (
+        "unknown plant in the embedded board",
+        {"link": {"kind": "sim", "board": {"plant": {"name": "steam"}}}},
+        "link.board.plant.name: 'steam' — unknown plant",
+    ),
+    (
+        "transport given for an embedded board (hydrod picks it)",
+        {"link": {"kind": "sim", "board": {"transport": {"kind": "serial", "port": "x"}}}},
+        "link.board.transport: {...} — leave `transport` out",
+    ),
+    (
+        "time_scale on a real-time link",
+        {"link": {"kind": "can"}, "time_scale": 5},
+        "time_scale: 5 — != 1 needs link.kind 'sim'",
+    ),
+    (
+        "sample timeout longer than the period",
+        {"link": {"kind": "can", "sample_timeout_s": 0.2}},
+        "link.sample_timeout_s: 0.2 — must be < the loop period (0.1 s)",
+    ),
+    (
+        "valve limit beyond the DAC",
+        {"link": SIM, "safety": {"max_valve_volts": 12}},
+        "safety.max_valve_volts: 12 — exceeds the DAC full scale",
+    ),
+    (
+        "stroke other than the board plant's",
+        {"link": SIM, "safety": {"stroke_mm": 150}},
+        "safety.stroke_mm: 150 — must equal the virtual board plant's stroke (200 mm)",
+    ),
+    (
+        "bad list element",
+        {"link": SIM, "scheduling": {"cpu_affinity": [0, -1]}},
+        "scheduling.cpu_affinity[1]: -1 — must be >= 0",
+    ),
+    (
+        "unknown missed-sample command",
+        {"link": SIM, "safety": {"missed_sample_command": "zero"}},
+        "safety.missed_sample_command: 'zero' —",
+    ),
+    (
+        "a section that is no mapping",
+        {"link": SIM, "controller": [1, 2]},
+        "controller: [1, 2] — must be a mapping (a section of keys)",
+    ),
 ]
 
 
-@pytest.mark.parametrize(("case", "data", "expected"), BAD_CONFIGS,
-                         ids=[c[0] for c in BAD_CONFIGS])
-def test_bad_config_is_refused_naming_the_field(case: str, data: dict[str, Any],
-                                                expected: str) -> None:
+@pytest.mark.parametrize(("case", "data", "expected"), BAD_CONFIGS, ids=[c[0] for c in BAD_CONFIGS])
+def test_bad_config_is_refused_naming_the_field(
+    case: str, data: dict[str, Any], expected: str
+) -> None:
     """Each broken config gives an error line that contains the path, value and reason."""
     lines = errors_of(data)
     assert any(expected in line for line in lines), f"{case}: {lines}"
@@ -175,8 +250,9 @@ def test_the_shipped_configs_are_found_and_board_configs_live_apart() -> None:
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: str(p.relative_to(CONFIGS)))
-def test_every_shipped_config_passes_check_config(path: Path,
-                                                  capsys: pytest.CaptureFixture[str]) -> None:
+def test_every_shipped_config_passes_check_config(
+    path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`hydrod check-config FILE` exits 0 for every file in configs/ (a board config is
     recognised and validated as one) and prints the resolved config, which validates again."""
     assert cli_main(["check-config", str(path)]) == 0, capsys.readouterr().err
@@ -203,8 +279,7 @@ def test_embedded_board_samples_at_the_daemon_period() -> None:
     assert cfg.link.board.sample_period_s == 0.05  # type: ignore[union-attr]
 
 
-def test_an_unquoted_yaml_null_missed_sample_command_means_the_valve_null(
-        tmp_path: Path) -> None:
+def test_an_unquoted_yaml_null_missed_sample_command_means_the_valve_null(tmp_path: Path) -> None:
     """YAML reads `missed_sample_command: null` as None: that is the (default) valve null."""
     for text, expected in (("null", "null"), ("'null'", "null"), ("hold", "hold")):
         path = tmp_path / "c.yaml"
@@ -227,7 +302,8 @@ def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
 
 
 def test_check_config_prints_the_effective_config_and_exits_0(
-        capsys: pytest.CaptureFixture[str]) -> None:
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     """Every default filled in, and the ones that follow from other settings computed: the
     sample timeout (min(period/2, 50 ms)), the stroke (the board plant's), the MRAC's dead zone
     ε0 and break-away hysteresis (= ε0), not `null`."""
@@ -258,12 +334,16 @@ def test_the_effective_config_runs_the_same(path: Path) -> None:
         assert a.step(r, y) == b.step(r, y)
         ta, tb = a.telemetry_values(), b.telemetry_values()
         assert list(ta) == list(tb)
-        assert np.array_equal(np.array(list(ta.values()), dtype=float),
-                              np.array(list(tb.values()), dtype=float), equal_nan=True)
+        assert np.array_equal(
+            np.array(list(ta.values()), dtype=float),
+            np.array(list(tb.values()), dtype=float),
+            equal_nan=True,
+        )
 
 
-def test_check_config_exits_2_with_the_errors(tmp_path: Path,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_check_config_exits_2_with_the_errors(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """2, as for every command that reads an invalid config; the errors on stderr."""
     bad = tmp_path / "bad.yaml"
     bad.write_text("link: {kind: can, node_id: 300}\nsafety: {fault_policy: shrug}\n")
@@ -275,7 +355,8 @@ def test_check_config_exits_2_with_the_errors(tmp_path: Path,
 
 
 def test_check_config_json_on_an_invalid_file_is_a_json_error_document(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`--json`: one JSON document on stdout, each error with path, value, message, file, line
     (a missing key has no value)."""
     bad = tmp_path / "bad.yaml"
@@ -284,16 +365,22 @@ def test_check_config_json_on_an_invalid_file_is_a_json_error_document(
     doc = json.loads(capsys.readouterr().out)
     assert doc["valid"] is False and doc["source"] == str(bad)
     by_path = {e["path"]: e for e in doc["errors"]}
-    assert by_path["period_s"] == {"path": "period_s", "value": -1, "message": "must be > 0",
-                                   "file": str(bad), "line": 2}
+    assert by_path["period_s"] == {
+        "path": "period_s",
+        "value": -1,
+        "message": "must be > 0",
+        "file": str(bad),
+        "line": 2,
+    }
     assert by_path["controller.pid.kp_v_per_mm"]["value"] == -2
     assert by_path["controller.pid.kp_v_per_mm"]["line"] == 4
     assert "value" not in by_path["link.port"]
     assert by_path["link.port"]["message"] == "required field is missing"
 
 
-def test_check_config_json_on_a_file_that_is_no_yaml(tmp_path: Path,
-                                                     capsys: pytest.CaptureFixture[str]) -> None:
+def test_check_config_json_on_a_file_that_is_no_yaml(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("link: {kind: can\n")
     assert cli_main(["check-config", "--json", str(bad)]) == 2
@@ -304,7 +391,8 @@ def test_check_config_json_on_a_file_that_is_no_yaml(tmp_path: Path,
 
 
 def test_check_config_json_on_a_valid_file_prints_the_config(
-        capsys: pytest.CaptureFixture[str]) -> None:
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     assert cli_main(["check-config", "--json", str(CONFIGS / "sim-serial.yaml")]) == 0
     assert parse_config(json.loads(capsys.readouterr().out)).link.kind == "sim"
 
@@ -313,8 +401,12 @@ def test_run_with_bad_config_exits_2_naming_the_field(tmp_path: Path) -> None:
     """`hydrod run` on a broken config: exit status 2 and the field on stderr."""
     bad = tmp_path / "bad.yaml"
     bad.write_text("link: {kind: serial, port: /dev/null, baudrate: -5}\n")
-    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config", str(bad)],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "hydrod", "run", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2
     assert "link.baudrate: -5 — must be > 0" in proc.stderr
 
@@ -329,17 +421,16 @@ def test_file_reference_reads_one_value_per_sample(tmp_path: Path) -> None:
     assert [ref(k) for k in range(5)] == [1.5, 2.5, 3.0, 3.0, 3.0]
 
 
-def test_file_reference_with_a_bad_line_names_file_and_line(tmp_path: Path,
-                                                            capsys: pytest.CaptureFixture[str]
-                                                            ) -> None:
+def test_file_reference_with_a_bad_line_names_file_and_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = tmp_path / "r.txt"
     path.write_text("1.0\nabc\n")
     cfg = parse_config({"link": SIM, "reference": {"kind": "file", "path": str(path)}})
     with pytest.raises(ControlConfigError, match=r"r\.txt:2"):
         make_reference(cfg)
     conf = tmp_path / "c.yaml"
-    conf.write_text(yaml.safe_dump({"link": SIM, "reference": {"kind": "file",
-                                                               "path": str(path)}}))
+    conf.write_text(yaml.safe_dump({"link": SIM, "reference": {"kind": "file", "path": str(path)}}))
     assert cli_main(["check-config", str(conf)]) == 2
     assert "reference.path: " in capsys.readouterr().err
 
@@ -391,12 +482,26 @@ def test_hydraulic_configs_give_the_controller_the_plants_own_linearisation(path
 
 def test_the_rest_guard_reaches_the_controller() -> None:
     """controller.rest_guard maps onto the MRAC's rest hold (hydrod/control/mrac.py)."""
-    on = controller_params(parse_config({"link": SIM, "controller": {
-        "rest_guard": {"hold_counts": [30, 60], "break_away_hysteresis_volts": 0.02}}}))
-    assert (on.rest_guard.enabled, on.rest_guard.hold_counts,
-            on.rest_guard.break_away_hysteresis_volts) == (True, (30.0, 60.0), 0.02)
-    off = controller_params(parse_config({"link": SIM, "controller": {
-        "rest_guard": {"enabled": False, "hold_counts": None}}}))
+    on = controller_params(
+        parse_config(
+            {
+                "link": SIM,
+                "controller": {
+                    "rest_guard": {"hold_counts": [30, 60], "break_away_hysteresis_volts": 0.02}
+                },
+            }
+        )
+    )
+    assert (
+        on.rest_guard.enabled,
+        on.rest_guard.hold_counts,
+        on.rest_guard.break_away_hysteresis_volts,
+    ) == (True, (30.0, 60.0), 0.02)
+    off = controller_params(
+        parse_config(
+            {"link": SIM, "controller": {"rest_guard": {"enabled": False, "hold_counts": None}}}
+        )
+    )
     assert (off.rest_guard.enabled, off.rest_guard.hold_counts) == (False, None)
 
 
@@ -407,12 +512,19 @@ def test_the_controller_section_is_the_control_cores_own_settings() -> None:
     """`controller:` is hydrod.control's ControllerSettings, defaults and all: an empty section
     is ControllerSettings(), and the params a run builds are those settings bound to the loop
     (period, encoder quantum, the smaller of the two valve limits)."""
-    cfg = parse_config({"link": SIM, "period_s": 0.05, "safety": {"max_valve_volts": 8.0},
-                        "calibration": {"encoder_mm_per_count": 0.002}})
+    cfg = parse_config(
+        {
+            "link": SIM,
+            "period_s": 0.05,
+            "safety": {"max_valve_volts": 8.0},
+            "calibration": {"encoder_mm_per_count": 0.002},
+        }
+    )
     assert cfg.controller == ControllerSettings()
     params = controller_params(cfg)
-    assert params == ControllerParams(sample_period_s=0.05, encoder_quantum_mm=0.002,
-                                      w_max_volts=8.0)
+    assert params == ControllerParams(
+        sample_period_s=0.05, encoder_quantum_mm=0.002, w_max_volts=8.0
+    )
     assert params.v_zero_mm_s == pytest.approx(10 * 0.002 / 0.05)
     assert params.reference == ControllerSettings().reference_model.discretised(0.05)
 
@@ -422,8 +534,14 @@ def test_a_rig_starts_at_its_nominal_values_the_paper_reproductions_40_percent_o
     sim configs that reproduce the paper's experiment set the paper's 0.4 themselves."""
     assert parse_config({"link": {"kind": "can"}}).controller.initial_relative_error == 0.0
     assert ControllerParams().initial_relative_error == 0.0
-    for name in ("sim-table1-15kg.yaml", "sim-table1-1.5kg.yaml", "sim-udp-table1-15kg.yaml",
-                 "sim-serial.yaml", "sim-15kg.yaml", "sim-1.5kg.yaml"):
+    for name in (
+        "sim-table1-15kg.yaml",
+        "sim-table1-1.5kg.yaml",
+        "sim-udp-table1-15kg.yaml",
+        "sim-serial.yaml",
+        "sim-15kg.yaml",
+        "sim-1.5kg.yaml",
+    ):
         cfg = load_config(CONFIGS / name)
         assert cfg.controller.initial_relative_error == PAPER_INITIAL_RELATIVE_ERROR, name
     assert load_config(CONFIGS / "rig.yaml").controller.initial_relative_error == 0.0
@@ -447,13 +565,15 @@ def test_table1_is_defined_once() -> None:
     nominal model and the table1 plant take them from there."""
     from sim_target.plants.table1 import Table1Params
 
-    sources = [p for d in ("hydrod", "sim_target", "firmware_protocol")
-               for p in (REPO / d).rglob("*.py")
-               if "1.9685" in p.read_text() or "1.7261" in p.read_text()]
+    sources = [
+        p
+        for d in ("hydrod", "sim_target", "firmware_protocol")
+        for p in (REPO / d).rglob("*.py")
+        if "1.9685" in p.read_text() or "1.7261" in p.read_text()
+    ]
     assert sources == [REPO / "hydrod" / "control" / "params.py"]
     for mass, (mass_kg, a1, a2, b0, b1) in TABLE1_COEFFICIENTS.items():
         plant = Table1Params.preset(mass)
-        assert (plant.mass_kg, plant.a1, plant.a2, plant.b0, plant.b1) == (
-            mass_kg, a1, a2, b0, b1)
+        assert (plant.mass_kg, plant.a1, plant.a2, plant.b0, plant.b1) == (mass_kg, a1, a2, b0, b1)
         assert NominalModel.table1(mass) == NominalModel(a1, a2, b0, b1)
     assert NominalModel() == NominalModel.table1("15kg")

@@ -37,10 +37,16 @@ def core(cfg: HydrodConfig | None = None, mode: str = "both") -> CycleCore:
     return CycleCore(cfg, controller, Step(0.0, 10.0, 0.2, cfg.period_s))
 
 
-def sample(cycle: int, counts: int = Y0_COUNTS, status: Status = Status.ARMED,
-           fault: FaultCode = FaultCode.NONE, seq: int | None = None) -> Sample:
-    return Sample(cycle & 0xFF if seq is None else seq, counts, 800, 800, cycle * 100_000,
-                  status, fault)
+def sample(
+    cycle: int,
+    counts: int = Y0_COUNTS,
+    status: Status = Status.ARMED,
+    fault: FaultCode = FaultCode.NONE,
+    seq: int | None = None,
+) -> Sample:
+    return Sample(
+        cycle & 0xFF if seq is None else seq, counts, 800, 800, cycle * 100_000, status, fault
+    )
 
 
 def test_a_clean_cycle_commands_the_controller_and_records_everything() -> None:
@@ -133,8 +139,13 @@ def test_a_board_armed_while_hydrod_does_not_command_is_disarmed_again() -> None
 def test_the_fault_cycles_own_sample_was_latched_armed_and_asks_no_extra_disarm() -> None:
     c = core()
     c.step(0, 0, sample(0))
-    res = c.step(1, 0, sample(1), link_lost=None, board_faults=[
-        FaultFrame(FaultCode.OVER_PRESSURE, 0, 100_000)])
+    res = c.step(
+        1,
+        0,
+        sample(1),
+        link_lost=None,
+        board_faults=[FaultFrame(FaultCode.OVER_PRESSURE, 0, 100_000)],
+    )
     assert res.new_fault is not None and res.new_fault.reason == FaultReason.BOARD_FAULT
     assert not res.disarm and res.events == []
 
@@ -159,8 +170,10 @@ def test_overruns_count_toward_the_budget_except_on_a_lockstep_board() -> None:
     assert c.step(2, 0, sample(2), overran=True).new_fault is None
     res = c.step(4, 0, sample(4), overran=True)
     assert res.new_fault is not None and res.new_fault.reason == FaultReason.OVERRUN
-    lockstep = parse_config({"link": {"kind": "sim", "board": {"timing": "lockstep"}},
-                             "safety": {"overrun_budget": 2}}, "test")
+    lockstep = parse_config(
+        {"link": {"kind": "sim", "board": {"timing": "lockstep"}}, "safety": {"overrun_budget": 2}},
+        "test",
+    )
     c = core(lockstep)
     for k in range(0, 20, 2):
         assert c.step(k, 0, sample(k), overran=k > 0).new_fault is None
@@ -184,17 +197,22 @@ def test_a_failed_write_makes_the_record_say_null() -> None:
     assert res.record.fault_code == FaultReason.LINK_LOST
 
 
-@pytest.mark.parametrize(("policy", "auto_rearm", "reason", "expected"), [
-    ("stop", False, "MISSED_SAMPLES", Next.STOP),
-    ("hold", False, "MISSED_SAMPLES", Next.CONTINUE),
-    ("hold", True, "MISSED_SAMPLES", Next.RECONNECT),
-    ("stop", True, "SOFT_LIMIT", Next.STOP),
-])
-def test_what_follows_a_fault_is_the_policys(policy: str, auto_rearm: bool, reason: str,
-                                             expected: Next) -> None:
-    cfg = config(safety={"fault_policy": policy, "missed_sample_budget": 1,
-                         "position_max_mm": 105.0},
-                 link={"kind": "can", "reconnect": {"auto_rearm": auto_rearm}})
+@pytest.mark.parametrize(
+    ("policy", "auto_rearm", "reason", "expected"),
+    [
+        ("stop", False, "MISSED_SAMPLES", Next.STOP),
+        ("hold", False, "MISSED_SAMPLES", Next.CONTINUE),
+        ("hold", True, "MISSED_SAMPLES", Next.RECONNECT),
+        ("stop", True, "SOFT_LIMIT", Next.STOP),
+    ],
+)
+def test_what_follows_a_fault_is_the_policys(
+    policy: str, auto_rearm: bool, reason: str, expected: Next
+) -> None:
+    cfg = config(
+        safety={"fault_policy": policy, "missed_sample_budget": 1, "position_max_mm": 105.0},
+        link={"kind": "can", "reconnect": {"auto_rearm": auto_rearm}},
+    )
     c = core(cfg)
     c.step(0, 0, sample(0))
     res = c.step(1, 0, None if reason == "MISSED_SAMPLES" else sample(1, counts=106_000))
@@ -216,6 +234,7 @@ def test_a_rearm_clears_the_fault_and_restarts_the_trajectory_where_the_rod_is()
 
 def test_the_same_inputs_give_the_same_records_bit_for_bit() -> None:
     """What hydrod replay relies on: the core is deterministic."""
+
     def run() -> list[dict[str, Any]]:
         c = core()
         layout = sample_layout(c.controller)
@@ -229,16 +248,22 @@ def test_the_same_inputs_give_the_same_records_bit_for_bit() -> None:
     assert run() == run()
 
 
-@pytest.mark.parametrize(("bus", "reason"), [
-    (BusInput("foreign_command", "VALVE_CMD seq 1 dac 2047 of session 0x0123"),
-     FaultReason.FOREIGN_COMMANDER),
-    (BusInput("duplicate_sample", "a second SAMPLE for seq 1"), FaultReason.DUPLICATE_SAMPLE),
-    (BusInput("board_heartbeat", "owner session 0x1111", "IDLE"), FaultReason.BOARD_STATE),
-    (BusInput("session_lost", "owned by session 0x0042"), FaultReason.BOARD_STATE),
-    (BusInput("board_rebooted", "heartbeat in BOOT"), FaultReason.BOARD_RESTARTED),
-])
+@pytest.mark.parametrize(
+    ("bus", "reason"),
+    [
+        (
+            BusInput("foreign_command", "VALVE_CMD seq 1 dac 2047 of session 0x0123"),
+            FaultReason.FOREIGN_COMMANDER,
+        ),
+        (BusInput("duplicate_sample", "a second SAMPLE for seq 1"), FaultReason.DUPLICATE_SAMPLE),
+        (BusInput("board_heartbeat", "owner session 0x1111", "IDLE"), FaultReason.BOARD_STATE),
+        (BusInput("session_lost", "owned by session 0x0042"), FaultReason.BOARD_STATE),
+        (BusInput("board_rebooted", "heartbeat in BOOT"), FaultReason.BOARD_RESTARTED),
+    ],
+)
 def test_what_the_bus_says_outside_the_sample_faults_while_commanding(
-        bus: BusInput, reason: FaultReason) -> None:
+    bus: BusInput, reason: FaultReason
+) -> None:
     c = core()
     c.step(0, 0, sample(0))
     res = c.step(1, 0, sample(1), bus=[bus])
@@ -258,22 +283,32 @@ def test_not_commanding_the_bus_anomalies_are_reported_and_change_nothing() -> N
     c = core(config(safety={"fault_policy": "hold", "missed_sample_budget": 1}))
     c.step(0, 0, sample(0))
     c.step(1, 0, None)  # MISSED_SAMPLES: holding
-    res = c.step(2, 0, sample(2, status=Status.NONE), bus=[
-        BusInput("foreign_command", "ARM of session 0x0123"),
-        BusInput("board_heartbeat", "", "IDLE"),
-        BusInput("foreign_reply", "SESSION REFUSED_IN_USE to session 0x0123")])
+    res = c.step(
+        2,
+        0,
+        sample(2, status=Status.NONE),
+        bus=[
+            BusInput("foreign_command", "ARM of session 0x0123"),
+            BusInput("board_heartbeat", "", "IDLE"),
+            BusInput("foreign_reply", "SESSION REFUSED_IN_USE to session 0x0123"),
+        ],
+    )
     assert res.new_fault is None and res.record.fault_code == FaultReason.MISSED_SAMPLES
     assert [k for k, _ in res.events] == ["bus_anomaly", "foreign_reply"]
     assert [b.kind for b in res.bus] == ["foreign_command", "foreign_reply"]
 
 
-@pytest.mark.parametrize("bus", [
-    BusInput("foreign_malformed", "3 malformed host frames for this board"),
-    BusInput("foreign_hello", "HELLO without the force flag from session 0x0123"),
-    BusInput("foreign_displaced", "VALVE_CMD from session 0x0042, the session we displaced"),
-])
+@pytest.mark.parametrize(
+    "bus",
+    [
+        BusInput("foreign_malformed", "3 malformed host frames for this board"),
+        BusInput("foreign_hello", "HELLO without the force flag from session 0x0123"),
+        BusInput("foreign_displaced", "VALVE_CMD from session 0x0042, the session we displaced"),
+    ],
+)
 def test_host_frames_the_board_changes_nothing_for_are_reported_never_a_fault(
-        bus: BusInput) -> None:
+    bus: BusInput,
+) -> None:
     """Issue 17's gaps 2-4: a malformed frame, a refused HELLO and the displaced session's
     last frames are bus_anomaly while commanding; the controller runs and commands as usual."""
     c = core()
@@ -291,9 +326,15 @@ def test_host_frames_the_board_changes_nothing_for_are_reported_never_a_fault(
 def test_a_decodable_foreign_command_beside_reported_frames_still_faults() -> None:
     c = core()
     c.step(0, 0, sample(0))
-    res = c.step(1, 0, sample(1), bus=[
-        BusInput("foreign_malformed", "1 malformed host frame"),
-        BusInput("foreign_command", "VALVE_CMD from session 0x0123")])
+    res = c.step(
+        1,
+        0,
+        sample(1),
+        bus=[
+            BusInput("foreign_malformed", "1 malformed host frame"),
+            BusInput("foreign_command", "VALVE_CMD from session 0x0123"),
+        ],
+    )
     assert res.new_fault is not None and res.new_fault.reason == FaultReason.FOREIGN_COMMANDER
     assert res.dac == 0 and res.record.control is None
 

@@ -39,8 +39,9 @@ def test_summary_counts_are_the_loops_cycles_samples_and_missed(tmp_path: Path) 
     a sample, so samples = cycles - missed - skipped."""
     data = copy.deepcopy(DEMO_CONFIG)
     data["duration_s"] = 4.0
-    data["link"]["board"]["faults"] = [{"after_syncs": 10, "fault": {"kind": "drop_replies",
-                                                                       "count": 1}}]
+    data["link"]["board"]["faults"] = [
+        {"after_syncs": 10, "fault": {"kind": "drop_replies", "count": 1}}
+    ]
     data["logging"] = {"directory": str(tmp_path), "status_line": False}
     outcome = run_daemon(parse_config(data, "test"), configure_logs=False)
     assert outcome.exit_code == 0 and outcome.result is not None
@@ -49,12 +50,20 @@ def test_summary_counts_are_the_loops_cycles_samples_and_missed(tmp_path: Path) 
     text = summarize(outcome.log_paths)
     match = re.search(r"cycles: (\d+)\s+samples: (\d+)\s+missed: (\d+)\s+skipped: (\d+)", text)
     assert match is not None, text
-    assert tuple(int(g) for g in match.groups()) == (res.cycles, res.samples, res.missed,
-                                                     res.skipped)
+    assert tuple(int(g) for g in match.groups()) == (
+        res.cycles,
+        res.samples,
+        res.missed,
+        res.skipped,
+    )
 
 
-def _demo_like(tmp_path: Path, duration_s: float, faults: list[dict[str, object]],
-               sample_timeout_s: float | None = None) -> dict[str, object]:
+def _demo_like(
+    tmp_path: Path,
+    duration_s: float,
+    faults: list[dict[str, object]],
+    sample_timeout_s: float | None = None,
+) -> dict[str, object]:
     data = copy.deepcopy(DEMO_CONFIG)
     data["duration_s"] = duration_s
     data["link"]["board"]["faults"] = faults
@@ -85,14 +94,23 @@ def test_demo_rides_through_replies_late_by_more_than_half_its_period(tmp_path: 
     them) at the demo's 25 ms loop period: with the demo's sample timeout (22.5 ms) nothing is
     missed; with the real-time default (12.5 ms) the same run faults MISSED_SAMPLES."""
     late = [{"after_syncs": 10, "fault": {"kind": "delay_replies", "count": 3, "delay_ms": 15}}]
-    demo = run_daemon(parse_config(_demo_like(tmp_path / "demo", 4.0, late,
-                                              sample_timeout_s=demo_config(tmp_path)
-                                              .sample_timeout_s), "test"),
-                      configure_logs=False)
+    demo = run_daemon(
+        parse_config(
+            _demo_like(
+                tmp_path / "demo",
+                4.0,
+                late,
+                sample_timeout_s=demo_config(tmp_path).sample_timeout_s,
+            ),
+            "test",
+        ),
+        configure_logs=False,
+    )
     assert demo.exit_code == 0 and demo.result is not None
     assert demo.result.missed == 0 and demo.result.fault is None
-    default = run_daemon(parse_config(_demo_like(tmp_path / "default", 4.0, late), "test"),
-                         configure_logs=False)
+    default = run_daemon(
+        parse_config(_demo_like(tmp_path / "default", 4.0, late), "test"), configure_logs=False
+    )
     assert default.exit_code == 1 and default.result is not None
     assert default.result.fault is not None
     assert default.result.fault.reason == FaultReason.MISSED_SAMPLES
@@ -101,15 +119,31 @@ def test_demo_rides_through_replies_late_by_more_than_half_its_period(tmp_path: 
 def test_summary_of_a_run_that_faulted_before_any_controlled_cycle(tmp_path: Path) -> None:
     """A log with no finite error (a fault at cycle 0) is summarized, not a crash: it says no
     controlled cycle was logged and names the fault."""
-    fields = ["cycle", "y_mm", "r_mm", "e_mm", "f_s_pos_volts", "f_s_neg_volts",
-              "f_c_pos_volts", "f_c_neg_volts", "lateness_us", "sync_to_cmd_us", "missed"]
-    logger = RunLogger(tmp_path, **tuple_logger(fields),
-                       metadata={"config": {"json": json.dumps({"period_s": 0.1})}})
+    fields = [
+        "cycle",
+        "y_mm",
+        "r_mm",
+        "e_mm",
+        "f_s_pos_volts",
+        "f_s_neg_volts",
+        "f_c_pos_volts",
+        "f_c_neg_volts",
+        "lateness_us",
+        "sync_to_cmd_us",
+        "missed",
+    ]
+    logger = RunLogger(
+        tmp_path,
+        **tuple_logger(fields),
+        metadata={"config": {"json": json.dumps({"period_s": 0.1})}},
+    )
     nan = float("nan")
-    logger.log_sample(1_765_000_000_000_000_000, [0, 100.0, nan, nan, nan, nan, nan, nan,
-                                                  90.0, nan, 0])
-    logger.log_event(1_765_000_000_000_000_000, {"kind": "fault", "cycle": 0, "code": 4,
-                                                 "reason": "BOARD_FAULT"})
+    logger.log_sample(
+        1_765_000_000_000_000_000, [0, 100.0, nan, nan, nan, nan, nan, nan, 90.0, nan, 0]
+    )
+    logger.log_event(
+        1_765_000_000_000_000_000, {"kind": "fault", "cycle": 0, "code": 4, "reason": "BOARD_FAULT"}
+    )
     logger.close()
     text = summarize(logger.paths)
     assert "no controlled cycle was logged" in text
@@ -123,8 +157,8 @@ def _summary_rms_mm(text: str) -> float:
 
 
 def test_demo_keeps_its_log_and_ends_with_the_command_that_reads_it(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-        capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Without --log-dir the log goes to runs/ in the working directory (the daemon's
     default `logging.directory`) and stays there; the summary's last line is `hydrod report`
     on that very file, and that command then works."""
@@ -142,8 +176,8 @@ def test_demo_keeps_its_log_and_ends_with_the_command_that_reads_it(
 
 
 def test_demo_log_dir_wins_and_an_unusable_one_is_a_clear_error(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-        capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     monkeypatch.chdir(tmp_path)
     assert cli_main(["demo", "--duration", "1", "--log-dir", "mine"]) == 0
     assert len(list((tmp_path / "mine").glob("demo-*.mcap"))) == 1
@@ -162,8 +196,8 @@ def test_demo_pid_gains_are_what_the_fig10_bench_tunes_for_each_mass() -> None:
         gains, _cost, _evaluations = tune_pid(mass, PID_TUNE_DURATION_S)
         stored = demo_pid_gains(mass)
         assert stored == pytest.approx(dataclasses.asdict(gains), rel=1e-9), (
-            f"{mass}: the bench tunes other gains now: run `python bench/demo_pid_gains.py "
-            "--write`")
+            f"{mass}: the bench tunes other gains now: run `python bench/demo_pid_gains.py --write`"
+        )
         cfg = demo_config(Path("unused"), "pid", mass)
         assert dataclasses.asdict(cfg.controller.pid) == stored
         assert cfg.controller.pid != PidGains()
@@ -186,8 +220,7 @@ def test_demo_pid_is_a_fair_baseline_and_says_it_does_not_adapt(tmp_path: Path) 
     assert "compare: hydrod demo --mode both" in text
 
 
-def test_demo_mrac_summary_names_the_initial_error_and_the_measured_trend(
-        tmp_path: Path) -> None:
+def test_demo_mrac_summary_names_the_initial_error_and_the_measured_trend(tmp_path: Path) -> None:
     """The MRAC demo sets the paper's 40 % initial error itself (whatever the config default)
     and the summary says so; the per-half-period heading states the trend it measured."""
     assert DEMO_CONFIG["controller"]["initial_relative_error"] == 0.4
@@ -198,10 +231,14 @@ def test_demo_mrac_summary_names_the_initial_error_and_the_measured_trend(
     outcome = run_daemon(parse_config(data, "test"), configure_logs=False)
     assert outcome.exit_code == 0
     text = summarize(outcome.log_paths)
-    assert ("controller: MRAC with static and Coulomb friction compensation, estimates "
-            "started 40 % off") in text
-    match = re.search(r"the RMS error falls from ([0-9.]+) to ([0-9.]+) mm as the estimates "
-                      r"adapt", text)
+    assert (
+        "controller: MRAC with static and Coulomb friction compensation, estimates started 40 % off"
+    ) in text
+    match = re.search(
+        r"the RMS error falls from ([0-9.]+) to ([0-9.]+) mm as the estimates "
+        r"adapt",
+        text,
+    )
     assert match is not None, text
     assert float(match.group(2)) < 0.8 * float(match.group(1))
     assert "(plant: 1.000, 0.600, 0.500, 0.300 V)" in text

@@ -45,11 +45,20 @@ def assert_safe(s: Session, result: LoopResult, reason: FaultReason) -> None:
 
 def generous_config(tmp_path: Path) -> HydrodConfig:
     """A generous reply window: a spec about bookkeeping, not the shared machine's speed."""
-    return sim_config(tmp_path, link={"kind": "sim", "transport": "serial",
-                                      "sample_timeout_s": 0.018,
-                                      "board": {"timing": "lockstep",
-                                                "plant": {"name": "table1"}, "y0_mm": 100.0,
-                                                "control_socket": str(tmp_path / "board.sock")}})
+    return sim_config(
+        tmp_path,
+        link={
+            "kind": "sim",
+            "transport": "serial",
+            "sample_timeout_s": 0.018,
+            "board": {
+                "timing": "lockstep",
+                "plant": {"name": "table1"},
+                "y0_mm": 100.0,
+                "control_socket": str(tmp_path / "board.sock"),
+            },
+        },
+    )
 
 
 class StallingClock:
@@ -71,11 +80,21 @@ class StallingClock:
 def virtual_time_config(tmp_path: Path) -> HydrodConfig:
     """For runs on VirtualTime: the loop's deadlines cost no real time, so the plant period
     itself (time_scale 1) and a 90 ms reply window: only a board that really hangs misses."""
-    return sim_config(tmp_path, time_scale=1.0,
-                      link={"kind": "sim", "transport": "serial", "sample_timeout_s": 0.09,
-                            "board": {"timing": "lockstep", "plant": {"name": "table1"},
-                                      "y0_mm": 100.0,
-                                      "control_socket": str(tmp_path / "board.sock")}})
+    return sim_config(
+        tmp_path,
+        time_scale=1.0,
+        link={
+            "kind": "sim",
+            "transport": "serial",
+            "sample_timeout_s": 0.09,
+            "board": {
+                "timing": "lockstep",
+                "plant": {"name": "table1"},
+                "y0_mm": 100.0,
+                "control_socket": str(tmp_path / "board.sock"),
+            },
+        },
+    )
 
 
 class VirtualTime:
@@ -158,8 +177,9 @@ def test_a_stall_past_the_end_of_the_run_ends_it_at_its_duration(tmp_path: Path)
 
 def test_dropped_replies_beyond_the_budget_fault_missed_samples(tmp_path: Path) -> None:
     """5 dropped SAMPLEs in a row with a budget of 3 -> MISSED_SAMPLES, valve null."""
-    cfg = sim_config(tmp_path, faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
-                                                                       "count": 5}}])
+    cfg = sim_config(
+        tmp_path, faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies", "count": 5}}]
+    )
     with session(cfg) as s:
         result = s.loop.run(5.0)
         assert_safe(s, result, FaultReason.MISSED_SAMPLES)
@@ -169,8 +189,9 @@ def test_dropped_replies_beyond_the_budget_fault_missed_samples(tmp_path: Path) 
 def test_isolated_missed_sample_is_tolerated_and_logged(tmp_path: Path) -> None:
     """One dropped reply: the cycle is logged with missed=1, NaN measurements and the valve
     null (no measurement, no drive: safety.missed_sample_command's default); no fault."""
-    cfg = sim_config(tmp_path, faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
-                                                                       "count": 1}}])
+    cfg = sim_config(
+        tmp_path, faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies", "count": 1}}]
+    )
     with session(cfg) as s:
         result = s.loop.run(25 * s.cfg.loop_period_s)
         assert result.exit_code == 0 and result.missed == 1
@@ -189,8 +210,12 @@ def test_isolated_missed_sample_is_tolerated_and_logged(tmp_path: Path) -> None:
 def test_late_reply_is_dropped_not_taken_for_the_next_cycle(tmp_path: Path) -> None:
     """A SAMPLE delayed past its cycle is counted late and skipped: the next cycle still gets
     its own SAMPLE (no sequence fault, no off-by-one control)."""
-    cfg = sim_config(tmp_path, faults=[{"after_syncs": 10, "fault": {
-        "kind": "delay_replies", "delay_ms": 15, "count": 1}}])
+    cfg = sim_config(
+        tmp_path,
+        faults=[
+            {"after_syncs": 10, "fault": {"kind": "delay_replies", "delay_ms": 15, "count": 1}}
+        ],
+    )
     with session(cfg) as s:
         result = s.loop.run(25 * s.cfg.loop_period_s)
         assert result.exit_code == 0, result
@@ -200,8 +225,15 @@ def test_late_reply_is_dropped_not_taken_for_the_next_cycle(tmp_path: Path) -> N
 
 def test_pressure_out_of_range_is_a_board_fault(tmp_path: Path) -> None:
     """A transducer reading full scale: the board latches ADC; hydrod latches BOARD_FAULT."""
-    cfg = sim_config(tmp_path, faults=[{"after_syncs": 12, "fault": {
-        "kind": "pressure", "channel": "a", "mode": "out_of_range"}}])
+    cfg = sim_config(
+        tmp_path,
+        faults=[
+            {
+                "after_syncs": 12,
+                "fault": {"kind": "pressure", "channel": "a", "mode": "out_of_range"},
+            }
+        ],
+    )
     with session(cfg) as s:
         result = s.loop.run(5.0)
         assert_safe(s, result, FaultReason.BOARD_FAULT)
@@ -210,8 +242,10 @@ def test_pressure_out_of_range_is_a_board_fault(tmp_path: Path) -> None:
 
 def test_encoder_glitch_is_a_sensor_fault(tmp_path: Path) -> None:
     """A 60 mm jump in one period (max_speed 250 mm/s allows 25 mm) -> SENSOR_RANGE."""
-    cfg = sim_config(tmp_path, faults=[{"after_syncs": 12, "fault": {
-        "kind": "encoder_glitch", "counts": 60_000}}])
+    cfg = sim_config(
+        tmp_path,
+        faults=[{"after_syncs": 12, "fault": {"kind": "encoder_glitch", "counts": 60_000}}],
+    )
     with session(cfg) as s:
         assert_safe(s, s.loop.run(5.0), FaultReason.SENSOR_RANGE)
 
@@ -236,14 +270,22 @@ def test_board_reset_without_auto_rearm_stops(tmp_path: Path) -> None:
 
 def test_board_reset_with_auto_rearm_handshakes_again_and_resumes(tmp_path: Path) -> None:
     """With reconnect.auto_rearm the daemon says HELLO again, re-arms and keeps controlling."""
-    cfg = sim_config(tmp_path, faults=[{"after_syncs": 12, "fault": {"kind": "board_reset"}}],
-                     link={"kind": "sim", "transport": "serial",
-                           "reconnect": {"auto_rearm": True},
-                           "board": {"timing": "lockstep", "plant": {"name": "table1"},
-                                     "y0_mm": 100.0,
-                                     "control_socket": str(tmp_path / "board.sock"),
-                                     "faults": [{"after_syncs": 12,
-                                                 "fault": {"kind": "board_reset"}}]}})
+    cfg = sim_config(
+        tmp_path,
+        faults=[{"after_syncs": 12, "fault": {"kind": "board_reset"}}],
+        link={
+            "kind": "sim",
+            "transport": "serial",
+            "reconnect": {"auto_rearm": True},
+            "board": {
+                "timing": "lockstep",
+                "plant": {"name": "table1"},
+                "y0_mm": 100.0,
+                "control_socket": str(tmp_path / "board.sock"),
+                "faults": [{"after_syncs": 12, "fault": {"kind": "board_reset"}}],
+            },
+        },
+    )
     with session(cfg) as s:
         result = s.loop.run(40 * s.cfg.loop_period_s)
         assert result.exit_code == 0, result
@@ -265,9 +307,11 @@ def test_board_reset_with_auto_rearm_handshakes_again_and_resumes(tmp_path: Path
 def test_hold_policy_waits_for_a_reset_then_resumes(tmp_path: Path) -> None:
     """fault_policy hold: after the fault the loop keeps sampling with the valve null; a reset
     request (SIGUSR1 in the daemon) re-arms it."""
-    cfg = sim_config(tmp_path, safety={"fault_policy": "hold"},
-                     faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
-                                                           "count": 4}}])
+    cfg = sim_config(
+        tmp_path,
+        safety={"fault_policy": "hold"},
+        faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies", "count": 4}}],
+    )
     with session(cfg) as s:
         timer = threading.Timer(1.0, s.loop.request_reset)
         timer.start()
@@ -317,14 +361,23 @@ def test_board_process_killed_is_link_loss(tmp_path: Path) -> None:
 def test_silent_board_on_can_with_auto_rearm_reconnects_and_resumes(tmp_path: Path) -> None:
     """CAN (udp_multicast): the board goes silent for 0.6 s -> MISSED_SAMPLES, valve null;
     with reconnect.auto_rearm the daemon reopens the bus, says HELLO, re-arms and controls."""
-    board = {"timing": "lockstep", "plant": {"name": "table1"}, "y0_mm": 100.0,
-             "control_socket": str(tmp_path / "board.sock"),
-             "faults": [{"after_syncs": 10, "fault": {"kind": "silence", "duration_ms": 600}}]}
-    cfg = sim_config(tmp_path, link={"kind": "sim", "transport": "can",
-                                     "handshake_timeout_s": 0.3,
-                                     "reconnect": {"auto_rearm": True,
-                                                   "initial_backoff_s": 0.1},
-                                     "board": board})
+    board = {
+        "timing": "lockstep",
+        "plant": {"name": "table1"},
+        "y0_mm": 100.0,
+        "control_socket": str(tmp_path / "board.sock"),
+        "faults": [{"after_syncs": 10, "fault": {"kind": "silence", "duration_ms": 600}}],
+    }
+    cfg = sim_config(
+        tmp_path,
+        link={
+            "kind": "sim",
+            "transport": "can",
+            "handshake_timeout_s": 0.3,
+            "reconnect": {"auto_rearm": True, "initial_backoff_s": 0.1},
+            "board": board,
+        },
+    )
     with session(cfg) as s:
         result = s.loop.run(3.0)
         assert result.exit_code == 0, result
@@ -358,14 +411,23 @@ def _run_with_hang_guard(s: Session, duration_s: float, guard_s: float = 60.0) -
 def test_duration_ends_the_run_while_reconnecting_to_a_silent_board(tmp_path: Path) -> None:
     """auto_rearm, and the board goes silent for good: the loop faults MISSED_SAMPLES and keeps
     trying to reconnect; the run's duration still ends it (reason 'duration'), valve null."""
-    board = {"timing": "lockstep", "plant": {"name": "table1"}, "y0_mm": 100.0,
-             "control_socket": str(tmp_path / "board.sock"),
-             "faults": [{"after_syncs": 10, "fault": {"kind": "silence"}}]}
-    cfg = sim_config(tmp_path, link={"kind": "sim", "transport": "can",
-                                     "handshake_timeout_s": 0.3,
-                                     "reconnect": {"auto_rearm": True,
-                                                   "initial_backoff_s": 0.1},
-                                     "board": board})
+    board = {
+        "timing": "lockstep",
+        "plant": {"name": "table1"},
+        "y0_mm": 100.0,
+        "control_socket": str(tmp_path / "board.sock"),
+        "faults": [{"after_syncs": 10, "fault": {"kind": "silence"}}],
+    }
+    cfg = sim_config(
+        tmp_path,
+        link={
+            "kind": "sim",
+            "transport": "can",
+            "handshake_timeout_s": 0.3,
+            "reconnect": {"auto_rearm": True, "initial_backoff_s": 0.1},
+            "board": board,
+        },
+    )
     with session(cfg) as s:
         result = _run_with_hang_guard(s, 2.0)
         assert result.reason == "duration", result
@@ -382,9 +444,11 @@ def test_duration_ends_the_run_while_reconnecting_to_a_silent_board(tmp_path: Pa
 def test_hold_policy_reaching_the_duration_with_a_fault_latched_exits_1(tmp_path: Path) -> None:
     """fault_policy hold and no reset: the run holds with the valve null until its duration;
     a fault still latched at the end is a fault (exit 1), named in the finished event."""
-    cfg = sim_config(tmp_path, safety={"fault_policy": "hold"},
-                     faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
-                                                           "count": 4}}])
+    cfg = sim_config(
+        tmp_path,
+        safety={"fault_policy": "hold"},
+        faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies", "count": 4}}],
+    )
     with session(cfg) as s:
         result = s.loop.run(2.0)
         assert result.exit_code == 1, result
@@ -402,9 +466,11 @@ def test_hold_policy_reaching_the_duration_with_a_fault_latched_exits_1(tmp_path
 def test_stop_request_while_holding_is_clean_but_names_the_latched_fault(tmp_path: Path) -> None:
     """SIGTERM/SIGINT while holding a fault: a clean stop (exit 0, what systemd expects of a
     stop), and the finished event still carries the fault that was latched."""
-    cfg = sim_config(tmp_path, safety={"fault_policy": "hold"},
-                     faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
-                                                           "count": 4}}])
+    cfg = sim_config(
+        tmp_path,
+        safety={"fault_policy": "hold"},
+        faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies", "count": 4}}],
+    )
     with session(cfg) as s:
         timer = threading.Timer(1.0, s.loop.request_stop, ("SIGTERM",))
         timer.start()
@@ -440,8 +506,11 @@ def test_board_killed_on_can_the_loop_does_not_wait_out_disarm_acks(tmp_path: Pa
     import os
     import signal
 
-    cfg = sim_config(tmp_path, transport="can",
-                     link={"kind": "sim", "transport": "can", "handshake_timeout_s": 60.0})
+    cfg = sim_config(
+        tmp_path,
+        transport="can",
+        link={"kind": "sim", "transport": "can", "handshake_timeout_s": 60.0},
+    )
     with session(cfg) as s:
         pid = s.driver.pid  # type: ignore[attr-defined]
         timer = threading.Timer(0.5, os.kill, (pid, signal.SIGKILL))
@@ -461,8 +530,7 @@ def test_board_killed_on_can_the_loop_does_not_wait_out_disarm_acks(tmp_path: Pa
     assert safe["valve_null_sent"] is True
 
 
-def test_an_error_before_the_first_cycle_still_ends_with_the_board_disarmed(
-        tmp_path: Path) -> None:
+def test_an_error_before_the_first_cycle_still_ends_with_the_board_disarmed(tmp_path: Path) -> None:
     """Whatever raises inside run() — here a duration too large for a nanosecond deadline —
     the loop's safe stop has already nulled the valve and disarmed the armed board."""
     cfg = sim_config(tmp_path)
@@ -500,8 +568,11 @@ def test_run_timing_figures_are_kept_in_bounded_memory_and_within_two_percent() 
     assert {name: c.size for name, c in run._counts.items()} == sizes
     out = run.summary()
     assert out["cycles"] == 50_000
-    for key, values in (("lateness", every["lateness"]), ("sync_to_cmd", every["s2c"]),
-                        ("log_call", every["log"])):
+    for key, values in (
+        ("lateness", every["lateness"]),
+        ("sync_to_cmd", every["s2c"]),
+        ("log_call", every["log"]),
+    ):
         for stat, q in (("median", 50), ("p99", 99)):
             exact = float(np.percentile(values, q))
             assert out[f"{key}_{stat}_us"] == pytest.approx(exact, rel=0.02), (key, stat)
@@ -526,8 +597,7 @@ def test_off_a_terminal_the_run_logs_its_progress_every_10_s(tmp_path: Path) -> 
     assert [p["plant_time_s"] for p in progress] == pytest.approx([10.0, 20.0], abs=0.11)
     assert [p["percent"] for p in progress] == pytest.approx([40.0, 80.0], abs=0.5)
     assert progress[0]["eta_s"] == pytest.approx(15.0, abs=0.2)
-    assert all(p["missed"] == 0 and p["fault"] is None and p["rms_e_mm"] > 0
-               for p in progress)
+    assert all(p["missed"] == 0 and p["fault"] is None and p["rms_e_mm"] > 0 for p in progress)
 
 
 def _filling_opener(room: int) -> Any:
@@ -561,8 +631,14 @@ def _filling_opener(room: int) -> Any:
 def test_a_run_log_that_fails_is_a_fault_with_the_valve_null(tmp_path: Path) -> None:
     """Disk full mid-run (logging.on_failure: stop, the default): LOG_FAILURE, the board
     disarmed with its valve null, exit 1, and the logger counts what it lost."""
-    cfg = sim_config(tmp_path, logging={"directory": str(tmp_path / "runs"),
-                                        "status_line": False, "flush_interval_s": 0.2})
+    cfg = sim_config(
+        tmp_path,
+        logging={
+            "directory": str(tmp_path / "runs"),
+            "status_line": False,
+            "flush_interval_s": 0.2,
+        },
+    )
     with session(cfg, opener=_filling_opener(5_000)) as s:  # the header fits, a chunk not
         result = s.loop.run(60 * s.cfg.loop_period_s)
         status = s.board_status()
@@ -577,11 +653,16 @@ def test_a_run_log_that_fails_is_a_fault_with_the_valve_null(tmp_path: Path) -> 
 def test_with_on_failure_continue_the_run_goes_on_unlogged_and_says_so(tmp_path: Path) -> None:
     import structlog
 
-    cfg = sim_config(tmp_path, logging={"directory": str(tmp_path / "runs"),
-                                        "status_line": False, "on_failure": "continue",
-                                        "flush_interval_s": 0.2})
-    with session(cfg, opener=_filling_opener(5_000)) as s, \
-            structlog.testing.capture_logs() as logs:
+    cfg = sim_config(
+        tmp_path,
+        logging={
+            "directory": str(tmp_path / "runs"),
+            "status_line": False,
+            "on_failure": "continue",
+            "flush_interval_s": 0.2,
+        },
+    )
+    with session(cfg, opener=_filling_opener(5_000)) as s, structlog.testing.capture_logs() as logs:
         result = s.loop.run(40 * s.cfg.loop_period_s)
     assert result.exit_code == 0 and result.fault is None, result
     warned = [e for e in logs if e["event"] == "running_unlogged"]
@@ -596,8 +677,10 @@ def test_the_drivers_foreign_frames_reach_the_core_by_what_the_board_does_with_t
     from hydrod.loop import bus_input
 
     assert bus_input(ForeignCommand(Sync(1, 7), "s")) == BusInput("foreign_command", "s")
-    assert bus_input(ForeignCommand(None, "m", "malformed", 3)) == BusInput("foreign_malformed",
-                                                                           "m")
+    assert bus_input(ForeignCommand(None, "m", "malformed", 3)) == BusInput(
+        "foreign_malformed", "m"
+    )
     assert bus_input(ForeignCommand(Hello(2, 7), "h", "hello")) == BusInput("foreign_hello", "h")
     assert bus_input(ForeignCommand(Sync(1, 7), "d", "displaced")) == BusInput(
-        "foreign_displaced", "d")
+        "foreign_displaced", "d"
+    )

@@ -32,8 +32,11 @@ REPO = Path(__file__).resolve().parents[3]
 
 def write_config(tmp_path: Path, **board: object) -> Path:
     data = {
-        "link": {"kind": "sim", "transport": "serial",
-                 "board": {"plant": {"name": "table1"}, "y0_mm": 100.0, **board}},
+        "link": {
+            "kind": "sim",
+            "transport": "serial",
+            "board": {"plant": {"name": "table1"}, "y0_mm": 100.0, **board},
+        },
         "reference": {"kind": "square", "amplitude_mm": 20.0, "period_s": 20.0},
         "logging": {"directory": str(tmp_path / "runs"), "json_logs": True},
     }
@@ -80,7 +83,10 @@ def test_sigterm_stops_cleanly_with_exit_0_and_a_complete_log(tmp_path: Path) ->
     env = {**os.environ, "NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "400000"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "hydrod", "run", "--config", str(write_config(tmp_path))],
-        stderr=subprocess.PIPE, text=True, env=env)
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         notify.wait_for(lambda m: "WATCHDOG=1" in m, 30)
         assert notify.messages[0].startswith("READY=1")
@@ -107,7 +113,8 @@ def test_sigterm_stops_cleanly_with_exit_0_and_a_complete_log(tmp_path: Path) ->
 
 
 def test_protocol_version_mismatch_is_refused_before_any_command(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """A board speaking protocol v1: exit 3 with a clear message, no log, and
     nothing but HELLO sent: no SYNC, no ARM, no VALVE_CMD (nothing was armed, so there is no
     run log at all)."""
@@ -135,7 +142,8 @@ def test_protocol_version_mismatch_is_refused_before_any_command(
 
 
 def test_a_log_directory_that_cannot_be_created_exits_2_naming_it(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """logging.directory below a regular file: exit 2 (a config problem) with a message that
     names logging.directory, the path and the OS's reason, not a traceback; nothing armed."""
     blocker = tmp_path / "not_a_dir"
@@ -151,7 +159,8 @@ def test_a_log_directory_that_cannot_be_created_exits_2_naming_it(
 
 @pytest.mark.parametrize("duration", ["inf", "nan", "0", "-1"])
 def test_run_refuses_a_duration_that_is_not_a_finite_positive_number(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str], duration: str) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], duration: str
+) -> None:
     """`hydrod run --duration inf`: exit 2 naming --duration and the value, before any board is
     started (inf got past the check, reached the loop after ARM and ended in a traceback)."""
     args = ["run", "--config", str(write_config(tmp_path)), "--duration", duration]
@@ -161,7 +170,8 @@ def test_run_refuses_a_duration_that_is_not_a_finite_positive_number(
 
 
 def test_an_arm_whose_ack_never_came_is_followed_by_a_disarm(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """ARM sent but its ack lost (HandshakeError): the board may be armed, so hydrod sends
     DISARM before it exits 3 instead of leaving the board to its command watchdog."""
     calls: list[str] = []
@@ -193,11 +203,20 @@ def test_an_arm_whose_ack_never_came_is_followed_by_a_disarm(
 def test_unreachable_can_bus_exits_3_naming_the_bus(tmp_path: Path) -> None:
     """A socketcan interface that does not exist: exit 3, the bus named on stderr."""
     path = tmp_path / "can.yaml"
-    path.write_text(yaml.safe_dump({"link": {"kind": "can", "interface": "socketcan",
-                                             "channel": "nocan7"},
-                                    "logging": {"directory": str(tmp_path / "runs")}}))
-    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config", str(path)],
-                          capture_output=True, text=True, timeout=60)
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "link": {"kind": "can", "interface": "socketcan", "channel": "nocan7"},
+                "logging": {"directory": str(tmp_path / "runs")},
+            }
+        )
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "hydrod", "run", "--config", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == EXIT_BOARD
     assert "nocan7" in proc.stderr
 
@@ -209,11 +228,19 @@ def test_systemd_unit_scores_at_most_2_in_systemd_analyze_security() -> None:
         pytest.skip("systemd-analyze is not installed (apt-get install systemd)")
     unit = REPO / "configs" / "hydrod.service"
     text = unit.read_text()
-    for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "User=hydrod",
-                 "RestrictAddressFamilies=AF_CAN AF_UNIX", "LimitRTPRIO=", "LimitMEMLOCK="):
+    for line in (
+        "Type=notify",
+        "WatchdogSec=",
+        "Restart=on-failure",
+        "User=hydrod",
+        "RestrictAddressFamilies=AF_CAN AF_UNIX",
+        "LimitRTPRIO=",
+        "LimitMEMLOCK=",
+    ):
         assert line in text
-    proc = subprocess.run([tool, "security", "--offline=true", str(unit)],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [tool, "security", "--offline=true", str(unit)], capture_output=True, text=True, timeout=60
+    )
     line = next(ln for ln in proc.stdout.splitlines() if "Overall exposure level" in ln)
     score = float(line.split(":", 1)[1].split()[0])
     assert score <= 2.0, line
@@ -237,8 +264,9 @@ def test_a_sim_runs_logged_config_validates_back_to_the_same_config(tmp_path: Pa
 def _holding_config(tmp_path: Path) -> Path:
     """fault_policy hold; the board drops 4 replies (budget 3) after 10 SYNCs: MISSED_SAMPLES
     latched about 1 s into the run, and no reset ever comes."""
-    path = write_config(tmp_path, faults=[{"after_syncs": 10, "fault": {
-        "kind": "drop_replies", "count": 4}}])
+    path = write_config(
+        tmp_path, faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies", "count": 4}}]
+    )
     data = yaml.safe_load(path.read_text())
     data["safety"] = {"fault_policy": "hold"}
     path.write_text(yaml.safe_dump(data))
@@ -256,8 +284,20 @@ def test_hold_run_ending_at_its_duration_with_a_fault_latched_exits_1(tmp_path: 
     """`hydrod run --duration` with fault_policy hold: a fault still latched when the duration
     is over makes the exit status 1, and the finished line names it."""
     proc = subprocess.run(
-        [sys.executable, "-m", "hydrod", "run", "--config", str(_holding_config(tmp_path)),
-         "--duration", "2.5"], capture_output=True, text=True, timeout=60)
+        [
+            sys.executable,
+            "-m",
+            "hydrod",
+            "run",
+            "--config",
+            str(_holding_config(tmp_path)),
+            "--duration",
+            "2.5",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 1, proc.stderr
     finished = _finished_line(proc.stderr)
     assert finished["reason"] == "duration" and finished["fault"] == "MISSED_SAMPLES"
@@ -267,7 +307,9 @@ def test_sigterm_while_holding_a_fault_exits_0_and_names_the_fault(tmp_path: Pat
     """SIGTERM while holding: a clean stop (exit 0), and the finished line carries the fault."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "hydrod", "run", "--config", str(_holding_config(tmp_path))],
-        stderr=subprocess.PIPE, text=True)
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     lines: list[str] = []
     try:
         assert proc.stderr is not None
@@ -298,8 +340,7 @@ def _json_lines(err: str) -> list[dict[str, Any]]:
     return out
 
 
-def test_sigterm_during_start_up_is_a_clean_stop_that_leaves_nothing_behind(
-        tmp_path: Path) -> None:
+def test_sigterm_during_start_up_is_a_clean_stop_that_leaves_nothing_behind(tmp_path: Path) -> None:
     """SIGTERM while the virtual board is still starting: a `finished` line, exit 0, the board
     process stopped and its temporary directory gone (TMPDIR is this test's)."""
     tmp = tmp_path / "tmp"
@@ -307,7 +348,10 @@ def test_sigterm_during_start_up_is_a_clean_stop_that_leaves_nothing_behind(
     env = {**os.environ, "TMPDIR": str(tmp)}
     proc = subprocess.Popen(
         [sys.executable, "-m", "hydrod", "run", "--config", str(write_config(tmp_path))],
-        stderr=subprocess.PIPE, text=True, env=env)
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         deadline = time.monotonic() + 30
         while not list(tmp.glob("hydrod-sim-*")):  # the board's start has begun
@@ -326,16 +370,24 @@ def test_sigterm_during_start_up_is_a_clean_stop_that_leaves_nothing_behind(
     assert list(tmp.iterdir()) == [], "the virtual board's files were left behind"
 
 
-def test_with_json_logs_every_stderr_line_is_json_and_the_error_comes_once(
-        tmp_path: Path) -> None:
+def test_with_json_logs_every_stderr_line_is_json_and_the_error_comes_once(tmp_path: Path) -> None:
     """A board that cannot be reached (a CAN interface this machine does not have): exit 3,
     stderr is JSON lines only (jq can read it) and the error is one line with its message."""
     path = tmp_path / "can.yaml"
-    path.write_text(yaml.safe_dump({"link": {"kind": "can", "interface": "socketcan",
-                                             "channel": "hydrod-no-such-can"},
-                                    "logging": {"directory": str(tmp_path / "runs")}}))
-    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config", str(path)],
-                          capture_output=True, text=True, timeout=60)
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "link": {"kind": "can", "interface": "socketcan", "channel": "hydrod-no-such-can"},
+                "logging": {"directory": str(tmp_path / "runs")},
+            }
+        )
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "hydrod", "run", "--config", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == EXIT_BOARD, proc.stderr
     lines = _json_lines(proc.stderr)
     errors = [x for x in lines if x["level"] == "error"]
@@ -346,8 +398,12 @@ def test_with_json_logs_every_stderr_line_is_json_and_the_error_comes_once(
 def test_a_config_error_off_a_terminal_is_one_json_line(tmp_path: Path) -> None:
     path = tmp_path / "bad.yaml"
     path.write_text("link: {kind: can, node_id: 300}\n")
-    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config", str(path)],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "hydrod", "run", "--config", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == EXIT_CONFIG
     (line,) = _json_lines(proc.stderr)
     assert line["event"] == "config_invalid" and line["level"] == "error"
@@ -357,15 +413,31 @@ def test_a_config_error_off_a_terminal_is_one_json_line(tmp_path: Path) -> None:
 def test_run_ends_with_a_summary_and_the_command_to_look_closer(tmp_path: Path) -> None:
     """The last line of a run: cycles, missed, the tracking error, the friction estimates, the
     fault, and `hydrod report <log>` (JSON off a terminal)."""
-    proc = subprocess.run([sys.executable, "-m", "hydrod", "run", "--config",
-                           str(write_config(tmp_path, timing="lockstep")), "--duration", "2"],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hydrod",
+            "run",
+            "--config",
+            str(write_config(tmp_path, timing="lockstep")),
+            "--duration",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     summary = _json_lines(proc.stderr)[-1]
     assert summary["event"] == "summary" and summary["cycles"] == 20 and summary["missed"] == 0
     assert 0 < summary["rms_e_mm"] <= summary["max_abs_e_mm"] < 25
-    assert set(summary["friction_volts"]) == {"f_s_pos_volts", "f_s_neg_volts",
-                                              "f_c_pos_volts", "f_c_neg_volts"}
+    assert set(summary["friction_volts"]) == {
+        "f_s_pos_volts",
+        "f_s_neg_volts",
+        "f_c_pos_volts",
+        "f_c_neg_volts",
+    }
     assert summary["fault"] is None
     log = summary["next"].removeprefix("hydrod report ")
     assert summary["next"].startswith("hydrod report ") and Path(log).is_file()

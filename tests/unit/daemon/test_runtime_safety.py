@@ -21,8 +21,14 @@ from hydrod.safety import FaultReason, SafetyMonitor
 CAL = Calibration()
 
 
-def sample(seq: int = 5, count: int = 100_000, p_a: int = 500, p_b: int = 500,
-           status: Status = Status.ARMED, fault: FaultCode = FaultCode.NONE) -> Sample:
+def sample(
+    seq: int = 5,
+    count: int = 100_000,
+    p_a: int = 500,
+    p_b: int = 500,
+    status: Status = Status.ARMED,
+    fault: FaultCode = FaultCode.NONE,
+) -> Sample:
     return Sample(seq, count, p_a, p_b, 0, status, fault)
 
 
@@ -30,22 +36,34 @@ def monitor(**kw: object) -> SafetyMonitor:
     return SafetyMonitor(SafetyConfig(**kw), CAL, 0.1)  # type: ignore[arg-type]
 
 
-def check(m: SafetyMonitor, s: Sample, cycle: int = 5, *, v_mm_s: float = 0.0,
-          commanding: bool = False, board_us: int | None = None) -> FaultReason | None:
+def check(
+    m: SafetyMonitor,
+    s: Sample,
+    cycle: int = 5,
+    *,
+    v_mm_s: float = 0.0,
+    commanding: bool = False,
+    board_us: int | None = None,
+) -> FaultReason | None:
     """The monitor's verdict on `s` as the SAMPLE of `cycle`, latched by a board whose clock
     says cycle·T (unless `board_us` says otherwise)."""
     s = replace(s, board_time_us=cycle * 100_000 if board_us is None else board_us)
-    f = m.check_sample(cycle, s, CAL.counts_to_mm(s.encoder_count),
-                       CAL.adc_to_bar(s.p_a_raw), CAL.adc_to_bar(s.p_b_raw), v_mm_s,
-                       commanding)
+    f = m.check_sample(
+        cycle,
+        s,
+        CAL.counts_to_mm(s.encoder_count),
+        CAL.adc_to_bar(s.p_a_raw),
+        CAL.adc_to_bar(s.p_b_raw),
+        v_mm_s,
+        commanding,
+    )
     return f.reason if f else None
 
 
 def test_a_board_that_reports_itself_disarmed_while_commanded_is_a_board_state_fault() -> None:
     """While hydrod commands, every SAMPLE must say ARMED: a board disarmed by another node
     (or reset) no longer applies the command, and the controller would wind up."""
-    assert check(monitor(), sample(status=Status.NONE), commanding=True) == \
-        FaultReason.BOARD_STATE
+    assert check(monitor(), sample(status=Status.NONE), commanding=True) == FaultReason.BOARD_STATE
     assert check(monitor(), sample(status=Status.ARMED), commanding=True) is None
     assert check(monitor(), sample(status=Status.NONE), commanding=False) is None
 
@@ -76,10 +94,14 @@ def test_the_soft_limits_act_on_the_position_predicted_at_the_measured_velocity(
     too close (y + v·T·1.5 = 30 mm beyond it); the same position at rest is fine."""
     m = monitor(position_max_mm=112.0)
     assert check(m, sample(count=100_000), v_mm_s=0.0) is None
-    assert check(monitor(position_max_mm=112.0), sample(count=100_000), v_mm_s=200.0) == \
-        FaultReason.SOFT_LIMIT
-    assert check(monitor(position_min_mm=88.0), sample(count=100_000), v_mm_s=-200.0) == \
-        FaultReason.SOFT_LIMIT
+    assert (
+        check(monitor(position_max_mm=112.0), sample(count=100_000), v_mm_s=200.0)
+        == FaultReason.SOFT_LIMIT
+    )
+    assert (
+        check(monitor(position_min_mm=88.0), sample(count=100_000), v_mm_s=-200.0)
+        == FaultReason.SOFT_LIMIT
+    )
     assert check(monitor(position_max_mm=112.0), sample(count=100_000), v_mm_s=-200.0) is None
 
 
@@ -97,8 +119,10 @@ def test_saturated_pressure_adc_is_out_of_range() -> None:
 
 
 def test_over_pressure_and_soft_limits() -> None:
-    assert check(monitor(max_pressure_bar=100), sample(p_a=CAL.bar_to_adc(120))) \
+    assert (
+        check(monitor(max_pressure_bar=100), sample(p_a=CAL.bar_to_adc(120)))
         == FaultReason.OVER_PRESSURE
+    )
     assert check(monitor(position_max_mm=50), sample(count=60_000)) == FaultReason.SOFT_LIMIT
     assert check(monitor(position_min_mm=150), sample(count=100_000)) == FaultReason.SOFT_LIMIT
     assert check(monitor(), sample()) is None
@@ -262,10 +286,10 @@ def test_cpu_dma_latency_request_is_written_and_held_until_release(tmp_path: Pat
 
 
 def test_an_unusable_cpu_dma_latency_device_is_a_warning_not_a_failure(
-        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     """A rig without the device (or under PrivateDevices=) keeps running, and says why."""
     monkeypatch.setattr(runtime, "CPU_DMA_LATENCY", str(tmp_path / "absent"))
     report = apply_scheduling(SchedulingConfig(cpu_dma_latency_us=10))
     assert report.cpu_dma_latency_us is None
-    assert any("cpu_dma_latency_us 10 not applied" in w and "absent" in w
-               for w in report.warnings)
+    assert any("cpu_dma_latency_us 10 not applied" in w and "absent" in w for w in report.warnings)

@@ -53,8 +53,13 @@ def test_a_sim_run_gets_a_private_group_and_port_from_this_helper() -> None:
     from hydrod.config import SimLinkConfig
     from hydrod.drivers.sim_driver import SimDriver
 
-    cfg = SimLinkConfig.model_validate({"kind": "sim", "transport": "can", "board": {
-        "plant": {"name": "table1", "mass": "15kg"}, "y0_mm": 50.0}})
+    cfg = SimLinkConfig.model_validate(
+        {
+            "kind": "sim",
+            "transport": "can",
+            "board": {"plant": {"name": "table1", "mass": "15kg"}, "y0_mm": 50.0},
+        }
+    )
     buses = []
     for _ in range(2):
         driver = SimDriver(cfg)

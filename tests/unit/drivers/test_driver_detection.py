@@ -299,11 +299,19 @@ def test_a_sample_waiting_before_its_sync_is_reported_and_is_the_cycles_foreign_
         try:
             driver.handshake()
             (real,) = run_cycles(driver, 0, 1)
-            forged = Sample(1, real.encoder_count + 777, 1, 2, real.board_time_us + 100_000,
-                            Status.NONE, real.fault)
+            forged = Sample(
+                1,
+                real.encoder_count + 777,
+                1,
+                2,
+                real.board_time_us + 100_000,
+                Status.NONE,
+                real.fault,
+            )
             for i in range(5):  # frames of other nodes ahead of it: recv(0) gives None for them
-                third.send(can.Message(arbitration_id=0x184 + i, data=b"\x00",
-                                       is_extended_id=False))
+                third.send(
+                    can.Message(arbitration_id=0x184 + i, data=b"\x00", is_extended_id=False)
+                )
             send_raw(third, forged)
             _settle()
             driver.sync(1)
@@ -347,11 +355,13 @@ def test_malformed_host_frames_in_a_row_are_one_counted_report() -> None:
             driver.handshake()
             before = driver.error_counts["DecodeError"]
             for _ in range(20):
-                third.send(can.Message(arbitration_id=0x201, data=b"\x01\xff\x07",
-                                       is_extended_id=False))
+                third.send(
+                    can.Message(arbitration_id=0x201, data=b"\x01\xff\x07", is_extended_id=False)
+                )
             _settle()
-            events = [e for e in without_heartbeats(listen(driver))
-                      if isinstance(e, ForeignCommand)]
+            events = [
+                e for e in without_heartbeats(listen(driver)) if isinstance(e, ForeignCommand)
+            ]
             assert events and all(e.kind == "malformed" and e.message is None for e in events)
             assert len(events) <= 2  # one, or two around a board heartbeat
             assert sum(e.count for e in events) == 20
@@ -374,14 +384,16 @@ def test_another_hosts_hello_is_kind_hello_unless_forced() -> None:
             send_raw(third, Hello(2, OTHER))
             send_raw(third, Hello(2, 0))
             send_raw(third, Sync(3, OTHER))
-            events = [e for e in without_heartbeats(listen(driver))
-                      if isinstance(e, ForeignCommand)]
+            events = [
+                e for e in without_heartbeats(listen(driver)) if isinstance(e, ForeignCommand)
+            ]
             assert [e.kind for e in events] == ["hello", "hello", "command"], events
             assert "session 0x1234" in events[0].detail and "refuses" in events[0].detail
             assert board.core.board.state == BoardState.ARMED  # the refusal changed nothing
             send_raw(third, Hello(2, OTHER, force=True))
-            forced = [e for e in without_heartbeats(listen(driver))
-                      if isinstance(e, ForeignCommand)]
+            forced = [
+                e for e in without_heartbeats(listen(driver)) if isinstance(e, ForeignCommand)
+            ]
             assert [e.kind for e in forced] == ["command"] and "force" in forced[0].detail
         finally:
             driver.shutdown()
@@ -406,13 +418,14 @@ def test_the_taker_reports_the_displaced_sessions_frames_as_displaced() -> None:
             owner.command(3, 40)
             owner.disarm(0.2)  # refused: not the owner
             send_raw(third, ValveCmd(4, 5, OTHER))
-            events = [e for e in without_heartbeats(listen(taker))
-                      if isinstance(e, ForeignCommand)]
-            ours = [e for e in events if e.message is not None
-                    and e.message.session == owner.session]
+            events = [e for e in without_heartbeats(listen(taker)) if isinstance(e, ForeignCommand)]
+            ours = [
+                e for e in events if e.message is not None and e.message.session == owner.session
+            ]
             # its HELLO (heard as the taker connected) was a refused-or-accepted ask: "hello"
-            assert ours and all(e.kind == ("hello" if isinstance(e.message, Hello)
-                                           else "displaced") for e in ours), ours
+            assert ours and all(
+                e.kind == ("hello" if isinstance(e.message, Hello) else "displaced") for e in ours
+            ), ours
             assert any("before the board's answer" in e.detail for e in ours)
             assert any(isinstance(e.message, Sync) and e.message.seq == 3 for e in ours)
             assert [e.kind for e in events if e not in ours] == ["command"]

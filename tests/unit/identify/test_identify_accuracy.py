@@ -18,8 +18,12 @@ from sim_target.plants.hydraulic import HydraulicPlant
 from sim_target.plants.linearise import friction_in_volts
 from sim_target.plants.table1 import TABLE1_COEFFICIENTS
 
-FRICTION_VOLTS = {"f_s_pos_volts": 1.0, "f_s_neg_volts": 0.6, "f_c_pos_volts": 0.5,
-                  "f_c_neg_volts": 0.3}
+FRICTION_VOLTS = {
+    "f_s_pos_volts": 1.0,
+    "f_s_neg_volts": 0.6,
+    "f_c_pos_volts": 0.5,
+    "f_c_neg_volts": 0.3,
+}
 
 
 def rel(x: float, true: float) -> float:

@@ -28,8 +28,12 @@ def board_config(tmp_path: Path, **board: Any) -> Path:
         "link": {
             "kind": "sim",
             "transport": "serial",
-            "board": {"timing": "lockstep", "plant": {"name": "table1", "mass": "15kg"},
-                      "y0_mm": 100.0, **board},
+            "board": {
+                "timing": "lockstep",
+                "plant": {"name": "table1", "mass": "15kg"},
+                "y0_mm": 100.0,
+                **board,
+            },
         },
         "period_s": 0.1,
         "time_scale": 1000,
@@ -48,8 +52,9 @@ def test_identification_over_the_virtual_board_recovers_table1(tmp_path: Path) -
     target = BoardTarget(cfg)
     target.open()
     try:
-        result = identify(target, limits_from_config(cfg), plant_target(cfg)[1],
-                          IdentOptions(velocity_repeats=1))
+        result = identify(
+            target, limits_from_config(cfg), plant_target(cfg)[1], IdentOptions(velocity_repeats=1)
+        )
     finally:
         target.close()
     assert target.missed == 0
@@ -60,16 +65,26 @@ def test_identification_over_the_virtual_board_recovers_table1(tmp_path: Path) -
     assert abs(arx.a1 - a1) <= 2e-5 * abs(a1)
     assert abs(arx.b0 - b0) <= 0.002 * abs(b0)
     assert abs(arx.b1 - b1) <= 0.05 * abs(b0)
-    for got, true in ((result.f_s_pos_volts, 1.0), (result.f_s_neg_volts, 0.6),
-                      (result.f_c_pos_volts, 0.5), (result.f_c_neg_volts, 0.3)):
+    for got, true in (
+        (result.f_s_pos_volts, 1.0),
+        (result.f_s_neg_volts, 0.6),
+        (result.f_c_pos_volts, 0.5),
+        (result.f_c_neg_volts, 0.3),
+    ):
         assert abs(got - true) <= 0.05 * true
 
 
 def test_a_board_fault_stops_the_identification_with_the_valve_null(tmp_path: Path) -> None:
     """A pressure transducer failing mid-run: BoardFaultError, board disarmed and stopped."""
-    path = board_config(tmp_path, faults=[
-        {"after_syncs": 60, "fault": {"kind": "pressure", "channel": "a", "mode": "out_of_range"}}
-    ])
+    path = board_config(
+        tmp_path,
+        faults=[
+            {
+                "after_syncs": 60,
+                "fault": {"kind": "pressure", "channel": "a", "mode": "out_of_range"},
+            }
+        ],
+    )
     cfg = load_config(path)
     target = BoardTarget(cfg)
     target.open()
@@ -84,17 +99,25 @@ def test_a_board_fault_stops_the_identification_with_the_valve_null(tmp_path: Pa
     assert not target.driver.connected
 
 
-def test_cli_board_path_exit_status_on_a_fault(tmp_path: Path,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
-    path = board_config(tmp_path, faults=[
-        {"after_syncs": 40, "fault": {"kind": "pressure", "channel": "b", "mode": "out_of_range"}}
-    ])
+def test_cli_board_path_exit_status_on_a_fault(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = board_config(
+        tmp_path,
+        faults=[
+            {
+                "after_syncs": 40,
+                "fault": {"kind": "pressure", "channel": "b", "mode": "out_of_range"},
+            }
+        ],
+    )
     assert main(["identify", "--config", str(path)]) == 1
     assert "failed" in capsys.readouterr().err
 
 
 def test_a_board_of_another_protocol_version_is_refused_and_its_process_stopped(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     """A virtual board speaking protocol v1: open() raises TargetError naming the mismatch
     (which `hydrod identify` reports with exit 3, not a traceback), and the board process that
     open() started is stopped again."""

@@ -9,8 +9,9 @@ from hydrod.identify.experiments import prbs
 from hydrod.identify.fit import FitError, fit_arx_friction, fit_line, moving_rows
 
 
-def simulate_arx(a: float, b0: float, b1: float, fc_pos: float, fc_neg: float,
-                 w: list[float]) -> list[float]:
+def simulate_arx(
+    a: float, b0: float, b1: float, fc_pos: float, fc_neg: float, w: list[float]
+) -> list[float]:
     """The moving-regime model itself: D(k+1) = a D(k) + b0 m(k) + b1 m(k−1), m = w − f(D)."""
     y = [100.0, 100.0]
     d = 0.0
@@ -38,7 +39,7 @@ def test_recovers_the_model_and_coulomb_friction_exactly_from_moving_data() -> N
     a, b0, b1 = 0.9685, 0.2174, 0.0049
     w = legs_command(8, 40, 1.5, 0.4)
     y = simulate_arx(a, b0, b1, 0.5, 0.3, w)
-    fit = fit_arx_friction(y, w[:len(y) - 1], threshold_mm=0.011)
+    fit = fit_arx_friction(y, w[: len(y) - 1], threshold_mm=0.011)
     for d in (fit.pos, fit.neg):
         assert d.a == pytest.approx(a, abs=1e-9)
         assert d.b0 == pytest.approx(b0, abs=1e-9)
@@ -65,7 +66,7 @@ def test_a_record_without_motion_in_both_directions_is_refused() -> None:
     w = [1.5] * 100
     y = simulate_arx(0.9, 0.2, 0.01, 0.5, 0.3, w)
     with pytest.raises(FitError, match="retracting"):
-        fit_arx_friction(y, w[:len(y) - 1], threshold_mm=0.011)
+        fit_arx_friction(y, w[: len(y) - 1], threshold_mm=0.011)
 
 
 def test_length_mismatch_is_refused() -> None:

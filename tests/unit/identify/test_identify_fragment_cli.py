@@ -38,7 +38,11 @@ def test_fragment_has_the_nominal_model_and_friction_where_the_daemon_reads_them
     assert set(data) == {"controller"}
     assert set(data["controller"]["nominal"]) == {"a1", "a2", "b0", "b1"}
     assert set(data["controller"]["friction"]) == {
-        "f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts"}
+        "f_s_pos_volts",
+        "f_s_neg_volts",
+        "f_c_pos_volts",
+        "f_c_neg_volts",
+    }
     validate_fragment(data)
 
 
@@ -49,8 +53,7 @@ def test_fragment_merged_into_a_shipped_config_validates(fragment_yaml: str) -> 
     cfg = merged_config(base, data)
     build_control(cfg)  # what `hydrod run` builds its controller from
     assert cfg.controller.nominal.b0 == data["controller"]["nominal"]["b0"]
-    assert cfg.controller.friction.f_s_pos_volts == data["controller"]["friction"][
-        "f_s_pos_volts"]
+    assert cfg.controller.friction.f_s_pos_volts == data["controller"]["friction"]["f_s_pos_volts"]
     assert cfg.controller.mode == "both"  # the rest of the base config is kept
 
 
@@ -72,8 +75,18 @@ def test_cli_in_process_writes_a_fragment_hydrod_run_accepts(
 ) -> None:
     """`hydrod identify --config F --in-process --out X` -> exit 0 and a valid fragment."""
     out = tmp_path / "frag.yaml"
-    code = main(["identify", "--config", str(BASE), "--in-process", "--out", str(out),
-                 "--velocity-repeats", "2"])
+    code = main(
+        [
+            "identify",
+            "--config",
+            str(BASE),
+            "--in-process",
+            "--out",
+            str(out),
+            "--velocity-repeats",
+            "2",
+        ]
+    )
     assert code == 0
     frag = yaml.safe_load(out.read_text(encoding="utf-8"))
     # Layered on the config it came from (`hydrod run --config BASE --config X`), the
@@ -95,8 +108,9 @@ def test_cli_invalid_config_exits_2(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "period_s" in capsys.readouterr().err
 
 
-def test_cli_in_process_needs_a_sim_plant(tmp_path: Path,
-                                         capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_in_process_needs_a_sim_plant(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """A rig config has no plant to simulate: --in-process says so (exit 2)."""
     rig = tmp_path / "rig.yaml"
     rig.write_text("link: {kind: serial, port: /dev/null}\n", encoding="utf-8")

@@ -79,8 +79,7 @@ def test_a_viewer_that_does_not_read_never_blocks_the_tap(tmp_path: Path) -> Non
     tap.close()
 
 
-def test_the_tap_reconnects_to_a_restarted_viewer_and_advertises_again(
-        tmp_path: Path) -> None:
+def test_the_tap_reconnects_to_a_restarted_viewer_and_advertises_again(tmp_path: Path) -> None:
     path = tmp_path / "live.sock"
     clock = [0.0]
     tap = LiveTap(path, reconnect_s=1.0, clock=lambda: clock[0])
@@ -118,8 +117,11 @@ def test_live_config_defaults_and_checks() -> None:
 
 def _start_live(tmp_path: Path) -> tuple[subprocess.Popen[str], str, Path]:
     sock = tmp_path / "live.sock"
-    proc = subprocess.Popen([sys.executable, "-m", "hydrod", "live", "--socket", str(sock),
-                             "--port", "0"], stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hydrod", "live", "--socket", str(sock), "--port", "0"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stderr is not None
     line = proc.stderr.readline()
     assert "serving ws://" in line, line
@@ -130,8 +132,12 @@ def _start_live(tmp_path: Path) -> tuple[subprocess.Popen[str], str, Path]:
 def test_hydrod_live_refuses_a_second_server_on_the_same_socket(tmp_path: Path) -> None:
     proc, _, sock = _start_live(tmp_path)
     try:
-        res = subprocess.run([sys.executable, "-m", "hydrod", "live", "--socket", str(sock),
-                              "--port", "0"], capture_output=True, text=True, timeout=60)
+        res = subprocess.run(
+            [sys.executable, "-m", "hydrod", "live", "--socket", str(sock), "--port", "0"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert res.returncode == 3 and "another hydrod live is listening" in res.stderr
         assert "Traceback" not in res.stderr
     finally:
@@ -142,7 +148,8 @@ def test_hydrod_live_refuses_a_second_server_on_the_same_socket(tmp_path: Path) 
 
 needs_node = pytest.mark.skipif(
     shutil.which("node") is None or not (JS / "node_modules" / "@foxglove").is_dir(),
-    reason="needs node and `npm ci` in tests/js (.ci/run does both)")
+    reason="needs node and `npm ci` in tests/js (.ci/run does both)",
+)
 
 
 @needs_node
@@ -154,10 +161,18 @@ def test_a_foxglove_client_receives_the_samples_a_real_tap_feeds_live(tmp_path: 
     proc, url, sock = _start_live(tmp_path)
     client = None
     try:
-        client = subprocess.Popen(["node", str(JS / "live-client.mjs"), url, "/hydrod/sample",
-                                   "3"], stdout=subprocess.PIPE, text=True, cwd=JS)
-        logger = RunLogger(tmp_path / "runs", **tuple_logger(["cycle", "y_mm", "e_mm"]),
-                           metadata={}, live=LiveTap(sock))
+        client = subprocess.Popen(
+            ["node", str(JS / "live-client.mjs"), url, "/hydrod/sample", "3"],
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=JS,
+        )
+        logger = RunLogger(
+            tmp_path / "runs",
+            **tuple_logger(["cycle", "y_mm", "e_mm"]),
+            metadata={},
+            live=LiveTap(sock),
+        )
         assert client.stdout is not None
         assert client.stdout.readline().strip() == "subscribed"
         n = 100
@@ -189,13 +204,20 @@ def test_the_live_unit_has_its_own_sandbox_and_scores_at_most_1_5() -> None:
         pytest.skip("systemd-analyze is not installed (apt-get install systemd)")
     unit = REPO / "configs" / "hydrod-live.service"
     text = unit.read_text()
-    for line in ("DynamicUser=yes", "Group=hydrod", "RuntimeDirectory=hydrod-live",
-                 "RestrictAddressFamilies=AF_UNIX AF_INET AF_INET6", "IPAddressDeny=any",
-                 "IPAddressAllow=localhost", f"--socket {LiveConfig().socket}"):
+    for line in (
+        "DynamicUser=yes",
+        "Group=hydrod",
+        "RuntimeDirectory=hydrod-live",
+        "RestrictAddressFamilies=AF_UNIX AF_INET AF_INET6",
+        "IPAddressDeny=any",
+        "IPAddressAllow=localhost",
+        f"--socket {LiveConfig().socket}",
+    ):
         assert line in text, line
     daemon_unit = (REPO / "configs" / "hydrod.service").read_text()
     assert "RestrictAddressFamilies=AF_CAN AF_UNIX\n" in daemon_unit
-    proc = subprocess.run([tool, "security", "--offline=true", str(unit)],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [tool, "security", "--offline=true", str(unit)], capture_output=True, text=True, timeout=60
+    )
     line = next(ln for ln in proc.stdout.splitlines() if "Overall exposure level" in ln)
     assert float(line.split(":", 1)[1].split()[0]) <= 1.5, line

@@ -57,8 +57,7 @@ class Writer:
 
     # writer
     def _next_wake(self) -> int:
-        return self.wake_at if self.signalled_at is None else min(self.wake_at,
-                                                                  self.signalled_at)
+        return self.wake_at if self.signalled_at is None else min(self.wake_at, self.signalled_at)
 
     def _wake(self) -> None:
         self.t = max(self.t, self._next_wake())
@@ -97,8 +96,9 @@ class Writer:
 
     def max_wait_ns(self) -> int:
         """The longest any record waited from enqueue to the end of its chunk's write."""
-        return max(at - t for chunk, at in zip(self.chunks, self.written_at, strict=True)
-                   for t in chunk)
+        return max(
+            at - t for chunk, at in zip(self.chunks, self.written_at, strict=True) for t in chunk
+        )
 
 
 def samples(period_ns: int, n: int, start: int = 0) -> list[tuple[int, str]]:
@@ -127,8 +127,9 @@ def test_at_1_khz_the_timer_writes_a_margin_before_the_interval_is_up() -> None:
     w.run(samples(MS, 5000), until_ns=5_000 * MS + 1)
     assert [len(c) for c in w.chunks] == [949] * 5
     assert w.flushes == ["timer"] * 5 and w.wakeups <= 2 * 5
-    assert all(at - w.write_ns == c[0] + 948 * MS
-               for c, at in zip(w.chunks, w.written_at, strict=True))
+    assert all(
+        at - w.write_ns == c[0] + 948 * MS for c, at in zip(w.chunks, w.written_at, strict=True)
+    )
     assert w.max_wait_ns() <= 950 * MS
 
 
@@ -185,8 +186,7 @@ def test_with_a_live_tap_records_are_forwarded_within_the_live_period(period_ms:
     w = Writer(950 * MS, live_ns=50 * MS)
     n = 3000 // period_ms
     w.run(samples(period_ms * MS, n), until_ns=3_000 * MS + 1)
-    delays = [w.forwarded_at[t] - t for t, _ in samples(period_ms * MS, n)
-              if t in w.forwarded_at]
+    delays = [w.forwarded_at[t] - t for t, _ in samples(period_ms * MS, n) if t in w.forwarded_at]
     assert len(delays) >= n - 50 // period_ms  # the last 50 ms wait for the next tick
     assert max(delays) <= 50 * MS
     assert w.max_wait_ns() <= 950 * MS

@@ -27,8 +27,11 @@ def test_the_layout_plots_logged_fields_and_shows_the_log_panel() -> None:
     doc = json.loads(LAYOUT.read_text(encoding="utf-8"))
     panels = doc["configById"]
     assert sorted(_leaves(doc["layout"])) == sorted(panels)
-    fields = set(sample_layout(build_control(
-        load_config(REPO / "configs" / "sim-table1-15kg.yaml")).controller).names)
+    fields = set(
+        sample_layout(
+            build_control(load_config(REPO / "configs" / "sim-table1-15kg.yaml")).controller
+        ).names
+    )
     plotted = set()
     for pid, cfg in panels.items():
         if pid.startswith("Plot!"):
@@ -38,8 +41,20 @@ def test_the_layout_plots_logged_fields_and_shows_the_log_panel() -> None:
                 assert topic == SAMPLE_TOPIC and field in fields, path
                 plotted.add(field)
     # The paper's views: x, r and y; e; w and its parts; the friction estimates; pressures.
-    assert {"r_mm", "x_mm", "y_mm", "e_mm", "w_volts", "u_volts", "sigma_volts",
-            "f_s_pos_volts", "f_s_neg_volts", "f_c_pos_volts", "f_c_neg_volts",
-            "p_a_bar", "p_b_bar"} <= plotted
+    assert {
+        "r_mm",
+        "x_mm",
+        "y_mm",
+        "e_mm",
+        "w_volts",
+        "u_volts",
+        "sigma_volts",
+        "f_s_pos_volts",
+        "f_s_neg_volts",
+        "f_c_pos_volts",
+        "f_c_neg_volts",
+        "p_a_bar",
+        "p_b_bar",
+    } <= plotted
     logs = [cfg for pid, cfg in panels.items() if pid.startswith("RosOut!")]  # the Log panel
     assert len(logs) == 1 and logs[0]["topicToRender"] == LOG_TOPIC

@@ -39,7 +39,8 @@ T0_NS = 1_765_000_000_000_000_000
 
 needs_node = pytest.mark.skipif(
     shutil.which("node") is None or not (JS / "node_modules" / "@mcap" / "core").is_dir(),
-    reason="needs node and `npm ci` in tests/js (.ci/run does both)")
+    reason="needs node and `npm ci` in tests/js (.ci/run does both)",
+)
 
 
 def _daemon_log(directory: Path, **changes: Any) -> list[Path]:
@@ -47,12 +48,17 @@ def _daemon_log(directory: Path, **changes: Any) -> list[Path]:
     faults = changes.pop("faults", [])
     data["link"]["board"] = {**data["link"]["board"], "timing": "lockstep", "faults": faults}
     data.update(time_scale=2.0, duration_s=4.0)  # 2 s of wall time: timing records too
-    data["logging"] = {**data.get("logging", {}), "directory": str(directory),
-                       "status_line": False, "flush_interval_s": 0.05,
-                       **changes.pop("logging", {})}
+    data["logging"] = {
+        **data.get("logging", {}),
+        "directory": str(directory),
+        "status_line": False,
+        "flush_interval_s": 0.05,
+        **changes.pop("logging", {}),
+    }
     data.update(changes)
-    outcome = run_daemon(parse_config(data, "readers spec"), source="readers spec",
-                         configure_logs=False)
+    outcome = run_daemon(
+        parse_config(data, "readers spec"), source="readers spec", configure_logs=False
+    )
     assert outcome.log_paths
     return outcome.log_paths
 
@@ -62,41 +68,80 @@ def legacy_log(path: Path, *, message_indexes: bool = False) -> Path:
     missing value), an event schema of nullable unions, a timing schema without properties,
     no foxglove.Log channel, and (by default) chunk indexes without message indexes."""
     fields = ["cycle", "y_mm", "e_mm", "missed"]
-    sample_schema = {"title": "hydrod.Sample", "type": "object",
-                     "properties": {f: {"type": ["number", "null"]} for f in fields},
-                     "required": fields, "additionalProperties": False}
-    event_schema = {"title": "hydrod.Event", "type": "object", "properties": {
-        "kind": {"type": "string"}, "code": {"type": ["string", "integer", "null"]},
-        "cycle": {"type": ["integer", "null"]}}, "required": ["kind"]}
-    timing_schema = {"title": "hydrod.Timing", "type": "object",
-                     "additionalProperties": {"type": ["number", "null"]}}
+    sample_schema = {
+        "title": "hydrod.Sample",
+        "type": "object",
+        "properties": {f: {"type": ["number", "null"]} for f in fields},
+        "required": fields,
+        "additionalProperties": False,
+    }
+    event_schema = {
+        "title": "hydrod.Event",
+        "type": "object",
+        "properties": {
+            "kind": {"type": "string"},
+            "code": {"type": ["string", "integer", "null"]},
+            "cycle": {"type": ["integer", "null"]},
+        },
+        "required": ["kind"],
+    }
+    timing_schema = {
+        "title": "hydrod.Timing",
+        "type": "object",
+        "additionalProperties": {"type": ["number", "null"]},
+    }
     index = IndexType.ALL if message_indexes else IndexType.ALL & ~IndexType.MESSAGE
     with open(path, "xb") as f:
         w = Writer(f, chunk_size=512, compression=CompressionType.ZSTD, index_types=index)
         w.start(profile="", library="hydrod/0.1.0")
         ids = {}
-        for topic, name, schema in (("/hydrod/sample", "hydrod.Sample", sample_schema),
-                                    ("/hydrod/event", "hydrod.Event", event_schema),
-                                    ("/hydrod/timing", "hydrod.Timing", timing_schema)):
-            sid = w.register_schema(name=name, encoding="jsonschema",
-                                    data=json.dumps(schema).encode())
-            ids[topic] = w.register_channel(topic=topic, message_encoding="json",
-                                            schema_id=sid)
+        for topic, name, schema in (
+            ("/hydrod/sample", "hydrod.Sample", sample_schema),
+            ("/hydrod/event", "hydrod.Event", event_schema),
+            ("/hydrod/timing", "hydrod.Timing", timing_schema),
+        ):
+            sid = w.register_schema(
+                name=name, encoding="jsonschema", data=json.dumps(schema).encode()
+            )
+            ids[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         w.add_metadata("config", {"json": json.dumps({"period_s": 0.1})})
         for k in range(30):
             missed = k == 12
-            sample = {"cycle": k, "y_mm": None if missed else 0.5 * k,
-                      "e_mm": None if missed else math.sin(k), "missed": int(missed)}
-            w.add_message(channel_id=ids["/hydrod/sample"], log_time=T0_NS + k * 10**8,
-                          data=json.dumps(sample).encode(), publish_time=T0_NS + k * 10**8,
-                          sequence=k)
-        w.add_message(channel_id=ids["/hydrod/event"], log_time=T0_NS + 13 * 10**8,
-                      data=json.dumps({"kind": "fault", "code": 2, "reason": "MISSED_SAMPLES",
-                                       "cycle": 13, "detail": None}).encode(),
-                      publish_time=T0_NS + 13 * 10**8, sequence=0)
-        w.add_message(channel_id=ids["/hydrod/timing"], log_time=T0_NS + 10**9,
-                      data=b'{"lateness_p99_us": 3.5, "compute_p99_us": null}',
-                      publish_time=T0_NS + 10**9, sequence=0)
+            sample = {
+                "cycle": k,
+                "y_mm": None if missed else 0.5 * k,
+                "e_mm": None if missed else math.sin(k),
+                "missed": int(missed),
+            }
+            w.add_message(
+                channel_id=ids["/hydrod/sample"],
+                log_time=T0_NS + k * 10**8,
+                data=json.dumps(sample).encode(),
+                publish_time=T0_NS + k * 10**8,
+                sequence=k,
+            )
+        w.add_message(
+            channel_id=ids["/hydrod/event"],
+            log_time=T0_NS + 13 * 10**8,
+            data=json.dumps(
+                {
+                    "kind": "fault",
+                    "code": 2,
+                    "reason": "MISSED_SAMPLES",
+                    "cycle": 13,
+                    "detail": None,
+                }
+            ).encode(),
+            publish_time=T0_NS + 13 * 10**8,
+            sequence=0,
+        )
+        w.add_message(
+            channel_id=ids["/hydrod/timing"],
+            log_time=T0_NS + 10**9,
+            data=b'{"lateness_p99_us": 3.5, "compute_p99_us": null}',
+            publish_time=T0_NS + 10**9,
+            sequence=0,
+        )
         w.finish()  # type: ignore[no-untyped-call]
     return path
 
@@ -108,12 +153,15 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
-    rotated = _daemon_log(out / "rotated", logging={"rotate_bytes": 16384},
-                          faults=[{"after_syncs": 8, "fault": {"kind": "drop_replies",
-                                                               "count": 1}}])
+    rotated = _daemon_log(
+        out / "rotated",
+        logging={"rotate_bytes": 16384},
+        faults=[{"after_syncs": 8, "fault": {"kind": "drop_replies", "count": 1}}],
+    )
     assert len(rotated) >= 2
-    _daemon_log(out / "fault", faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies",
-                                                                     "count": 4}}])
+    _daemon_log(
+        out / "fault", faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies", "count": 4}}]
+    )
     scratch = tmp_path_factory.mktemp("scratch")
     cut = scratch / "crashed.mcap"
     data = rotated[0].read_bytes()
@@ -167,8 +215,14 @@ def test_the_oldest_mcap_pyproject_allows_reads_every_message(logs: Path) -> Non
     floor = re.search(r'"mcap>=([0-9.]+)"', pyproject)
     assert floor is not None
     env = {**os.environ, "PYTHONPATH": floor_path}
-    proc = subprocess.run([sys.executable, "-c", _FLOOR_CHILD, *map(str, _files(logs))],
-                          capture_output=True, text=True, env=env, cwd=floor_path, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", _FLOOR_CHILD, *map(str, _files(logs))],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=floor_path,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     res = json.loads(proc.stdout)
     assert res["mcap"] == floor.group(1)
@@ -187,8 +241,13 @@ def test_every_schema_parses_and_every_message_validates(logs: Path) -> None:
             for _, channel, message in reader.iter_messages():
                 v = validators.get(channel.id)
                 if v is None:
-                    schema = json.loads(reader.get_summary().schemas[  # type: ignore[union-attr]
-                        channel.schema_id].data)
+                    schema = json.loads(
+                        reader.get_summary()
+                        .schemas[  # type: ignore[union-attr]
+                            channel.schema_id
+                        ]
+                        .data
+                    )
                     assert foxglove_schema_problems(schema) == [], (path, channel.topic)
                     Draft202012Validator.check_schema(schema)
                     v = validators[channel.id] = Draft202012Validator(schema)
@@ -202,8 +261,7 @@ def test_every_schema_parses_and_every_message_validates(logs: Path) -> None:
     assert read_run(sorted((logs / "rotated").glob("*.mcap"))).timing  # the daemon's own
 
 
-def test_an_old_log_is_read_and_recover_rewrites_it_in_the_current_form(
-        tmp_path: Path) -> None:
+def test_an_old_log_is_read_and_recover_rewrites_it_in_the_current_form(tmp_path: Path) -> None:
     old = legacy_log(tmp_path / "old.mcap")
     before = read_run(old)
     assert math.isnan(before.samples["y_mm"][12]) and before.events[0]["detail"] is None
@@ -212,13 +270,19 @@ def test_an_old_log_is_read_and_recover_rewrites_it_in_the_current_form(
     after = read_run(tmp_path / "new.mcap")
     for name in before.sample_fields:
         assert after.samples[name].tolist() == pytest.approx(
-            before.samples[name].tolist(), nan_ok=True), name
+            before.samples[name].tolist(), nan_ok=True
+        ), name
     assert after.logs[0]["level"] == 4 and "MISSED_SAMPLES (code 2)" in after.logs[0]["message"]
 
 
 def _check(*args: str) -> tuple[int, dict[str, Any]]:
-    proc = subprocess.run(["node", str(JS / "check-mcap.mjs"), *args, "--json"],
-                          capture_output=True, text=True, cwd=JS, timeout=300)
+    proc = subprocess.run(
+        ["node", str(JS / "check-mcap.mjs"), *args, "--json"],
+        capture_output=True,
+        text=True,
+        cwd=JS,
+        timeout=300,
+    )
     assert proc.returncode in (0, 1), proc.stderr
     return proc.returncode, json.loads(proc.stdout)
 

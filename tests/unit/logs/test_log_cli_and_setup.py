@@ -20,8 +20,9 @@ T0_NS = 1_765_000_000_000_000_000
 
 
 def _truncated_log(tmp_path: Path, n: int = 120) -> Path:
-    logger = RunLogger(tmp_path / "logs", **tuple_logger(["cycle", "y_mm"]), metadata={},
-                       chunk_bytes=512)
+    logger = RunLogger(
+        tmp_path / "logs", **tuple_logger(["cycle", "y_mm"]), metadata={}, chunk_bytes=512
+    )
     for k in range(n):
         logger.log_sample(T0_NS + k * 100_000_000, [k, 0.01 * k])
     logger.close()
@@ -31,8 +32,9 @@ def _truncated_log(tmp_path: Path, n: int = 120) -> Path:
     return cut
 
 
-def test_log_recover_writes_a_complete_file(tmp_path: Path,
-                                            capsys: pytest.CaptureFixture[str]) -> None:
+def test_log_recover_writes_a_complete_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`hydrod log recover FILE` writes FILE.recovered.mcap, readable by make_reader."""
     cut = _truncated_log(tmp_path)
     assert main(["log", "recover", str(cut)]) == 0
@@ -46,8 +48,9 @@ def test_log_recover_writes_a_complete_file(tmp_path: Path,
     assert "already exists" in capsys.readouterr().err
 
 
-def test_log_info_json_reports_truncation_and_counts(tmp_path: Path,
-                                                     capsys: pytest.CaptureFixture[str]) -> None:
+def test_log_info_json_reports_truncation_and_counts(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`hydrod log info --json` names the truncated file and counts what was read."""
     cut = _truncated_log(tmp_path)
     assert main(["log", "info", str(cut), "--json"]) == 0

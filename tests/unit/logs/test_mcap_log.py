@@ -39,8 +39,14 @@ PERIOD_NS = 100_000_000  # 10 Hz
 
 
 def _row(k: int) -> list[float | int]:
-    return [k, 5_000_000_000_000_000 + k * PERIOD_NS, 0.005 * k, math.sin(k) / 3, -1.25e-3 * k,
-            k % 2 == 0]
+    return [
+        k,
+        5_000_000_000_000_000 + k * PERIOD_NS,
+        0.005 * k,
+        math.sin(k) / 3,
+        -1.25e-3 * k,
+        k % 2 == 0,
+    ]
 
 
 def _write_run(directory: Path, n: int, **kwargs: object) -> RunLogger:
@@ -54,8 +60,9 @@ def _write_run(directory: Path, n: int, **kwargs: object) -> RunLogger:
         logger.log_sample(T0_NS + k * PERIOD_NS, _row(k))
         if k % 10 == 0:
             logger.log_timing(T0_NS + k * PERIOD_NS, {"lateness_p99_us": 12.5 + k, "missed": 0})
-    logger.log_event(T0_NS + n * PERIOD_NS, {"kind": "stop", "reason": "duration reached",
-                                             "cycle": n})
+    logger.log_event(
+        T0_NS + n * PERIOD_NS, {"kind": "stop", "reason": "duration reached", "cycle": n}
+    )
     logger.close()
     return logger
 
@@ -171,7 +178,7 @@ def test_rotation_by_size_keeps_files_near_the_limit(tmp_path: Path) -> None:
 def _summary_start(path: Path) -> int:
     """Where a complete file's summary section starts (its footer says)."""
     data = path.read_bytes()
-    footer = data[-8 - 29:-8]  # opcode, length, summary start, summary offset start, crc
+    footer = data[-8 - 29 : -8]  # opcode, length, summary start, summary offset start, crc
     assert footer[0] == 0x02
     return int.from_bytes(footer[9:17], "little")
 
@@ -188,8 +195,10 @@ def _chunk_ends(path: Path) -> list[tuple[int, int]]:
         assert summary is not None
         times = [m.log_time for _, ch, m in reader.iter_messages() if ch.topic == SAMPLE_TOPIC]
         return [
-            (ci.chunk_start_offset + ci.chunk_length,
-             sum(1 for t in times if t <= ci.message_end_time))
+            (
+                ci.chunk_start_offset + ci.chunk_length,
+                sum(1 for t in times if t <= ci.message_end_time),
+            )
             for ci in summary.chunk_indexes
         ]
 
@@ -233,15 +242,20 @@ while True:
 
 
 @pytest.mark.parametrize(
-    "flush_interval_s", [0.5, LoggingConfig.model_fields["flush_interval_s"].default],
-    ids=["0.5s", "daemon-default"])
+    "flush_interval_s",
+    [0.5, LoggingConfig.model_fields["flush_interval_s"].default],
+    ids=["0.5s", "daemon-default"],
+)
 def test_kill_9_of_a_process_logging_at_10_hz_loses_at_most_one_second(
     tmp_path: Path, flush_interval_s: float
 ) -> None:
     """A real kill -9 after ~3 s: the file reads back, missing at most the last second
     (with the daemon's default flush interval too)."""
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(tmp_path), str(flush_interval_s)],
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _CHILD, str(tmp_path), str(flush_interval_s)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout is not None
     last_logged_ns = 0
     for line in proc.stdout:
@@ -285,8 +299,7 @@ def test_recover_writes_a_complete_file_that_make_reader_reads(tmp_path: Path) -
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         assert summary.statistics.message_count == res.messages
-        assert {m.name for m in reader.iter_metadata()} == {"config", "versions",
-                                                             "recovered_from"}
+        assert {m.name for m in reader.iter_metadata()} == {"config", "versions", "recovered_from"}
     again = read_run(out)
     assert not again.truncated
     assert again.samples["e_mm"].tolist() == truncated.samples["e_mm"].tolist()
@@ -340,7 +353,8 @@ def test_logger_rejects_bad_arguments_with_clear_errors(tmp_path: Path) -> None:
 
 
 def test_a_record_the_encoder_refuses_is_lost_counted_and_the_rest_is_written(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     """log_sample never encodes (the loop only enqueues): a bad record (here a value tuple of
     the wrong length) fails in the writer, is counted as lost and named in ``failure``; the
     records after it are still written."""
@@ -398,10 +412,12 @@ class FillingFile(io.RawIOBase):
         super().close()
 
 
-@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EFBIG, errno.EIO],
-                         ids=["ENOSPC", "EFBIG", "EIO"])
+@pytest.mark.parametrize(
+    "code", [errno.ENOSPC, errno.EFBIG, errno.EIO], ids=["ENOSPC", "EFBIG", "EIO"]
+)
 def test_a_disk_that_fills_up_is_seen_at_once_and_every_lost_record_is_counted(
-        tmp_path: Path, code: int) -> None:
+    tmp_path: Path, code: int
+) -> None:
     """A writer failure never reaches the loop: log calls go on returning, ``failure`` names
     the file and the error as soon as the writer saw it (the loop polls it), ``lost`` counts
     every record that is not in the file, and close() does not raise."""
@@ -412,8 +428,9 @@ def test_a_disk_that_fills_up_is_seen_at_once_and_every_lost_record_is_counted(
         opened.append(f)
         return cast(IO[bytes], f)
 
-    logger = RunLogger(tmp_path, **tuple_logger(["cycle", "x"]), metadata={},
-                       flush_interval_s=0.01, opener=opener)
+    logger = RunLogger(
+        tmp_path, **tuple_logger(["cycle", "x"]), metadata={}, flush_interval_s=0.01, opener=opener
+    )
     sent = 0
     deadline = time.monotonic() + 30.0  # liveness bound, not a timing assertion
     while logger.failure is None and time.monotonic() < deadline:
@@ -464,12 +481,17 @@ def test_fields_given_decimals_are_logged_rounded_and_the_schema_says_so(tmp_pat
     logged = [float(v) for i, v in enumerate(e) if i != 7]
     raw = [float(r[3]) for i, r in enumerate(rows) if i != 7]
     assert logged == [round_to_decimals(x, 4) for x in raw]
-    assert all(abs(v - x) <= 0.5e-4 and len(repr(v).split(".")[1]) <= 4
-               for v, x in zip(logged, raw, strict=True))
+    assert all(
+        abs(v - x) <= 0.5e-4 and len(repr(v).split(".")[1]) <= 4
+        for v, x in zip(logged, raw, strict=True)
+    )
     assert run.samples["y_mm"].tolist() == [r[2] for r in rows]  # not rounded: exact
     with open(logger.paths[0], "rb") as f:
-        schema = next(json.loads(s.data) for s in make_reader(f).get_summary().schemas.values()
-                      if s.name == SAMPLE_SCHEMA_NAME)
+        schema = next(
+            json.loads(s.data)
+            for s in make_reader(f).get_summary().schemas.values()
+            if s.name == SAMPLE_SCHEMA_NAME
+        )
     assert schema_decimals(schema) == {"e_mm": 4}
     assert schema["properties"]["e_mm"]["description"] == "logged rounded to 4 decimals"
 
@@ -484,7 +506,7 @@ def test_round_to_decimals_is_short_and_passes_non_finite_values() -> None:
         x = rng.uniform(-1e3, 1e3)
         for d in (1, 4, 9):
             v = round_to_decimals(x, d)
-            assert abs(v - x) <= 0.5 * 10.0 ** -d * (1 + 1e-6)
+            assert abs(v - x) <= 0.5 * 10.0**-d * (1 + 1e-6)
             assert v == round(v, d)  # already on the grid: its decimal repr has <= d places
     assert math.isnan(round_to_decimals(math.nan, 4))
     assert round_to_decimals(math.inf, 4) == math.inf

@@ -15,8 +15,9 @@ def rosenbrock(x: Sequence[float]) -> float:
 
 
 def test_finds_the_rosenbrock_minimum() -> None:
-    result = nelder_mead(rosenbrock, [-1.2, 1.0], step=0.5, max_evaluations=2000, x_tol=1e-8,
-                         f_tol=1e-14)
+    result = nelder_mead(
+        rosenbrock, [-1.2, 1.0], step=0.5, max_evaluations=2000, x_tol=1e-8, f_tol=1e-14
+    )
     assert result.converged
     assert result.x == pytest.approx((1.0, 1.0), abs=1e-4)
 

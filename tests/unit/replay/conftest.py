@@ -23,9 +23,23 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     config = tmp / "paper.yaml"
     config.write_text(yaml.safe_dump(data), encoding="utf-8")
     proc = subprocess.run(
-        [sys.executable, "-m", "hydrod", "run", "--config", str(config), "--duration", "5",
-         "--log-dir", str(tmp / "runs")],
-        capture_output=True, text=True, timeout=120, check=False)
+        [
+            sys.executable,
+            "-m",
+            "hydrod",
+            "run",
+            "--config",
+            str(config),
+            "--duration",
+            "5",
+            "--log-dir",
+            str(tmp / "runs"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     paths = sorted((tmp / "runs").glob("*.mcap"))
     assert len(paths) == 1
@@ -36,12 +50,15 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 def rotated_run(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     """4 s with isolated missed samples (one, then two in a row), the log rotated every ~8 kB."""
     tmp = tmp_path_factory.mktemp("rotated")
-    cfg = fast_sim_config(tmp / "runs", duration_s=4.0,
-                          logging={"rotate_bytes": 8192, "flush_interval_s": 0.1},
-                          faults=[{"after_syncs": 8, "fault": {"kind": "drop_replies",
-                                                               "count": 1}},
-                                  {"after_syncs": 16, "fault": {"kind": "drop_replies",
-                                                                "count": 2}}])
+    cfg = fast_sim_config(
+        tmp / "runs",
+        duration_s=4.0,
+        logging={"rotate_bytes": 8192, "flush_interval_s": 0.1},
+        faults=[
+            {"after_syncs": 8, "fault": {"kind": "drop_replies", "count": 1}},
+            {"after_syncs": 16, "fault": {"kind": "drop_replies", "count": 2}},
+        ],
+    )
     code, paths = daemon_run(cfg)
     assert code == 0 and len(paths) >= 3
     return paths
@@ -51,7 +68,10 @@ def rotated_run(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 def held_run(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     """hold policy: 4 missed samples fault (budget 3), held 8 cycles, then a reset re-arms."""
     tmp = tmp_path_factory.mktemp("held")
-    cfg = fast_sim_config(tmp / "runs", duration_s=3.0, safety={"fault_policy": "hold"},
-                          faults=[{"after_syncs": 10,
-                                   "fault": {"kind": "drop_replies", "count": 4}}])
+    cfg = fast_sim_config(
+        tmp / "runs",
+        duration_s=3.0,
+        safety={"fault_policy": "hold"},
+        faults=[{"after_syncs": 10, "fault": {"kind": "drop_replies", "count": 4}}],
+    )
     return held_and_reset_run(cfg)

@@ -29,15 +29,20 @@ REPO = Path(__file__).resolve().parents[3]
 PAPER_CONFIG = REPO / "configs" / "sim-table1-15kg.yaml"
 
 
-def fast_sim_config(log_dir: Path, *, time_scale: float = 5.0, duration_s: float = 4.0,
-                    faults: Sequence[dict[str, Any]] = (), **top: Any) -> HydrodConfig:
+def fast_sim_config(
+    log_dir: Path,
+    *,
+    time_scale: float = 5.0,
+    duration_s: float = 4.0,
+    faults: Sequence[dict[str, Any]] = (),
+    **top: Any,
+) -> HydrodConfig:
     """configs/sim-table1-15kg.yaml (the paper's experiment), on a lockstep board sped up."""
     data = yaml.safe_load(PAPER_CONFIG.read_text(encoding="utf-8"))
     board = {**data["link"]["board"], "timing": "lockstep", "faults": list(faults)}
     data["link"] = {**data["link"], "board": board}
     data.update(time_scale=time_scale, duration_s=duration_s)
-    data["logging"] = {**data.get("logging", {}), "directory": str(log_dir),
-                       "status_line": False}
+    data["logging"] = {**data.get("logging", {}), "directory": str(log_dir), "status_line": False}
     for key, value in top.items():
         if isinstance(value, dict) and isinstance(data.get(key), dict):
             data[key] = {**data[key], **value}
@@ -98,13 +103,24 @@ def held_and_reset_run(cfg: HydrodConfig) -> list[Path]:
         built = build_control(cfg)
         # The daemon's metadata record (hydrod.daemon): the resolved config as JSON.
         logger = open_run_logger(
-            cfg, built.controller,
-            {"config": {"json": json.dumps(cfg.model_dump(mode="json")),
-                        "source": "replay spec"},
-             "run": {"log_format": str(LOG_FORMAT)}})
+            cfg,
+            built.controller,
+            {
+                "config": {
+                    "json": json.dumps(cfg.model_dump(mode="json")),
+                    "source": "replay spec",
+                },
+                "run": {"log_format": str(LOG_FORMAT)},
+            },
+        )
         sink = _ResetWhenHeld(logger, after_cycles=8)
-        loop = ControlLoop(cfg, driver, CycleCore(cfg, built.controller, built.reference),
-                           sink, structlog.get_logger("replay-spec"))
+        loop = ControlLoop(
+            cfg,
+            driver,
+            CycleCore(cfg, built.controller, built.reference),
+            sink,
+            structlog.get_logger("replay-spec"),
+        )
         sink.loop = loop
         driver.arm()
         loop.event("armed")
@@ -122,12 +138,16 @@ def held_and_reset_run(cfg: HydrodConfig) -> list[Path]:
 SampleEdit = Callable[[dict[str, Any]], dict[str, Any] | None]
 
 
-def rewrite(src: Sequence[Path], dst: Path, *,
-            sample: SampleEdit | None = None,
-            event: Callable[[dict[str, Any]], dict[str, Any] | None] | None = None,
-            metadata: Callable[[str, dict[str, str]], dict[str, str] | None] | None = None,
-            schema: Callable[[str, bytes], bytes] | None = None,
-            chunk_size: int = 64 * 1024) -> Path:
+def rewrite(
+    src: Sequence[Path],
+    dst: Path,
+    *,
+    sample: SampleEdit | None = None,
+    event: Callable[[dict[str, Any]], dict[str, Any] | None] | None = None,
+    metadata: Callable[[str, dict[str, str]], dict[str, str] | None] | None = None,
+    schema: Callable[[str, bytes], bytes] | None = None,
+    chunk_size: int = 64 * 1024,
+) -> Path:
     """Copy a log (all its files, in order) into one MCAP file, message by message, in the
     original order; the callbacks may change a sample, event or metadata record (return the
     new one) or drop it (return None); `schema(name, data)` may change a schema's text."""
@@ -146,14 +166,18 @@ def rewrite(src: Sequence[Path], dst: Path, *,
                     started = True
                 elif isinstance(rec, Schema) and index == 0:
                     schema_ids[rec.id] = writer.register_schema(
-                        name=rec.name, encoding=rec.encoding,
-                        data=rec.data if schema is None else schema(rec.name, rec.data))
+                        name=rec.name,
+                        encoding=rec.encoding,
+                        data=rec.data if schema is None else schema(rec.name, rec.data),
+                    )
                 elif isinstance(rec, Channel):
                     topics[rec.id] = rec.topic
                     if (index, rec.topic) not in channel_ids and index == 0:
                         channel_ids[(0, rec.topic)] = writer.register_channel(
-                            topic=rec.topic, message_encoding=rec.message_encoding,
-                            schema_id=schema_ids.get(rec.schema_id, 0))
+                            topic=rec.topic,
+                            message_encoding=rec.message_encoding,
+                            schema_id=schema_ids.get(rec.schema_id, 0),
+                        )
                 elif isinstance(rec, Metadata) and rec.name not in seen_meta:
                     seen_meta.add(rec.name)
                     values = dict(rec.metadata)
@@ -163,26 +187,35 @@ def rewrite(src: Sequence[Path], dst: Path, *,
                 elif isinstance(rec, Message):
                     topic = topics[rec.channel_id]
                     data = rec.data
-                    edit = sample if topic == SAMPLE_TOPIC else (
-                        event if topic == EVENT_TOPIC else None)
+                    edit = (
+                        sample
+                        if topic == SAMPLE_TOPIC
+                        else (event if topic == EVENT_TOPIC else None)
+                    )
                     if edit is not None:
                         new_obj = edit(json.loads(data))
                         if new_obj is None:
                             continue
                         data = json.dumps(new_obj, allow_nan=False).encode()
-                    writer.add_message(channel_id=channel_ids[(0, topic)],
-                                       log_time=rec.log_time, data=data,
-                                       publish_time=rec.publish_time, sequence=rec.sequence)
+                    writer.add_message(
+                        channel_id=channel_ids[(0, topic)],
+                        log_time=rec.log_time,
+                        data=data,
+                        publish_time=rec.publish_time,
+                        sequence=rec.sequence,
+                    )
         writer.finish()  # type: ignore[no-untyped-call]
     return dst
 
 
 def at_cycle(cycle: int, change: Callable[[dict[str, Any]], None]) -> SampleEdit:
     """A sample edit that applies `change` to the sample of `cycle` only."""
+
     def edit(s: dict[str, Any]) -> dict[str, Any]:
         if s["cycle"] == cycle:
             change(s)
         return s
+
     return edit
 
 

@@ -24,24 +24,37 @@ def bits(x: float) -> int:
 def test_every_finite_float_round_trips_bit_for_bit() -> None:
     """50k random bit patterns (all exponents, subnormals included) plus the edge cases."""
     rng = random.Random(20261213)
-    values = [0.0, -0.0, 5e-324, -5e-324, 2.2250738585072014e-308, 1.7976931348623157e308,
-              0.1 + 0.2, 1 / 3, math.pi, math.nextafter(1.0, 2.0), 2.0**53 + 2]
+    values = [
+        0.0,
+        -0.0,
+        5e-324,
+        -5e-324,
+        2.2250738585072014e-308,
+        1.7976931348623157e308,
+        0.1 + 0.2,
+        1 / 3,
+        math.pi,
+        math.nextafter(1.0, 2.0),
+        2.0**53 + 2,
+    ]
     while len(values) < 50_000:
         x = struct.unpack("<d", struct.pack("<Q", rng.getrandbits(64)))[0]
         if math.isfinite(x):
             values.append(x)
     names = [f"v{i}" for i in range(len(values))]
     decoded = orjson.loads(encode_sample(names, values))
-    bad = [(v, decoded[n]) for n, v in zip(names, values, strict=True)
-           if bits(float(decoded[n])) != bits(v)]
+    bad = [
+        (v, decoded[n])
+        for n, v in zip(names, values, strict=True)
+        if bits(float(decoded[n])) != bits(v)
+    ]
     assert not bad, bad[:5]
 
 
 def test_non_finite_values_are_left_out() -> None:
     """What the replay has to allow for: NaN and ±inf are all absent (indistinguishable; the
     readers give null/NaN back, as for an older log's null)."""
-    out = orjson.loads(encode_sample(["a", "b", "c", "d"],
-                                     [math.nan, math.inf, -math.inf, 1.0]))
+    out = orjson.loads(encode_sample(["a", "b", "c", "d"], [math.nan, math.inf, -math.inf, 1.0]))
     assert out == {"d": 1.0}
 
 

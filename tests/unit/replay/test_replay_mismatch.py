@@ -24,6 +24,7 @@ def run(paper_run: list[Path]) -> list[Path]:
 def ulp_up(name: str) -> Any:
     def change(s: dict[str, Any]) -> None:
         s[name] = math.nextafter(s[name], math.inf)
+
     return change
 
 
@@ -39,7 +40,8 @@ def test_the_unaltered_copy_still_matches(run: list[Path], tmp_path: Path) -> No
 
 
 def test_one_ulp_in_w_volts_names_that_cycle_and_quantity(
-        run: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     original: dict[str, Any] = {}
 
     def change(s: dict[str, Any]) -> None:
@@ -59,8 +61,9 @@ def test_one_ulp_in_w_volts_names_that_cycle_and_quantity(
     assert res.mismatch.replayed == w  # the replay reproduces the original, unaltered value
 
 
-def test_an_altered_telemetry_field_is_named(run: list[Path], tmp_path: Path,
-                                             capsys: pytest.CaptureFixture[str]) -> None:
+def test_an_altered_telemetry_field_is_named(
+    run: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """theta_4 (a friction coefficient estimate) one ulp off."""
     k = stepped_cycle(run, 25)
     bad = rewrite(run, tmp_path / "theta.mcap", sample=at_cycle(k, ulp_up("theta_4")))
@@ -71,6 +74,7 @@ def test_an_altered_telemetry_field_is_named(run: list[Path], tmp_path: Path,
 def test_the_sign_of_zero_counts(run: list[Path], tmp_path: Path) -> None:
     """Bit patterns, not ==: at the first step x(0) = y(0) after the reset, so e(0) = +0.0;
     a logged -0.0 (equal under ==) is a mismatch."""
+
     def negate(s: dict[str, Any]) -> None:
         assert s["e_mm"] == 0.0
         s["e_mm"] = -s["e_mm"]
@@ -89,17 +93,24 @@ def test_an_altered_dac_count_is_a_command_mismatch(run: list[Path], tmp_path: P
     res = replay(rewrite(run, tmp_path / "dac.mcap", sample=at_cycle(k, plus_one)))
     assert res.mismatch is not None
     assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
-        k, "dac_counts", "command")
+        k,
+        "dac_counts",
+        "command",
+    )
 
 
 def test_a_measurement_that_does_not_follow_from_the_counts_is_named(
-        run: list[Path], tmp_path: Path) -> None:
+    run: list[Path], tmp_path: Path
+) -> None:
     """y_mm must be the calibration of encoder_count (the controller's input is checked too)."""
     k = stepped_cycle(run, 9)
     res = replay(rewrite(run, tmp_path / "y.mcap", sample=at_cycle(k, ulp_up("y_mm"))))
     assert res.mismatch is not None
     assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
-        k, "y_mm", "estimate")
+        k,
+        "y_mm",
+        "estimate",
+    )
 
 
 def test_a_reference_value_off_the_trajectory_is_named(run: list[Path], tmp_path: Path) -> None:
@@ -107,11 +118,15 @@ def test_a_reference_value_off_the_trajectory_is_named(run: list[Path], tmp_path
     res = replay(rewrite(run, tmp_path / "r.mcap", sample=at_cycle(k, ulp_up("r_mm"))))
     assert res.mismatch is not None
     assert (res.mismatch.cycle, res.mismatch.quantity, res.mismatch.stage) == (
-        k, "r_mm", "reference")
+        k,
+        "r_mm",
+        "reference",
+    )
 
 
-def test_json_output_carries_the_first_mismatch(run: list[Path], tmp_path: Path,
-                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_json_output_carries_the_first_mismatch(
+    run: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     k = stepped_cycle(run, 5)
     bad = rewrite(run, tmp_path / "w.mcap", sample=at_cycle(k, ulp_up("w_volts")))
     assert main(["replay", str(bad), "--json"]) == 1
@@ -122,13 +137,13 @@ def test_json_output_carries_the_first_mismatch(run: list[Path], tmp_path: Path,
     assert mm["logged_bits"] != mm["replayed_bits"]
 
 
-def test_a_lost_rearm_event_is_a_loop_state_mismatch(held_run: list[Path],
-                                                     tmp_path: Path) -> None:
+def test_a_lost_rearm_event_is_a_loop_state_mismatch(held_run: list[Path], tmp_path: Path) -> None:
     """Without the 'rearmed' event the replayed core stays in FAULT where the log shows it
     running again: the first sample after the re-arm is a host-state mismatch."""
     assert replay(held_run).match
-    bad = rewrite(held_run, tmp_path / "norearm.mcap",
-                  event=lambda e: None if e["kind"] == "rearmed" else e)
+    bad = rewrite(
+        held_run, tmp_path / "norearm.mcap", event=lambda e: None if e["kind"] == "rearmed" else e
+    )
     res = replay(bad)
     rearm = next(e["cycle"] for e in events_of(held_run) if e["kind"] == "rearmed")
     assert res.mismatch is not None
@@ -138,7 +153,8 @@ def test_a_lost_rearm_event_is_a_loop_state_mismatch(held_run: list[Path],
 
 
 def test_estimates_and_diagnostic_state_are_logged_rounded_and_the_command_is_not(
-        run: list[Path]) -> None:
+    run: list[Path],
+) -> None:
     """The log rounds what the record layout says (display estimates 1e-4, the controller's
     diagnostic state 1e-9, timing 0.1 us) and says so in its schema; y_mm, r_mm and the command
     (u, sigma, w) keep every bit."""
@@ -150,12 +166,19 @@ def test_estimates_and_diagnostic_state_are_logged_rounded_and_the_command_is_no
 
     samples = [s for s in samples_of(run) if s.get("theta_0") is not None]
     assert samples
-    schema = next(json.loads(r.data) for r in iter_records(run[0], FileInfo(run[0], False, 0))
-                  if getattr(r, "name", None) == SAMPLE_SCHEMA_NAME and hasattr(r, "encoding"))
-    rounded = {name: prop[DECIMALS_KEYWORD] for name, prop in schema["properties"].items()
-               if DECIMALS_KEYWORD in prop}
-    assert {"v_mm_s", "x_mm", "e_mm", "theta_0", "theta_9", "f_c_neg_volts",
-            "lateness_us"} <= set(rounded)
+    schema = next(
+        json.loads(r.data)
+        for r in iter_records(run[0], FileInfo(run[0], False, 0))
+        if getattr(r, "name", None) == SAMPLE_SCHEMA_NAME and hasattr(r, "encoding")
+    )
+    rounded = {
+        name: prop[DECIMALS_KEYWORD]
+        for name, prop in schema["properties"].items()
+        if DECIMALS_KEYWORD in prop
+    }
+    assert {"v_mm_s", "x_mm", "e_mm", "theta_0", "theta_9", "f_c_neg_volts", "lateness_us"} <= set(
+        rounded
+    )
     assert not {"y_mm", "r_mm", "u_volts", "sigma_volts", "w_volts"} & set(rounded)
     for s in samples:
         for name, decimals in rounded.items():
@@ -166,10 +189,10 @@ def test_estimates_and_diagnostic_state_are_logged_rounded_and_the_command_is_no
         assert any(s[name] != round(s[name], 9) for s in samples), name
 
 
-@pytest.mark.parametrize(("name", "stage"), [("p_a_bar", "estimate"),
-                                           ("theta_3", "controller")])
+@pytest.mark.parametrize(("name", "stage"), [("p_a_bar", "estimate"), ("theta_3", "controller")])
 def test_one_ulp_off_a_rounded_value_is_a_mismatch_at_its_stage(
-        run: list[Path], tmp_path: Path, name: str, stage: str) -> None:
+    run: list[Path], tmp_path: Path, name: str, stage: str
+) -> None:
     """Replay compares a rounded value (p_a_bar to 1e-4, theta-hat to 1e-9) bit for bit after
     rounding its own the same way: one ulp off the logged one fails."""
     k = stepped_cycle(run, 9)
@@ -180,8 +203,8 @@ def test_one_ulp_off_a_rounded_value_is_a_mismatch_at_its_stage(
 
 @pytest.mark.parametrize("fmt", [None, "1", "4"])
 def test_a_log_of_another_format_is_refused_naming_its_version(
-        run: list[Path], tmp_path: Path, fmt: str | None,
-        capsys: pytest.CaptureFixture[str]) -> None:
+    run: list[Path], tmp_path: Path, fmt: str | None, capsys: pytest.CaptureFixture[str]
+) -> None:
     """A log of another log format (hydrod before the cycle core logged no `log_format`) is
     refused with exit 2, naming the hydrod version that wrote it and the formats."""
 

@@ -14,8 +14,9 @@ from hydrod.cli import main
 from hydrod.replay import replay
 
 
-def test_a_real_run_replays_exactly(paper_run: list[Path],
-                                    capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_real_run_replays_exactly(
+    paper_run: list[Path], capsys: pytest.CaptureFixture[str]
+) -> None:
     """5 s of the paper's square wave: every cycle's telemetry, w_volts and DAC count match."""
     assert main(["replay", str(paper_run[0])]) == 0
     out = capsys.readouterr().out
@@ -28,8 +29,9 @@ def test_a_real_run_replays_exactly(paper_run: list[Path],
     assert res.values_checked > 30 * res.steps
 
 
-def test_json_output_is_one_object_with_the_verdict(paper_run: list[Path],
-                                                    capsys: pytest.CaptureFixture[str]) -> None:
+def test_json_output_is_one_object_with_the_verdict(
+    paper_run: list[Path], capsys: pytest.CaptureFixture[str]
+) -> None:
     import json
 
     assert main(["replay", str(paper_run[0]), "--json"]) == 0
@@ -53,10 +55,12 @@ def test_missed_samples_are_replayed_as_the_loop_treats_them(rotated_run: list[P
 
 def test_missed_samples_holding_the_command_are_replayed(tmp_path: Path) -> None:
     """safety.missed_sample_command: hold: a missed cycle repeats the previous DAC count."""
-    cfg = fast_sim_config(tmp_path, duration_s=3.0,
-                          safety={"missed_sample_command": "hold"},
-                          faults=[{"after_syncs": 8, "fault": {"kind": "drop_replies",
-                                                               "count": 2}}])
+    cfg = fast_sim_config(
+        tmp_path,
+        duration_s=3.0,
+        safety={"missed_sample_command": "hold"},
+        faults=[{"after_syncs": 8, "fault": {"kind": "drop_replies", "count": 2}}],
+    )
     code, paths = daemon_run(cfg)
     assert code == 0
     res = replay(paths)
@@ -81,10 +85,16 @@ def test_a_held_fault_and_its_reset_are_replayed(held_run: list[Path]) -> None:
 
 def test_a_board_reset_with_auto_rearm_is_replayed(tmp_path: Path) -> None:
     """The board resets; hydrod says HELLO again, re-arms, and the controller is reset."""
-    cfg = fast_sim_config(tmp_path, duration_s=3.0,
-                          faults=[{"after_syncs": 12, "fault": {"kind": "board_reset"}}])
-    cfg = cfg.model_copy(update={"link": cfg.link.model_copy(update={
-        "reconnect": cfg.link.reconnect.model_copy(update={"auto_rearm": True})})})
+    cfg = fast_sim_config(
+        tmp_path, duration_s=3.0, faults=[{"after_syncs": 12, "fault": {"kind": "board_reset"}}]
+    )
+    cfg = cfg.model_copy(
+        update={
+            "link": cfg.link.model_copy(
+                update={"reconnect": cfg.link.reconnect.model_copy(update={"auto_rearm": True})}
+            )
+        }
+    )
     code, paths = daemon_run(cfg)
     assert code == 0
     res = replay(paths)
@@ -98,9 +108,12 @@ def test_a_fault_from_the_command_check_is_replayed(tmp_path: Path) -> None:
     cannot move the rod at once, the encoder stays put with |w| >= 0.3 V, and the 5th such
     cycle is SENSOR_STUCK (exit 1). The replay re-runs the stuck check and reproduces the
     fault code and the null."""
-    cfg = fast_sim_config(tmp_path, duration_s=3.0,
-                          reference={"kind": "square", "amplitude_mm": 0.005, "period_s": 20.0},
-                          safety={"sensor_stuck_cycles": 5, "sensor_stuck_volts": 0.3})
+    cfg = fast_sim_config(
+        tmp_path,
+        duration_s=3.0,
+        reference={"kind": "square", "amplitude_mm": 0.005, "period_s": 20.0},
+        safety={"sensor_stuck_cycles": 5, "sensor_stuck_volts": 0.3},
+    )
     code, paths = daemon_run(cfg)
     assert code == 1
     res = replay(paths)
@@ -117,8 +130,9 @@ def test_pid_mode_replays_exactly(tmp_path: Path) -> None:
     assert res.match and res.mode == "pid", res.mismatch
 
 
-def test_a_rotated_run_replays_across_its_files(rotated_run: list[Path],
-                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_rotated_run_replays_across_its_files(
+    rotated_run: list[Path], capsys: pytest.CaptureFixture[str]
+) -> None:
     """Files rotated every ~8 kB: given in order (or as their directory) they replay exactly."""
     assert main(["replay", *map(str, rotated_run)]) == 0
     assert main(["replay", str(rotated_run[0].parent)]) == 0

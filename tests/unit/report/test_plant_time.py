@@ -27,8 +27,21 @@ T0_NS = 1_765_000_000_000_000_000
 PERIOD_S = 0.1
 HALF_PERIOD_S = 10.0
 AREA_A, AREA_B, MASS, N_PER_V = 1256.6, 942.5, 15.0, 100.0
-FIELDS = ["cycle", "t_mono_ns", "r_mm", "x_mm", "y_mm", "e_mm", "p_a_bar", "p_b_bar",
-          "sigma_volts", "w_volts", "theta_0", "lateness_us", "missed"]
+FIELDS = [
+    "cycle",
+    "t_mono_ns",
+    "r_mm",
+    "x_mm",
+    "y_mm",
+    "e_mm",
+    "p_a_bar",
+    "p_b_bar",
+    "sigma_volts",
+    "w_volts",
+    "theta_0",
+    "lateness_us",
+    "missed",
+]
 N_CYCLES = 400
 SKIPPED = {50, 51}  # cycles never logged: the plant still advanced two periods
 
@@ -49,16 +62,26 @@ def plant_rows() -> list[dict[str, float]]:
         r = 10.0 if int(t // HALF_PERIOD_S) % 2 == 0 else -10.0
         x += (r - x) * (1 - math.exp(-PERIOD_S / 1.0))
         e = 0.05 + math.exp(-since_step_s(k) / 0.5)
-        rows.append({"cycle": k, "r_mm": r, "x_mm": x, "y_mm": x + e, "e_mm": e,
-                     "sigma_volts": 0.3 if r > 0 else -0.2, "w_volts": 0.5 * e,
-                     "theta_0": 1.0 + 0.001 * k, "lateness_us": 20.0 + k % 50, "missed": 0})
+        rows.append(
+            {
+                "cycle": k,
+                "r_mm": r,
+                "x_mm": x,
+                "y_mm": x + e,
+                "e_mm": e,
+                "sigma_volts": 0.3 if r > 0 else -0.2,
+                "w_volts": 0.5 * e,
+                "theta_0": 1.0 + 0.001 * k,
+                "lateness_us": 20.0 + k % 50,
+                "missed": 0,
+            }
+        )
     t_s = np.array(cycles, dtype=float) * PERIOD_S
     y_m = np.array([row["y_mm"] for row in rows]) / 1000.0
     acc = np.gradient(np.gradient(y_m, t_s), t_s)
     for row, a in zip(rows, acc, strict=True):
         row["p_b_bar"] = 20.0
-        row["p_a_bar"] = ((N_PER_V * row["sigma_volts"] + MASS * a) / 0.1
-                          + 20.0 * AREA_B) / AREA_A
+        row["p_a_bar"] = ((N_PER_V * row["sigma_volts"] + MASS * a) / 0.1 + 20.0 * AREA_B) / AREA_A
     return rows
 
 
@@ -67,14 +90,19 @@ def log_run(tmp: Path, time_scale: float, config_has_period: bool = True) -> Run
     monotonic and log times advance period_s / time_scale per cycle."""
     config: dict[str, object] = {
         "time_scale": time_scale,
-        "rig": {"piston_area_a_mm2": AREA_A, "piston_area_b_mm2": AREA_B, "mass_kg": MASS,
-                "friction_force_n_per_volt": N_PER_V},
+        "rig": {
+            "piston_area_a_mm2": AREA_A,
+            "piston_area_b_mm2": AREA_B,
+            "mass_kg": MASS,
+            "friction_force_n_per_volt": N_PER_V,
+        },
     }
     if config_has_period:
         config["period_s"] = PERIOD_S
     wall_period_ns = round(PERIOD_S / time_scale * 1e9)
-    logger = RunLogger(tmp, **tuple_logger(FIELDS),
-                       metadata={"config": {"json": json.dumps(config)}})
+    logger = RunLogger(
+        tmp, **tuple_logger(FIELDS), metadata={"config": {"json": json.dumps(config)}}
+    )
     for row in plant_rows():
         k = int(row["cycle"])
         values = {**row, "t_mono_ns": 10**12 + k * wall_period_ns}
@@ -110,10 +138,16 @@ def test_summary_windows_are_in_plant_time(tmp_path: Path) -> None:
     assert fast["rms_error_rest_mm"] == pytest.approx(float(np.sqrt(np.mean(e[~moving] ** 2))))
     assert fast["rms_error_rest_mm"] == pytest.approx(0.05, abs=0.005)
     late = np.array([row["cycle"] * PERIOD_S >= (N_CYCLES - 1) * PERIOD_S / 2 for row in rows])
-    assert fast["rms_error_second_half_mm"] == pytest.approx(
-        float(np.sqrt(np.mean(e[late] ** 2))))
-    for key in ("rms_error_mm", "rms_error_second_half_mm", "steady_state_error_mm",
-                "rms_error_motion_mm", "rms_error_rest_mm", "lateness_p99_us", "duration_s"):
+    assert fast["rms_error_second_half_mm"] == pytest.approx(float(np.sqrt(np.mean(e[late] ** 2))))
+    for key in (
+        "rms_error_mm",
+        "rms_error_second_half_mm",
+        "steady_state_error_mm",
+        "rms_error_motion_mm",
+        "rms_error_rest_mm",
+        "lateness_p99_us",
+        "duration_s",
+    ):
         assert fast[key] == pytest.approx(real[key]), key
 
 
@@ -137,7 +171,8 @@ def test_figures_draw_against_plant_time(tmp_path: Path) -> None:
     run = log_run(tmp_path, time_scale=5.0)
     for fig in (fig_displacement(run), fig_error(run), fig_friction(run, compare_friction(run))):
         ax = fig.axes[0]
-        xs = np.concatenate([line.get_xdata() for line in ax.get_lines()
-                             if np.size(line.get_xdata()) > 2])
+        xs = np.concatenate(
+            [line.get_xdata() for line in ax.get_lines() if np.size(line.get_xdata()) > 2]
+        )
         assert float(np.max(xs)) == pytest.approx((N_CYCLES - 1) * PERIOD_S)
         assert any("plant time" in a.get_xlabel() for a in fig.axes)

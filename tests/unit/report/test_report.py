@@ -21,15 +21,35 @@ PERIOD_S = 0.1
 AREA_A, AREA_B, MASS = 1256.6, 942.5, 15.0  # mm², mm², kg
 N_PER_V = 100.0
 
-MRAC_FIELDS = ["cycle", "t_mono_ns", "r_mm", "x_mm", "y_mm", "e_mm", "p_a_bar", "p_b_bar",
-               "u_volts", "sigma_volts", "w_volts", "theta_0", "theta_1", "theta_2",
-               "lateness_us", "sync_to_cmd_us", "missed"]
+MRAC_FIELDS = [
+    "cycle",
+    "t_mono_ns",
+    "r_mm",
+    "x_mm",
+    "y_mm",
+    "e_mm",
+    "p_a_bar",
+    "p_b_bar",
+    "u_volts",
+    "sigma_volts",
+    "w_volts",
+    "theta_0",
+    "theta_1",
+    "theta_2",
+    "lateness_us",
+    "sync_to_cmd_us",
+    "missed",
+]
 PID_FIELDS = ["cycle", "t_mono_ns", "r_mm", "y_mm", "e_mm", "w_volts", "lateness_us"]
 
 CONFIG = {
     "period_s": PERIOD_S,
-    "rig": {"piston_area_a_mm2": AREA_A, "piston_area_b_mm2": AREA_B, "mass_kg": MASS,
-            "friction_force_n_per_volt": N_PER_V},
+    "rig": {
+        "piston_area_a_mm2": AREA_A,
+        "piston_area_b_mm2": AREA_B,
+        "mass_kg": MASS,
+        "friction_force_n_per_volt": N_PER_V,
+    },
     "controller": {"nominal": {"a1": 1.9685, "a2": -0.9685, "b0": 0.2174, "b1": 0.0049}},
 }
 
@@ -52,12 +72,26 @@ def square_run(n: int = 400, half_period_s: float = 10.0) -> list[dict[str, floa
         y = x + e
         sigma = 0.3 if r > 0 else -0.2
         y_m_acc = 0.0  # y is not smooth; a from the data is used, so add m·a back below
-        rows.append({"cycle": k, "t_mono_ns": 10**12 + round(t * 1e9), "r_mm": r,
-                     "x_mm": x, "y_mm": y, "e_mm": e, "u_volts": 0.5 * e, "sigma_volts": sigma,
-                     "w_volts": 0.5 * e + sigma, "theta_0": 1.0 + 0.001 * k,
-                     "theta_1": -0.5, "theta_2": 0.2 * math.exp(-t / 10),
-                     "lateness_us": 20.0 + (k % 100), "sync_to_cmd_us": 300.0 + (k % 7),
-                     "missed": 0, "_acc": y_m_acc})
+        rows.append(
+            {
+                "cycle": k,
+                "t_mono_ns": 10**12 + round(t * 1e9),
+                "r_mm": r,
+                "x_mm": x,
+                "y_mm": y,
+                "e_mm": e,
+                "u_volts": 0.5 * e,
+                "sigma_volts": sigma,
+                "w_volts": 0.5 * e + sigma,
+                "theta_0": 1.0 + 0.001 * k,
+                "theta_1": -0.5,
+                "theta_2": 0.2 * math.exp(-t / 10),
+                "lateness_us": 20.0 + (k % 100),
+                "sync_to_cmd_us": 300.0 + (k % 7),
+                "missed": 0,
+                "_acc": y_m_acc,
+            }
+        )
     # Pressures: F_friction + m·a = p_A·A_A − p_B·A_B with p_B fixed.
     t_s = np.arange(n) * PERIOD_S
     y_m = np.array([row["y_mm"] for row in rows]) / 1000.0
@@ -71,9 +105,14 @@ def square_run(n: int = 400, half_period_s: float = 10.0) -> list[dict[str, floa
     return rows
 
 
-def write(tmp: Path, rows: list[dict[str, float]], fields: list[str],
-          config: dict[str, object] | None = CONFIG, skip: set[int] | None = None,
-          events: list[dict[str, object]] | None = None) -> Path:
+def write(
+    tmp: Path,
+    rows: list[dict[str, float]],
+    fields: list[str],
+    config: dict[str, object] | None = CONFIG,
+    skip: set[int] | None = None,
+    events: list[dict[str, object]] | None = None,
+) -> Path:
     meta = {"config": {"json": json.dumps(config)}} if config is not None else {}
     logger = RunLogger(tmp, **tuple_logger(fields), metadata=meta)
     for k, row in enumerate(rows):
@@ -139,9 +178,13 @@ def test_missing_plant_facts_are_reported_not_guessed(tmp_path: Path) -> None:
 
 def test_nominal_model_gives_the_documented_newton_per_volt_factor() -> None:
     """Without an explicit factor: m·K/τ from the nominal model (15 kg Table 1)."""
-    facts = plant_facts({"period_s": 0.1, "rig": {"mass_kg": 15.0},
-                         "controller": {"nominal": {"a1": 1.9685, "a2": -0.9685,
-                                                    "b0": 0.2174, "b1": 0.0049}}})
+    facts = plant_facts(
+        {
+            "period_s": 0.1,
+            "rig": {"mass_kg": 15.0},
+            "controller": {"nominal": {"a1": 1.9685, "a2": -0.9685, "b0": 0.2174, "b1": 0.0049}},
+        }
+    )
     k_m_s = (0.2174 + 0.0049) / (0.1 * (1 - 0.9685)) / 1000
     tau = -0.1 / math.log(0.9685)
     assert facts.n_per_volt == pytest.approx(15.0 * k_m_s / tau)
@@ -150,13 +193,22 @@ def test_nominal_model_gives_the_documented_newton_per_volt_factor() -> None:
 
 def test_sim_runs_take_areas_and_mass_from_the_virtual_board_plant() -> None:
     """A sim config names its plant; the hydraulic plant's bore/rod give the areas."""
-    facts = plant_facts({"link": {"kind": "sim", "board": {"plant": {
-        "name": "hydraulic", "mass": "15kg", "bore_mm": 40.0, "rod_mm": 20.0}}}})
+    facts = plant_facts(
+        {
+            "link": {
+                "kind": "sim",
+                "board": {
+                    "plant": {"name": "hydraulic", "mass": "15kg", "bore_mm": 40.0, "rod_mm": 20.0}
+                },
+            }
+        }
+    )
     assert facts.area_a_mm2 == pytest.approx(math.pi / 4 * 40.0**2)
     assert facts.area_b_mm2 == pytest.approx(math.pi / 4 * (40.0**2 - 20.0**2))
     assert facts.mass_kg == 15.0
-    t1 = plant_facts({"link": {"kind": "sim", "board": {"plant": {"name": "table1",
-                                                                  "mass": "1.5kg"}}}})
+    t1 = plant_facts(
+        {"link": {"kind": "sim", "board": {"plant": {"name": "table1", "mass": "1.5kg"}}}}
+    )
     assert t1.mass_kg == 1.5 and t1.n_per_volt == 100.0
 
 
@@ -166,11 +218,14 @@ def test_pid_run_without_theta_or_sigma_still_reports(tmp_path: Path) -> None:
     path = write(tmp_path / "log", rows, PID_FIELDS, config=None)
     report = make_report(path, tmp_path / "fig")
     assert [p.name for p in report.figures] == [
-        "fig9_displacement.png", "fig10_error.png", "fig12_friction.png", "timing.png"]
+        "fig9_displacement.png",
+        "fig10_error.png",
+        "fig12_friction.png",
+        "timing.png",
+    ]
     assert all(p.stat().st_size > 10_000 for p in report.figures)
     assert report.summary["rms_error_mm"] is not None
-    assert "sigma_volts not logged: no estimated friction" in report.summary["friction"][
-        "problems"]
+    assert "sigma_volts not logged: no estimated friction" in report.summary["friction"]["problems"]
 
 
 def test_report_reads_a_truncated_log(tmp_path: Path) -> None:
@@ -186,14 +241,26 @@ def test_report_reads_a_truncated_log(tmp_path: Path) -> None:
 
 def test_cli_json_summary_and_figures(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """`hydrod report RUN --json` prints one JSON object with the required keys."""
-    path = write(tmp_path / "log", square_run(200), MRAC_FIELDS,
-                 events=[{"kind": "fault", "code": "OVER_PRESSURE", "reason": "p_a 260 bar",
-                          "cycle": 150}])
+    path = write(
+        tmp_path / "log",
+        square_run(200),
+        MRAC_FIELDS,
+        events=[{"kind": "fault", "code": "OVER_PRESSURE", "reason": "p_a 260 bar", "cycle": 150}],
+    )
     assert main(["report", str(path), "--out", str(tmp_path / "fig"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("cycles", "missing_cycles", "rms_error_mm", "rms_error_second_half_mm",
-                "max_abs_error_mm", "steady_state_error_mm", "rms_error_motion_mm",
-                "rms_error_rest_mm", "lateness_p99_us", "faults"):
+    for key in (
+        "cycles",
+        "missing_cycles",
+        "rms_error_mm",
+        "rms_error_second_half_mm",
+        "max_abs_error_mm",
+        "steady_state_error_mm",
+        "rms_error_motion_mm",
+        "rms_error_rest_mm",
+        "lateness_p99_us",
+        "faults",
+    ):
         assert key in out, key
     assert out["faults"][0]["code"] == "OVER_PRESSURE"
     assert len(out["figures"]) == 4
@@ -202,8 +269,9 @@ def test_cli_json_summary_and_figures(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "RMS error" in table and "faults" in table and "OVER_PRESSURE" in table
 
 
-def test_cli_rejects_missing_and_non_mcap_files(tmp_path: Path,
-                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_rejects_missing_and_non_mcap_files(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Bad input: a clear error naming the file, exit status 1."""
     assert main(["report", str(tmp_path / "nope.mcap")]) == 1
     assert "no such file" in capsys.readouterr().err

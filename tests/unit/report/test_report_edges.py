@@ -29,8 +29,9 @@ def test_the_error_figure_says_e_is_x_minus_y(tmp_path: Path) -> None:
     assert "e = x − y" in (fig_error.__doc__ or "")
 
 
-def test_every_n_a_in_the_table_says_why(tmp_path: Path,
-                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_every_n_a_in_the_table_says_why(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """A PID run with a constant reference: no steps, no lateness field: each n/a is followed
     by its reason, never a bare 'n/a mm'."""
     rows = square_run(60, half_period_s=100.0)  # one plateau, no step
@@ -47,7 +48,8 @@ def test_every_n_a_in_the_table_says_why(tmp_path: Path,
 
 
 def test_a_log_without_samples_is_an_error_not_four_empty_figures(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     logger = RunLogger(tmp_path / "log", **tuple_logger(["cycle", "y_mm"]), metadata={})
     logger.log_event(1, {"kind": "arm_refused", "reason": "board busy"})
     logger.close()
@@ -58,7 +60,8 @@ def test_a_log_without_samples_is_an_error_not_four_empty_figures(
 
 @pytest.mark.parametrize("name", [None, "kept-copy.mcap"], ids=["default name", "renamed"])
 def test_a_recovered_copy_beside_its_original_counts_once(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str | None) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str | None
+) -> None:
     """`hydrod log recover` writes the copy beside the log; report, log info (and replay's
     expand_paths) on the directory read the copy in the original's place: 98 cycles of a
     49-cycle run was the bug."""

@@ -75,5 +75,10 @@ def udp_endpoint() -> tuple[str, int]:
 
 
 def udp_transport(group: str, port: int, node_id: int = 1) -> dict[str, Any]:
-    return {"kind": "can", "interface": "udp_multicast", "channel": group, "node_id": node_id,
-            "bus_kwargs": {"port": port}}
+    return {
+        "kind": "can",
+        "interface": "udp_multicast",
+        "channel": group,
+        "node_id": node_id,
+        "bus_kwargs": {"port": port},
+    }

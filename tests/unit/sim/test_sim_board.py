@@ -268,8 +268,9 @@ def test_adc_saturates_at_zero_without_a_fault() -> None:
 
 
 def test_adc_at_full_scale_latches_an_adc_fault_naming_the_channel() -> None:
-    board = identified_board(transducers={"b": {"noise_bar": 0.0, "offset_bar": 400.0}},
-                             over_pressure_bar=250.0)
+    board = identified_board(
+        transducers={"b": {"noise_bar": 0.0, "offset_bar": 400.0}}, over_pressure_bar=250.0
+    )
     out = board.handle(Sync(0, S), 0)
     sample = only_sample(out)
     assert sample.p_b_raw == 4095

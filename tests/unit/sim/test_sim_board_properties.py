@@ -34,20 +34,22 @@ host_msgs = st.one_of(
     st.builds(Hello, st.sampled_from([PROTOCOL_VERSION, PROTOCOL_VERSION + 1]), st.integers(0, 9)),
     st.builds(HostHeartbeat, st.sampled_from(list(HostState)), st.integers(0, 255)),
 )
-faults = st.sampled_from([
-    {"kind": "drop_replies", "count": 2},
-    {"kind": "delay_replies", "delay_ms": 30},
-    {"kind": "corrupt_replies"},
-    {"kind": "pressure", "channel": "a", "mode": "out_of_range"},
-    {"kind": "pressure", "channel": "b", "mode": "stuck"},
-    {"kind": "encoder_glitch", "counts": 99},
-    {"kind": "encoder_glitch", "counts": -5, "detected": True},
-    {"kind": "dac_failure"},
-    {"kind": "board_reset"},
-    {"kind": "silence", "duration_ms": 50},
-    {"kind": "resume"},
-    {"kind": "clear"},
-])
+faults = st.sampled_from(
+    [
+        {"kind": "drop_replies", "count": 2},
+        {"kind": "delay_replies", "delay_ms": 30},
+        {"kind": "corrupt_replies"},
+        {"kind": "pressure", "channel": "a", "mode": "out_of_range"},
+        {"kind": "pressure", "channel": "b", "mode": "stuck"},
+        {"kind": "encoder_glitch", "counts": 99},
+        {"kind": "encoder_glitch", "counts": -5, "detected": True},
+        {"kind": "dac_failure"},
+        {"kind": "board_reset"},
+        {"kind": "silence", "duration_ms": 50},
+        {"kind": "resume"},
+        {"kind": "clear"},
+    ]
+)
 #: ("cycle", dac): a well-behaved host period, SYNC then the VALVE_CMD answering it
 cycles = st.tuples(st.just("cycle"), st.integers(-2047, 2047))
 rearm = st.just(("rearm", 0))  # HELLO, RESET_FAULT, ARM: back to ARMED whenever possible

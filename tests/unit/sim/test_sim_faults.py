@@ -241,8 +241,12 @@ def test_encoder_glitch_jumps_the_count_and_the_jump_stays() -> None:
     core = make_core()
     c0 = next(o.msg.encoder_count for o in sync_round(core, 0, 0) if isinstance(o.msg, Sample))
     inject(core, 1, kind="encoder_glitch", counts=-2500)
-    counts = [o.msg.encoder_count for k in (1, 2) for o in sync_round(core, k, k * 100 * MS)
-              if isinstance(o.msg, Sample)]
+    counts = [
+        o.msg.encoder_count
+        for k in (1, 2)
+        for o in sync_round(core, k, k * 100 * MS)
+        if isinstance(o.msg, Sample)
+    ]
     assert counts == [c0 - 2500, c0 - 2500]  # the plant is at rest: only the glitch moved
 
 
@@ -268,11 +272,13 @@ def test_board_reset_forgets_arm_latches_board_reset_and_needs_hello_again() -> 
     core.handle(Hello(PROTOCOL_VERSION, S), 202 * MS)
     core.handle(CommandMsg(Command.ARM, S), 202 * MS)
     assert msgs(core.due(202 * MS))[-1] == CommandAck(
-        Command.ARM, CommandResult.REFUSED_FAULT_LATCHED, BoardState.FAULT, S)
+        Command.ARM, CommandResult.REFUSED_FAULT_LATCHED, BoardState.FAULT, S
+    )
     core.handle(CommandMsg(Command.RESET_FAULT, S), 203 * MS)
     core.handle(CommandMsg(Command.ARM, S), 203 * MS)
     assert msgs(core.due(203 * MS))[-1] == CommandAck(
-        Command.ARM, CommandResult.OK, BoardState.ARMED, S)
+        Command.ARM, CommandResult.OK, BoardState.ARMED, S
+    )
 
 
 # ---- schedule ---------------------------------------------------------------------------
@@ -298,8 +304,9 @@ def test_scheduled_fault_at_a_time_fires_on_the_tick_at_that_time() -> None:
 
 
 def test_lockstep_time_schedule_runs_on_plant_time() -> None:
-    core = make_core(timing="lockstep",
-                     faults=[{"at_s": 0.3, "fault": {"kind": "drop_replies", "count": 1}}])
+    core = make_core(
+        timing="lockstep", faults=[{"at_s": 0.3, "fault": {"kind": "drop_replies", "count": 1}}]
+    )
     seen = [s for k in range(6) for s in sample_seqs(sync_round(core, k, 0))]
     # plant time 0.3 s is reached at the 4th SYNC; the fault fires at the 5th's handling.
     assert seen == [0, 1, 2, 3, 5]

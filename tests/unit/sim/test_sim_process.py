@@ -188,8 +188,11 @@ def test_control_channel_drops_a_reply_and_reports_status(
     link.send(ValveCmd(1, 0, S))  # the host answers on time even without the sample
     after = cycle(link, 2)
     link.send(Sync(3, S))
-    seen = [m.seq for m in recv_until(link, lambda m: isinstance(m, Sample) and m.seq == 3)
-            if isinstance(m, Sample)]
+    seen = [
+        m.seq
+        for m in recv_until(link, lambda m: isinstance(m, Sample) and m.seq == 3)
+        if isinstance(m, Sample)
+    ]
     assert after.seq == 2 and 1 not in seen
     status = query_status(ctl)
     assert status["dropped"] == 1 and status["state"] == "ARMED"
@@ -285,10 +288,13 @@ def test_corrupted_serial_reply_shows_as_a_crc_error_at_the_host(
 
 
 def test_hydrod_sim_runs_the_board_and_refuses_a_bad_config(tmp_path: Path) -> None:
-    bad = write_config(tmp_path, {"kind": "serial", "port": "/nonexistent"},
-                       command_timeout_ms=100)
-    proc = subprocess.run([sys.executable, "-m", "hydrod", "sim", "--config", str(bad)],
-                          capture_output=True, text=True, timeout=WAIT_S * 3)
+    bad = write_config(tmp_path, {"kind": "serial", "port": "/nonexistent"}, command_timeout_ms=100)
+    proc = subprocess.run(
+        [sys.executable, "-m", "hydrod", "sim", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=WAIT_S * 3,
+    )
     assert proc.returncode == 2
     assert "command_timeout_ms" in proc.stderr and "1.5 sample periods" in proc.stderr
     good = write_config(tmp_path, udp_transport(*udp_endpoint()))
@@ -336,8 +342,12 @@ def test_delay_silence_and_glitch_through_the_control_channel(
 
 
 def _lockstep_samples(tmp_path: Path, group: str, port: int) -> list[tuple[int, ...]]:
-    cfg = write_config(tmp_path, udp_transport(group, port),
-                       timing="lockstep", plant={"name": "hydraulic", "mass": "15kg"})
+    cfg = write_config(
+        tmp_path,
+        udp_transport(group, port),
+        timing="lockstep",
+        plant={"name": "hydraulic", "mass": "15kg"},
+    )
     board = BoardProc(cfg)
     rows: list[tuple[int, ...]] = []
     try:
@@ -371,8 +381,12 @@ def test_lockstep_process_runs_are_bit_identical(tmp_path: Path) -> None:
 
 def test_a_serial_port_that_cannot_be_opened_exits_3_naming_it(tmp_path: Path) -> None:
     cfg = write_config(tmp_path, {"kind": "serial", "port": str(tmp_path / "no-such-tty")})
-    proc = subprocess.run([sys.executable, "-m", "sim_target", "--config", str(cfg)],
-                          capture_output=True, text=True, timeout=WAIT_S * 3)
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim_target", "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=WAIT_S * 3,
+    )
     assert proc.returncode == 3
     assert "no-such-tty" in proc.stderr and "transport_failed" in proc.stderr
 
@@ -383,8 +397,12 @@ def test_control_cli_injects_reports_and_refuses(
     _, _, ctl = can_board
 
     def cli(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-m", "sim_target.control", str(ctl), *args],
-                              capture_output=True, text=True, timeout=WAIT_S * 3)
+        return subprocess.run(
+            [sys.executable, "-m", "sim_target.control", str(ctl), *args],
+            capture_output=True,
+            text=True,
+            timeout=WAIT_S * 3,
+        )
 
     assert cli("fault", "drop_replies", "count=2").returncode == 0
     assert cli("fault", '{"kind": "silence", "duration_ms": 10}').returncode == 0
