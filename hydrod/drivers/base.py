@@ -238,7 +238,9 @@ class BoardDriver(ABC):
         self._established = False  # the board accepted this session and has not lost it
         self._was_established = False  # ... at some time: a later ACCEPTED means it forgot us
         self._prev_hb_counter: int | None = None  # within the current link
-        self._returned: deque[int] = deque(maxlen=_RECENT)  # seqs whose SAMPLE read() returned
+        # seqs whose SAMPLE was received: returned by read(), or counted late (a cycle that went
+        # without it); a second SAMPLE for one of them is a second responder either way
+        self._returned: deque[int] = deque(maxlen=_RECENT)
         self._sent_syncs: deque[int] = deque(maxlen=_RECENT)
         self._sent_dac: dict[int, int] = {}  # seq -> the last dac_counts sent for it
         #: the session this driver's take-over displaced (0: none): its frames are refused
@@ -743,6 +745,7 @@ class BoardDriver(ABC):
                         self._early = msg
                 elif 0 < (seq - msg.seq) % SEQ_MODULO < SEQ_MODULO // 2:
                     self.late_samples += 1
+                    self._returned.append(msg.seq)
                 elif self._early is None:
                     self._early = msg  # ahead of a SYNC never sent: read's sequence error
             elif msg is None and not link.pending():
@@ -774,6 +777,7 @@ class BoardDriver(ABC):
                     # Behind the current SYNC: a late reply whose cycle was already counted
                     # as missed. Ahead of it (never sent) is returned: a sequence error.
                     self.late_samples += 1
+                    self._returned.append(msg.seq)
                     continue
                 return msg
             if msg is None and left <= 0:

@@ -144,6 +144,29 @@ def test_a_second_sample_for_one_sync_is_reported_not_counted_late() -> None:
             driver.shutdown()
 
 
+def test_a_second_copy_of_a_late_sample_is_a_duplicate() -> None:
+    """Two SAMPLEs for one SYNC are two responders even when the cycle went without them (a
+    loaded host missed it, the board's and a copy then both arrive late)."""
+    with bus() as (group, port, _, third):
+        driver = host_driver(group, port)
+        try:
+            driver.handshake()
+            run_cycles(driver, 0, 1)
+            late = Sample(
+                5, 0, 1, 2, 3, Status.NONE, __import__("firmware_protocol").FaultCode.NONE
+            )
+            send_raw(third, late)
+            send_raw(third, late)
+            driver.sync(6)
+            assert driver.read(6, 0.5) is not None
+            events = without_heartbeats(driver.take_bus_events())
+            assert [type(e) for e in events] == [DuplicateSample]
+            assert events[0].seq == 5  # type: ignore[union-attr]
+            assert driver.late_samples == 1
+        finally:
+            driver.shutdown()
+
+
 def test_a_late_sample_of_a_missed_cycle_is_still_late_not_a_duplicate() -> None:
     with bus() as (group, port, _, third):
         driver = host_driver(group, port)
