@@ -576,7 +576,6 @@ class CycleCore:
         if self._pending is not None:
             raise RuntimeError("begin() twice without finish()")
         self._cycle = cycle
-        nan = math.nan
         was_commanding = self.commanding  # the board's SAMPLE was latched before this cycle
         rec = SampleRecord(cycle, cycle & 0xFF, t_mono_ns, int(self.state))
         events: list[tuple[str, dict[str, Any]]] = []
@@ -584,6 +583,41 @@ class CycleCore:
         overrun = self.safety.on_overrun(overran and not self.lockstep)
         if overrun is not None:
             self._fault(overrun, new)
+        self._link_and_board_faults(link_lost, board_faults, new, events)
+        acted = [b for b in bus if self._on_bus(b, new, events)]
+        fault, (y, v, p_a, p_b), count_changed, disarm = self._measure(
+            cycle, sample, rec, link_lost is None, was_commanding, events
+        )
+        if (
+            fault is not None
+            and self.service
+            and self.state is State.IDLE
+            and fault.reason == FaultReason.BOARD_FAULT
+        ):
+            self._fault(fault, new, latch_idle=True)  # the board's own latched fault
+            fault = None
+        commanding = self.commanding and fault is None and sample is not None
+        self._pending = (
+            rec,
+            fault,
+            count_changed,
+            new,
+            events,
+            link_lost is None and sample is None,
+            disarm,
+            acted,
+        )
+        return Measured(y, v, p_a, p_b, commanding)
+
+    def _link_and_board_faults(
+        self,
+        link_lost: str | None,
+        board_faults: tuple[FaultFrame, ...] | list[FaultFrame],
+        new: list[Fault],
+        events: list[tuple[str, dict[str, Any]]],
+    ) -> None:
+        """A lost link and the board's FAULT frames: faults while commanding (and in the
+        service's IDLE, the board's own), else a reconnect or a `board_reset` event."""
         if link_lost is not None:
             if self.service and not self.commanding:
                 # Nothing was commanded: no fault; reconnecting (a held fault stays).
@@ -606,14 +640,26 @@ class CycleCore:
                 )
             elif f.code == FaultCode.BOARD_RESET:
                 events.append(("board_reset", {}))
-        acted = [b for b in bus if self._on_bus(b, new, events)]
+
+    def _measure(
+        self,
+        cycle: int,
+        sample: Sample | None,
+        rec: SampleRecord,
+        link_alive: bool,
+        was_commanding: bool,
+        events: list[tuple[str, dict[str, Any]]],
+    ) -> tuple[Fault | None, tuple[float, float, float, float], bool, bool]:
+        """The sample into the record and the estimates, and its checks: (the fault it shows,
+        (y, v, p_a, p_b), whether the encoder count changed, whether to re-disarm)."""
+        nan = math.nan
         fault: Fault | None = None
         count_changed = True
         disarm = False
         if sample is None:
             self.missed += 1
             rec.missed = 1
-            if link_lost is None:
+            if link_alive:
                 fault = self.safety.on_missed()
             y = v = p_a = p_b = nan
         else:
@@ -631,26 +677,7 @@ class CycleCore:
             count_changed = self._last_count is None or sample.encoder_count != self._last_count
             self._last_count = sample.encoder_count
             disarm = self._armed_while_not_commanding(was_commanding, sample, events)
-        if (
-            fault is not None
-            and self.service
-            and self.state is State.IDLE
-            and fault.reason == FaultReason.BOARD_FAULT
-        ):
-            self._fault(fault, new, latch_idle=True)  # the board's own latched fault
-            fault = None
-        commanding = self.commanding and fault is None and sample is not None
-        self._pending = (
-            rec,
-            fault,
-            count_changed,
-            new,
-            events,
-            link_lost is None and sample is None,
-            disarm,
-            acted,
-        )
-        return Measured(y, v, p_a, p_b, commanding)
+        return fault, (y, v, p_a, p_b), count_changed, disarm
 
     def finish(self, w_raw_volts: float | None, telemetry: Telemetry | None = None) -> CycleResult:
         """The command half: `w_raw_volts` is the controller's output (None: no command was

@@ -529,19 +529,7 @@ class ControlLoop:
         period = self.period_ns
         result: LoopResult | None = None
         try:  # from the first statement on: whatever raises, the finally nulls the valve
-            start = self.clock()
-            end = None if duration_s is None else start + round(duration_s * 1e9)
-            self._end_ns = end
-            self.ticker.start(start)
-            slack = period // 2
-            self._timing_every = Every(TIMING_WINDOW_NS, start, slack)
-            self._status_every = Every(STATUS_INTERVAL_NS, start, slack)
-            self._progress_every = Every(PROGRESS_INTERVAL_NS, start, slack)
-            self._start_ns = start
-            self._duration_s = duration_s
-            wd = self.notifier.watchdog_s
-            if wd is not None:
-                self._watchdog_every = Every(round(wd * 1e9 / 4), start, slack)
+            end = self._start_clocks(duration_s)
             self.event("started", period_s=self.cfg.period_s, driver=self.driver.describe())
             if self.engine is not None and not self.driver.connected:
                 result = self._reconnect_service(self.cycle)
@@ -581,6 +569,28 @@ class ControlLoop:
                 if self.engine is not None:
                     self.core.state = State.STOPPING
                     self.engine.publish(self)
+        return self._finished(result)
+
+    def _start_clocks(self, duration_s: float | None) -> int | None:
+        """Now is the start: the ticker, the periodic jobs' grids; the end (None: no end)."""
+        start = self.clock()
+        end = None if duration_s is None else start + round(duration_s * 1e9)
+        self._end_ns = end
+        self.ticker.start(start)
+        slack = self.period_ns // 2
+        self._timing_every = Every(TIMING_WINDOW_NS, start, slack)
+        self._status_every = Every(STATUS_INTERVAL_NS, start, slack)
+        self._progress_every = Every(PROGRESS_INTERVAL_NS, start, slack)
+        self._start_ns = start
+        self._duration_s = duration_s
+        wd = self.notifier.watchdog_s
+        if wd is not None:
+            self._watchdog_every = Every(round(wd * 1e9 / 4), start, slack)
+        return end
+
+    def _finished(self, result: LoopResult | None) -> LoopResult:
+        """The run's result (None: it stopped without one, clean unless a fault is latched at
+        its duration's end) with its counts and timing, and the `finished` event."""
         if result is None:
             reason = self._stop_reason or "stopped"
             # Reaching the duration while a fault is latched (holding, or still reconnecting)
