@@ -88,6 +88,29 @@ class FakeNotify:
             time.sleep(0.02)
         raise AssertionError(f"no {what} on NOTIFY_SOCKET; got {self.texts()[-10:]}")
 
+    def wait_for_after(self, first: str, then: str, timeout_s: float = WAIT_S) -> None:
+        """A message starting with `then` after the last one starting with `first` (the
+        service sends them from its own thread: they may arrive after its socket answer)."""
+
+        def seen(texts: list[str]) -> bool:
+            starts = [i for i, m in enumerate(texts) if m.startswith(first)]
+            return bool(starts) and any(m.startswith(then) for m in texts[starts[-1] + 1 :])
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if seen(self.texts()):
+                return
+            time.sleep(0.02)
+        raise AssertionError(f"no {then} after {first} on NOTIFY_SOCKET; got {self.texts()[-10:]}")
+
+    def wait_count(self, prefix: str, more_than: int, timeout_s: float = WAIT_S) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if len(self.times(prefix)) > more_than:
+                return
+            time.sleep(0.02)
+        raise AssertionError(f"no new {prefix} on NOTIFY_SOCKET; got {self.texts()[-10:]}")
+
 
 # ---- the service ----------------------------------------------------------------------------
 
@@ -523,7 +546,7 @@ def test_reload_refuses_a_bad_file_and_applies_a_good_one(rig: Rig, notify: Fake
     assert error.startswith("refused: invalid config, nothing changed:"), error
     assert "safety.posiiton_max_mm: 150 — unknown key" in error
     notify.wait(lambda m: m.startswith("RELOADING=1\nMONOTONIC_USEC="), "RELOADING=1")
-    assert notify.texts()[-1].startswith("READY=1")
+    notify.wait_for_after("RELOADING=1", "READY=1")
     write_yaml(path, dict(good, period_s=0.05, link={**good["link"], "sample_timeout_s": 0.009}))
     error = svc.refused("reload")
     assert "period_s: changed: cannot change live (restart the service)" in error
@@ -539,7 +562,7 @@ def test_reload_refuses_a_bad_file_and_applies_a_good_one(rig: Rig, notify: Fake
     svc.proc.signal(signal.SIGHUP)
     svc.proc.wait_for(lambda e: e.get("event") == "reload", timeout_s=WAIT_S)
     assert svc.proc.named("reload")[-1]["ok"] is True, svc.proc.named("reload")
-    assert len(notify.times("READY=1")) > n_ready
+    notify.wait_count("READY=1", n_ready)
     assert "extra" in svc.ok("experiments")["experiments"]
     svc.ok("start", experiment="extra")
     svc.wait_state("HOLDING")
