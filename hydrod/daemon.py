@@ -141,18 +141,7 @@ def run_daemon(
         # SIGTERM/SIGINT before the loop ran: nothing was armed by this run (ARM comes last,
         # after the loop owns the stop); a stop is a clean stop.
         _install_signals(_ignore)
-        log.info(
-            "finished",
-            exit_code=EXIT_OK,
-            reason=stop.signame,
-            cycles=0,
-            samples=0,
-            missed=0,
-            skipped=0,
-            fault=None,
-            fault_code=0,
-            fault_detail=None,
-        )
+        log.info("finished", **LoopResult(EXIT_OK, stop.signame).outcome_fields())
         return RunOutcome(EXIT_OK, None, held.logger.paths if held.logger is not None else [])
     finally:
         _install_signals(_ignore)
@@ -326,18 +315,7 @@ def _finish(loop: ControlLoop, logger: RunLogger, result: LoopResult, log: Any) 
         if result.fault is not None
         else log.info
     )
-    level(
-        "finished",
-        exit_code=result.exit_code,
-        reason=result.reason,
-        cycles=result.cycles,
-        samples=result.samples,
-        missed=result.missed,
-        skipped=result.skipped,
-        fault=result.fault.reason.name if result.fault else None,
-        fault_code=int(result.fault.reason) if result.fault else 0,
-        fault_detail=result.fault.detail if result.fault else None,
-    )
+    level("finished", **result.outcome_fields())
     exit_code = result.exit_code
     failure = logger.close()
     if failure is not None:

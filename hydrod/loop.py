@@ -406,6 +406,21 @@ class LoopResult:
     #: the controller's record of its last step (None if it never ran)
     telemetry: Telemetry | None = None
 
+    def outcome_fields(self) -> dict[str, Any]:
+        """The `finished` event's and log line's fields: how it ended, counts, the fault."""
+        f = self.fault
+        return {
+            "exit_code": self.exit_code,
+            "reason": self.reason,
+            "cycles": self.cycles,
+            "samples": self.samples,
+            "missed": self.missed,
+            "skipped": self.skipped,
+            "fault": f.reason.name if f else None,
+            "fault_code": int(f.reason) if f else 0,
+            "fault_detail": f.detail if f else None,
+        }
+
 
 @dataclass
 class ErrorStats:
@@ -606,18 +621,7 @@ class ControlLoop:
         result.timing = self._run_stats.summary()
         result.error = self._errors
         result.telemetry = self._last_control
-        self.event(
-            "finished",
-            exit_code=result.exit_code,
-            reason=result.reason,
-            cycles=result.cycles,
-            samples=result.samples,
-            missed=result.missed,
-            skipped=result.skipped,
-            fault=result.fault.reason.name if result.fault else None,
-            fault_code=int(result.fault.reason) if result.fault else 0,
-            fault_detail=result.fault.detail if result.fault else None,
-        )
+        self.event("finished", **result.outcome_fields())
         return result
 
     def _cycle(self, late_ns: int, overran: bool) -> LoopResult | None:
