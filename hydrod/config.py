@@ -679,6 +679,13 @@ class HydrodConfig(_Model):
                 f"must equal the virtual board plant's stroke ({board.stroke_mm:g} "
                 "mm), or be left out",
             )
+        if self.live.enabled and self.live.period_s > self.logging.flush_interval_s:
+            # The logger forwards to the live view at its flushes at the latest.
+            raise FieldError(
+                "live.period_s",
+                self.live.period_s,
+                f"must be <= logging.flush_interval_s ({self.logging.flush_interval_s:g} s)",
+            )
         return self
 
 

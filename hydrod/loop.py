@@ -502,7 +502,8 @@ class ControlLoop:
         self._errors = ErrorStats()
         self._last_control: Telemetry | None = None
         self._link_errors_seen = 0
-        self._log_failure_seen = False
+        #: the sink failure already acted on (each new one, e.g. a later experiment's file, again)
+        self._log_failure_seen: object | None = None
         self._log_failure_throttle = Throttle(log, LOG_FAILURE_WARN_NS)
 
     @property
@@ -578,9 +579,11 @@ class ControlLoop:
             self._stop_reason = "SIGINT"
         finally:
             if result is None:
-                if self.engine is not None:
-                    self.engine.stopping(self)
-                self._safe_stop()
+                try:
+                    if self.engine is not None:
+                        self.engine.stopping(self)
+                finally:
+                    self._safe_stop()
                 if self.engine is not None:
                     self.core.state = State.STOPPING
                     self.engine.publish(self)
@@ -709,8 +712,8 @@ class ControlLoop:
         """The run log failed (the writer logged the cause at once): a fault under
         logging.on_failure stop, else a warning every 10 s with the records lost so far."""
         failure = self.sink.failure
-        if not self._log_failure_seen:
-            self._log_failure_seen = True
+        if failure is not self._log_failure_seen:
+            self._log_failure_seen = failure
             fault = self.core.log_failed(f"the run log failed: {failure.describe()}")
             if fault is not None:
                 self._report_fault(fault)
@@ -877,7 +880,7 @@ class ControlLoop:
             return
         try:
             self._rearm()
-        except DriverError as exc:
+        except (DriverError, ProtocolError) as exc:  # e.g. a board reflashed to another version
             self.log.error("reset_refused", error=str(exc))
             self.event("reset_refused", reason=str(exc))
 

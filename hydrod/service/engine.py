@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 import structlog
 
+from firmware_protocol.errors import ProtocolError
 from firmware_protocol.messages import CommandResult, Identify
 from hydrod.config import ConfigError, HydrodConfig, load_config
 from hydrod.control import ControlConfigError, ControllerParams
@@ -470,7 +471,7 @@ class ServiceEngine:
             with loop.cover(self._board_wait_s(loop, 2)):
                 drv.handshake()  # after a board reset it needs HELLO; HELLO also disarms it
                 ack = drv.reset_fault()
-        except DriverError as exc:
+        except (DriverError, ProtocolError) as exc:  # e.g. a board reflashed to another version
             return self._no(loop, item, f"refused: the board did not reset its fault: {exc}")
         if ack.result != CommandResult.OK:
             return self._no(

@@ -84,10 +84,11 @@ class ServiceLogs:
 
     @property
     def failure(self) -> Any:
-        """The first failure of a file being written (the service log or the experiment's)."""
-        return self.service.failure or (
+        """The failure of a file being written: the experiment's first (the file that is
+        being written now), else the service log's."""
+        return (
             self.experiment.failure if self.experiment is not None else None
-        )
+        ) or self.service.failure
 
     @property
     def lost(self) -> int:
