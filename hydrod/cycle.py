@@ -977,9 +977,7 @@ class CycleCore:
         """A new session with the board: no history for the estimator and the checks."""
         self.estimator.reset()
         self._last_count = None
-        self.safety._last_count = None
-        self.safety.missed_in_row = 0
-        self.safety.overruns_in_row = 0
+        self.safety.restart()
 
     # ---- state outside the cycle ---------------------------------------------------------
 
@@ -997,8 +995,7 @@ class CycleCore:
         sample, where the rod is (the reference model restarts: bumpless)."""
         self.safety.reset()
         self.latched_cycle = None
-        self.estimator.reset()
-        self._last_count = None
+        self._restart_checks()
         self.trajectory.r0_mm = None
         self._live = False
         self.state = State.RUNNING

@@ -929,7 +929,7 @@ class ControlLoop:
         total = self.driver.error_count
         if total <= self._link_errors_seen or not self.driver.connected:
             return
-        errors = self.driver.link.take_errors()
+        errors = self.driver.take_errors()
         self.throttle.warn(
             "link_errors",
             now,

@@ -77,7 +77,13 @@ class SafetyMonitor:
         return self.latched
 
     def reset(self) -> None:
+        """A cleared fault: no latch and no history."""
         self.latched = None
+        self.restart()
+
+    def restart(self) -> None:
+        """A new session with the board: the checks forget the old one's samples (its
+        counters, its last count and board clock); a latched fault stays."""
         self.missed_in_row = 0
         self.overruns_in_row = 0
         self._last_count = None

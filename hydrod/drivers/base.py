@@ -743,13 +743,20 @@ class BoardDriver(ABC):
                     )
                     if self._early is None:
                         self._early = msg
-                elif 0 < (seq - msg.seq) % SEQ_MODULO < SEQ_MODULO // 2:
-                    self.late_samples += 1
-                    self._returned.append(msg.seq)
-                elif self._early is None:
+                elif not self._count_if_late(msg, seq) and self._early is None:
                     self._early = msg  # ahead of a SYNC never sent: read's sequence error
             elif msg is None and not link.pending():
                 return
+
+    def _count_if_late(self, msg: Sample, seq: int) -> bool:
+        """A SAMPLE behind SYNC `seq` (up to half the 8-bit space): a late reply whose cycle
+        was already counted as missed; counted, and remembered so that a copy of it is a
+        duplicate."""
+        if not 0 < (seq - msg.seq) % SEQ_MODULO < SEQ_MODULO // 2:
+            return False
+        self.late_samples += 1
+        self._returned.append(msg.seq)
+        return True
 
     def read(self, seq: int, timeout_s: float) -> Sample | None:
         """The SAMPLE answering SYNC `seq`, or None after `timeout_s`.
@@ -773,13 +780,9 @@ class BoardDriver(ABC):
                 if msg.seq == seq:
                     self._returned.append(seq)
                     return msg
-                if 0 < (seq - msg.seq) % SEQ_MODULO < SEQ_MODULO // 2:
-                    # Behind the current SYNC: a late reply whose cycle was already counted
-                    # as missed. Ahead of it (never sent) is returned: a sequence error.
-                    self.late_samples += 1
-                    self._returned.append(msg.seq)
+                if self._count_if_late(msg, seq):
                     continue
-                return msg
+                return msg  # ahead of `seq` (a SYNC never sent): the caller's sequence error
             if msg is None and left <= 0:
                 return None
 
