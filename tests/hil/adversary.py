@@ -417,7 +417,8 @@ class Outcome:
         """For each attacker VALVE_CMD under the daemon's session that the board may have
         applied (no command of the daemon's for that seq was on the bus before it): how long
         until the daemon's own command for that seq (a null, or another value: the board then
-        latches CONFLICTING_COMMANDER) or a board FAULT frame was."""
+        latches CONFLICTING_COMMANDER) or a board FAULT frame was; inf when nothing ended it
+        (the worst case must not drop out of the list)."""
         out: list[float] = []
         heard = self.heard
         for i, h in enumerate(heard):
@@ -445,6 +446,8 @@ class Outcome:
                 ):
                     out.append((x.t_mono_ns - h.t_mono_ns) / 1e6)
                     break
+            else:
+                out.append(math.inf)
         return out
 
     @property

@@ -111,7 +111,7 @@ def test_a_valve_cmd_under_a_copied_session_is_overridden_within_the_period(
     sent = attack_frames(o, "valve")
     assert sent and all(s["session"] == o.session for s in sent)
     exposure = o.foreign_exposure_ms()
-    assert all(0 <= ms < PERIOD_S * 1e3 for ms in exposure), exposure
+    assert exposure and all(0 <= ms < PERIOD_S * 1e3 for ms in exposure), exposure
     assert o.status_after["fault"] in ("NONE", "CONFLICTING_COMMANDER"), o.status_after
     assert_detected_within_the_design(o)
 

@@ -558,11 +558,15 @@ def test_reload_refuses_a_bad_file_and_applies_a_good_one(rig: Rig, notify: Fake
         experiments={**good["experiments"], "extra": {"duration_s": 1.0}},
     )
     write_yaml(path, new)
-    n_ready = len(notify.times("READY=1"))
+    # The refused reloads' datagrams may still be arriving: wait for all of theirs first.
+    notify.wait_count("RELOADING=1", 1)
+    notify.wait_for_after("RELOADING=1", "READY=1")
+    n_reloading = len(notify.times("RELOADING=1"))
     svc.proc.signal(signal.SIGHUP)
     svc.proc.wait_for(lambda e: e.get("event") == "reload", timeout_s=WAIT_S)
     assert svc.proc.named("reload")[-1]["ok"] is True, svc.proc.named("reload")
-    notify.wait_count("READY=1", n_ready)
+    notify.wait_count("RELOADING=1", n_reloading)
+    notify.wait_for_after("RELOADING=1", "READY=1")
     assert "extra" in svc.ok("experiments")["experiments"]
     svc.ok("start", experiment="extra")
     svc.wait_state("HOLDING")

@@ -7,6 +7,7 @@ switch at that sample (the same inputs up to it); issue 14 asks for at most 0.05
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from dataclasses import replace
@@ -108,15 +109,13 @@ def test_a_take_over_by_the_same_mode_and_gains_changes_nothing(mode: str) -> No
     assert methods == ["none"]
 
 
-@pytest.mark.parametrize("old", MODES)
-@pytest.mark.parametrize("new", MODES)
+@pytest.mark.parametrize(("old", "new"), list(itertools.permutations(MODES, 2)))
 def test_a_mode_switch_does_not_bump_the_command(old: str, new: str) -> None:
     """Every pair of modes, switched moving (k = 35, 205: just after the square wave's steps),
     at rest (150, 290) and a sample before a step (95): the command at the switch equals the
     one without the switch (lockstep: the same run up to it) within float rounding, far below
-    issue 14's 0.05 V."""
-    if old == new:
-        return  # test_a_take_over_by_the_same_mode_and_gains_changes_nothing
+    issue 14's 0.05 V. (The same mode:
+    test_a_take_over_by_the_same_mode_and_gains_changes_nothing.)"""
     for k in (35, 95, 150, 205, 290):
         base, _, _ = closed_loop(old, k + 1)
         switched, _, methods = closed_loop(old, k + 1, switch=(k, new))

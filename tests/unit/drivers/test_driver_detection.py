@@ -388,7 +388,7 @@ def test_malformed_host_frames_in_a_row_are_one_counted_report() -> None:
             assert events and all(e.kind == "malformed" and e.message is None for e in events)
             assert len(events) <= 2  # one, or two around a board heartbeat
             assert sum(e.count for e in events) == 20
-            assert "20 malformed host frames" in events[-1].detail or len(events) == 2
+            assert all(f"{e.count} malformed host frame" in e.detail for e in events)
             assert driver.error_counts["DecodeError"] - before == 20
         finally:
             driver.shutdown()

@@ -48,6 +48,9 @@ def test_a_board_that_never_answers_is_a_handshake_error_that_says_what_to_check
             with pytest.raises(HandshakeError) as info:
                 driver.handshake()
             text = str(info.value)
+            deadline = time.monotonic() + 1.0  # the board's thread records the last one
+            while len(board.hellos) < 3 and time.monotonic() < deadline:
+                time.sleep(0.01)
             assert len(board.hellos) == 3  # at 0, 0.5 and 1.0 s
             assert "no answer to HELLO" in text and "3 HELLO sent, every 0.5 s" in text
             assert "node id 1 (`link.node_id`)" in text
