@@ -104,6 +104,7 @@ def test_headline_mrac_both_beats_the_tuned_pid_by_the_readme_ratio(
     }
     heavy, light = rms2["15kg"], rms2["1.5kg"]
     assert heavy["both"] / heavy["pid"] == pytest.approx(0.086, abs=0.0006)
+    assert heavy["both"] / heavy["none"] == pytest.approx(0.095, abs=0.0006)
     assert heavy["both"] == pytest.approx(0.0209, abs=0.0001)
     assert min(heavy, key=heavy.__getitem__) == "both"
     assert doc["meta"]["targets_15kg"]["both_vs_pid_rms_second_half"]["met"] is True
