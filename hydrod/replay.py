@@ -227,7 +227,8 @@ def _records(paths: Sequence[Path], infos: list[FileInfo]) -> Iterator[_Record]:
         info = FileInfo(path=path, truncated=False, messages=0)
         infos.append(info)
         topics: dict[int, str] = {}
-        for record in iter_records(path, info):
+        # As logged: the comparison ignores absent and null alike, no need to fill them in.
+        for record in iter_records(path, info, complete_samples=False):
             if isinstance(record, Channel):
                 topics[record.id] = record.topic
             elif isinstance(record, Metadata):

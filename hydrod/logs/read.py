@@ -598,11 +598,15 @@ def recover(src: Path, dst: Path) -> RecoverResult:
     records = iter_records(src, info, complete_samples=False)  # raises before dst is made
     first = next(records, None)
     raw = create_log_file(dst)
-    with io.BufferedWriter(raw, buffer_size=1 << 20) as out:  # type: ignore[arg-type]
-        rw = _Rewriter(out, src)
-        for record in _chain(first, records):
-            rw.add(record)
-        rw.finish()
+    try:
+        with io.BufferedWriter(raw, buffer_size=1 << 20) as out:  # type: ignore[arg-type]
+            rw = _Rewriter(out, src)
+            for record in _chain(first, records):
+                rw.add(record)
+            rw.finish()
+    except BaseException:
+        dst.unlink(missing_ok=True)  # ours (created exclusively): a retry must not be refused
+        raise
     return RecoverResult(
         src=src,
         dst=dst,
