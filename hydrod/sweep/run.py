@@ -30,13 +30,18 @@ from firmware_protocol.messages import (
     Sync,
     ValveCmd,
 )
-from hydrod.config import HydrodConfig, SimLinkConfig, controller_params, parse_config
+from hydrod.config import (
+    HydrodConfig,
+    SimLinkConfig,
+    controller_params,
+    make_reference,
+    parse_config,
+)
 from hydrod.control import Controller, MracController, make_controller
 from hydrod.control.feedforward import PidFeedforward
 from hydrod.control.reference import Reference
 from hydrod.cycle import CycleCore, CycleResult, Next
 from hydrod.sweep.metrics import RunMetrics, compute_metrics
-from hydrod.sweep.references import build_reference, config_reference
 from sim_target.board import VirtualBoard
 
 
@@ -79,9 +84,8 @@ def config_of(spec: RunSpec) -> HydrodConfig:
         raise ValueError(f"{spec.variant}: link.kind must be 'sim' (got {link.get('kind')!r})")
     link["board"] = {**dict(link.get("board") or {}), "timing": "lockstep"}
     data["link"] = link
-    ref = config_reference(spec.reference)
-    if ref is not None:
-        data["reference"] = dict(ref)
+    if spec.reference is not None:
+        data["reference"] = dict(spec.reference)
     return parse_config(data, f"<sweep run {spec.variant} / {spec.controller}>")
 
 
@@ -100,9 +104,7 @@ SESSION = 1
 class _LockstepRun:
     """The board and the daemon's cycle core of one run (module docstring)."""
 
-    def __init__(
-        self, cfg: HydrodConfig, controller: Controller, reference: Reference, relative: bool
-    ) -> None:
+    def __init__(self, cfg: HydrodConfig, controller: Controller, reference: Reference) -> None:
         assert isinstance(cfg.link, SimLinkConfig)
         board_cfg = cfg.link.board
         self.board = VirtualBoard(board_cfg, board_cfg.plant.build())
@@ -138,8 +140,7 @@ def run_variant(spec: RunSpec) -> RunResult:
     try:
         cfg = config_of(spec)
         controller = controller_of(spec, cfg)
-        reference, relative = build_reference(spec.reference, cfg)
-        run = _LockstepRun(cfg, controller, reference, relative)
+        run = _LockstepRun(cfg, controller, make_reference(cfg))
         n = round(spec.duration_s / cfg.period_s)
         if n < 2:
             raise ValueError(f"duration_s={spec.duration_s}: needs at least two periods")
