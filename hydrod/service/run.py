@@ -217,14 +217,7 @@ def _serve(cfg: HydrodConfig, parts: _Parts, rt_meta: dict[str, str]) -> int:
         _restore_signals(previous)
     if loop.status_stream is not None:
         loop.status_stream.write("\n")
-    log.info(
-        "finished",
-        reason=result.reason,
-        cycles=result.cycles,
-        samples=result.samples,
-        missed=result.missed,
-        skipped=result.skipped,
-    )
+    log.info("finished", **result.outcome_fields())
     return EXIT_OK
 
 
