@@ -714,6 +714,10 @@ class BoardDriver(ABC):
     def sync(self, seq: int) -> None:
         """SYNC `seq`, after reading what was already received (`_read_before_sync`)."""
         self._read_before_sync(seq)
+        # A SYNC asks for a new answer: a SAMPLE received for this seq one wrap of the 8-bit
+        # space ago (sooner after skipped deadlines) is no reason to call the next a duplicate.
+        while seq in self._returned:
+            self._returned.remove(seq)
         self._send(Sync(seq=seq, session=self.session))
         self._sent_syncs.append(seq)
 

@@ -45,7 +45,9 @@ from hydrod.daemon import EXIT_BOARD, EXIT_OK
 
 Outcomes = Callable[[str], Outcome]
 #: The design's bound on detection: a frame is heard in the cycle it arrives in or the next
-#: (PROTOCOL §16; the daemon reads the bus once per cycle). Counted in logged cycles, not time.
+#: (PROTOCOL §16; the daemon reads the bus once per cycle), but a SAMPLE forged in the
+#: microseconds between the read before SYNC and the SYNC is taken as that cycle's answer and
+#: caught one later (docs/safety.md, still open): 2. Counted in logged cycles, not time.
 MAX_PERIODS = 2
 
 

@@ -144,6 +144,22 @@ def test_a_second_sample_for_one_sync_is_reported_not_counted_late() -> None:
             driver.shutdown()
 
 
+def test_a_seq_synced_again_after_a_wrap_is_a_new_answer_not_a_duplicate() -> None:
+    """Skipped deadlines make the 8-bit seq come round again within a few cycles (seen under
+    load in identify: ..., 250, 100, 172, ..., 231, 250): SYNC 250 asks anew."""
+    with bus() as (group, port, _, _third):
+        driver = host_driver(group, port)
+        try:
+            driver.handshake()
+            for seq in (250, 100, 172, 250):
+                driver.sync(seq)
+                sample = driver.read(seq, 0.5)
+                assert sample is not None and sample.seq == seq
+            assert without_heartbeats(driver.take_bus_events()) == []
+        finally:
+            driver.shutdown()
+
+
 def test_a_second_copy_of_a_late_sample_is_a_duplicate() -> None:
     """Two SAMPLEs for one SYNC are two responders even when the cycle went without them (a
     loaded host missed it, the board's and a copy then both arrive late)."""
